@@ -1,0 +1,154 @@
+"""Command line: ``appliance detect | bench | run``.
+
+User errors (bad config, missing model, unreadable video) print one line
+``error: ...`` and exit with status 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+from pathlib import Path
+
+from . import bench, geometry, models
+from .config import load_config, with_overrides
+from .errors import ApplianceError
+
+log = logging.getLogger("appliance")
+
+
+def default_media() -> Path | None:
+    """``$APPLIANCE_MEDIA`` or the shared meeting clip, if either exists."""
+    env = os.environ.get("APPLIANCE_MEDIA")
+    p = Path(env) if env else models.shared_dir() / "media" / "app360_meeting.mp4"
+    return p if p.is_file() else None
+
+
+def _open(source: str | None, frames: int | None = None):
+    from .capture import open_source
+    from .synthetic import SyntheticSource
+
+    if source in (None, "synthetic"):
+        if source is None and default_media():
+            return open_source(default_media())
+        log.info("no footage found: using the built-in synthetic scene")
+        return SyntheticSource(frames=frames or 300)
+    return open_source(source)
+
+
+def cmd_detect(args) -> int:
+    import cv2
+
+    from . import draw
+    from .detect import build_detector
+    from .mot import write_detections
+
+    cfg = load_config(args.config)
+    if args.mode:
+        cfg = with_overrides(cfg, detection={"mode": args.mode})
+    src = _open(args.source, args.max_frames)
+    detector = build_detector(cfg)
+    out_path = Path(args.output)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    n_frames = n_boxes = 0
+    drawn = False
+    try:
+        with out_path.open("w") as out:
+            for frame in src:
+                if args.max_frames and n_frames >= args.max_frames:
+                    break
+                dets = detector.detect(frame.image)
+                write_detections(out, frame.index + 1, dets.boxes, dets.scores)
+                n_frames += 1
+                n_boxes += len(dets)
+                if args.draw is not None and frame.index + 1 == args.draw:
+                    _draw_detection_frame(cfg, detector, frame.image, dets, args.draw_out)
+                    drawn = True
+    finally:
+        detector.close()
+    mode = getattr(detector, "mode", cfg.detection.mode)
+    print(f"{n_frames} frames, {n_boxes} person boxes ({n_boxes / max(1, n_frames):.2f} per frame), mode {mode} -> {out_path}")
+    if src.skipped:
+        print(f"{src.skipped} unreadable frames skipped")
+    if args.draw is not None:
+        if not drawn:
+            raise ApplianceError(f"--draw {args.draw}: the source has only {n_frames} frames")
+        print(f"frame {args.draw} drawn -> {args.draw_out}")
+    return 0
+
+
+def _draw_detection_frame(cfg, detector, image, dets, out_file) -> None:
+    import cv2
+
+    from . import draw
+
+    h, w = image.shape[:2]
+    img = image.copy()
+    c = cfg.detection
+    if getattr(detector, "mode", "") == "proposed":
+        sections = geometry.section_layout(w, h, c.band_pitch_top, c.band_pitch_bottom, c.resize_width, c.sections, c.section_width, c.section_stride, c.keep_fraction)
+    else:
+        y0, y1 = geometry.band_rows(c.band_pitch_top, c.band_pitch_bottom, h)
+        sections = [geometry.Section(0, 0.0, float(w), y0, y1 - y0, 0.0, float(w))]
+    draw.draw_sections(img, sections)
+    draw.draw_detections(img, dets.boxes, dets.scores)
+    Path(out_file).parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out_file), img):
+        raise ApplianceError(f"cannot write {out_file}")
+
+
+def cmd_run(args) -> int:
+    """The main job as far as it exists: detection on the default source, with a drawn frame."""
+    out = Path(args.out_dir)
+    ns = argparse.Namespace(
+        config=args.config, source=args.source, output=str(out / "detections.txt"), mode=None,
+        max_frames=args.max_frames, draw=min(args.max_frames or 10**9, 120), draw_out=str(out / "detections.png"),
+    )
+    return cmd_detect(ns)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="appliance", description="360-degree people-tracking appliance")
+    p.add_argument("--log-level", default=os.environ.get("APPLIANCE_LOG_LEVEL", "INFO"))
+    sub = p.add_subparsers(dest="command", required=True)
+
+    d = sub.add_parser("detect", help="detect people in a video or image folder, write MOTChallenge detection rows")
+    d.add_argument("--source", required=True, help="video file, image folder, or 'synthetic'")
+    d.add_argument("--output", required=True, help="DETS.txt to write")
+    d.add_argument("--mode", choices=["proposed", "baseline"], help="override detection.mode")
+    d.add_argument("--config", help="TOML config (default: config/appliance.toml)")
+    d.add_argument("--max-frames", type=int, default=None)
+    d.add_argument("--draw", type=int, metavar="N", help="draw frame N (from 1)")
+    d.add_argument("--draw-out", default="out/detections.png", metavar="FILE.png")
+    d.set_defaults(func=cmd_detect)
+
+    r = sub.add_parser("run", help="the main job (what `make run` starts)")
+    r.add_argument("--config")
+    r.add_argument("--source", help="default: $APPLIANCE_MEDIA, the shared meeting clip, or the synthetic scene")
+    r.add_argument("--max-frames", type=int, default=None)
+    r.add_argument("--out-dir", default="out")
+    r.set_defaults(func=cmd_run)
+
+    bench.add_parser(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if getattr(args, "draw", None) is not None and args.draw < 1:
+        parser.error("--draw counts frames from 1")
+    try:
+        return args.func(args)
+    except ApplianceError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,123 @@
+"""The appliance's one configuration model, loaded from TOML and validated at start-up.
+
+Every value the pipeline uses lives here. Unknown keys, wrong types and
+out-of-range values are errors that name the key (``detection.sections: ...``).
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from .errors import ConfigError
+
+DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "appliance.toml"
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class DetectionConfig(_Section):
+    """The paper's crop / resize / sections scheme (Section III-A)."""
+
+    mode: Literal["proposed", "baseline"] = "proposed"
+    band_pitch_top: float = Field(40.0, gt=-90.0, le=90.0)
+    band_pitch_bottom: float = Field(-40.0, ge=-90.0, lt=90.0)
+    resize_width: int = Field(2880, ge=32, le=16384)
+    resize_height: int = Field(720, ge=32, le=8192)
+    sections: int = Field(6, ge=1, le=64)
+    section_width: int = Field(960, ge=32, le=16384)
+    section_stride: int = Field(480, ge=1, le=16384)
+    keep_fraction: float = Field(0.5, gt=0.0, le=1.0)
+    merge_iou: float = Field(0.5, gt=0.0, le=1.0)
+    parallel: Literal["auto", "batch", "threads", "sequential"] = "auto"
+
+    @model_validator(mode="after")
+    def _check_layout(self):
+        if self.band_pitch_top <= self.band_pitch_bottom:
+            raise ValueError("band_pitch_top must be greater than band_pitch_bottom")
+        if self.section_width > self.resize_width:
+            raise ValueError("section_width must not exceed resize_width")
+        if self.sections * self.section_stride < self.resize_width:
+            raise ValueError(
+                f"sections * section_stride ({self.sections * self.section_stride}) must cover resize_width "
+                f"({self.resize_width}), or part of the panorama is never detected"
+            )
+        if self.keep_fraction * self.section_width < self.section_stride:
+            raise ValueError(
+                f"the middle parts (keep_fraction * section_width = {self.keep_fraction * self.section_width:g}) "
+                f"must be at least section_stride ({self.section_stride}) wide, or gaps are never kept"
+            )
+        return self
+
+
+class DetectorConfig(_Section):
+    """The person detector behind the sections."""
+
+    backend: Literal["auto", "yolox", "ultralytics", "motion"] = "auto"
+    model: str = "yolox_nano_416.onnx"
+    input_width: int = Field(416, ge=32, le=4096, multiple_of=32)
+    input_height: int = Field(320, ge=32, le=4096, multiple_of=32)
+    person_class: int = Field(0, ge=0)
+    score_threshold: float = Field(0.3, ge=0.0, le=1.0)
+    nms_iou: float = Field(0.45, gt=0.0, le=1.0)
+    threads: int = Field(0, ge=0, le=256)
+    min_box_height: float = Field(8.0, ge=0.0)
+
+
+class ApplianceConfig(_Section):
+    models_dir: str | None = None
+    detection: DetectionConfig = DetectionConfig()
+    detector: DetectorConfig = DetectorConfig()
+
+
+def _format_error(err: ValidationError, source: str) -> str:
+    lines = []
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        lines.append(f"{key}: {msg}")
+    return f"invalid config {source}:\n  " + "\n  ".join(lines)
+
+
+def parse_config(data: dict, source: str = "<dict>") -> ApplianceConfig:
+    try:
+        return ApplianceConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(err, source)) from None
+
+
+def load_config(path: str | os.PathLike | None = None) -> ApplianceConfig:
+    """Load and validate a TOML file; ``None`` loads the shipped default if present."""
+    if path is None:
+        if not DEFAULT_CONFIG_PATH.is_file():
+            return ApplianceConfig()
+        path = DEFAULT_CONFIG_PATH
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read config {path}: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config {path} is not valid TOML: {exc}") from None
+    return parse_config(data, str(path))
+
+
+def with_overrides(cfg: ApplianceConfig, **sections: dict) -> ApplianceConfig:
+    """A copy of ``cfg`` with some keys of some sections replaced, validated again."""
+    data = cfg.model_dump()
+    for name, values in sections.items():
+        if isinstance(data.get(name), dict):
+            data[name].update(values)
+        else:
+            data[name] = values
+    return parse_config(data, "(overrides)")

@@ -1,0 +1,92 @@
+import math
+
+import numpy as np
+import pytest
+
+from appliance.backends import UltralyticsBackend, YoloxBackend, load_backend, sniff_backend, yolox_grids
+from appliance.config import ApplianceConfig, parse_config
+from appliance.detect import MotionDetector, build_detector
+from appliance.errors import ModelError
+from appliance.models import require_model
+
+from tiny_models import ultralytics_model, yolox_model
+
+
+def test_ultralytics_decoder(tmp_path):
+    path = tmp_path / "yolo11_tiny.onnx"
+    # three candidates: a person, a weak person, a confident non-person (class 1)
+    ultralytics_model(path, [[20, 30, 10, 20], [40, 40, 8, 8], [10, 10, 4, 4]], [[0.9, 0.1], [0.2, 0.1], [0.05, 0.95]])
+    assert sniff_backend(path) == "ultralytics"
+    be = load_backend("auto", path, person_class=0, score_threshold=0.3, nms_iou=0.45)
+    assert isinstance(be, UltralyticsBackend) and be.fixed_input_size == (64, 64)
+    out = be.infer(np.zeros((2, 64, 64, 3), np.uint8), 1)
+    assert len(out) == 2
+    np.testing.assert_allclose(out[0], [[15, 20, 10, 20, 0.9]], rtol=1e-6)
+    # class 1 as "person" picks the other box
+    be1 = load_backend("ultralytics", path, person_class=1, score_threshold=0.3, nms_iou=0.45)
+    np.testing.assert_allclose(be1.infer(np.zeros((1, 64, 64, 3), np.uint8), 1)[0], [[8, 8, 4, 4, 0.95]], rtol=1e-6)
+
+
+def test_yolox_decoder(tmp_path):
+    path = tmp_path / "yolox_tiny.onnx"
+    # row index of stride-8 cell (x=3, y=2) on a 64x64 input is 2 * 8 + 3 = 19
+    grid, stride = yolox_grids(64, 64)
+    assert grid[19].tolist() == [3, 2] and stride[19, 0] == 8
+    # a stride-16 cell: rows 64.. ; cell (x=1, y=1) is 64 + 1 * 4 + 1 = 69
+    assert grid[69].tolist() == [1, 1] and stride[69, 0] == 16
+    yolox_model(path, {19: [0.5, 0.5, math.log(2), math.log(3), 0.9, 0.8], 69: [0, 0, 0, 0, 0.5, 0.4]})
+    assert sniff_backend(path) == "yolox"
+    be = YoloxBackend(path, person_class=0, score_threshold=0.3, nms_iou=0.45)
+    out = be.infer(np.zeros((1, 64, 64, 3), np.uint8), 1)[0]
+    # center (3.5 * 8, 2.5 * 8) = (28, 20), size (2 * 8, 3 * 8); score 0.9 * 0.8; the other row scores 0.2
+    np.testing.assert_allclose(out, [[20, 8, 16, 24, 0.72]], rtol=1e-5)
+
+
+def test_missing_model_names_path_and_shapes(tmp_path):
+    with pytest.raises(ModelError) as exc:
+        require_model("nope.onnx", str(tmp_path), "a YOLOX model [1, 3, H, W] -> [1, rows, 85]")
+    msg = str(exc.value)
+    assert str(tmp_path / "nope.onnx") in msg and "[1, 3, H, W]" in msg
+
+
+def test_malformed_model_names_path_and_shapes(tmp_path):
+    bad = tmp_path / "broken.onnx"
+    bad.write_bytes(b"\x08\x07this is not a protobuf" * 10)
+    with pytest.raises(ModelError) as exc:
+        YoloxBackend(bad, 0, 0.3, 0.45)
+    assert str(bad) in str(exc.value) and "[1, 3, H, W]" in str(exc.value)
+
+
+def test_wrong_layout_is_rejected(tmp_path):
+    path = tmp_path / "odd.onnx"
+    ultralytics_model(path, [[1, 1, 1, 1]], [[0.5]])  # [1, 5, 1]: not YOLOX
+    with pytest.raises(ModelError, match=r"expected a YOLOX"):
+        YoloxBackend(path, 0, 0.3, 0.45)
+
+
+def test_missing_model_falls_back_to_motion_with_warning(tmp_path, caplog, monkeypatch):
+    monkeypatch.delenv("APPLIANCE_MODELS", raising=False)
+    cfg = parse_config({"models_dir": str(tmp_path), "detector": {"model": "absent.onnx"}})
+    with caplog.at_level("WARNING"):
+        det = build_detector(cfg)
+    assert isinstance(det, MotionDetector)
+    assert "FALLING BACK" in caplog.text and "absent.onnx" in caplog.text
+
+
+def test_malformed_model_is_an_error_not_a_fallback(tmp_path):
+    (tmp_path / "yolox_nano_416.onnx").write_bytes(b"garbage")
+    cfg = parse_config({"models_dir": str(tmp_path)})
+    with pytest.raises(ModelError, match="not a valid ONNX"):
+        build_detector(cfg)
+
+
+def test_real_yolox_batched_equals_single(yolox_path, meeting_frames):
+    cfg = ApplianceConfig()
+    det = build_detector(cfg)
+    batch = det.preprocess(meeting_frames[0])
+    be = det.backend
+    batched = be.infer(batch, 2)
+    singles = [be.infer(batch[k : k + 1], 1)[0] for k in range(len(batch))]
+    assert sum(len(b) for b in batched) >= 3
+    for a, b in zip(batched, singles):
+        np.testing.assert_allclose(a, b, atol=1e-2)
