@@ -99,6 +99,57 @@ def _draw_detection_frame(cfg, detector, image, dets, out_file) -> None:
         raise ApplianceError(f"cannot write {out_file}")
 
 
+def cmd_track(args) -> int:
+    import cv2
+
+    from . import draw
+    from .mot import format_row
+    from .pipeline import Pipeline, config_for_mode
+
+    cfg = config_for_mode(load_config(args.config), args.mode)
+    src = _open(args.source, args.max_frames)
+    pipe = Pipeline(cfg, fps=src.fps)
+    out_path = Path(args.output)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    writer = None
+    n_frames, ids, crops, busy_ms = 0, set(), 0, 0.0
+    import time
+
+    start = time.perf_counter()
+    try:
+        with out_path.open("w") as out:
+            for frame in src:
+                if args.max_frames and n_frames >= args.max_frames:
+                    break
+                result = pipe.process(frame.image, frame.index, frame.timestamp)
+                for t in result.tracks:
+                    out.write(format_row(frame.index + 1, t.id, t.box, t.confidence))
+                    ids.add(t.id)
+                n_frames += 1
+                crops += result.times.crops
+                if args.draw_video:
+                    if writer is None:
+                        h, w = frame.image.shape[:2]
+                        Path(args.draw_video).parent.mkdir(parents=True, exist_ok=True)
+                        writer = cv2.VideoWriter(str(args.draw_video), cv2.VideoWriter_fourcc(*"mp4v"), src.fps, (w, h))
+                        if not writer.isOpened():
+                            raise ApplianceError(f"cannot write video {args.draw_video}")
+                    img = frame.image.copy()
+                    draw.draw_tracks(img, [t.id for t in result.tracks], [t.box for t in result.tracks])
+                    cv2.putText(img, f"frame {frame.index + 1}", (10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2, cv2.LINE_AA)
+                    writer.write(img)
+    finally:
+        pipe.close()
+        if writer is not None:
+            writer.release()
+    elapsed = time.perf_counter() - start
+    print(f"{n_frames} frames, {len(ids)} track IDs written, {crops} re-id crops, mode {args.mode or cfg.detection.mode}, "
+          f"{n_frames / max(elapsed, 1e-9):.1f} frames/s end to end -> {out_path}")
+    if args.draw_video:
+        print(f"drawn -> {args.draw_video}")
+    return 0
+
+
 def cmd_run(args) -> int:
     """The main job as far as it exists: detection on the default source, with a drawn frame."""
     out = Path(args.out_dir)
@@ -123,6 +174,15 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--draw", type=int, metavar="N", help="draw frame N (from 1)")
     d.add_argument("--draw-out", default="out/detections.png", metavar="FILE.png")
     d.set_defaults(func=cmd_detect)
+
+    t = sub.add_parser("track", help="track people in a video, write MOTChallenge rows frame,id,x,y,w,h,conf,-1,-1,-1")
+    t.add_argument("--source", required=True, help="video file, image folder, or 'synthetic'")
+    t.add_argument("--output", required=True, help="RESULT.txt to write")
+    t.add_argument("--mode", choices=["proposed", "baseline"], help="proposed: sections + cylinder; baseline: whole band + plain DeepSORT")
+    t.add_argument("--config")
+    t.add_argument("--max-frames", type=int, default=None)
+    t.add_argument("--draw-video", metavar="OUT.mp4", help="render boxes and IDs into a video")
+    t.set_defaults(func=cmd_track)
 
     r = sub.add_parser("run", help="the main job (what `make run` starts)")
     r.add_argument("--config")

@@ -70,10 +70,36 @@ class DetectorConfig(_Section):
     min_box_height: float = Field(8.0, ge=0.0)
 
 
+class TrackerConfig(_Section):
+    """DeepSORT's parameters (Wojke et al. 2017; the values of its reference application)."""
+
+    cylinder: bool = True
+    max_age: int = Field(30, ge=1, le=10000)
+    n_init: int = Field(3, ge=1, le=100)
+    max_iou_distance: float = Field(0.7, gt=0.0, le=1.0)
+    max_cosine_distance: float = Field(0.2, gt=0.0, le=2.0)
+    nn_budget: int = Field(100, ge=1, le=10000)
+    gate_position_only: bool = False
+    std_weight_position: float = Field(1.0 / 20, gt=0.0, le=10.0)
+    std_weight_velocity: float = Field(1.0 / 160, gt=0.0, le=10.0)
+    reid_skip_unambiguous: bool = True
+    reid_refresh_frames: int = Field(10, ge=1, le=10000)
+
+
+class ReidConfig(_Section):
+    """The appearance embedder."""
+
+    enabled: bool = True
+    model: str = "person-reidentification-retail-0288.onnx"
+    sessions: int = Field(0, ge=0, le=64)
+
+
 class ApplianceConfig(_Section):
     models_dir: str | None = None
     detection: DetectionConfig = DetectionConfig()
     detector: DetectorConfig = DetectorConfig()
+    tracker: TrackerConfig = TrackerConfig()
+    reid: ReidConfig = ReidConfig()
 
 
 def _format_error(err: ValidationError, source: str) -> str:

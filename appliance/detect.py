@@ -177,20 +177,29 @@ class SectionedDetector:
         return dets
 
 
-def _finish(boxes, scores, secs, width, height, merge_iou, min_height) -> Detections:
-    """Clip vertically, drop tiny boxes, and merge duplicates with NMS on the cylinder."""
+def _finish(boxes, scores, secs, width, height, merge_iou, min_height, cylinder=True) -> Detections:
+    """Clip vertically (and horizontally on a plain image), drop tiny boxes, merge duplicates with NMS."""
     y1 = np.clip(boxes[:, 1], 0, height)
     y2 = np.clip(boxes[:, 1] + boxes[:, 3], 0, height)
     boxes[:, 1], boxes[:, 3] = y1, y2 - y1
-    boxes[:, 2] = np.minimum(boxes[:, 2], width)
-    ok = boxes[:, 3] >= min_height
+    if cylinder:
+        boxes[:, 0] = np.mod(boxes[:, 0], width)
+        boxes[:, 2] = np.minimum(boxes[:, 2], width)
+    else:
+        x1 = np.clip(boxes[:, 0], 0, width)
+        x2 = np.clip(boxes[:, 0] + boxes[:, 2], 0, width)
+        boxes[:, 0], boxes[:, 2] = x1, x2 - x1
+    ok = (boxes[:, 3] >= min_height) & (boxes[:, 2] > 0)
     boxes, scores, secs = boxes[ok], scores[ok], secs[ok]
-    keep = geometry.nms_cylinder(boxes, scores, merge_iou, width)
+    keep = geometry.nms_cylinder(boxes, scores, merge_iou, width if cylinder else None)
     return Detections(boxes[keep], scores[keep], secs[keep])
 
 
 class BandDetector:
-    """The paper's baseline: the whole band letterboxed into one detector input."""
+    """The paper's baseline: the whole band letterboxed into one detector input.
+
+    A plain image: boxes are clipped at the left and right edges, nothing wraps.
+    """
 
     mode = "baseline"
 
@@ -221,8 +230,7 @@ class BandDetector:
         if len(det):
             b = det[:, :4] / np.array([bw / w, bh / (y1 - y0), bw / w, bh / (y1 - y0)])
             b[:, 1] += y0
-            b[:, 0] = np.mod(b[:, 0], w)
-            out = _finish(b, det[:, 4].copy(), np.full(len(det), -1), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height)
+            out = _finish(b, det[:, 4].copy(), np.full(len(det), -1), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height, cylinder=False)
         else:
             out = Detections.empty()
         self.timing = StageTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3)
@@ -270,7 +278,6 @@ class MotionDetector:
             return Detections.empty()
         b = np.array(blobs, dtype=np.float64) / s
         b[:, 1] += y0
-        b[:, 0] = np.mod(b[:, 0], w)
         areas = b[:, 2] * b[:, 3]
         scores = np.clip(areas / (areas.max() + 1e-9), 0.3, 1.0) * 0.9
         out = _finish(b, scores, np.full(len(b), -1), w, h, 0.3, 4.0)

@@ -1,0 +1,116 @@
+"""Person re-identification embeddings from ONNX models (OpenVINO person-reidentification-retail-028x).
+
+Crops come from the input frame and are wrap-aware: a box across the seam is
+stitched from the right and the left edge. The models take one crop at a time
+(batch fixed at 1 inside the graph), so crops run on several single-threaded
+sessions in parallel threads.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import models
+from .errors import ModelError
+
+log = logging.getLogger(__name__)
+
+REID_EXPECTED = "a re-id ONNX model: input float32 [1, 256, 128, 3] (NHWC, BGR 0-255), output [1, D]"
+CROP_SIZE = (128, 256)  # width, height
+
+
+def crop_wrapped(frame: np.ndarray, box, width: int | None = None) -> np.ndarray:
+    """The pixels of box (x, y, w, h); on a cylinder (``width``) columns past the seam come from x = 0."""
+    h_img, w_img = frame.shape[:2]
+    x, y, w, h = (float(v) for v in box)
+    y0, y1 = max(0, int(np.floor(y))), min(h_img, int(np.ceil(y + h)))
+    x0, x1 = int(np.floor(x)), int(np.ceil(x + w))
+    if y1 <= y0 or x1 <= x0:
+        return np.zeros((1, 1, 3), frame.dtype)
+    rows = frame[y0:y1]
+    if width:
+        x0 %= w_img
+        x1 = x0 + max(1, x1 - int(np.floor(x)))
+        if x1 <= w_img:
+            return rows[:, x0:x1]
+        return np.concatenate([rows[:, x0:], rows[:, : min(w_img, x1 - w_img)]], axis=1)
+    x0, x1 = max(0, x0), min(w_img, x1)
+    if x1 <= x0:
+        return np.zeros((1, 1, 3), frame.dtype)
+    return rows[:, x0:x1]
+
+
+class ReidEmbedder:
+    """Unit-length appearance features (N, D) for boxes (N, 4) of one frame."""
+
+    def __init__(self, path: Path, sessions: int):
+        self.path = path
+        model = models.load_onnx(path, REID_EXPECTED)
+        inp = models.tensor_shape(model.graph.input[0])
+        out = models.tensor_shape(model.graph.output[0])
+        if inp[1:] != [256, 128, 3] or len(out) != 2 or not isinstance(out[1], int):
+            raise ModelError(f"model {path} has input {inp} and output {out}; expected {REID_EXPECTED}")
+        self.dim = out[1]
+        self.sessions_count = max(1, sessions)
+        data = model.SerializeToString()
+        self._sessions = [models.make_session(data, 1, path, REID_EXPECTED) for _ in range(self.sessions_count)]
+        self._input = self._sessions[0].get_inputs()[0].name
+        self._local = threading.local()
+        self._pool = ThreadPoolExecutor(self.sessions_count, thread_name_prefix="reid") if self.sessions_count > 1 else None
+        self._slot = iter(range(10**12))
+        self._slot_lock = threading.Lock()
+        self.crops_embedded = 0
+
+    def _session(self):
+        sess = getattr(self._local, "session", None)
+        if sess is None:
+            with self._slot_lock:
+                sess = self._sessions[next(self._slot) % self.sessions_count]
+            self._local.session = sess
+        return sess
+
+    def _embed_one(self, crop: np.ndarray) -> np.ndarray:
+        img = cv2.resize(crop, CROP_SIZE, interpolation=cv2.INTER_LINEAR)
+        out = self._session().run(None, {self._input: img[None].astype(np.float32)})[0][0]
+        n = np.linalg.norm(out)
+        return out / n if n > 0 else out
+
+    def embed(self, frame: np.ndarray, boxes: np.ndarray, cylinder: bool = True) -> np.ndarray:
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        if len(boxes) == 0:
+            return np.zeros((0, self.dim), np.float32)
+        width = frame.shape[1] if cylinder else None
+        crops = [crop_wrapped(frame, b, width) for b in boxes]
+        self.crops_embedded += len(crops)
+        if self._pool is None or len(crops) == 1:
+            feats = [self._embed_one(c) for c in crops]
+        else:
+            feats = list(self._pool.map(self._embed_one, crops))
+        return np.stack(feats).astype(np.float32)
+
+    def close(self) -> None:
+        if self._pool:
+            self._pool.shutdown(wait=False)
+
+
+def build_embedder(cfg) -> ReidEmbedder | None:
+    """The configured embedder; None when re-id is disabled or its model file is missing (with a warning).
+
+    A malformed model file is an error.
+    """
+    if not cfg.reid.enabled:
+        return None
+    path = models.find_model(cfg.reid.model, cfg.models_dir)
+    if path is None:
+        log.warning(
+            "no re-id model %r found (looked in: %s); TRACKING WITHOUT APPEARANCE (motion and IoU only)",
+            cfg.reid.model, ", ".join(str(d) for d in models.model_search_dirs(cfg.models_dir)),
+        )
+        return None
+    return ReidEmbedder(path, cfg.reid.sessions or models.available_cores())

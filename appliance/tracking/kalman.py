@@ -1,0 +1,96 @@
+"""Constant-velocity Kalman filter on (cx, cy, aspect, height), batched, optionally on a cylinder.
+
+State, shape (N, 8): center x, center y, aspect ratio w/h, height, and their
+velocities per frame. Covariances have shape (N, 8, 8). Noise follows DeepSORT
+(Wojke et al. 2017): standard deviations proportional to the box height.
+
+With ``width`` set, x lives on a circle of that circumference: every innovation
+(measurement minus prediction) takes the short way round, and center x is kept
+in [0, width). This is what makes the gate, the update and the prediction
+continuous across the left/right seam of an equirectangular frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# 0.95 quantile of the chi-square distribution, by degrees of freedom (DeepSORT's gate).
+CHI2INV95 = {1: 3.8415, 2: 5.9915, 3: 7.8147, 4: 9.4877, 5: 11.070, 6: 12.592, 7: 14.067, 8: 15.507, 9: 16.919}
+
+
+class KalmanFilter:
+    def __init__(self, width: float | None = None, std_weight_position: float = 1.0 / 20, std_weight_velocity: float = 1.0 / 160):
+        self.width = width
+        self.std_pos = std_weight_position
+        self.std_vel = std_weight_velocity
+        self.F = np.eye(8)
+        self.F[:4, 4:] = np.eye(4)
+        self.H = np.eye(4, 8)
+
+    # -- helpers --------------------------------------------------------------------------
+    def _wrap_state(self, mean: np.ndarray) -> np.ndarray:
+        if self.width:
+            mean[..., 0] = np.mod(mean[..., 0], self.width)
+        return mean
+
+    def innovation(self, measurements: np.ndarray, projected: np.ndarray) -> np.ndarray:
+        """measurements - projected, broadcasting; x the short way round on a cylinder."""
+        d = measurements - projected
+        if self.width:
+            d[..., 0] = np.mod(d[..., 0] + self.width / 2.0, self.width) - self.width / 2.0
+        return d
+
+    # -- filter -----------------------------------------------------------------------------
+    def initiate(self, measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 4) measurements (cx, cy, a, h) -> new tracks' means (N, 8) and covariances (N, 8, 8)."""
+        z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
+        mean = np.concatenate([z, np.zeros_like(z)], axis=1)
+        h = z[:, 3]
+        p, v = self.std_pos, self.std_vel
+        std = np.stack([2 * p * h, 2 * p * h, np.full_like(h, 1e-2), 2 * p * h, 10 * v * h, 10 * v * h, np.full_like(h, 1e-5), 10 * v * h], axis=1)
+        cov = np.zeros((len(z), 8, 8))
+        idx = np.arange(8)
+        cov[:, idx, idx] = std**2
+        return self._wrap_state(mean), cov
+
+    def predict(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One step ahead for all tracks: (N, 8), (N, 8, 8) -> same shapes."""
+        h = mean[:, 3]
+        p, v = self.std_pos, self.std_vel
+        std = np.stack([p * h, p * h, np.full_like(h, 1e-2), p * h, v * h, v * h, np.full_like(h, 1e-5), v * h], axis=1)
+        mean = mean @ self.F.T
+        cov = self.F @ cov @ self.F.T
+        idx = np.arange(8)
+        cov[:, idx, idx] += std**2
+        return self._wrap_state(mean), cov
+
+    def project(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """State -> measurement space: (N, 4) means and (N, 4, 4) innovation covariances."""
+        h = mean[:, 3]
+        p = self.std_pos
+        std = np.stack([p * h, p * h, np.full_like(h, 1e-1), p * h], axis=1)
+        S = cov[:, :4, :4].copy()
+        idx = np.arange(4)
+        S[:, idx, idx] += std**2
+        return mean[:, :4].copy(), S
+
+    def update(self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Correct N tracks with N matched measurements (row i with row i)."""
+        proj, S = self.project(mean, cov)
+        PHt = cov[:, :, :4]  # P @ H.T, H selecting the first four states
+        # K = P H^T S^-1, solved rather than inverted (S is symmetric positive definite)
+        K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)
+        innov = self.innovation(np.asarray(measurements, dtype=np.float64), proj)
+        new_mean = mean + np.einsum("nij,nj->ni", K, innov)
+        new_cov = cov - K @ S @ K.transpose(0, 2, 1)
+        return self._wrap_state(new_mean), new_cov
+
+    def gating_distance(self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, only_position: bool = False) -> np.ndarray:
+        """Squared Mahalanobis distance (N tracks, M measurements) in measurement space."""
+        proj, S = self.project(mean, cov)
+        z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
+        if only_position:
+            proj, S, z = proj[:, :2], S[:, :2, :2], z[:, :2]
+        d = self.innovation(z[None, :, :], proj[:, None, :])  # (N, M, k)
+        S_inv = np.linalg.inv(S)
+        return np.einsum("nmi,nij,nmj->nm", d, S_inv, d)

@@ -1,0 +1,275 @@
+"""DeepSORT (Wojke, Bewley, Paulus 2017) on the cylinder of an equirectangular frame.
+
+Per frame: ``predict()`` every track with the Kalman filter, then
+``update(boxes, scores, features)``:
+
+1. matching cascade on appearance (smallest cosine distance to each confirmed
+   track's gallery), gated by the Mahalanobis distance of the Kalman state,
+   tracks seen most recently first;
+2. IoU matching for tentative tracks and tracks missed for one frame only
+   (and, beyond DeepSORT, tracks that have no appearance feature at all);
+3. matched tracks are corrected, unmatched ones marked missed (a tentative
+   track dies at its first miss, a confirmed one after ``max_age`` misses),
+   unmatched detections start tentative tracks, confirmed after ``n_init`` hits.
+
+On the cylinder (``width`` set) the Kalman innovation, the gate and IoU all take
+the short way round the seam, so nothing special happens at x = 0 = W.
+
+Re-id cost is bounded by not embedding a detection whose match is unambiguous
+(``needs_embedding``): a confirmed track seen last frame whose gate and overlap
+hold exactly one detection, which no other track's gate or overlap holds, and
+whose IoU with it passes the IoU stage. Full DeepSORT would match that pair
+whatever its appearance (in the cascade, or else in the IoU stage), so the
+outcome is the same; only the gallery is not refreshed, and it is refreshed
+anyway every ``reid_refresh_frames``.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+from .. import geometry
+from . import distances, matching
+from .kalman import CHI2INV95, KalmanFilter
+
+
+class TrackState(IntEnum):
+    TENTATIVE = 1
+    CONFIRMED = 2
+    DELETED = 3
+
+
+def boxes_to_xyah(boxes: np.ndarray, width: float | None) -> np.ndarray:
+    """(N, 4) x, y, w, h -> (N, 4) center x, center y, aspect w/h, height (center x wrapped on a cylinder)."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    out = np.empty_like(b)
+    out[:, 0] = b[:, 0] + b[:, 2] / 2
+    out[:, 1] = b[:, 1] + b[:, 3] / 2
+    out[:, 2] = b[:, 2] / np.maximum(b[:, 3], 1e-9)
+    out[:, 3] = b[:, 3]
+    if width:
+        out[:, 0] = np.mod(out[:, 0], width)
+    return out
+
+
+def xyah_to_boxes(xyah: np.ndarray, width: float | None) -> np.ndarray:
+    """Inverse of boxes_to_xyah; x wrapped into [0, W) on a cylinder."""
+    s = np.asarray(xyah, dtype=np.float64).reshape(-1, 4)
+    w = s[:, 2] * s[:, 3]
+    out = np.stack([s[:, 0] - w / 2, s[:, 1] - s[:, 3] / 2, w, s[:, 3]], axis=1)
+    if width:
+        out[:, 0] = np.mod(out[:, 0], width)
+    return out
+
+
+class Track:
+    """One person's state: Kalman mean (8,) and covariance (8, 8), counters, appearance gallery (k, D)."""
+
+    def __init__(self, track_id: int, mean: np.ndarray, cov: np.ndarray, score: float, frame: int, n_init: int, budget: int):
+        self.track_id = track_id
+        self.mean = mean
+        self.cov = cov
+        self.score = score
+        self.hits = 1
+        self.age = 1
+        self.time_since_update = 0
+        self.state = TrackState.CONFIRMED if n_init <= 1 else TrackState.TENTATIVE
+        self.first_frame = frame
+        self.last_update_frame = frame
+        self.last_feature_frame = -(10**9)
+        self.seam_crossings = 0
+        self.last_cx = float(mean[0])
+        self._budget = budget
+        self._gallery: np.ndarray | None = None
+        self._gallery_len = 0
+        self._gallery_pos = 0
+
+    @property
+    def gallery(self) -> np.ndarray:
+        """(k, D) unit features, at most ``budget`` of the latest."""
+        if self._gallery is None:
+            return np.zeros((0, 0), np.float32)
+        return self._gallery[: self._gallery_len]
+
+    @property
+    def gallery_size(self) -> int:
+        return self._gallery_len
+
+    def add_feature(self, feature: np.ndarray, frame: int) -> None:
+        if self._gallery is None:
+            self._gallery = np.zeros((self._budget, len(feature)), np.float32)
+        self._gallery[self._gallery_pos] = feature  # ring buffer: the oldest is overwritten
+        self._gallery_pos = (self._gallery_pos + 1) % self._budget
+        self._gallery_len = min(self._gallery_len + 1, self._budget)
+        self.last_feature_frame = frame
+
+    def is_confirmed(self) -> bool:
+        return self.state == TrackState.CONFIRMED
+
+    def box(self, width: float | None) -> np.ndarray:
+        return xyah_to_boxes(self.mean[:4], width)[0]
+
+    def velocity(self) -> np.ndarray:
+        """(vx, vy) of the box center in pixels per frame."""
+        return self.mean[4:6].copy()
+
+
+class Tracker:
+    """DeepSORT over a cylinder of circumference ``width`` (None: a plain image, the paper's baseline)."""
+
+    def __init__(self, params, width: float | None, kalman: KalmanFilter | None = None):
+        self.p = params
+        self.width = width
+        self.kf = kalman or KalmanFilter(width, params.std_weight_position, params.std_weight_velocity)
+        if (self.kf.width or None) != (width or None):
+            raise ValueError("the Kalman filter and the tracker must agree on the cylinder width")
+        self.gating_threshold = CHI2INV95[2 if params.gate_position_only else 4]
+        self.tracks: list[Track] = []
+        self.frame = 0
+        self._next_id = 1
+
+    # -- per frame --------------------------------------------------------------------------
+    def predict(self) -> None:
+        self.frame += 1
+        if not self.tracks:
+            return
+        mean = np.stack([t.mean for t in self.tracks])
+        cov = np.stack([t.cov for t in self.tracks])
+        mean, cov = self.kf.predict(mean, cov)
+        for t, m, c in zip(self.tracks, mean, cov):
+            t.mean, t.cov = m, c
+            t.age += 1
+            t.time_since_update += 1
+
+    def needs_embedding(self, boxes: np.ndarray) -> np.ndarray:
+        """(M,) bool: which detections of this frame need an appearance feature (call after predict)."""
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        need = np.ones(len(boxes), dtype=bool)
+        if not self.p.reid_skip_unambiguous or not self.tracks or not len(boxes):
+            return need
+        ctx = self._context(boxes)
+        for ti, di in self._unambiguous_pairs(ctx):
+            if self.frame - self.tracks[ti].last_feature_frame < self.p.reid_refresh_frames:
+                need[di] = False
+        return need
+
+    def update(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None) -> None:
+        """Associate this frame's detections (M, 4) with the tracks, with features (M, D) or NaN rows where absent."""
+        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        scores = np.asarray(scores, dtype=np.float64).reshape(-1)
+        m = len(boxes)
+        has_feat = np.zeros(m, dtype=bool) if features is None else ~np.isnan(features).any(axis=1)
+        feats = None if features is None else distances.normalize(np.nan_to_num(features))
+        meas = boxes_to_xyah(boxes, self.width)
+
+        matches: list[tuple[int, int]] = []
+        unmatched_t = list(range(len(self.tracks)))
+        unmatched_d = list(range(m))
+        if self.tracks and m:
+            ctx = self._context(boxes, feats, has_feat)
+            # Pairs whose match is certain and that were not embedded: matched directly.
+            direct = [(t, d) for t, d in self._unambiguous_pairs(ctx) if not has_feat[d]]
+            matches += direct
+            taken_t = {t for t, _ in direct}
+            taken_d = {d for _, d in direct}
+            unmatched_d = [d for d in unmatched_d if d not in taken_d]
+            confirmed = [i for i, t in enumerate(self.tracks) if t.is_confirmed() and i not in taken_t]
+            unconfirmed = [i for i, t in enumerate(self.tracks) if not t.is_confirmed()]
+
+            gated = ctx["gated_appearance"]
+            m_a, um_a, unmatched_d = matching.matching_cascade(
+                lambda ti, di: gated[np.ix_(ti, di)], self.p.max_cosine_distance,
+                [self.tracks[i].time_since_update for i in confirmed], confirmed, unmatched_d,
+            )
+            # DeepSORT gives the IoU stage only tracks missed for one frame; a track with no
+            # appearance evidence (re-id off or missing) could never come back otherwise.
+            second = [i for i in um_a if self.tracks[i].time_since_update == 1 or self.tracks[i].gallery_size == 0]
+            iou_candidates = unconfirmed + second
+            um_a = [i for i in um_a if i not in set(second)]
+            iou = ctx["iou_cost"]
+            m_b, um_b, unmatched_d = matching.min_cost_matching(
+                lambda ti, di: iou[np.ix_(ti, di)], self.p.max_iou_distance, iou_candidates, unmatched_d,
+            )
+            matches += m_a + m_b
+            unmatched_t = um_a + um_b
+
+        if matches:
+            ti = np.array([t for t, _ in matches])
+            di = np.array([d for _, d in matches])
+            mean = np.stack([self.tracks[i].mean for i in ti])
+            cov = np.stack([self.tracks[i].cov for i in ti])
+            new_mean, new_cov = self.kf.update(mean, cov, meas[di])
+            for k, (i, d) in enumerate(zip(ti, di)):
+                self._mark_hit(self.tracks[i], new_mean[k], new_cov[k], scores[d], feats[d] if has_feat[d] else None)
+        for i in unmatched_t:
+            self._mark_missed(self.tracks[i])
+        if unmatched_d:
+            new_mean, new_cov = self.kf.initiate(meas[unmatched_d])
+            for k, d in enumerate(unmatched_d):
+                t = Track(self._next_id, new_mean[k], new_cov[k], float(scores[d]), self.frame, self.p.n_init, self.p.nn_budget)
+                self._next_id += 1
+                if has_feat[d]:
+                    t.add_feature(feats[d], self.frame)
+                self.tracks.append(t)
+        self.tracks = [t for t in self.tracks if t.state != TrackState.DELETED]
+
+    # -- output -----------------------------------------------------------------------------
+    def output_tracks(self) -> list[Track]:
+        """DeepSORT's output rule (deep_sort_app): confirmed tracks updated this frame or missed for one frame only."""
+        return [t for t in self.tracks if t.is_confirmed() and t.time_since_update <= 1]
+
+    # -- internals ----------------------------------------------------------------------------
+    def _context(self, boxes, feats=None, has_feat=None) -> dict:
+        """Everything association needs, computed once per frame for all tracks x detections."""
+        mean = np.stack([t.mean for t in self.tracks])
+        cov = np.stack([t.cov for t in self.tracks])
+        meas = boxes_to_xyah(boxes, self.width)
+        gating = self.kf.gating_distance(mean, cov, meas, self.p.gate_position_only)
+        track_boxes = xyah_to_boxes(mean[:, :4], self.width)
+        ctx = {"gating": gating, "iou_cost": distances.iou_cost(track_boxes, boxes, self.width)}
+        if feats is not None:
+            appearance = np.ones((len(self.tracks), len(boxes)))
+            cols = np.flatnonzero(has_feat)
+            if len(cols):
+                appearance[:, cols] = distances.nearest_cosine_cost([t.gallery for t in self.tracks], feats[cols])
+            ctx["gated_appearance"] = matching.gate(appearance, gating, self.gating_threshold)
+        else:
+            ctx["gated_appearance"] = np.full((len(self.tracks), len(boxes)), matching.INFTY_COST)
+        return ctx
+
+    def _unambiguous_pairs(self, ctx) -> list[tuple[int, int]]:
+        """(track, detection) pairs that DeepSORT would match whatever their appearance."""
+        near = (ctx["gating"] <= self.gating_threshold) | (ctx["iou_cost"] < 1.0)  # (N, M)
+        per_track = near.sum(axis=1)
+        per_det = near.sum(axis=0)
+        pairs = []
+        for ti, t in enumerate(self.tracks):
+            if not t.is_confirmed() or t.time_since_update != 1 or per_track[ti] != 1:
+                continue
+            di = int(np.argmax(near[ti]))
+            if per_det[di] == 1 and ctx["iou_cost"][ti, di] <= self.p.max_iou_distance:
+                pairs.append((ti, di))
+        return pairs
+
+    def _mark_hit(self, t: Track, mean, cov, score, feature) -> None:
+        if self.width:
+            # the short way from the last corrected center to this one leaves [0, W): it crossed the seam
+            moved = t.last_cx + geometry.circular_dx(mean[0], t.last_cx, self.width)
+            if moved < 0 or moved >= self.width:
+                t.seam_crossings += 1
+        t.mean, t.cov = mean, cov
+        t.last_cx = float(mean[0])
+        t.score = float(score)
+        t.hits += 1
+        t.time_since_update = 0
+        t.last_update_frame = self.frame
+        if feature is not None:
+            t.add_feature(feature, self.frame)
+        if t.state == TrackState.TENTATIVE and t.hits >= self.p.n_init:
+            t.state = TrackState.CONFIRMED
+
+    def _mark_missed(self, t: Track) -> None:
+        if t.state == TrackState.TENTATIVE or t.time_since_update > self.p.max_age:
+            t.state = TrackState.DELETED

@@ -1,0 +1,85 @@
+import numpy as np
+import pytest
+
+from appliance.reid import crop_wrapped
+from appliance.tracking import KalmanFilter
+from appliance.tracking.distances import nearest_cosine_cost, normalize
+from appliance.tracking.matching import matching_cascade, min_cost_matching
+from appliance.tracking.tracker import boxes_to_xyah, xyah_to_boxes
+
+W = 1280.0
+
+
+def test_xyah_round_trip_across_the_seam():
+    boxes = np.array([[1270.0, 100, 30, 90], [5.0, 200, 40, 100]])
+    xyah = boxes_to_xyah(boxes, W)
+    assert xyah[0, 0] == pytest.approx(5.0)  # center past the seam
+    np.testing.assert_allclose(xyah_to_boxes(xyah, W), boxes)
+
+
+def test_kalman_innovation_takes_the_short_way():
+    kf = KalmanFilter(W)
+    mean, cov = kf.initiate(np.array([[1278.0, 300, 0.4, 100]]))
+    for _ in range(3):
+        mean, cov = kf.predict(mean, cov)
+    # a measurement 4 px further right, i.e. past the seam at x = 2
+    d = kf.gating_distance(mean, cov, np.array([[2.0, 300, 0.4, 100], [640.0, 300, 0.4, 100]]))
+    assert d[0, 0] < 1.0 and d[0, 1] > 100  # the gate is 9.49
+    mean, cov = kf.update(mean, cov, np.array([[2.0, 300, 0.4, 100]]))
+    assert 0 <= mean[0, 0] < 10  # wrapped, not pulled back through the whole panorama
+
+
+def test_kalman_matches_plain_filter_away_from_the_seam():
+    z = np.array([[600.0, 300, 0.4, 100]])
+    a, b = KalmanFilter(W), KalmanFilter(None)
+    ma, ca = a.initiate(z)
+    mb, cb = b.initiate(z)
+    for k in range(5):
+        ma, ca = a.predict(ma, ca)
+        mb, cb = b.predict(mb, cb)
+        zz = z + [[3.0 * k, 0.5, 0, 0.2]]
+        ma, ca = a.update(ma, ca, zz)
+        mb, cb = b.update(mb, cb, zz)
+    np.testing.assert_allclose(ma, mb)
+    np.testing.assert_allclose(ca, cb)
+    assert ma[0, 4] > 1.0  # it learned the velocity
+
+
+def test_constant_velocity_prediction_wraps():
+    kf = KalmanFilter(W)
+    mean, cov = kf.initiate(np.array([[1270.0, 300, 0.4, 100]]))
+    mean[0, 4] = 5.0
+    for _ in range(4):
+        mean, cov = kf.predict(mean, cov)
+    assert mean[0, 0] == pytest.approx(10.0)
+
+
+def test_min_cost_matching_refuses_expensive_pairs():
+    cost = np.array([[0.1, 0.9], [0.8, 0.95]])
+    m, ut, ud = min_cost_matching(lambda t, d: cost[np.ix_(t, d)], 0.5, [0, 1], [0, 1])
+    assert m == [(0, 0)] and ut == [1] and ud == [1]
+
+
+def test_cascade_lets_recent_tracks_choose_first():
+    cost = np.array([[0.3], [0.1]])  # track 1 fits better, but track 0 was seen more recently
+    m, ut, ud = matching_cascade(lambda t, d: cost[np.ix_(t, d)], 0.5, [1, 2], [0, 1], [0])
+    assert m == [(0, 0)] and ut == [1] and ud == []
+
+
+def test_nearest_cosine_cost():
+    g = [normalize(np.array([[1.0, 0], [0, 1.0]])), np.zeros((0, 2), np.float32), normalize(np.array([[-1.0, 0]]))]
+    f = normalize(np.array([[1.0, 0.0], [0.6, 0.8]]))
+    c = nearest_cosine_cost(g, f)
+    np.testing.assert_allclose(c, [[0.0, 0.2], [1.0, 1.0], [2.0, 1.6]], atol=1e-6)
+
+
+def test_crop_across_the_seam_is_stitched():
+    frame = np.zeros((100, 200, 3), np.uint8)
+    frame[:, :, 0] = np.arange(200)[None, :]
+    crop = crop_wrapped(frame, (190, 10, 20, 30), width=200)
+    assert crop.shape == (30, 20, 3)
+    assert crop[0, :, 0].tolist() == list(range(190, 200)) + list(range(0, 10))
+    rolled = np.roll(frame, -100, axis=1)  # the same scene seen with yaw turned by half a turn
+    np.testing.assert_array_equal(crop_wrapped(rolled, (90, 10, 20, 30), width=200), crop)
+    # plain crops are clipped at the image edge
+    assert crop_wrapped(frame, (190, 10, 20, 30)).shape == (30, 10, 3)
