@@ -92,6 +92,7 @@ class ReidConfig(_Section):
     enabled: bool = True
     model: str = "person-reidentification-retail-0288.onnx"
     sessions: int = Field(0, ge=0, le=64)
+    max_crops_per_frame: int = Field(8, ge=0, le=1000)
 
 
 class ApplianceConfig(_Section):

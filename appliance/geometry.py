@@ -76,17 +76,31 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def cylinder_iou(a: np.ndarray, b: np.ndarray, width: float) -> np.ndarray:
     """IoU matrix (N, M) on the cylinder of circumference ``width``.
 
-    Boxes narrower than the frame overlap in at most one of the three horizontal
-    placements (shifted by -W, 0, +W), so the largest of the three is the IoU.
+    Each box of ``b`` is compared at the placement (shifted by a multiple of W)
+    whose center is nearest the box of ``a``: for boxes narrower than half the
+    frame that is the only placement that can overlap. Wider boxes are compared
+    at all three placements.
     """
-    a = normalize_boxes(a, width)
-    b = normalize_boxes(b, width)
-    best = box_iou(a, b)
-    for shift in (-width, width):
-        shifted = b.copy()
-        shifted[:, 0] += shift
-        best = np.maximum(best, box_iou(a, shifted))
-    return best
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 4)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 4)
+    if (a[:, 2] >= width / 2).any() or (b[:, 2] >= width / 2).any():
+        a, b = normalize_boxes(a, width), normalize_boxes(b, width)
+        best = box_iou(a, b)
+        for shift in (-width, width):
+            shifted = b.copy()
+            shifted[:, 0] += shift
+            best = np.maximum(best, box_iou(a, shifted))
+        return best
+    acx = a[:, 0:1] + a[:, 2:3] / 2
+    bcx = b[:, 0] + b[:, 2] / 2
+    dcx = np.mod(bcx - acx + width / 2, width) - width / 2  # (N, M) center offset the short way
+    ax1 = a[:, 0:1]
+    bx1 = ax1 + a[:, 2:3] / 2 + dcx - b[:, 2] / 2  # b's left edge placed next to a
+    iw = np.clip(np.minimum(ax1 + a[:, 2:3], bx1 + b[:, 2]) - np.maximum(ax1, bx1), 0.0, None)
+    ih = np.clip(np.minimum(a[:, 1:2] + a[:, 3:4], b[:, 1] + b[:, 3]) - np.maximum(a[:, 1:2], b[:, 1]), 0.0, None)
+    inter = iw * ih
+    union = a[:, 2:3] * a[:, 3:4] + b[:, 2] * b[:, 3] - inter
+    return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
 
 
 def nms_cylinder(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, width: float | None) -> np.ndarray:

@@ -96,7 +96,7 @@ class Pipeline:
         tracker.predict()
         features = None
         if self.embedder is not None and len(dets):
-            need = tracker.needs_embedding(dets.boxes)
+            need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame)
             features = np.full((len(dets), self.embedder.dim), np.nan, np.float32)
             if need.any():
                 features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder)

@@ -21,20 +21,19 @@ def normalize(features: np.ndarray) -> np.ndarray:
     return f / np.maximum(n, 1e-12)
 
 
-def nearest_cosine_cost(galleries: list[np.ndarray], features: np.ndarray) -> np.ndarray:
+def nearest_cosine_cost(galleries: list[np.ndarray], features: np.ndarray, allowed: np.ndarray | None = None, fill: float = 1.0) -> np.ndarray:
     """Smallest cosine distance from each track's gallery (k_i, D) to each feature (M, D).
 
-    Features and galleries are unit rows. All galleries go through one matrix
-    product; a track with an empty gallery gets distance 1 (no evidence).
+    Features and galleries are unit rows. Only pairs where ``allowed`` (N, M) is
+    true are computed (DeepSORT computes all, then gates most away); the rest,
+    and tracks with an empty gallery, get ``fill``.
     """
     n, m = len(galleries), len(features)
-    cost = np.ones((n, m))
-    sizes = np.array([len(g) for g in galleries])
-    if m == 0 or sizes.sum() == 0:
-        return cost
-    nonempty = np.flatnonzero(sizes)
-    stacked = np.concatenate([galleries[i] for i in nonempty])
-    sims = stacked @ features.T  # (sum k_i, M)
-    starts = np.concatenate([[0], np.cumsum(sizes[nonempty])[:-1]])
-    cost[nonempty] = 1.0 - np.maximum.reduceat(sims, starts, axis=0)
+    cost = np.full((n, m), fill, dtype=np.float64)
+    for i, g in enumerate(galleries):
+        if not len(g):
+            continue
+        cols = np.arange(m) if allowed is None else np.flatnonzero(allowed[i])
+        if len(cols):
+            cost[i, cols] = 1.0 - (g @ features[cols].T).max(axis=0)
     return cost

@@ -35,6 +35,11 @@ from . import distances, matching
 from .kalman import CHI2INV95, KalmanFilter
 
 
+def ctx_score(boxes: np.ndarray) -> np.ndarray:
+    """Box area: among equally ambiguous detections the larger (nearer) person is embedded first."""
+    return boxes[:, 2] * boxes[:, 3]
+
+
 class TrackState(IntEnum):
     TENTATIVE = 1
     CONFIRMED = 2
@@ -129,6 +134,7 @@ class Tracker:
         self.tracks: list[Track] = []
         self.frame = 0
         self._next_id = 1
+        self._ctx_cache: dict | None = None
 
     # -- per frame --------------------------------------------------------------------------
     def predict(self) -> None:
@@ -143,16 +149,28 @@ class Tracker:
             t.age += 1
             t.time_since_update += 1
 
-    def needs_embedding(self, boxes: np.ndarray) -> np.ndarray:
-        """(M,) bool: which detections of this frame need an appearance feature (call after predict)."""
+    def needs_embedding(self, boxes: np.ndarray, limit: int = 0) -> np.ndarray:
+        """(M,) bool: which detections of this frame need an appearance feature (call after predict).
+
+        ``limit`` > 0 caps how many: the most ambiguous first (near the most
+        tracks), so re-id cost stays bounded however many people there are.
+        A detection left out is matched on motion and IoU alone this frame.
+        """
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         need = np.ones(len(boxes), dtype=bool)
-        if not self.p.reid_skip_unambiguous or not self.tracks or not len(boxes):
-            return need
+        if not self.tracks or not len(boxes):
+            return need if not limit else need & (np.arange(len(boxes)) < limit)
         ctx = self._context(boxes)
-        for ti, di in self._unambiguous_pairs(ctx):
-            if self.frame - self.tracks[ti].last_feature_frame < self.p.reid_refresh_frames:
-                need[di] = False
+        if self.p.reid_skip_unambiguous:
+            for ti, di in self._unambiguous_pairs(ctx):
+                if self.frame - self.tracks[ti].last_feature_frame < self.p.reid_refresh_frames:
+                    need[di] = False
+        if limit and need.sum() > limit:
+            near = ((ctx["gating"] <= self.gating_threshold) | (ctx["iou_cost"] < 1.0)).sum(axis=0)
+            order = np.lexsort((-ctx_score(boxes), -near))  # most tracks nearby first, then the larger box
+            chosen = [d for d in order if need[d]][:limit]
+            need[:] = False
+            need[chosen] = True
         return need
 
     def update(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None) -> None:
@@ -168,7 +186,7 @@ class Tracker:
         unmatched_t = list(range(len(self.tracks)))
         unmatched_d = list(range(m))
         if self.tracks and m:
-            ctx = self._context(boxes, feats, has_feat)
+            ctx = self._context(boxes)
             # Pairs whose match is certain and that were not embedded: matched directly.
             direct = [(t, d) for t, d in self._unambiguous_pairs(ctx) if not has_feat[d]]
             matches += direct
@@ -178,7 +196,7 @@ class Tracker:
             confirmed = [i for i, t in enumerate(self.tracks) if t.is_confirmed() and i not in taken_t]
             unconfirmed = [i for i, t in enumerate(self.tracks) if not t.is_confirmed()]
 
-            gated = ctx["gated_appearance"]
+            gated = self._gated_appearance(ctx, feats, has_feat)
             m_a, um_a, unmatched_d = matching.matching_cascade(
                 lambda ti, di: gated[np.ix_(ti, di)], self.p.max_cosine_distance,
                 [self.tracks[i].time_since_update for i in confirmed], confirmed, unmatched_d,
@@ -198,9 +216,7 @@ class Tracker:
         if matches:
             ti = np.array([t for t, _ in matches])
             di = np.array([d for _, d in matches])
-            mean = np.stack([self.tracks[i].mean for i in ti])
-            cov = np.stack([self.tracks[i].cov for i in ti])
-            new_mean, new_cov = self.kf.update(mean, cov, meas[di])
+            new_mean, new_cov = self.kf.update(ctx["mean"][ti], ctx["cov"][ti], meas[di])
             for k, (i, d) in enumerate(zip(ti, di)):
                 self._mark_hit(self.tracks[i], new_mean[k], new_cov[k], scores[d], feats[d] if has_feat[d] else None)
         for i in unmatched_t:
@@ -221,23 +237,29 @@ class Tracker:
         return [t for t in self.tracks if t.is_confirmed() and t.time_since_update <= 1]
 
     # -- internals ----------------------------------------------------------------------------
-    def _context(self, boxes, feats=None, has_feat=None) -> dict:
-        """Everything association needs, computed once per frame for all tracks x detections."""
+    def _context(self, boxes: np.ndarray) -> dict:
+        """Gate and IoU of all tracks x detections, computed once per frame (needs_embedding and update share it)."""
+        cached = self._ctx_cache
+        if cached is not None and cached["frame"] == self.frame and np.array_equal(cached["boxes"], boxes):
+            return cached
         mean = np.stack([t.mean for t in self.tracks])
         cov = np.stack([t.cov for t in self.tracks])
         meas = boxes_to_xyah(boxes, self.width)
         gating = self.kf.gating_distance(mean, cov, meas, self.p.gate_position_only)
         track_boxes = xyah_to_boxes(mean[:, :4], self.width)
-        ctx = {"gating": gating, "iou_cost": distances.iou_cost(track_boxes, boxes, self.width)}
-        if feats is not None:
-            appearance = np.ones((len(self.tracks), len(boxes)))
-            cols = np.flatnonzero(has_feat)
-            if len(cols):
-                appearance[:, cols] = distances.nearest_cosine_cost([t.gallery for t in self.tracks], feats[cols])
-            ctx["gated_appearance"] = matching.gate(appearance, gating, self.gating_threshold)
-        else:
-            ctx["gated_appearance"] = np.full((len(self.tracks), len(boxes)), matching.INFTY_COST)
+        ctx = {"frame": self.frame, "boxes": boxes.copy(), "mean": mean, "cov": cov,
+               "gating": gating, "iou_cost": distances.iou_cost(track_boxes, boxes, self.width)}
+        self._ctx_cache = ctx
         return ctx
+
+    def _gated_appearance(self, ctx: dict, feats: np.ndarray | None, has_feat: np.ndarray) -> np.ndarray:
+        """Appearance cost of confirmed tracks, computed only inside the gate; INFTY elsewhere."""
+        n, m = ctx["gating"].shape
+        if feats is None or not has_feat.any():
+            return np.full((n, m), matching.INFTY_COST)
+        allowed = (ctx["gating"] <= self.gating_threshold) & has_feat[None, :]
+        galleries = [t.gallery if t.is_confirmed() else t.gallery[:0] for t in self.tracks]
+        return distances.nearest_cosine_cost(galleries, feats, allowed, fill=matching.INFTY_COST)
 
     def _unambiguous_pairs(self, ctx) -> list[tuple[int, int]]:
         """(track, detection) pairs that DeepSORT would match whatever their appearance."""
