@@ -150,6 +150,61 @@ def cmd_track(args) -> int:
     return 0
 
 
+def cmd_eval(args) -> int:
+    from . import evaluate as ev
+
+    pairs = []
+    if args.seqmap:
+        pairs += ev.read_seqmap(Path(args.seqmap))
+    gts, ress = args.gt or [], args.res or []
+    if len(gts) != len(ress):
+        raise ApplianceError(f"--gt and --res come in pairs: got {len(gts)} --gt and {len(ress)} --res")
+    names = args.name or []
+    if names and len(names) != len(gts):
+        raise ApplianceError("--name, when given, must be given once per --gt/--res pair")
+    for k, (g, r) in enumerate(zip(gts, ress)):
+        gp = Path(g)
+        default = gp.parent.name if gp.stem == "gt" and gp.parent.name else gp.stem
+        pairs.append((names[k] if names else default, gp, Path(r)))
+    if not pairs:
+        raise ApplianceError("nothing to evaluate: give --gt GT.txt --res RESULT.txt (repeatable) or --seqmap FILE")
+    seen = {}
+    for i, (n, g, r) in enumerate(pairs):  # names must be unique: they key the output
+        if n in seen or n == "Total":
+            seen[n] = seen.get(n, 1) + 1
+            pairs[i] = (f"{n}-{seen[n]}", g, r)
+        else:
+            seen[n] = 1
+    rows = ev.evaluate(pairs, args.width)
+    if args.json:
+        print(ev.format_json(rows))
+    elif args.csv:
+        print(ev.format_csv(rows), end="")
+    else:
+        print(ev.format_table(rows))
+    return 0
+
+
+def cmd_eval_suite(args) -> int:
+    import json
+
+    from . import suite
+
+    params = suite.SuiteParams(frames=args.frames, width=args.width, height=args.height, speed=args.speed, people=args.people, seed=args.seed)
+    baseline, proposed, scenarios = suite.run_suite(params, load_config(args.config))
+    if args.json:
+        print(json.dumps({"baseline": baseline, "proposed": proposed}, indent=2))
+    else:
+        print(f"scenario suite: {len(scenarios)} scenarios, {params.frames} frames of {params.width}x{params.height}, "
+              f"{params.people} people, speed x{params.speed}, seed {params.seed}; evaluated on the cylinder\n")
+        print(suite.format_comparison(baseline, proposed, scenarios))
+    if args.chart:
+        suite.write_chart(baseline, proposed, Path(args.chart))
+        if not args.json:
+            print(f"\nchart -> {args.chart}")
+    return 0
+
+
 def cmd_run(args) -> int:
     """The main job as far as it exists: detection on the default source, with a drawn frame."""
     out = Path(args.out_dir)
@@ -183,6 +238,29 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--max-frames", type=int, default=None)
     t.add_argument("--draw-video", metavar="OUT.mp4", help="render boxes and IDs into a video")
     t.set_defaults(func=cmd_track)
+
+    e = sub.add_parser("eval", help="MOTChallenge metrics (IDF1 ... MOTAL, HOTA) per sequence and in total")
+    e.add_argument("--gt", action="append", help="ground truth GT.txt (repeat with --res for several sequences)")
+    e.add_argument("--res", action="append", help="tracker result RESULT.txt")
+    e.add_argument("--name", action="append", help="sequence name per pair (default: the gt file's folder)")
+    e.add_argument("--seqmap", help="file of lines name,gt_path,res_path")
+    e.add_argument("--width", type=float, default=None, help="match boxes on a cylinder of this circumference (the frame width)")
+    fmt = e.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true")
+    fmt.add_argument("--csv", action="store_true")
+    e.set_defaults(func=cmd_eval)
+
+    es = sub.add_parser("eval-suite", help="baseline against proposed tracking over the scripted Basic360-like scenarios")
+    es.add_argument("--frames", type=int, default=240)
+    es.add_argument("--people", type=int, default=2, help="people per scenario (2 as in the paper; more are added strolling)")
+    es.add_argument("--speed", type=float, default=1.0, help="scales every motion")
+    es.add_argument("--seed", type=int, default=0)
+    es.add_argument("--width", type=int, default=1280)
+    es.add_argument("--height", type=int, default=720)
+    es.add_argument("--chart", default="out/suite.png", help="PNG chart of MOTA and IDF1 per scenario ('' for none)")
+    es.add_argument("--config")
+    es.add_argument("--json", action="store_true")
+    es.set_defaults(func=cmd_eval_suite)
 
     r = sub.add_parser("run", help="the main job (what `make run` starts)")
     r.add_argument("--config")

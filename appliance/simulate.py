@@ -83,6 +83,13 @@ class SimulatedDetector:
     false_positives: float = 0.05  # expected false boxes per frame
     embedding_noise: float = 0.15  # noise std relative to a unit identity embedding
     occlusion_iou: float = 0.3  # hidden when a nearer person overlaps it more than this
+    # Small people are missed: a box of h pixels is seen at h * input_scale pixels by the model,
+    # never below min_pixels, always above full_pixels, linearly in between.
+    input_scale: float = 1.0
+    min_pixels: float = 0.0
+    full_pixels: float = 1.0
+    # A plain detector (no wrap-around): a person across the seam is seen as its two cut parts.
+    plain: bool = False
     dim: int = 64
     seed: int = 0
     _identity: dict = field(default_factory=dict, repr=False)
@@ -109,9 +116,13 @@ class SimulatedDetector:
                     for j in range(len(rows)):
                         if i != j and iou[i, j] > self.occlusion_iou and depth[ids[j]][f - 1] < depth[ids[i]][f - 1]:
                             keep[i] = False
-            keep &= rng.random(len(rows)) >= self.miss_rate
+            seen_px = boxes[:, 3] * self.input_scale
+            p_size = np.clip((seen_px - self.min_pixels) / max(1e-9, self.full_pixels - self.min_pixels), 0.0, 1.0)
+            keep &= rng.random(len(rows)) < (1.0 - self.miss_rate) * p_size
             b = boxes[keep].copy()
             ids = ids[keep]
+            if self.plain and len(b):
+                b, ids = _cut_at_seam(b, ids, sc.width)
             if len(b):
                 noise = rng.normal(scale=self.jitter, size=b.shape) * np.concatenate([b[:, 2:4], b[:, 2:4]], axis=1)
                 b += noise
@@ -122,7 +133,12 @@ class SimulatedDetector:
                 fp = np.stack([rng.uniform(0, sc.width, n_fp), rng.uniform(0.3, 0.6, n_fp) * sc.height, h * 0.4, h], axis=1)
                 b = np.concatenate([b, fp])
                 ids = np.concatenate([ids, np.zeros(n_fp, dtype=int)])
-            b[:, 0] = np.mod(b[:, 0], sc.width)
+            if self.plain:  # a plain image ends at its edges
+                x1 = np.clip(b[:, 0], 0, sc.width)
+                x2 = np.clip(b[:, 0] + b[:, 2], 0, sc.width)
+                b[:, 0], b[:, 2] = x1, np.maximum(x2 - x1, 1.0)
+            else:
+                b[:, 0] = np.mod(b[:, 0], sc.width)
             feats = np.zeros((len(b), self.dim))
             for k, pid in enumerate(ids):
                 base = self.identity_embedding(pid) if pid else rng.normal(size=self.dim) / np.sqrt(self.dim)
@@ -131,6 +147,18 @@ class SimulatedDetector:
             scores = np.where(ids > 0, rng.uniform(0.6, 0.95, len(ids)), rng.uniform(0.3, 0.5, len(ids)))
             out.append(FrameDetections(b, scores, feats.astype(np.float32), ids))
         return out
+
+
+def _cut_at_seam(boxes: np.ndarray, ids: np.ndarray, width: float, min_part: float = 0.25):
+    """Boxes across the seam become their two parts; a part narrower than min_part of the box is not seen."""
+    out_b, out_i = [], []
+    for b, i in zip(boxes, ids):
+        parts = geometry.split_at_seam(b, width)
+        for p in parts:
+            if len(parts) == 1 or p[2] >= min_part * b[2]:
+                out_b.append(p)
+                out_i.append(i)
+    return np.array(out_b, dtype=np.float64).reshape(-1, 4), np.array(out_i, dtype=int)
 
 
 # -- the scenarios of the paper's Basic360 dataset, rebuilt ---------------------------------------
@@ -151,7 +179,7 @@ def basic360(frames: int = 240, width: int = 1280, height: int = 720, speed: flo
     sc = [
         Scenario("boundary", [person(150 + 25 * s * t, frames=n), person(-150 - 20 * s * t, pitch=-6, frames=n)] + extra(more),
                  description="two people walk across the seam, in opposite directions", crosses_seam=True, **kw),
-        Scenario("back", [person(60 + 8 * s * np.sin(t), frames=n), person(-170 - 15 * s * t, frames=n, pitch=-4)] + extra(more),
+        Scenario("back", [person(60 + 8 * s * np.sin(t), frames=n), person(-150 - 15 * s * t, frames=n, pitch=-4)] + extra(more),
                  description="one turns away from the camera; the other walks across the seam behind it", crosses_seam=True, **kw),
         Scenario("distance", [person(-30 + 5 * s * t, pitch=-15, width_deg=24, height_deg=70, frames=n), person(100 - 6 * s * t, frames=n)] + extra(more),
                  description="one stands close to the camera (a large box)", **kw),
@@ -161,7 +189,7 @@ def basic360(frames: int = 240, width: int = 1280, height: int = 720, speed: flo
                  description="one walks in front of the other, hiding them", **kw),
         Scenario("run", [person(-180 + 90 * s * t, frames=n), person(90 - 70 * s * t, pitch=-7, frames=n)] + extra(more),
                  description="two run around the camera, across the seam", crosses_seam=True, **kw),
-        Scenario("sit", [person(-120 + 2 * s * t, pitch=-2, width_deg=4, height_deg=11, frames=n), person(170 + 1 * s * t, pitch=-1, width_deg=4, height_deg=12, frames=n)] + extra(more),
-                 description="people sit far away (small boxes), one on the seam", crosses_seam=True, **kw),
+        Scenario("sit", [person(-120 + 2 * s * t, pitch=-2, width_deg=4, height_deg=11, frames=n), person(140 + 1 * s * t, pitch=-1, width_deg=4, height_deg=12, frames=n)] + extra(more),
+                 description="people sit far away (small boxes)", **kw),
     ]
     return sc
