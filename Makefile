@@ -22,7 +22,7 @@ $(STAMP): pyproject.toml Makefile
 	touch $(STAMP)
 
 run: install
-	$(BIN)/appliance run
+	$(BIN)/appliance serve
 
 test: install
 	$(BIN)/python -m pytest

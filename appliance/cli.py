@@ -1,4 +1,4 @@
-"""Command line: ``appliance detect | bench | run``.
+"""Command line: ``appliance serve | detect | track | eval | eval-suite | bench``.
 
 User errors (bad config, missing model, unreadable video) print one line
 ``error: ...`` and exit with status 2, never a traceback.
@@ -205,14 +205,57 @@ def cmd_eval_suite(args) -> int:
     return 0
 
 
-def cmd_run(args) -> int:
-    """The main job as far as it exists: detection on the default source, with a drawn frame."""
-    out = Path(args.out_dir)
-    ns = argparse.Namespace(
-        config=args.config, source=args.source, output=str(out / "detections.txt"), mode=None,
-        max_frames=args.max_frames, draw=min(args.max_frames or 10**9, 120), draw_out=str(out / "detections.png"),
-    )
-    return cmd_detect(ns)
+def cmd_serve(args) -> int:
+    """The daemon: capture, track in real time, serve REST and WebSocket (what `make run` starts)."""
+    import uvicorn
+
+    from .api import create_app
+    from .daemon import Service
+
+    cfg = load_config(args.config)
+    over = {}
+    if args.source:
+        over["source"] = {"uri": args.source}
+    server = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
+    if server:
+        over["server"] = server
+    if over:
+        cfg = with_overrides(cfg, **over)
+    token = os.environ.get("APPLIANCE_TOKEN") or cfg.server.token
+    service = Service(cfg)
+    app = create_app(service, token)
+    log.info("serving on http://%s:%d (source: %s%s)", cfg.server.host, cfg.server.port, service.source_name,
+             ", bearer token required" if token else "")
+    _Server = _server_class()
+    uv = uvicorn.Config(app, host=cfg.server.host, port=cfg.server.port, log_level=args.log_level.lower(),
+                        timeout_graceful_shutdown=2, access_log=False, lifespan="on")
+    _Server(uv).run()
+    return 0
+
+
+def _server_class():
+    import contextlib
+    import signal
+    import threading
+
+    import uvicorn
+
+    class Server(uvicorn.Server):
+        """uvicorn's server, exiting with status 0 after SIGTERM/SIGINT (uvicorn re-raises the signal)."""
+
+        @contextlib.contextmanager
+        def capture_signals(self):
+            if threading.current_thread() is not threading.main_thread():
+                yield
+                return
+            previous = {sig: signal.signal(sig, self.handle_exit) for sig in (signal.SIGINT, signal.SIGTERM)}
+            try:
+                yield
+            finally:
+                for sig, handler in previous.items():
+                    signal.signal(sig, handler)
+
+    return Server
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -262,12 +305,12 @@ def build_parser() -> argparse.ArgumentParser:
     es.add_argument("--json", action="store_true")
     es.set_defaults(func=cmd_eval_suite)
 
-    r = sub.add_parser("run", help="the main job (what `make run` starts)")
-    r.add_argument("--config")
-    r.add_argument("--source", help="default: $APPLIANCE_MEDIA, the shared meeting clip, or the synthetic scene")
-    r.add_argument("--max-frames", type=int, default=None)
-    r.add_argument("--out-dir", default="out")
-    r.set_defaults(func=cmd_run)
+    sv = sub.add_parser("serve", help="the daemon: real-time tracking with REST and WebSocket (what `make run` starts)")
+    sv.add_argument("--config", default=os.environ.get("APPLIANCE_CONFIG"), help="TOML config (default: $APPLIANCE_CONFIG or config/appliance.toml)")
+    sv.add_argument("--source", help="override source.uri: a video, an image folder, 'synthetic' or 'auto'")
+    sv.add_argument("--host", help="override server.host")
+    sv.add_argument("--port", type=int, help="override server.port")
+    sv.set_defaults(func=cmd_serve)
 
     bench.add_parser(sub)
     return p

@@ -95,8 +95,41 @@ class ReidConfig(_Section):
     max_crops_per_frame: int = Field(8, ge=0, le=1000)
 
 
+class SourceConfig(_Section):
+    """Where frames come from."""
+
+    # "auto": $APPLIANCE_MEDIA or the shared meeting clip if present, else the built-in synthetic scene;
+    # a video file or image folder; "synthetic".
+    uri: str = "auto"
+    paced: bool = True
+    loop: bool = True
+    reconnect_initial_s: float = Field(0.5, gt=0.0, le=60.0)
+    reconnect_max_s: float = Field(10.0, gt=0.0, le=600.0)
+
+
+class PipelineConfig(_Section):
+    """The real-time loop."""
+
+    target_fps: float = Field(15.0, gt=0.0, le=240.0)
+    max_detect_interval: int = Field(6, ge=1, le=120)
+    # A new frame is waited for this long before the loop reports the camera as stalled.
+    stall_s: float = Field(2.0, gt=0.0, le=600.0)
+
+
+class ServerConfig(_Section):
+    host: str = "127.0.0.1"
+    port: int = Field(8080, ge=0, le=65535)
+    # Bearer token required on every endpoint when set ($APPLIANCE_TOKEN overrides).
+    token: str = ""
+    ws_queue: int = Field(8, ge=1, le=1000)
+    snapshot_quality: int = Field(80, ge=10, le=100)
+
+
 class ApplianceConfig(_Section):
     models_dir: str | None = None
+    source: SourceConfig = SourceConfig()
+    pipeline: PipelineConfig = PipelineConfig()
+    server: ServerConfig = ServerConfig()
     detection: DetectionConfig = DetectionConfig()
     detector: DetectorConfig = DetectorConfig()
     tracker: TrackerConfig = TrackerConfig()

@@ -55,6 +55,7 @@ class TrackedFrame:
     tracks: list[TrackView]
     detections: Detections
     times: FrameTimes = field(default_factory=FrameTimes)
+    detected: bool = True
 
 
 def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
@@ -85,14 +86,25 @@ class Pipeline:
             self._tracker = Tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None)
         return self._tracker
 
-    def process(self, image: np.ndarray, index: int, timestamp: float, detections: Detections | None = None) -> TrackedFrame:
-        """Track one frame; ``detections`` skips the detector (given detections, or carried prediction)."""
+    def process(self, image: np.ndarray, index: int, timestamp: float, detections: Detections | None = None, detect: bool = True) -> TrackedFrame:
+        """Track one frame.
+
+        ``detections`` replaces the detector's; ``detect=False`` runs no detector
+        and carries the tracks on their Kalman prediction (the real-time loop's
+        way to stay within its budget).
+        """
         h, w = image.shape[:2]
         times = FrameTimes()
+        tracker = self._tracker_for((w, h))
+        if not detect:
+            t0 = time.perf_counter()
+            tracker.predict(detection_follows=False)
+            views = self.views(tracker, w, h)
+            times.track_ms = (time.perf_counter() - t0) * 1e3
+            return TrackedFrame(index, timestamp, (w, h), views, Detections.empty(), times, detected=False)
         t0 = time.perf_counter()
         dets = self.detector.detect(image) if detections is None else detections
         t1 = time.perf_counter()
-        tracker = self._tracker_for((w, h))
         tracker.predict()
         features = None
         if self.embedder is not None and len(dets):

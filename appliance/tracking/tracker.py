@@ -137,17 +137,24 @@ class Tracker:
         self._ctx_cache: dict | None = None
 
     # -- per frame --------------------------------------------------------------------------
-    def predict(self) -> None:
+    def predict(self, detection_follows: bool = True) -> None:
+        """Advance every track one frame.
+
+        ``detection_follows=False`` coasts: a frame the loop does not detect in
+        (to keep within its time budget) moves the tracks on their prediction
+        without counting as a miss.
+        """
         self.frame += 1
         if not self.tracks:
             return
         mean = np.stack([t.mean for t in self.tracks])
         cov = np.stack([t.cov for t in self.tracks])
         mean, cov = self.kf.predict(mean, cov)
+        step = 1 if detection_follows else 0
         for t, m, c in zip(self.tracks, mean, cov):
             t.mean, t.cov = m, c
             t.age += 1
-            t.time_since_update += 1
+            t.time_since_update += step
 
     def needs_embedding(self, boxes: np.ndarray, limit: int = 0) -> np.ndarray:
         """(M,) bool: which detections of this frame need an appearance feature (call after predict).

@@ -1,0 +1,162 @@
+"""HTTP and WebSocket API: thin handlers over the Service.
+
+GET /tracks, /tracks/{id}, /health, /stats, /snapshot.jpg, /config, the OpenAPI
+docs, and the WebSocket /ws/tracks (every update, plus track events). With a
+token set, every endpoint needs ``Authorization: Bearer <token>`` (WebSocket
+clients, which browsers cannot give headers, may pass ``?token=``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import hmac
+import logging
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+import cv2
+from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+
+from . import draw
+from .daemon import Service
+
+log = logging.getLogger(__name__)
+
+STATIC_DIR = Path(__file__).resolve().parent / "static"
+
+
+def _authorized(header: str | None, query_token: str | None, token: str) -> bool:
+    if not token:
+        return True
+    if header and header.startswith("Bearer ") and hmac.compare_digest(header[7:].encode(), token.encode()):
+        return True
+    return bool(query_token) and hmac.compare_digest(query_token.encode(), token.encode())
+
+
+def create_app(service: Service, token: str = "", manage_service: bool = True) -> FastAPI:
+    """The API over ``service``; with ``manage_service`` the app starts and stops it."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        if manage_service:
+            service.start()
+        try:
+            yield
+        finally:
+            if manage_service:
+                service.stop()
+
+    app = FastAPI(title="360-degree people-tracking appliance", version="0.1.0", lifespan=lifespan)
+    app.state.service = service
+    app.state.ws_dropped = 0
+
+    @app.middleware("http")
+    async def bearer_token(request: Request, call_next):
+        if not _authorized(request.headers.get("authorization"), request.query_params.get("token"), token):
+            return JSONResponse({"detail": "missing or wrong bearer token"}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
+        return await call_next(request)
+
+    def latest():
+        pub = service.published
+        if pub is None:
+            raise HTTPException(503, "no frame processed yet")
+        return pub
+
+    @app.get("/tracks", summary="The tracks of the latest processed frame")
+    def get_tracks():
+        pub = service.published
+        if pub is None:
+            return JSONResponse({"frame": -1, "timestamp": None, "size": None, "detected": False, "tracks": []})
+        return Response(pub.tracks_json, media_type="application/json")
+
+    @app.get("/tracks/{track_id}", summary="One track of the latest processed frame")
+    def get_track(track_id: int):
+        pub = latest()
+        for t in pub.result.tracks:
+            if t.id == track_id:
+                return t.as_dict()
+        raise HTTPException(404, f"no track {track_id} in frame {pub.result.index}")
+
+    @app.get("/health", summary="Serving state, camera and detector")
+    def get_health():
+        return service.health()
+
+    @app.get("/stats", summary="Rates, skipped frames, stage times, budget, latency")
+    def get_stats():
+        return {**service.stats(), "ws_dropped": app.state.ws_dropped}
+
+    @app.get("/config", summary="The effective configuration")
+    def get_config():
+        data = service.cfg.model_dump()
+        if data["server"]["token"]:
+            data["server"]["token"] = "***"
+        return data
+
+    @app.get("/snapshot.jpg", summary="The latest panorama with the tracks drawn", response_class=Response)
+    def get_snapshot():
+        pub = latest()
+        cache = getattr(app.state, "snapshot", None)
+        if cache and cache[0] == pub.result.index:
+            return Response(cache[1], media_type="image/jpeg")
+        img = pub.image.copy()
+        draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, service.cfg.server.snapshot_quality])
+        if not ok:
+            raise HTTPException(500, "JPEG encoding failed")
+        app.state.snapshot = (pub.result.index, buf.tobytes())
+        return Response(app.state.snapshot[1], media_type="image/jpeg")
+
+    @app.websocket("/ws/tracks")
+    async def ws_tracks(ws: WebSocket):
+        if not _authorized(ws.headers.get("authorization"), ws.query_params.get("token"), token):
+            await ws.close(code=1008, reason="missing or wrong bearer token")
+            return
+        await ws.accept()
+        loop = asyncio.get_running_loop()
+        queue: asyncio.Queue[bytes] = asyncio.Queue(maxsize=service.cfg.server.ws_queue)
+
+        def offer(message: bytes) -> None:  # on the event loop
+            if queue.full():
+                queue.get_nowait()  # this client is behind: it loses the oldest update
+                app.state.ws_dropped += 1
+            queue.put_nowait(message)
+
+        def listener(message: bytes) -> None:  # on the processing thread: never blocks
+            loop.call_soon_threadsafe(offer, message)
+
+        async def receive_until_closed():
+            try:
+                while True:
+                    await ws.receive_text()
+            except (WebSocketDisconnect, RuntimeError):
+                return
+
+        service.add_listener(listener)
+        closed = asyncio.create_task(receive_until_closed())
+        try:
+            while not closed.done():
+                getter = asyncio.create_task(queue.get())
+                done, _ = await asyncio.wait({getter, closed}, return_when=asyncio.FIRST_COMPLETED)
+                if getter not in done:
+                    getter.cancel()
+                    break
+                await ws.send_text(getter.result().decode())
+        except (WebSocketDisconnect, RuntimeError, ConnectionError):
+            pass
+        finally:
+            service.remove_listener(listener)
+            closed.cancel()
+
+    if STATIC_DIR.is_dir():
+        app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+    @app.get("/", include_in_schema=False)
+    def index():
+        page = STATIC_DIR / "index.html"
+        if page.is_file():
+            return FileResponse(page)
+        return {"endpoints": ["/tracks", "/tracks/{id}", "/health", "/stats", "/snapshot.jpg", "/config", "/ws/tracks", "/docs"]}
+
+    return app

@@ -1,0 +1,41 @@
+"""Fast services for the daemon and API tests: the synthetic scene, the motion detector, no re-id."""
+
+from __future__ import annotations
+
+import time
+
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.daemon import Service
+from appliance.detect import MotionDetector
+from appliance.pipeline import Pipeline
+from appliance.synthetic import SyntheticSource
+
+
+def fast_config(**sections) -> ApplianceConfig:
+    base = {"source": {"uri": "synthetic", "paced": False}, "reid": {"enabled": False}, "detector": {"backend": "motion"}}
+    for k, v in sections.items():
+        base.setdefault(k, {}).update(v)
+    return with_overrides(ApplianceConfig(), **base)
+
+
+def synthetic_factory(fps=60.0, paced=True, width=640, height=320):
+    def factory():
+        return SyntheticSource(width=width, height=height, fps=fps, paced=paced)
+
+    factory.uri = "synthetic"
+    return factory
+
+
+def fast_service(cfg=None, detector=None, factory=None, notifier=None) -> Service:
+    cfg = cfg or fast_config()
+    det = detector or MotionDetector(cfg.detection)
+    return Service(cfg, factory or synthetic_factory(), Pipeline(cfg, detector=det, embedder=None), notifier=notifier)
+
+
+def wait_for(predicate, timeout=10.0, step=0.02):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(step)
+    return False

@@ -1,0 +1,148 @@
+import asyncio
+import json
+import threading
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+
+from appliance.api import create_app
+
+from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
+
+
+@pytest.fixture
+def client():
+    svc = fast_service(factory=synthetic_factory(fps=30.0))
+    with TestClient(create_app(svc)) as c:
+        assert wait_for(lambda: svc.published is not None and len(svc.published.result.tracks) >= 2, timeout=15)
+        yield c
+
+
+def test_tracks(client):
+    body = client.get("/tracks").json()
+    assert set(body) >= {"frame", "timestamp", "tracks"}
+    assert isinstance(body["frame"], int) and isinstance(body["timestamp"], float)
+    t = body["tracks"][0]
+    for key in ("id", "box", "yaw", "pitch", "width_deg", "height_deg", "yaw_rate", "pitch_rate", "age", "last_seen", "confidence"):
+        assert key in t
+    assert len(t["box"]) == 4 and -180 <= t["yaw"] < 180 and -90 <= t["pitch"] <= 90
+    one = client.get(f"/tracks/{t['id']}")
+    assert one.status_code == 200 and one.json()["id"] == t["id"]
+
+
+def test_tracks_follow_the_scene(client):
+    first = client.get("/tracks").json()
+    time.sleep(0.5)
+    later = client.get("/tracks").json()
+    assert later["frame"] > first["frame"]
+    a = {t["id"]: t["yaw"] for t in first["tracks"]}
+    b = {t["id"]: t["yaw"] for t in later["tracks"]}
+    moved = [abs(((b[i] - a[i]) + 180) % 360 - 180) for i in a if i in b]
+    assert moved and max(moved) > 1.0  # the walkers walk
+
+
+def test_bad_requests(client):
+    assert client.get("/tracks/99999").status_code == 404
+    assert "no track" in client.get("/tracks/99999").json()["detail"]
+    assert client.get("/tracks/abc").status_code == 422
+    assert client.get("/nope").status_code == 404
+    assert client.post("/tracks").status_code == 405
+
+
+def test_health_stats_config_snapshot_docs(client):
+    h = client.get("/health")
+    assert h.status_code == 200
+    h = h.json()
+    assert h["serving"] and h["camera_connected"] and h["embedded_default_source"] and h["detector_loaded"] is False
+    assert h["status"] == "degraded"  # synthetic scene and motion fallback: said, not hidden
+    st = client.get("/stats").json()
+    for key in ("camera_fps", "processed_fps", "published_fps", "frames_skipped", "sections_skipped", "detect_ms", "tracking_ms", "budget_ms", "uptime_s", "latency_ms_p95"):
+        assert key in st
+    assert st["camera_fps"] > 10 and st["processed_fps"] > 10
+    cfg = client.get("/config").json()
+    assert cfg["detection"]["sections"] == 6 and cfg["source"]["uri"] == "synthetic"
+    snap = client.get("/snapshot.jpg")
+    assert snap.status_code == 200 and snap.headers["content-type"] == "image/jpeg" and snap.content[:2] == b"\xff\xd8"
+    assert client.get("/openapi.json").json()["paths"]["/tracks"]
+    assert client.get("/docs").status_code == 200
+
+
+def test_websocket_updates_and_events(client):
+    with client.websocket_connect("/ws/tracks") as ws:
+        msgs = [json.loads(ws.receive_text()) for _ in range(10)]
+    frames = [m["frame"] for m in msgs]
+    assert frames == sorted(frames) and len(set(frames)) == 10  # every update, in order
+    assert all("tracks" in m and "events" in m for m in msgs)
+
+
+def test_websocket_events_new_lost_seam():
+    svc = fast_service(factory=synthetic_factory(fps=60.0, paced=False))
+    events = []
+
+    def listener(message: bytes):
+        events.extend(json.loads(message)["events"])
+
+    svc.add_listener(listener)
+    svc.start()
+    try:
+        # the first walker crosses the seam after about 1.5 s of scene time
+        assert wait_for(lambda: any(e["type"] == "crossed_seam" for e in events), timeout=30)
+    finally:
+        svc.stop()
+    kinds = {e["type"] for e in events}
+    assert "new" in kinds and "crossed_seam" in kinds
+
+
+def test_token_protects_every_endpoint():
+    svc = fast_service()
+    with TestClient(create_app(svc, token="s3cret")) as c:
+        for path in ("/tracks", "/health", "/stats", "/config", "/snapshot.jpg", "/docs", "/openapi.json", "/"):
+            assert c.get(path).status_code == 401, path
+            assert c.get(path, headers={"Authorization": "Bearer wrong"}).status_code == 401
+        assert c.get("/health", headers={"Authorization": "Bearer s3cret"}).status_code == 200
+        with pytest.raises(Exception):
+            with c.websocket_connect("/ws/tracks") as ws:
+                ws.receive_text()
+        assert wait_for(lambda: svc.published is not None)
+        with c.websocket_connect("/ws/tracks?token=s3cret") as ws:
+            assert "tracks" in json.loads(ws.receive_text())
+
+
+def test_slow_websocket_client_never_slows_the_loop():
+    """A real server; one client connects and never reads. The loop runs on, that client loses updates."""
+    import socket
+
+    import uvicorn
+    import websockets
+
+    svc = fast_service(fast_config(server={"ws_queue": 2}), factory=synthetic_factory(fps=200.0, paced=False, width=1280, height=640))
+    app = create_app(svc)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        assert wait_for(lambda: server.started, timeout=10)
+
+        async def scenario():
+            async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks", max_queue=1) as slow:
+                async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks") as fast:
+                    n0 = svc.frames_processed
+                    got = 0
+                    t_end = time.monotonic() + 4.0
+                    while time.monotonic() < t_end:
+                        await asyncio.wait_for(fast.recv(), 2)
+                        got += 1
+                    return n0, svc.frames_processed, got
+
+        n0, n1, got = asyncio.run(scenario())
+        dropped = app.state.ws_dropped
+    finally:
+        server.should_exit = True
+        thread.join(10)
+    assert n1 - n0 > 40  # the loop kept going
+    assert got > 0.5 * (n1 - n0)  # the reading client kept receiving
+    assert dropped > 0  # the one that did not read lost updates instead of holding anyone up

@@ -1,0 +1,223 @@
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from appliance.capture import Frame
+from appliance.daemon import LatestFrame, Service
+from appliance.detect import MotionDetector
+from appliance.errors import SourceError
+from appliance.sdnotify import Notifier
+
+from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
+
+
+def test_latest_frame_keeps_only_the_newest():
+    slot = LatestFrame()
+    for i in range(5):
+        slot.put(Frame(i, i / 30, np.zeros((4, 4, 3), np.uint8)), 0.0)
+    frame, _ = slot.get(0.1)
+    assert frame.index == 4 and slot.overwritten == 4
+    assert slot.get(0.01) is None
+
+
+class SlowDetector(MotionDetector):
+    """The motion detector, made as slow as a big model on a small computer."""
+
+    def __init__(self, cfg, delay):
+        super().__init__(cfg)
+        self.delay = delay
+
+    def detect(self, frame):
+        time.sleep(self.delay)
+        return super().detect(frame)
+
+
+def test_slow_detector_forces_planned_degradation():
+    cfg = fast_config(pipeline={"target_fps": 30.0, "max_detect_interval": 8})
+    svc = fast_service(cfg, detector=SlowDetector(cfg.detection, 0.09), factory=synthetic_factory(fps=30.0))
+    svc.start()
+    try:
+        assert wait_for(lambda: svc.frames_processed > 60, timeout=20)
+        st = svc.stats()
+    finally:
+        svc.stop()
+    # a 90 ms detector against a 33 ms budget: detect every 3rd or 4th frame, carry the others
+    assert 3 <= st["detect_interval"] <= 5
+    assert st["frames_not_detected"] > st["frames_detected"]
+    assert st["sections_skipped"] == st["frames_not_detected"] * cfg.detection.sections
+    assert st["processed_fps"] > 20  # it keeps up with the camera instead of falling behind
+    assert st["frames_processed"] == st["frames_detected"] + st["frames_not_detected"]
+
+
+def test_fast_detector_detects_every_frame():
+    svc = fast_service(factory=synthetic_factory(fps=30.0))
+    svc.start()
+    try:
+        assert wait_for(lambda: svc.frames_processed > 30)
+        st = svc.stats()
+    finally:
+        svc.stop()
+    assert st["detect_interval"] == 1 and st["frames_not_detected"] == 0
+
+
+class UnpluggableCamera:
+    """A source factory whose camera can be unplugged and plugged back in."""
+
+    uri = "fake camera"
+
+    def __init__(self):
+        self.plugged = threading.Event()
+        self.plugged.set()
+        self.opens = 0
+
+    def __call__(self):
+        self.opens += 1
+        if not self.plugged.is_set():
+            raise SourceError("camera /dev/video9: no such device")
+        return self._frames()
+
+    def _frames(self):
+        i = 0
+        while True:
+            if not self.plugged.is_set():
+                raise SourceError("camera /dev/video9: device vanished")
+            time.sleep(1 / 60)
+            yield Frame(i, i / 60, np.full((320, 640, 3), 100 + (i % 50), np.uint8))
+            i += 1
+
+
+def test_reconnects_after_the_camera_vanishes():
+    cam = UnpluggableCamera()
+    cfg = fast_config(source={"reconnect_initial_s": 0.05, "reconnect_max_s": 0.2}, pipeline={"stall_s": 0.3})
+    svc = fast_service(cfg, factory=cam)
+    svc.start()
+    try:
+        assert wait_for(lambda: svc.frames_processed > 10)
+        cam.plugged.clear()
+        assert wait_for(lambda: not svc.health()["camera_connected"], timeout=5)
+        h = svc.health()
+        assert h["status"] == "degraded" and "video9" in h["source_error"]
+        before = svc.frames_processed
+        time.sleep(0.5)
+        assert svc.running  # the loop goes on without a camera
+        cam.plugged.set()
+        assert wait_for(lambda: svc.frames_processed > before + 10, timeout=5)
+        assert svc.health()["camera_connected"]
+        assert svc.stats()["reconnects"] >= 2 and cam.opens >= 3
+    finally:
+        svc.stop()
+
+
+def test_corrupt_frames_are_skipped_and_counted():
+    def factory():
+        def gen():
+            for i in range(40):
+                img = np.zeros((320, 640), np.uint8) if i % 10 == 5 else np.full((320, 640, 3), 90, np.uint8)
+                yield Frame(i, i / 30, img)
+                time.sleep(0.005)
+        return gen()
+
+    factory.uri = "fake"
+    svc = fast_service(fast_config(source={"loop": False}), factory=factory)
+    svc.start()
+    try:
+        assert wait_for(lambda: svc.capture.frames >= 36, timeout=5)
+    finally:
+        svc.stop()
+    assert svc.stats()["frames_corrupt"] == 4
+
+
+def test_ready_and_watchdog_on_a_fake_notify_socket(tmp_path):
+    path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(5)
+    notifier = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "300000"})
+    svc = fast_service(notifier=notifier)
+    svc.start()
+    try:
+        messages = []
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and not (any("READY=1" in m for m in messages) and sum("WATCHDOG=1" in m for m in messages) >= 3):
+            messages.append(sock.recv(4096).decode())
+    finally:
+        svc.stop()
+        sock.close()
+    assert any(m.startswith("READY=1") for m in messages)
+    assert sum(m == "WATCHDOG=1" for m in messages) >= 3
+
+
+def test_notifier_abstract_socket_and_no_socket():
+    assert not Notifier({}).enabled
+    n = Notifier({"NOTIFY_SOCKET": "@appliance-test", "WATCHDOG_USEC": "900000"})
+    assert n.address == "\0appliance-test" and n.watchdog_interval == pytest.approx(0.3)
+    n.close()
+
+
+def run_cli(args, **kw):
+    return subprocess.run([sys.executable, "-m", "appliance.cli", *args], capture_output=True, text=True, timeout=60, **kw)
+
+
+def test_serve_config_error_names_the_key(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[server]\nport = 99999\n")
+    r = run_cli(["serve", "--config", str(bad)])
+    assert r.returncode == 2 and "server.port" in r.stderr and "Traceback" not in r.stderr
+    bad.write_text("[pipeline]\ntarget_fps = 'fast'\n")
+    r = run_cli(["serve", "--config", str(bad)])
+    assert r.returncode == 2 and "pipeline.target_fps" in r.stderr
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_sigterm_stops_cleanly_within_5_s(tmp_path):
+    import httpx
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[source]\nuri = "synthetic"\n[detector]\nbackend = "motion"\n[reid]\nenabled = false\n')
+    path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(20)
+    port = free_port()
+    env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "3000000"}
+    proc = subprocess.Popen([sys.executable, "-m", "appliance.cli", "serve", "--config", str(cfg), "--port", str(port)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        got = [sock.recv(4096).decode()]
+        while not got[-1].startswith("READY=1"):  # watchdog pings may come first
+            assert got[-1] == "WATCHDOG=1", got
+            got.append(sock.recv(4096).decode())
+        r = httpx.get(f"http://127.0.0.1:{port}/health", timeout=5)
+        assert r.status_code == 200 and r.json()["embedded_default_source"] is True
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=10)
+        elapsed = time.monotonic() - t0
+        rest = []
+        sock.settimeout(0.5)
+        try:
+            while True:
+                rest.append(sock.recv(4096).decode())
+        except socket.timeout:
+            pass
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        sock.close()
+    out = proc.stdout.read()
+    assert rc == 0, out
+    assert elapsed < 5.0
+    assert "STOPPING=1" in rest
+    assert "EMBEDDED DEFAULT" in out  # said in the log too
