@@ -15,7 +15,7 @@ from contextlib import asynccontextmanager
 from pathlib import Path
 
 import cv2
-from fastapi import FastAPI, HTTPException, Request, WebSocket, WebSocketDisconnect
+from fastapi import FastAPI, HTTPException, WebSocket, WebSocketDisconnect
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
@@ -35,6 +35,25 @@ def _authorized(header: str | None, query_token: str | None, token: str) -> bool
     return bool(query_token) and hmac.compare_digest(query_token.encode(), token.encode())
 
 
+class BearerTokenMiddleware:
+    """Pure ASGI: every HTTP request needs the token (WebSockets are checked in their handler)."""
+
+    def __init__(self, app, token: str):
+        self.app = app
+        self.token = token
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http":
+            headers = dict(scope.get("headers") or [])
+            header = headers.get(b"authorization", b"").decode("latin-1") or None
+            query = dict(p.split("=", 1) for p in scope.get("query_string", b"").decode().split("&") if "=" in p)
+            if not _authorized(header, query.get("token"), self.token):
+                response = JSONResponse({"detail": "missing or wrong bearer token"}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
+                await response(scope, receive, send)
+                return
+        await self.app(scope, receive, send)
+
+
 def create_app(service: Service, token: str = "", manage_service: bool = True) -> FastAPI:
     """The API over ``service``; with ``manage_service`` the app starts and stops it."""
 
@@ -52,11 +71,8 @@ def create_app(service: Service, token: str = "", manage_service: bool = True) -
     app.state.service = service
     app.state.ws_dropped = 0
 
-    @app.middleware("http")
-    async def bearer_token(request: Request, call_next):
-        if not _authorized(request.headers.get("authorization"), request.query_params.get("token"), token):
-            return JSONResponse({"detail": "missing or wrong bearer token"}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
-        return await call_next(request)
+    if token:
+        app.add_middleware(BearerTokenMiddleware, token=token)
 
     def latest():
         pub = service.published
@@ -64,15 +80,16 @@ def create_app(service: Service, token: str = "", manage_service: bool = True) -
             raise HTTPException(503, "no frame processed yet")
         return pub
 
+    # Handlers that only read published state are async: no thread-pool hop per request.
     @app.get("/tracks", summary="The tracks of the latest processed frame")
-    def get_tracks():
+    async def get_tracks():
         pub = service.published
         if pub is None:
             return JSONResponse({"frame": -1, "timestamp": None, "size": None, "detected": False, "tracks": []})
         return Response(pub.tracks_json, media_type="application/json")
 
     @app.get("/tracks/{track_id}", summary="One track of the latest processed frame")
-    def get_track(track_id: int):
+    async def get_track(track_id: int):
         pub = latest()
         for t in pub.result.tracks:
             if t.id == track_id:
@@ -80,15 +97,15 @@ def create_app(service: Service, token: str = "", manage_service: bool = True) -
         raise HTTPException(404, f"no track {track_id} in frame {pub.result.index}")
 
     @app.get("/health", summary="Serving state, camera and detector")
-    def get_health():
+    async def get_health():
         return service.health()
 
     @app.get("/stats", summary="Rates, skipped frames, stage times, budget, latency")
-    def get_stats():
+    async def get_stats():
         return {**service.stats(), "ws_dropped": app.state.ws_dropped}
 
     @app.get("/config", summary="The effective configuration")
-    def get_config():
+    async def get_config():
         data = service.cfg.model_dump()
         if data["server"]["token"]:
             data["server"]["token"] = "***"

@@ -222,6 +222,9 @@ def cmd_serve(args) -> int:
     if over:
         cfg = with_overrides(cfg, **over)
     token = os.environ.get("APPLIANCE_TOKEN") or cfg.server.token
+    # The processing thread holds the GIL in short Python stretches; a 1 ms switch interval
+    # (default 5 ms) keeps API requests from queueing behind them.
+    sys.setswitchinterval(0.001)
     service = Service(cfg)
     app = create_app(service, token)
     log.info("serving on http://%s:%d (source: %s%s)", cfg.server.host, cfg.server.port, service.source_name,

@@ -114,6 +114,8 @@ class PipelineConfig(_Section):
     max_detect_interval: int = Field(6, ge=1, le=120)
     # A new frame is waited for this long before the loop reports the camera as stalled.
     stall_s: float = Field(2.0, gt=0.0, le=600.0)
+    # Niceness of the processing threads: the API answers first, the pipeline takes the rest.
+    nice: int = Field(5, ge=0, le=19)
 
 
 class ServerConfig(_Section):

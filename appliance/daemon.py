@@ -4,7 +4,8 @@
   loop is busy, older frames are overwritten and counted as skipped, so no
   queue builds up and the loop never falls behind the camera. A source that
   fails or ends is reopened with exponential backoff (files loop).
-* The processing loop detects, embeds and tracks. When detection would overrun
+* The processing loop runs at most target_fps (a faster camera's extra frames
+  are left out and counted) and detects, embeds and tracks. When detection would overrun
   the frame budget (1000 / target_fps ms), it detects only every k-th frame and
   carries the tracks on their Kalman prediction in between; k follows the
   measured cost. Frames not detected are counted, never silent.
@@ -218,6 +219,8 @@ class Service:
         self.frames_detected = 0
         self.frames_coasted = 0
         self.frames_failed = 0
+        self.frames_over_rate = 0
+        self.updates_published = 0
         self.ready = False
         self._ema = {"detect_ms": 0.0, "reid_ms": 0.0, "track_ms": 0.0, "total_ms": 0.0, "full_ms": 0.0}
         self._latencies: collections.deque[float] = collections.deque(maxlen=2000)
@@ -267,13 +270,24 @@ class Service:
 
     # -- the loop ------------------------------------------------------------------------------
     def _loop(self) -> None:
+        _lower_priority(self.cfg.pipeline.nice)
         since_detect = math.inf
+        period = self.budget_ms / 1e3
+        next_due = -math.inf
         while not self._stop.is_set():
             item = self.slot.get(timeout=0.5)
             self.notifier.watchdog()
             if item is None:
                 continue
             frame, captured_at = item
+            now = time.monotonic()
+            # At most target_fps: a faster camera's extra frames are left out (and counted), so the
+            # CPU the loop does not need stays free for the API. A frame is due once per period
+            # (a quarter period early is fine: camera jitter); after a slow frame one is due at once.
+            if now < next_due - 0.25 * period:
+                self.frames_over_rate += 1
+                continue
+            next_due = max(next_due + period, now - period)
             detect = since_detect + 1 >= self.detect_interval
             t0 = time.perf_counter()
             try:
@@ -309,7 +323,8 @@ class Service:
 
     def _publish(self, result: TrackedFrame, image: np.ndarray, captured_at: float) -> None:
         tracks = [t.as_dict() for t in result.tracks]
-        body = {"frame": result.index, "timestamp": captured_at, "size": list(result.size), "detected": result.detected, "tracks": tracks}
+        self.updates_published += 1
+        body = {"frame": result.index, "seq": self.updates_published, "timestamp": captured_at, "size": list(result.size), "detected": result.detected, "tracks": tracks}
         events = self._events(result)
         tracks_json = json.dumps(body).encode()
         self.published = Published(result, image, captured_at, tracks_json)
@@ -352,7 +367,9 @@ class Service:
             "published_fps": self._published_meter.rate(),
             "frames_captured": self.capture.frames,
             "frames_processed": self.frames_processed,
-            "frames_skipped": self.slot.overwritten,
+            "frames_skipped": self.slot.overwritten + self.frames_over_rate,
+            "frames_skipped_busy": self.slot.overwritten,
+            "frames_skipped_over_rate": self.frames_over_rate,
             "frames_corrupt": self.capture.corrupt,
             "frames_failed": self.frames_failed,
             "frames_detected": self.frames_detected,
@@ -367,6 +384,7 @@ class Service:
             "tracking_ms": self._ema["track_ms"],
             "latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
             "latency_ms_p95": float(np.percentile(lat, 95)) if len(lat) else None,
+            "updates_published": self.updates_published,
             "tracks": len(self.published.result.tracks) if self.published else 0,
             "reconnects": self.capture.reconnects,
             "ws_clients": self.listener_count,
@@ -396,6 +414,16 @@ class Service:
             "detector_loaded": not fallback,
             "reid_loaded": self.pipeline.embedder is not None,
         }
+
+
+def _lower_priority(nice: int) -> None:
+    """Nice this thread (and the worker threads it starts, which inherit it) so the API thread wins the CPU."""
+    if nice <= 0 or not hasattr(os, "setpriority"):
+        return
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except OSError as exc:  # not allowed here: run at normal priority
+        log.info("cannot lower the processing priority: %s", exc)
 
 
 def _rss_mb() -> float | None:

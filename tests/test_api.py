@@ -116,7 +116,7 @@ def test_slow_websocket_client_never_slows_the_loop():
     import uvicorn
     import websockets
 
-    svc = fast_service(fast_config(server={"ws_queue": 2}), factory=synthetic_factory(fps=200.0, paced=False, width=1280, height=640))
+    svc = fast_service(fast_config(server={"ws_queue": 2}, pipeline={"target_fps": 200.0}), factory=synthetic_factory(fps=200.0, paced=False, width=1280, height=640))
     app = create_app(svc)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

@@ -221,3 +221,17 @@ def test_sigterm_stops_cleanly_within_5_s(tmp_path):
     assert elapsed < 5.0
     assert "STOPPING=1" in rest
     assert "EMBEDDED DEFAULT" in out  # said in the log too
+
+
+def test_loop_runs_at_most_target_fps_and_counts_the_rest():
+    cfg = fast_config(pipeline={"target_fps": 10.0})
+    svc = fast_service(cfg, factory=synthetic_factory(fps=40.0))
+    svc.start()
+    try:
+        time.sleep(3.0)
+        st = svc.stats()
+    finally:
+        svc.stop()
+    assert 8.0 <= st["processed_fps"] <= 11.0
+    assert st["frames_skipped_over_rate"] > st["frames_processed"]  # three of every four
+    assert st["frames_skipped"] == st["frames_skipped_over_rate"] + st["frames_skipped_busy"]
