@@ -112,17 +112,21 @@ def create_app(service: Service, token: str = "", manage_service: bool = True) -
         return data
 
     @app.get("/snapshot.jpg", summary="The latest panorama with the tracks drawn", response_class=Response)
-    def get_snapshot():
+    def get_snapshot(raw: bool = False):
+        """``raw=true``: the panorama alone (the dashboard draws the boxes itself)."""
         pub = latest()
+        key = (pub.result.index, raw)
         cache = getattr(app.state, "snapshot", None)
-        if cache and cache[0] == pub.result.index:
+        if cache and cache[0] == key:
             return Response(cache[1], media_type="image/jpeg")
-        img = pub.image.copy()
-        draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
+        img = pub.image
+        if not raw:
+            img = img.copy()
+            draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
         ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, service.cfg.server.snapshot_quality])
         if not ok:
             raise HTTPException(500, "JPEG encoding failed")
-        app.state.snapshot = (pub.result.index, buf.tobytes())
+        app.state.snapshot = (key, buf.tobytes())
         return Response(app.state.snapshot[1], media_type="image/jpeg")
 
     @app.websocket("/ws/tracks")

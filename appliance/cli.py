@@ -26,16 +26,17 @@ def default_media() -> Path | None:
     return p if p.is_file() else None
 
 
-def _open(source: str | None, frames: int | None = None):
+def _open(source: str | None, frames: int | None = None, profile: str | None = None, size: str | None = None):
     from .capture import open_source
+    from .stitch import with_profile
     from .synthetic import SyntheticSource
 
     if source in (None, "synthetic"):
         if source is None and default_media():
-            return open_source(default_media())
+            return with_profile(open_source(default_media()), profile, size)
         log.info("no footage found: using the built-in synthetic scene")
         return SyntheticSource(frames=frames or 300)
-    return open_source(source)
+    return with_profile(open_source(source), profile, size)
 
 
 def cmd_detect(args) -> int:
@@ -48,7 +49,7 @@ def cmd_detect(args) -> int:
     cfg = load_config(args.config)
     if args.mode:
         cfg = with_overrides(cfg, detection={"mode": args.mode})
-    src = _open(args.source, args.max_frames)
+    src = _open(args.source, args.max_frames, args.profile, args.equirect_size)
     detector = build_detector(cfg)
     out_path = Path(args.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -107,7 +108,7 @@ def cmd_track(args) -> int:
     from .pipeline import Pipeline, config_for_mode
 
     cfg = config_for_mode(load_config(args.config), args.mode)
-    src = _open(args.source, args.max_frames)
+    src = _open(args.source, args.max_frames, args.profile, args.equirect_size)
     pipe = Pipeline(cfg, fps=src.fps)
     out_path = Path(args.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -205,6 +206,45 @@ def cmd_eval_suite(args) -> int:
     return 0
 
 
+def cmd_stitch(args) -> int:
+    import cv2
+
+    from .capture import open_source
+    from .stitch import load_profile, parse_size, StitchedSource
+
+    profile = load_profile(args.profile)
+    if profile.layout != "dual_fisheye":
+        raise ApplianceError(f"profile {profile.name} is {profile.layout}: nothing to stitch")
+    src = open_source(args.input)
+    stitched = StitchedSource(src, profile, parse_size(args.equirect_size) if args.equirect_size else None, blend=not args.no_blend)
+    out_path = Path(args.output)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    writer, n = None, 0
+    try:
+        for frame in stitched:
+            if writer is None:
+                h, w = frame.image.shape[:2]
+                writer = cv2.VideoWriter(str(out_path), cv2.VideoWriter_fourcc(*"mp4v"), src.fps or 30.0, (w, h))
+                if not writer.isOpened():
+                    raise ApplianceError(f"cannot write video {out_path}")
+            writer.write(frame.image)
+            n += 1
+            if args.max_frames and n >= args.max_frames:
+                break
+    finally:
+        if writer is not None:
+            writer.release()
+    print(f"{n} frames stitched with profile {profile.name} -> {out_path} ({w}x{h})")
+    return 0
+
+
+def cmd_cameras(args) -> int:
+    from .cameras import find_cameras, format_cameras
+
+    print(format_cameras(*find_cameras()))
+    return 0
+
+
 def cmd_serve(args) -> int:
     """The daemon: capture, track in real time, serve REST and WebSocket (what `make run` starts)."""
     import uvicorn
@@ -272,6 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--mode", choices=["proposed", "baseline"], help="override detection.mode")
     d.add_argument("--config", help="TOML config (default: config/appliance.toml)")
     d.add_argument("--max-frames", type=int, default=None)
+    d.add_argument("--profile", help="camera profile of a dual-fisheye source (config/profiles); it is stitched first")
+    d.add_argument("--equirect-size", metavar="WxH", help="stitched size (default 2H x H of the input)")
     d.add_argument("--draw", type=int, metavar="N", help="draw frame N (from 1)")
     d.add_argument("--draw-out", default="out/detections.png", metavar="FILE.png")
     d.set_defaults(func=cmd_detect)
@@ -282,6 +324,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--mode", choices=["proposed", "baseline"], help="proposed: sections + cylinder; baseline: whole band + plain DeepSORT")
     t.add_argument("--config")
     t.add_argument("--max-frames", type=int, default=None)
+    t.add_argument("--profile", help="camera profile of a dual-fisheye source (config/profiles); it is stitched first")
+    t.add_argument("--equirect-size", metavar="WxH", help="stitched size (default 2H x H of the input)")
     t.add_argument("--draw-video", metavar="OUT.mp4", help="render boxes and IDs into a video")
     t.set_defaults(func=cmd_track)
 
@@ -307,6 +351,18 @@ def build_parser() -> argparse.ArgumentParser:
     es.add_argument("--config")
     es.add_argument("--json", action="store_true")
     es.set_defaults(func=cmd_eval_suite)
+
+    st = sub.add_parser("stitch", help="dual fisheye video -> equirectangular video")
+    st.add_argument("--input", required=True, help="DUAL.mp4 (or image folder, camera, stream)")
+    st.add_argument("--output", required=True, help="EQUI.mp4")
+    st.add_argument("--profile", required=True, help="camera profile (config/profiles): generic-dfe, theta-s, gear360, ...")
+    st.add_argument("--equirect-size", metavar="WxH")
+    st.add_argument("--no-blend", action="store_true", help="nearest lens only, no feathering")
+    st.add_argument("--max-frames", type=int, default=None)
+    st.set_defaults(func=cmd_stitch)
+
+    cm = sub.add_parser("cameras", help="list the spherical cameras attached and their profiles")
+    cm.set_defaults(func=cmd_cameras)
 
     sv = sub.add_parser("serve", help="the daemon: real-time tracking with REST and WebSocket (what `make run` starts)")
     sv.add_argument("--config", default=os.environ.get("APPLIANCE_CONFIG"), help="TOML config (default: $APPLIANCE_CONFIG or config/appliance.toml)")

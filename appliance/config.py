@@ -107,6 +107,14 @@ class SourceConfig(_Section):
     reconnect_max_s: float = Field(10.0, gt=0.0, le=600.0)
 
 
+class StitchConfig(_Section):
+    """Dual-fisheye cameras: the profile (config/profiles/NAME.toml) and the equirect size."""
+
+    profile: str = ""
+    equirect_size: str = Field("", pattern=r"^(\d+x\d+)?$")
+    blend: bool = True
+
+
 class PipelineConfig(_Section):
     """The real-time loop."""
 
@@ -130,6 +138,7 @@ class ServerConfig(_Section):
 class ApplianceConfig(_Section):
     models_dir: str | None = None
     source: SourceConfig = SourceConfig()
+    stitch: StitchConfig = StitchConfig()
     pipeline: PipelineConfig = PipelineConfig()
     server: ServerConfig = ServerConfig()
     detection: DetectionConfig = DetectionConfig()

@@ -106,10 +106,16 @@ def make_source_factory(cfg: ApplianceConfig) -> Callable[[], object]:
 
     uri = resolve_source_uri(cfg.source.uri)
 
+    from .stitch import load_profile, with_profile
+
+    if cfg.stitch.profile:
+        load_profile(cfg.stitch.profile)  # a bad profile is a start-up error, not a reconnect loop
+
     def factory():
         if uri == "synthetic":
             return SyntheticSource(paced=cfg.source.paced)
-        return open_source(uri, paced=cfg.source.paced)
+        src = open_source(uri, paced=cfg.source.paced)
+        return with_profile(src, cfg.stitch.profile, cfg.stitch.equirect_size or None, cfg.stitch.blend)
 
     factory.uri = uri
     return factory

@@ -1,0 +1,121 @@
+// Live dashboard: panorama snapshots, tracks from the /ws/tracks WebSocket drawn on a canvas,
+// a top-down view of bearings, the track list and /stats. Reconnects when the socket drops.
+"use strict";
+
+const token = new URLSearchParams(location.search).get("token");
+const withToken = (path) => token ? `${path}${path.includes("?") ? "&" : "?"}token=${encodeURIComponent(token)}` : path;
+const $ = (id) => document.getElementById(id);
+
+const state = { tracks: [], size: [1280, 720], frame: -1, connected: false };
+
+// Same hue per ID as the server's drawings.
+function colorFor(id) { return `hsl(${(id * 47 * 2) % 360}, 85%, 55%)`; }
+
+// -- panorama: a fresh snapshot as soon as the previous one has loaded ----------------------------
+function refreshPanorama() {
+  const img = $("panorama");
+  const next = new Image();
+  next.onload = () => { img.src = next.src; setTimeout(refreshPanorama, 200); };
+  next.onerror = () => setTimeout(refreshPanorama, 1000);
+  next.src = withToken(`/snapshot.jpg?raw=1&t=${Date.now()}`);
+}
+
+// -- drawing ---------------------------------------------------------------------------------
+function drawOverlay() {
+  const canvas = $("overlay");
+  const rect = canvas.getBoundingClientRect();
+  canvas.width = rect.width; canvas.height = rect.height;
+  const ctx = canvas.getContext("2d");
+  const [W, H] = state.size;
+  const sx = canvas.width / W, sy = canvas.height / H;
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  ctx.lineWidth = 2; ctx.font = "12px system-ui";
+  for (const t of state.tracks) {
+    const [x, y, w, h] = t.box;
+    // A box across the seam (x + w > W) is drawn on both edges.
+    for (const shift of (x + w > W ? [0, -W] : [0])) {
+      ctx.strokeStyle = ctx.fillStyle = colorFor(t.id);
+      ctx.strokeRect((x + shift) * sx, y * sy, w * sx, h * sy);
+      ctx.fillText(`#${t.id}`, (x + shift) * sx + 2, Math.max(12, y * sy - 3));
+    }
+  }
+}
+
+function drawPolar() {
+  const canvas = $("polar");
+  const ctx = canvas.getContext("2d");
+  const c = canvas.width / 2, r = c - 16;
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  ctx.strokeStyle = "#3a4654"; ctx.fillStyle = "#9fb3c8"; ctx.font = "11px system-ui";
+  for (const f of [1, 0.66, 0.33]) { ctx.beginPath(); ctx.arc(c, c, r * f, 0, 2 * Math.PI); ctx.stroke(); }
+  ctx.fillText("front (0°)", c - 24, 11); ctx.fillText("back", c - 12, canvas.height - 2);
+  ctx.beginPath(); ctx.arc(c, c, 4, 0, 2 * Math.PI); ctx.fill();
+  for (const t of state.tracks) {
+    // Bearing clockwise from the front; a taller box is a nearer person, drawn nearer the center.
+    const a = t.yaw * Math.PI / 180;
+    const d = r * Math.min(1, Math.max(0.15, 12 / Math.max(t.height_deg, 1)));
+    const px = c + d * Math.sin(a), py = c - d * Math.cos(a);
+    ctx.fillStyle = colorFor(t.id);
+    ctx.beginPath(); ctx.arc(px, py, 7, 0, 2 * Math.PI); ctx.fill();
+    ctx.fillStyle = "#fff"; ctx.fillText(`${t.id}`, px + 9, py + 4);
+  }
+}
+
+function renderList() {
+  $("track-count").textContent = state.tracks.length;
+  $("tracks").innerHTML = state.tracks
+    .map((t) => `<tr data-id="${t.id}"><td class="id"><span style="background:${colorFor(t.id)}"></span>${t.id}</td>` +
+      `<td class="bearing">${t.yaw.toFixed(1)}°</td><td>${t.age}</td><td>${t.last_seen}</td></tr>`)
+    .join("");
+}
+
+function render() { drawOverlay(); drawPolar(); renderList(); }
+
+// -- live updates -------------------------------------------------------------------------------
+let retryMs = 500;
+function connect() {
+  const proto = location.protocol === "https:" ? "wss" : "ws";
+  const ws = new WebSocket(withToken(`${proto}://${location.host}/ws/tracks`));
+  ws.onopen = () => { state.connected = true; retryMs = 500; setConnection(true); };
+  ws.onmessage = (ev) => {
+    const msg = JSON.parse(ev.data);
+    state.tracks = msg.tracks; state.size = msg.size || state.size; state.frame = msg.frame;
+    render();
+  };
+  ws.onclose = () => {
+    state.connected = false; setConnection(false);
+    setTimeout(connect, retryMs);
+    retryMs = Math.min(retryMs * 2, 5000);
+  };
+  ws.onerror = () => ws.close();
+}
+
+function setConnection(online) {
+  const el = $("connection");
+  el.textContent = online ? "live" : "reconnecting…";
+  el.className = `badge ${online ? "online" : "offline"}`;
+  document.body.dataset.connected = online ? "1" : "0";
+}
+
+// -- stats and health, polled ---------------------------------------------------------------------
+const STATS = [["camera_fps", "camera fps", 1], ["processed_fps", "processed fps", 1], ["published_fps", "updates/s", 1],
+  ["detect_ms", "detect ms", 1], ["tracking_ms", "tracking ms", 2], ["budget_ms", "budget ms", 0],
+  ["detect_interval", "detect every k", 0], ["frames_skipped", "skipped frames", 0], ["latency_ms_p95", "latency p95 ms", 0],
+  ["uptime_s", "uptime s", 0]];
+
+async function poll() {
+  try {
+    const [stats, health] = await Promise.all([fetch(withToken("/stats")), fetch(withToken("/health"))].map((p) => p.then((r) => r.json())));
+    $("stats").innerHTML = STATS.map(([k, label, digits]) =>
+      `<dt>${label}</dt><dd data-key="${k}">${stats[k] == null ? "–" : Number(stats[k]).toFixed(digits)}</dd>`).join("");
+    const h = $("health");
+    h.textContent = `${health.status}: ${health.source}`;
+    h.className = `badge ${health.status === "ok" ? "online" : "degraded"}`;
+  } catch (e) { /* the server is restarting: the next poll will tell */ }
+  setTimeout(poll, 1000);
+}
+
+window.addEventListener("resize", render);
+refreshPanorama();
+connect();
+poll();

@@ -1,0 +1,115 @@
+"""The dashboard in a real headless Chromium (Debian's chromium and chromedriver, through selenium)."""
+
+import os
+import shutil
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from appliance.api import create_app
+
+from service_helpers import fast_service, synthetic_factory, wait_for
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def ensure_browser() -> tuple[str, str]:
+    if not (shutil.which("chromium") and shutil.which("chromedriver")):
+        r = subprocess.run(["bash", str(ROOT / "tools" / "install_browser.sh")], capture_output=True, text=True, timeout=900)
+        if r.returncode != 0:
+            pytest.skip(f"no browser: chromium could not be installed ({r.stderr.strip()[-300:]})")
+    return shutil.which("chromium"), shutil.which("chromedriver")
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service as DriverService
+
+    chromium, chromedriver = ensure_browser()
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = chromium
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--window-size=1400,900"):
+        opts.add_argument(flag)
+    driver = webdriver.Chrome(service=DriverService(executable_path=chromedriver), options=opts)
+    driver.set_page_load_timeout(30)
+    yield driver
+    driver.quit()
+
+
+class ServerThread:
+    """uvicorn serving the API over a fast service, on a fixed port so a restart is the same address."""
+
+    def __init__(self, port: int):
+        import uvicorn
+
+        self.service = fast_service(factory=synthetic_factory(fps=15.0))
+        self.server = uvicorn.Server(uvicorn.Config(create_app(self.service), host="127.0.0.1", port=port, log_level="warning"))
+        self.thread = threading.Thread(target=self.server.run, daemon=True)
+
+    def start(self):
+        self.thread.start()
+        assert wait_for(lambda: self.server.started, timeout=15)
+        assert wait_for(lambda: self.service.published is not None and len(self.service.published.result.tracks) >= 2, timeout=20)
+        return self
+
+    def stop(self):
+        self.server.should_exit = True
+        self.thread.join(15)
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def rows(driver):
+    """{track id: bearing} as the page lists them (read in one script: the table is redrawn on every update)."""
+    pairs = driver.execute_script(
+        "return [...document.querySelectorAll('#tracks tr')].map(r => [r.dataset.id, r.querySelector('.bearing').textContent]);")
+    return {int(i): float(b.rstrip("°")) for i, b in pairs}
+
+
+def test_dashboard_shows_follows_and_survives_a_restart(browser, tmp_path):
+    port = free_port()
+    srv = ServerThread(port).start()
+    try:
+        browser.get(f"http://127.0.0.1:{port}/")
+        assert wait_for(lambda: browser.find_element("id", "connection").text == "live", timeout=15)
+        assert wait_for(lambda: len(rows(browser)) >= 2, timeout=15), "no tracks listed"
+        # the page lists the tracks the API reports
+        api_ids = {t.id for t in srv.service.published.result.tracks}
+        assert wait_for(lambda: set(rows(browser)) & api_ids, timeout=5)
+        # it follows them: bearings change as the figures walk
+        first = rows(browser)
+        assert wait_for(lambda: any(abs(rows(browser).get(i, b) - b) > 1.0 for i, b in first.items()), timeout=10)
+        # the canvas has boxes drawn, the stats are filled in, the panorama loaded
+        painted = browser.execute_script(
+            "const c = document.getElementById('overlay'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
+            "let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;")
+        assert painted > 100
+        assert wait_for(lambda: browser.execute_script("return document.querySelector('#stats dd[data-key=processed_fps]')?.textContent") not in (None, "–"), timeout=5)
+        assert browser.execute_script("return document.getElementById('panorama').naturalWidth") > 0
+        browser.save_screenshot(str(tmp_path / "dashboard.png"))
+        out_dir = os.environ.get("APPLIANCE_TEST_ARTIFACTS")
+        if out_dir:
+            Path(out_dir).mkdir(parents=True, exist_ok=True)
+            browser.save_screenshot(str(Path(out_dir) / "dashboard.png"))
+    finally:
+        srv.stop()
+    # the server goes away: the page says so
+    assert wait_for(lambda: browser.find_element("id", "connection").text != "live", timeout=10)
+    # and comes back: the page reconnects by itself and shows tracks again
+    srv2 = ServerThread(port).start()
+    try:
+        assert wait_for(lambda: browser.find_element("id", "connection").text == "live", timeout=20)
+        new_ids = {t.id for t in srv2.service.published.result.tracks}
+        assert wait_for(lambda: set(rows(browser)) & new_ids, timeout=10)
+    finally:
+        srv2.stop()

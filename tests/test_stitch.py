@@ -1,0 +1,157 @@
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from appliance.cli import main
+from appliance.errors import ConfigError
+from appliance.stitch import (Lens, Profile, StitchedSource, Stitcher, equirect_directions, fisheye_project, list_profiles,
+                              load_profile, psnr, render_dual_fisheye)
+
+BAND = slice(200, 520)  # pitch +40..-40 of a 720-row frame
+
+
+def test_shipped_profiles_load():
+    names = {p.name for p in list_profiles()}
+    assert {"generic-dfe", "theta-s", "theta-v", "gear360"} <= names
+    assert load_profile("theta-v").layout == "equirect"
+    assert "05ca:2711" in load_profile("theta-s").usb_ids
+
+
+def test_profile_errors(tmp_path):
+    with pytest.raises(ConfigError, match="known profiles: .*generic-dfe"):
+        load_profile("no-such-camera")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\nlayout = "dual_fisheye"\n[[lenses]]\ncenter_x = 0.5\ncenter_y = 0.5\nradius = -1\n')
+    with pytest.raises(ConfigError) as exc:
+        load_profile(str(bad))
+    assert "lenses.0.radius" in str(exc.value)
+    bad.write_text('name = "x"\nlayout = "dual_fisheye"\nlenses = []\n')
+    with pytest.raises(ConfigError, match="exactly two lenses"):
+        load_profile(str(bad))
+    bad.write_text('name = "x"\nlayout = "equirect"\nlensez = 1\n')
+    with pytest.raises(ConfigError, match="lensez: unknown key"):
+        load_profile(str(bad))
+
+
+def test_generic_dfe_geometry():
+    """The generic-dfe definition: lens 0 at yaw 0 in the left square, lens 1 at yaw 180 in the right."""
+    prof = load_profile("generic-dfe")
+    h = 720
+    l0, l1 = prof.lenses
+    d = lambda yaw, pitch: np.array([math.cos(math.radians(pitch)) * math.sin(math.radians(yaw)), math.sin(math.radians(pitch)),
+                                     math.cos(math.radians(pitch)) * math.cos(math.radians(yaw))])
+    x, y, th = fisheye_project(d(0, 0), l0, h)
+    assert (x, y, th) == pytest.approx((360, 360, 0), abs=1e-6)
+    x, y, th = fisheye_project(d(180, 0), l1, h)
+    assert (x, y, th) == pytest.approx((1080, 360, 0), abs=1e-6)
+    # increasing yaw is image right in lens 0; 97.5 deg off axis is the image circle's edge (195 deg)
+    x, y, th = fisheye_project(d(97.5, 0), l0, h)
+    assert x == pytest.approx(720) and y == pytest.approx(360) and math.degrees(th) == pytest.approx(97.5)
+    # world up is image up
+    x, y, _ = fisheye_project(d(0, 45), l0, h)
+    assert x == pytest.approx(360) and y == pytest.approx(360 - 360 * 45 / 97.5)
+
+
+def texture(w=1280, h=720, seed=0):
+    """A detailed equirect test image with no seam (periodic in x)."""
+    rng = np.random.default_rng(seed)
+    img = np.zeros((h, w, 3), np.float64)
+    yaw = np.linspace(0, 2 * np.pi, w, endpoint=False)[None, :]
+    pitch = np.linspace(0, np.pi, h)[:, None]
+    for c in range(3):
+        for k in range(6):
+            fx, fy = rng.integers(1, 12), rng.integers(1, 10)
+            img[..., c] += np.sin(fx * yaw + rng.uniform(0, 6)) * np.cos(fy * pitch + rng.uniform(0, 6))
+    img = (img - img.min()) / (img.max() - img.min()) * 255
+    return img.astype(np.uint8)
+
+
+@pytest.mark.parametrize("blend", [False, True])
+def test_round_trip_on_a_texture(blend):
+    eq = texture()
+    prof = load_profile("generic-dfe")
+    dfe = render_dual_fisheye(eq, prof, (1440, 720))
+    back = Stitcher(prof, (1440, 720), (1280, 720), blend=blend)(dfe)
+    assert psnr(back[BAND], eq[BAND]) > 35  # smooth texture: little is lost by resampling twice
+
+
+def test_round_trip_catches_a_wrong_profile():
+    eq = texture()
+    prof = load_profile("generic-dfe")
+    dfe = render_dual_fisheye(eq, prof, (1440, 720))
+    lenses = [prof.lenses[0], prof.lenses[1].model_copy(update={"yaw_deg": 182.0})]
+    wrong = Profile(**{**prof.model_dump(), "lenses": [l.model_dump() for l in lenses]})
+    good = psnr(Stitcher(prof, (1440, 720), (1280, 720))(dfe)[BAND], eq[BAND])
+    bad = psnr(Stitcher(wrong, (1440, 720), (1280, 720))(dfe)[BAND], eq[BAND])
+    assert bad < good - 6
+
+
+def test_round_trip_on_real_footage(meeting_frames):
+    """Frames of the meeting clip rendered into generic-dfe and stitched back.
+
+    Floor 27 dB over the band: measured 29.3 dB (two bilinear resamplings of real,
+    detailed footage at about the same resolution); a lens 1 deg off costs far more
+    than 2 dB (see test_round_trip_catches_a_wrong_profile).
+    """
+    prof = load_profile("generic-dfe")
+    st = Stitcher(prof, (1440, 720), (1280, 720), blend=True)
+    values = []
+    for eq in meeting_frames[::3]:
+        back = st(render_dual_fisheye(eq, prof, (1440, 720)))
+        values.append(psnr(back[BAND], eq[BAND]))
+    assert min(values) > 27.0, values
+
+
+def test_falloff_compensation_undoes_vignetting():
+    eq = np.full((720, 1280, 3), 160, np.uint8)
+    prof = load_profile("generic-dfe")
+    dark = [l.model_copy(update={"edge_brightness": 0.7}) for l in prof.lenses]
+    vignetted_prof = Profile(**{**prof.model_dump(), "lenses": [l.model_dump() for l in dark], "compensate_falloff": True})
+    dfe = render_dual_fisheye(eq, prof, (1440, 720)).astype(np.float64)
+    # darken the rendered image as such a lens would
+    ys, xs = np.mgrid[0:720, 0:1440] + 0.5
+    for cx in (360, 1080):
+        r = np.hypot(xs - cx, ys - 360) / 360
+        inside = (r <= 1) & (np.abs(xs - cx) < 360)
+        dfe[inside] *= (1 - 0.3 * r[inside] ** 2)[..., None]
+    dfe = dfe.astype(np.uint8)
+    plain = Stitcher(Profile(**{**vignetted_prof.model_dump(), "compensate_falloff": False}), (1440, 720), (1280, 720))(dfe)
+    fixed = Stitcher(vignetted_prof, (1440, 720), (1280, 720))(dfe)
+    assert psnr(fixed[BAND], eq[BAND]) > psnr(plain[BAND], eq[BAND]) + 5
+
+
+def test_stitch_command_and_stitched_detect(tmp_path):
+    eq = texture(640, 320)
+    prof = load_profile("generic-dfe")
+    dual = tmp_path / "dual.avi"
+    vw = cv2.VideoWriter(str(dual), cv2.VideoWriter_fourcc(*"MJPG"), 10, (640, 320))
+    for k in range(5):
+        vw.write(render_dual_fisheye(np.roll(eq, 8 * k, axis=1), prof, (640, 320)))
+    vw.release()
+    out = tmp_path / "equi.mp4"
+    assert main(["stitch", "--input", str(dual), "--output", str(out), "--profile", "generic-dfe", "--equirect-size", "640x320"]) == 0
+    cap = cv2.VideoCapture(str(out))
+    ok, frame = cap.read()
+    assert ok and frame.shape == (320, 640, 3)
+    assert psnr(frame[90:230], eq[90:230]) > 25  # JPEG and mp4 on top of the resampling
+    # detect takes a dual-fisheye source with --profile: coordinates are the stitched frame's
+    dets = tmp_path / "d.txt"
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[detector]\nbackend = "motion"\n')
+    assert main(["detect", "--config", str(cfg), "--source", str(dual), "--output", str(dets), "--profile", "generic-dfe", "--equirect-size", "1280x640"]) == 0
+
+
+def test_stitch_rejects_equirect_profile(tmp_path, capsys):
+    assert main(["stitch", "--input", "x.mp4", "--output", str(tmp_path / "o.mp4"), "--profile", "theta-v"]) == 2
+    assert "nothing to stitch" in capsys.readouterr().err
+
+
+def test_stitched_source_follows_a_size_change():
+    from appliance.capture import Frame
+
+    prof = load_profile("generic-dfe")
+    frames = [Frame(0, 0, np.zeros((360, 720, 3), np.uint8)), Frame(1, 0.1, np.zeros((720, 1440, 3), np.uint8))]
+    out = list(StitchedSource(frames, prof))
+    assert [f.image.shape for f in out] == [(360, 720, 3), (720, 1440, 3)]
