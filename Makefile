@@ -30,6 +30,7 @@ test: install
 bench: install
 	$(BIN)/appliance bench detect
 	$(BIN)/appliance bench track
+	$(BIN)/appliance bench stitch
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

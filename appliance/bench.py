@@ -31,6 +31,12 @@ def add_parser(sub) -> None:
     t.add_argument("--config")
     t.add_argument("--json", action="store_true")
     t.set_defaults(func=bench_track)
+    s = bsub.add_parser("stitch", help="dual fisheye -> equirect ms per frame against ffmpeg's v360, same sizes and field of view")
+    s.add_argument("--frames", type=int, default=30)
+    s.add_argument("--repeats", type=int, default=3)
+    s.add_argument("--source", default=None, help="scene to render into dual fisheye (default: the shared meeting clip, else synthetic)")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=bench_stitch)
 
 
 def _load_frames(source, n: int) -> list[np.ndarray]:
@@ -239,3 +245,98 @@ def bench_track(args) -> int:
 
         print(json.dumps(result, indent=2))
     return 0
+
+
+# -- stitching ---------------------------------------------------------------------------------------
+
+
+def _ffmpeg_v360_ms(frames: np.ndarray, out_size: tuple[int, int], fov: float, repeats: int, pix_fmt: str = "gbrp") -> tuple[float, float] | None:
+    """ms per frame of ffmpeg's v360 (dfisheye -> e), raw frames in, null out; minus the same pipe with no filter.
+
+    Frames go in as planar RGB (gbrp), a format v360 works in natively, so no
+    pixel-format conversion is timed with it.
+    """
+    import shutil
+    import subprocess
+    import tempfile
+    import time
+    from pathlib import Path
+
+    exe = shutil.which("ffmpeg")
+    if not exe:
+        return None
+    n, h, w, _ = frames.shape
+    with tempfile.TemporaryDirectory() as d:
+        raw = Path(d) / "in.raw"
+        if pix_fmt == "gbrp":  # BGR interleaved -> planes G, B, R
+            raw.write_bytes(np.ascontiguousarray(frames[..., [1, 0, 2]].transpose(0, 3, 1, 2)).tobytes())
+        else:  # yuv420p: what cameras and decoders deliver; half the samples of RGB
+            import cv2
+
+            raw.write_bytes(b"".join(cv2.cvtColor(f, cv2.COLOR_BGR2YUV_I420).tobytes() for f in frames))
+
+        def run(vf: str) -> float:
+            best = float("inf")
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                subprocess.run([exe, "-v", "error", "-f", "rawvideo", "-pix_fmt", pix_fmt, "-s", f"{w}x{h}", "-i", str(raw),
+                                "-vf", vf, "-f", "null", "-"], check=True)
+                best = min(best, time.perf_counter() - t0)
+            return best
+
+        base = run("null")
+        ow, oh = out_size
+        v360 = run(f"v360=input=dfisheye:output=e:ih_fov={fov}:iv_fov={fov}:w={ow}:h={oh}:interp=linear")
+    return (v360 - base) / n * 1e3, base / n * 1e3
+
+
+def bench_stitch(args) -> int:
+    import time
+
+    from .stitch import Stitcher, load_profile, render_dual_fisheye
+
+    prof = load_profile("generic-dfe")
+    fov = prof.lenses[0].fov_deg
+    cases = [((1440, 720), (1280, 720)), ((3840, 1920), (3840, 1920))]
+    scene = _load_frames(args.source, 1)[0]
+    print(f"stitching benchmark: generic-dfe ({fov:g} deg lenses), {args.frames} frames per case, best of {args.repeats}; ms per frame")
+    print(f"{'case':<28}{'ours nearest':>14}{'ours blended':>14}{'v360 gbrp':>11}{'v360 yuv420p':>14}{'nearest/v360':>14}{'blended/v360':>14}")
+    print(f"{'':<28}{'(BGR)':>14}{'(BGR)':>14}{'':>11}{'':>14}{'(gbrp)':>14}{'(gbrp)':>14}")
+    result = {}
+    for in_size, out_size in cases:
+        import cv2
+
+        eq = cv2.resize(scene, (in_size[1] * 2, in_size[1]))
+        dual = render_dual_fisheye(eq, prof, in_size)
+        frames = np.stack([np.roll(dual, k, axis=0) for k in range(args.frames)])
+        ours = {}
+        for blend in (False, True):
+            st = Stitcher(prof, in_size, out_size, blend=blend)
+            st(frames[0])
+            best = float("inf")
+            for _ in range(args.repeats):
+                t0 = time.perf_counter()
+                for f in frames:
+                    st(f)
+                best = min(best, (time.perf_counter() - t0) / len(frames) * 1e3)
+            ours[blend] = best
+        ff = _ffmpeg_v360_ms(frames, out_size, fov, args.repeats)
+        fy = _ffmpeg_v360_ms(frames, out_size, fov, args.repeats, "yuv420p")
+        name = f"{in_size[0]}x{in_size[1]} -> {out_size[0]}x{out_size[1]}"
+        v = ff[0] if ff else float("nan")
+        vy = fy[0] if fy else float("nan")
+        result[name] = {"ours_nearest_ms": ours[False], "ours_blended_ms": ours[True], "v360_gbrp_ms": v, "v360_yuv420p_ms": vy}
+        print(f"{name:<28}{ours[False]:14.2f}{ours[True]:14.2f}{v:11.2f}{vy:14.2f}{ours[False] / v:13.2f}x{ours[True] / v:13.2f}x")
+    if not _ffmpeg_available():
+        print("(ffmpeg not found: apt-get install ffmpeg for the comparison)")
+    if args.json:
+        import json
+
+        print(json.dumps(result, indent=2))
+    return 0
+
+
+def _ffmpeg_available() -> bool:
+    import shutil
+
+    return shutil.which("ffmpeg") is not None

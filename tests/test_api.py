@@ -1,5 +1,7 @@
 import asyncio
 import json
+
+import numpy as np
 import threading
 import time
 
@@ -116,7 +118,24 @@ def test_slow_websocket_client_never_slows_the_loop():
     import uvicorn
     import websockets
 
-    svc = fast_service(fast_config(server={"ws_queue": 2}, pipeline={"target_fps": 200.0}), factory=synthetic_factory(fps=200.0, paced=False, width=1280, height=640))
+    from appliance.detect import Detections
+
+    class CrowdDetector:
+        """200 standing people: every update is a ~50 kB message, so a client that does not read
+        fills the socket buffers in well under a second."""
+
+        mode = "crowd"
+
+        def detect(self, frame):
+            x = np.linspace(0, 1200, 200)
+            boxes = np.stack([x, np.full(200, 200.0), np.full(200, 5.0), np.full(200, 40.0)], axis=1)
+            return Detections(boxes, np.full(200, 0.9), np.full(200, -1))
+
+        def close(self):
+            pass
+
+    svc = fast_service(fast_config(server={"ws_queue": 2}, pipeline={"target_fps": 200.0}), detector=CrowdDetector(),
+                       factory=synthetic_factory(fps=200.0, paced=False, width=1280, height=640))
     app = create_app(svc)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -128,7 +147,7 @@ def test_slow_websocket_client_never_slows_the_loop():
         assert wait_for(lambda: server.started, timeout=10)
 
         async def scenario():
-            async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks", max_queue=1) as slow:
+            async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks", max_queue=1, close_timeout=1) as slow:
                 async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks") as fast:
                     n0 = svc.frames_processed
                     got = 0
@@ -143,6 +162,6 @@ def test_slow_websocket_client_never_slows_the_loop():
     finally:
         server.should_exit = True
         thread.join(10)
-    assert n1 - n0 > 40  # the loop kept going
-    assert got > 0.5 * (n1 - n0)  # the reading client kept receiving
-    assert dropped > 0  # the one that did not read lost updates instead of holding anyone up
+    assert n1 - n0 > 40, (n0, n1)  # the loop kept going
+    assert got > 0.5 * (n1 - n0), (got, n0, n1)  # the reading client kept receiving
+    assert dropped > 0, (dropped, n0, n1)  # the one that did not read lost updates instead of holding anyone up
