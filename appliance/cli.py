@@ -365,7 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     cm.set_defaults(func=cmd_cameras)
 
     sv = sub.add_parser("serve", help="the daemon: real-time tracking with REST and WebSocket (what `make run` starts)")
-    sv.add_argument("--config", default=os.environ.get("APPLIANCE_CONFIG"), help="TOML config (default: $APPLIANCE_CONFIG or config/appliance.toml)")
+    sv.add_argument("--config", help="TOML config (default: $APPLIANCE_CONFIG or config/appliance.toml)")
     sv.add_argument("--source", help="override source.uri: a video, an image folder, 'synthetic' or 'auto'")
     sv.add_argument("--host", help="override server.host")
     sv.add_argument("--port", type=int, help="override server.port")

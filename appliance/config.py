@@ -166,7 +166,9 @@ def parse_config(data: dict, source: str = "<dict>") -> ApplianceConfig:
 
 
 def load_config(path: str | os.PathLike | None = None) -> ApplianceConfig:
-    """Load and validate a TOML file; ``None`` loads the shipped default if present."""
+    """Load and validate a TOML file; ``None``: ``$APPLIANCE_CONFIG``, else the shipped default if present."""
+    if path is None:
+        path = os.environ.get("APPLIANCE_CONFIG") or None
     if path is None:
         if not DEFAULT_CONFIG_PATH.is_file():
             return ApplianceConfig()

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from . import geometry, models
-from .backends import DetectorBackend, load_backend
+from .backends import ULTRALYTICS_EXPECTED, YOLOX_EXPECTED, DetectorBackend, load_backend
 from .config import ApplianceConfig, DetectionConfig, DetectorConfig
 
 log = logging.getLogger(__name__)
@@ -324,9 +324,10 @@ def build_detector(cfg: ApplianceConfig, mode: str | None = None):
     path = models.find_model(dc.model, cfg.models_dir)
     if path is None:
         log.warning(
-            "no detector model %r found (looked in: %s); FALLING BACK to the motion detector, which only sees moving people",
+            "no detector model %r found (looked in: %s; expected %s); FALLING BACK to the motion detector, which only sees moving people",
             dc.model,
             ", ".join(str(d) for d in models.model_search_dirs(cfg.models_dir)),
+            YOLOX_EXPECTED if dc.backend != "ultralytics" else ULTRALYTICS_EXPECTED,
         )
         return MotionDetector(cfg.detection)
     backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou)
