@@ -83,3 +83,29 @@ def test_crop_across_the_seam_is_stitched():
     np.testing.assert_array_equal(crop_wrapped(rolled, (90, 10, 20, 30), width=200), crop)
     # plain crops are clipped at the image edge
     assert crop_wrapped(frame, (190, 10, 20, 30)).shape == (30, 10, 3)
+
+
+def test_kalman_equals_the_textbook_equations():
+    """The written-out predict and the update with a cached inverse equal F P F^T + Q and K = P H^T S^-1."""
+    rng = np.random.default_rng(4)
+    kf = KalmanFilter(None)
+    mean, cov = kf.initiate(rng.uniform(50, 500, (3, 4)))
+    A = rng.normal(size=(3, 8, 8))
+    cov = cov + 0.1 * A @ A.transpose(0, 2, 1)  # a full covariance, not just the diagonal
+    F = np.eye(8)
+    F[:4, 4:] = np.eye(4)
+    h = mean[:, 3]
+    q = np.stack([np.diag(np.array([h[i] / 20, h[i] / 20, 1e-2, h[i] / 20, h[i] / 160, h[i] / 160, 1e-5, h[i] / 160]) ** 2) for i in range(3)])
+    m2, c2 = kf.predict(mean, cov)
+    np.testing.assert_allclose(m2, mean @ F.T)
+    np.testing.assert_allclose(c2, F @ cov @ F.T + q, rtol=1e-12, atol=1e-9)
+    z = m2[:, :4] + rng.normal(size=(3, 4))
+    H = np.eye(4, 8)
+    r = np.stack([np.diag(np.array([m2[i, 3] / 20, m2[i, 3] / 20, 1e-1, m2[i, 3] / 20]) ** 2) for i in range(3)])
+    S = H @ c2 @ H.T + r
+    K = c2 @ H.T @ np.linalg.inv(S)
+    want_m = m2 + np.einsum("nij,nj->ni", K, z - m2[:, :4])
+    want_c = (np.eye(8) - K @ H) @ c2
+    m3, c3 = kf.update(m2, c2, z)
+    np.testing.assert_allclose(m3, want_m, rtol=1e-9)
+    np.testing.assert_allclose(c3, want_c, rtol=1e-7, atol=1e-7)

@@ -54,15 +54,25 @@ class KalmanFilter:
         return self._wrap_state(mean), cov
 
     def predict(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One step ahead for all tracks: (N, 8), (N, 8, 8) -> same shapes."""
+        """One step ahead for all tracks: (N, 8), (N, 8, 8) -> same shapes.
+
+        F = [[I, I], [0, I]] written out: with P = [[A, B], [C, D]] in 4x4 blocks,
+        F P F^T = [[A + B + C + D, B + D], [C + D, D]] (small batched matmuls cost more).
+        """
         h = mean[:, 3]
         p, v = self.std_pos, self.std_vel
         std = np.stack([p * h, p * h, np.full_like(h, 1e-2), p * h, v * h, v * h, np.full_like(h, 1e-5), v * h], axis=1)
-        mean = mean @ self.F.T
-        cov = self.F @ cov @ self.F.T
+        mean = mean.copy()
+        mean[:, :4] += mean[:, 4:]
+        A, B, C, D = cov[:, :4, :4], cov[:, :4, 4:], cov[:, 4:, :4], cov[:, 4:, 4:]
+        out = np.empty_like(cov)
+        out[:, :4, :4] = A + B + C + D
+        out[:, :4, 4:] = B + D
+        out[:, 4:, :4] = C + D
+        out[:, 4:, 4:] = D
         idx = np.arange(8)
-        cov[:, idx, idx] += std**2
-        return self._wrap_state(mean), cov
+        out[:, idx, idx] += std**2
+        return self._wrap_state(mean), out
 
     def project(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """State -> measurement space: (N, 4) means and (N, 4, 4) innovation covariances."""
@@ -74,23 +84,33 @@ class KalmanFilter:
         S[:, idx, idx] += std**2
         return mean[:, :4].copy(), S
 
-    def update(self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Correct N tracks with N matched measurements (row i with row i)."""
-        proj, S = self.project(mean, cov)
+    def update(self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, S_inv: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Correct N tracks with N matched measurements (row i with row i).
+
+        ``S_inv``: the innovation covariances' inverses if already computed (the gate has them).
+        """
+        proj = mean[:, :4]
+        if S_inv is None:
+            _, S = self.project(mean, cov)
+            S_inv = np.linalg.inv(S)
         PHt = cov[:, :, :4]  # P @ H.T, H selecting the first four states
-        # K = P H^T S^-1, solved rather than inverted (S is symmetric positive definite)
-        K = np.linalg.solve(S, PHt.transpose(0, 2, 1)).transpose(0, 2, 1)
+        K = PHt @ S_inv  # (N, 8, 4)
         innov = self.innovation(np.asarray(measurements, dtype=np.float64), proj)
         new_mean = mean + np.einsum("nij,nj->ni", K, innov)
-        new_cov = cov - K @ S @ K.transpose(0, 2, 1)
+        new_cov = cov - K @ PHt.transpose(0, 2, 1)  # K S K^T = K (P H^T)^T
         return self._wrap_state(new_mean), new_cov
 
-    def gating_distance(self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, only_position: bool = False) -> np.ndarray:
-        """Squared Mahalanobis distance (N tracks, M measurements) in measurement space."""
+    def innovation_inverse(self, mean: np.ndarray, cov: np.ndarray, only_position: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Projected means (N, k) and inverse innovation covariances (N, k, k); k = 2 for position only."""
         proj, S = self.project(mean, cov)
-        z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
         if only_position:
-            proj, S, z = proj[:, :2], S[:, :2, :2], z[:, :2]
+            proj, S = proj[:, :2], S[:, :2, :2]
+        return proj, np.linalg.inv(S)
+
+    def gating_distance(self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, only_position: bool = False,
+                        projected: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """Squared Mahalanobis distance (N tracks, M measurements) in measurement space."""
+        proj, S_inv = projected or self.innovation_inverse(mean, cov, only_position)
+        z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)[:, : proj.shape[1]]
         d = self.innovation(z[None, :, :], proj[:, None, :])  # (N, M, k)
-        S_inv = np.linalg.inv(S)
         return np.einsum("nmi,nij,nmj->nm", d, S_inv, d)

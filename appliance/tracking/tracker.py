@@ -186,7 +186,7 @@ class Tracker:
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         m = len(boxes)
         has_feat = np.zeros(m, dtype=bool) if features is None else ~np.isnan(features).any(axis=1)
-        feats = None if features is None else distances.normalize(np.nan_to_num(features))
+        feats = None if features is None else distances.normalize(np.where(has_feat[:, None], features, 0.0))
         meas = boxes_to_xyah(boxes, self.width)
 
         matches: list[tuple[int, int]] = []
@@ -223,7 +223,7 @@ class Tracker:
         if matches:
             ti = np.array([t for t, _ in matches])
             di = np.array([d for _, d in matches])
-            new_mean, new_cov = self.kf.update(ctx["mean"][ti], ctx["cov"][ti], meas[di])
+            new_mean, new_cov = self.kf.update(ctx["mean"][ti], ctx["cov"][ti], meas[di], ctx["S_inv"][ti])
             for k, (i, d) in enumerate(zip(ti, di)):
                 self._mark_hit(self.tracks[i], new_mean[k], new_cov[k], scores[d], feats[d] if has_feat[d] else None)
         for i in unmatched_t:
@@ -252,9 +252,11 @@ class Tracker:
         mean = np.stack([t.mean for t in self.tracks])
         cov = np.stack([t.cov for t in self.tracks])
         meas = boxes_to_xyah(boxes, self.width)
-        gating = self.kf.gating_distance(mean, cov, meas, self.p.gate_position_only)
+        full = self.kf.innovation_inverse(mean, cov)
+        gate_proj = self.kf.innovation_inverse(mean, cov, True) if self.p.gate_position_only else full
+        gating = self.kf.gating_distance(mean, cov, meas, self.p.gate_position_only, projected=gate_proj)
         track_boxes = xyah_to_boxes(mean[:, :4], self.width)
-        ctx = {"frame": self.frame, "boxes": boxes.copy(), "mean": mean, "cov": cov,
+        ctx = {"frame": self.frame, "boxes": boxes.copy(), "mean": mean, "cov": cov, "S_inv": full[1],
                "gating": gating, "iou_cost": distances.iou_cost(track_boxes, boxes, self.width)}
         self._ctx_cache = ctx
         return ctx
