@@ -235,3 +235,37 @@ def test_loop_runs_at_most_target_fps_and_counts_the_rest():
     assert 8.0 <= st["processed_fps"] <= 11.0
     assert st["frames_skipped_over_rate"] > st["frames_processed"]  # three of every four
     assert st["frames_skipped"] == st["frames_skipped_over_rate"] + st["frames_skipped_busy"]
+
+
+def test_service_stitches_a_dual_fisheye_source(tmp_path):
+    """stitch.profile in the config: the loop tracks on the stitched panorama."""
+    import cv2
+
+    from appliance.daemon import make_source_factory
+    from appliance.stitch import load_profile, render_dual_fisheye
+    from appliance.synthetic import SyntheticSource
+
+    scene = SyntheticSource(width=1280, height=640)
+    dual = tmp_path / "dual.avi"
+    vw = cv2.VideoWriter(str(dual), cv2.VideoWriter_fourcc(*"MJPG"), 15, (1280, 640))
+    prof = load_profile("generic-dfe")
+    for k in range(20):
+        vw.write(render_dual_fisheye(scene.render(k / 15), prof, (1280, 640)))
+    vw.release()
+    cfg = fast_config(source={"uri": str(dual), "paced": False}, stitch={"profile": "generic-dfe", "equirect_size": "960x480"})
+    svc = fast_service(cfg, factory=make_source_factory(cfg))
+    svc.start()
+    try:
+        assert wait_for(lambda: svc.published is not None, timeout=10)
+        assert svc.published.result.size == (960, 480)
+        assert svc.capture.frame_size == (960, 480)
+    finally:
+        svc.stop()
+
+
+def test_bad_profile_is_a_start_up_error():
+    from appliance.daemon import make_source_factory
+    from appliance.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="known profiles"):
+        make_source_factory(fast_config(stitch={"profile": "no-such-camera"}))
