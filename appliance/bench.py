@@ -9,7 +9,6 @@ baseline. The variants take turns frame by frame, so machine noise hits all alik
 from __future__ import annotations
 
 import json
-import statistics
 
 import numpy as np
 
@@ -109,7 +108,7 @@ def bench_detect(args) -> int:
         print(f"{name:<24}{v['preprocess_ms']:8.2f}{v['inference_ms']:8.2f}{v['postprocess_ms']:8.2f}{v['total_ms']:8.2f}"
               f"{v['p95_total_ms']:8.2f}{v['boxes_per_frame']:8.2f}{v['speedup_vs_sequential']:8.2f}x")
     best = min(("batch", "threads"), key=lambda n: result["variants"][n]["total_ms"])
-    print(f"fastest parallel variant: {best} ({statistics.fmean([result['variants'][best]['total_ms']]):.1f} ms per frame)")
+    print(f"fastest parallel variant: {best} ({result['variants'][best]['total_ms']:.1f} ms per frame)")
     return 0
 
 
@@ -181,7 +180,7 @@ def bench_track(args) -> int:
 
     from . import models
     from .config import load_config
-    from .reid import REID_EXPECTED, ReidEmbedder
+    from .reid import ReidEmbedder
     from .simulate import SimulatedDetector, ground_truth
 
     cfg = load_config(args.config)

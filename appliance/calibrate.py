@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from scipy.optimize import minimize
 
-from .stitch import Lens, Profile, equirect_directions, fisheye_project
+from .stitch import Profile, equirect_directions, fisheye_project
 
 # Lens 0's center stays put: moving it turns the whole rig, which the shared band cannot see.
 PARAMS = [("0", "radius"), ("1", "center_x"), ("1", "center_y"), ("1", "radius"), ("1", "yaw_deg"), ("1", "pitch_deg"), ("1", "roll_deg")]

@@ -10,6 +10,7 @@ import argparse
 import logging
 import os
 import sys
+import time
 from pathlib import Path
 
 from . import bench, geometry, models
@@ -40,9 +41,6 @@ def _open(source: str | None, frames: int | None = None, profile: str | None = N
 
 
 def cmd_detect(args) -> int:
-    import cv2
-
-    from . import draw
     from .detect import build_detector
     from .mot import write_detections
 
@@ -113,9 +111,7 @@ def cmd_track(args) -> int:
     out_path = Path(args.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     writer = None
-    n_frames, ids, crops, busy_ms = 0, set(), 0, 0.0
-    import time
-
+    n_frames, ids, crops = 0, set(), 0
     start = time.perf_counter()
     try:
         with out_path.open("w") as out:

@@ -52,8 +52,8 @@ class SyntheticSource:
         self.path = "synthetic"
         self._bg = _background(width, height, seed)
         self.walkers = [
-            Walker(150.0, 20.0, -5.0, 34.0, (40, 40, 160)),  # crosses the seam left to right
-            Walker(-160.0, -15.0, -4.0, 30.0, (150, 60, 30)),  # crosses it the other way
+            Walker(120.0, 20.0, -5.0, 34.0, (40, 40, 160)),  # crosses the seam left to right at 3 s
+            Walker(-130.0, -15.0, -4.0, 30.0, (150, 60, 30)),  # crosses it the other way at 3.3 s
             Walker(-60.0, 12.0, -6.0, 38.0, (30, 120, 40)),
             Walker(40.0, -10.0, -3.0, 26.0, (60, 60, 60)),
         ]

@@ -79,7 +79,7 @@ def test_websocket_updates_and_events(client):
 
 
 def test_websocket_events_new_lost_seam():
-    svc = fast_service(factory=synthetic_factory(fps=60.0, paced=False))
+    svc = fast_service(fast_config(pipeline={"target_fps": 30.0}), factory=synthetic_factory(fps=30.0))
     events = []
 
     def listener(message: bytes):
@@ -88,8 +88,8 @@ def test_websocket_events_new_lost_seam():
     svc.add_listener(listener)
     svc.start()
     try:
-        # the first walker crosses the seam after about 1.5 s of scene time
-        assert wait_for(lambda: any(e["type"] == "crossed_seam" for e in events), timeout=30)
+        # the first walker crosses the seam after 3 s
+        assert wait_for(lambda: any(e["type"] == "crossed_seam" for e in events), timeout=20), events
     finally:
         svc.stop()
     kinds = {e["type"] for e in events}
@@ -147,7 +147,7 @@ def test_slow_websocket_client_never_slows_the_loop():
         assert wait_for(lambda: server.started, timeout=10)
 
         async def scenario():
-            async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks", max_queue=1, close_timeout=1) as slow:
+            async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks", max_queue=1, close_timeout=1) as _slow:  # connected, never read
                 async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks") as fast:
                     n0 = svc.frames_processed
                     got = 0

@@ -1,5 +1,3 @@
-import numpy as np
-
 from appliance.calibrate import calibrate, disagreement, profile_toml, shared_band_directions
 from appliance.stitch import Profile, load_profile, render_dual_fisheye
 

@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from appliance.capture import ImageFolderSource, VideoFileSource, open_source
+from appliance.capture import ImageFolderSource, open_source
 from appliance.errors import SourceError
 
 

@@ -40,7 +40,7 @@ def test_draw_beyond_the_end_is_an_error(tmp_path, capsys):
 
 
 def test_seam_box_written_across_the_seam(tmp_path, monkeypatch):
-    """The synthetic walker that starts at yaw 150 deg reaches the seam; its rows have x + w > W."""
+    """The synthetic walker that starts at yaw 120 deg reaches the seam after 3 s; its rows have x + w > W."""
     monkeypatch.setenv("APPLIANCE_MODELS", str(tmp_path))  # no model: the motion fallback
     cfg = tmp_path / "c.toml"
     cfg.write_text(f'models_dir = "{tmp_path}"\n[detector]\nmodel = "none.onnx"\n')

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from appliance.capture import Frame
-from appliance.daemon import LatestFrame, Service
+from appliance.daemon import LatestFrame
 from appliance.detect import MotionDetector
 from appliance.errors import SourceError
 from appliance.sdnotify import Notifier

@@ -2,7 +2,7 @@ import cv2
 import numpy as np
 import pytest
 
-from appliance.config import ApplianceConfig, parse_config
+from appliance.config import ApplianceConfig
 from appliance.detect import BandDetector, MotionDetector, SectionedDetector, build_detector
 from appliance.synthetic import SyntheticSource
 

@@ -4,7 +4,7 @@ import pytest
 
 from appliance.config import ApplianceConfig
 from appliance.pipeline import Pipeline, config_for_mode
-from appliance.simulate import Scenario, SimulatedDetector, ground_truth, person
+from appliance.simulate import Scenario, SimulatedDetector, person
 from appliance.tracking import Tracker
 
 from track_helpers import params

@@ -6,7 +6,7 @@ import pytest
 
 from appliance.cli import main
 from appliance.errors import ConfigError
-from appliance.stitch import (Lens, Profile, StitchedSource, Stitcher, equirect_directions, fisheye_project, list_profiles,
+from appliance.stitch import (Profile, StitchedSource, Stitcher, fisheye_project, list_profiles,
                               load_profile, psnr, render_dual_fisheye)
 
 BAND = slice(200, 520)  # pitch +40..-40 of a 720-row frame

@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-from appliance import geometry
 from appliance.cli import main
 from appliance.simulate import SimulatedDetector, basic360, ground_truth
 from appliance.suite import SuiteParams, run_suite

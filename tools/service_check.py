@@ -196,7 +196,6 @@ def load(args) -> None:
         stop_server(proc)
     dt = b["uptime_s"] - a["uptime_s"]
     loaded_fps = (b["frames_processed"] - a["frames_processed"]) / dt
-    published = b["frames_processed"] - a["frames_processed"]
     print(f"GET /tracks: {len(latencies)} requests in {args.duration:.0f} s = {len(latencies) / args.duration:.0f} req/s over {args.connections} "
           f"connections; latency p50 {pct(latencies, 50):.2f} ms, p99 {pct(latencies, 99):.2f} ms, max {max(latencies):.1f} ms; errors {len(errors)}")
     if counts:
