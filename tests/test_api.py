@@ -1,7 +1,6 @@
 import asyncio
 import json
 
-import numpy as np
 import threading
 import time
 
@@ -111,31 +110,24 @@ def test_token_protects_every_endpoint():
             assert "tracks" in json.loads(ws.receive_text())
 
 
-def test_slow_websocket_client_never_slows_the_loop():
-    """A real server; one client connects and never reads. The loop runs on, that client loses updates."""
+def test_slow_websocket_client_never_slows_the_loop(monkeypatch):
+    """A real server; one client's link is slow (each send takes 200 ms). The loop runs on at its
+    own rate, the other client gets every update, the slow one loses updates instead."""
     import socket
 
     import uvicorn
     import websockets
+    from starlette.websockets import WebSocket
 
-    from appliance.detect import Detections
+    send_text = WebSocket.send_text
 
-    class CrowdDetector:
-        """200 standing people: every update is a ~50 kB message, so a client that does not read
-        fills the socket buffers in well under a second."""
+    async def slow_link(self, data):
+        if self.query_params.get("link") == "slow":
+            await asyncio.sleep(0.2)
+        await send_text(self, data)
 
-        mode = "crowd"
-
-        def detect(self, frame):
-            x = np.linspace(0, 1200, 200)
-            boxes = np.stack([x, np.full(200, 200.0), np.full(200, 5.0), np.full(200, 40.0)], axis=1)
-            return Detections(boxes, np.full(200, 0.9), np.full(200, -1))
-
-        def close(self):
-            pass
-
-    svc = fast_service(fast_config(server={"ws_queue": 2}, pipeline={"target_fps": 200.0}), detector=CrowdDetector(),
-                       factory=synthetic_factory(fps=200.0, paced=False, width=1280, height=640))
+    monkeypatch.setattr(WebSocket, "send_text", slow_link)
+    svc = fast_service(fast_config(server={"ws_queue": 2}, pipeline={"target_fps": 30.0}), factory=synthetic_factory(fps=30.0))
     app = create_app(svc)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -145,23 +137,29 @@ def test_slow_websocket_client_never_slows_the_loop():
     thread.start()
     try:
         assert wait_for(lambda: server.started, timeout=10)
+        assert wait_for(lambda: svc.frames_processed > 10, timeout=10)
+        rate_alone = svc.stats()["processed_fps"]
 
         async def scenario():
-            async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks", max_queue=1, close_timeout=1) as _slow:  # connected, never read
+            async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks?link=slow") as slow:
                 async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks") as fast:
-                    n0 = svc.frames_processed
-                    got = 0
+                    seqs, slow_seqs = [], []
                     t_end = time.monotonic() + 4.0
                     while time.monotonic() < t_end:
-                        await asyncio.wait_for(fast.recv(), 2)
-                        got += 1
-                    return n0, svc.frames_processed, got
+                        seqs.append(json.loads(await asyncio.wait_for(fast.recv(), 2))["seq"])
+                    while True:
+                        try:
+                            slow_seqs.append(json.loads(await asyncio.wait_for(slow.recv(), 0.01))["seq"])
+                        except asyncio.TimeoutError:
+                            return seqs, slow_seqs
 
-        n0, n1, got = asyncio.run(scenario())
+        seqs, slow_seqs = asyncio.run(scenario())
+        rate_loaded = svc.stats()["processed_fps"]
         dropped = app.state.ws_dropped
     finally:
         server.should_exit = True
         thread.join(10)
-    assert n1 - n0 > 40, (n0, n1)  # the loop kept going
-    assert got > 0.5 * (n1 - n0), (got, n0, n1)  # the reading client kept receiving
-    assert dropped > 0, (dropped, n0, n1)  # the one that did not read lost updates instead of holding anyone up
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "the fast client missed updates"
+    assert len(seqs) > 80  # about 30 updates a second for 4 s
+    assert rate_loaded > 0.8 * rate_alone, (rate_alone, rate_loaded)  # the loop did not slow down
+    assert len(slow_seqs) < len(seqs) / 2 and dropped > 20, (len(slow_seqs), dropped)  # the slow one lost updates
