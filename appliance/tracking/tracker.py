@@ -35,7 +35,7 @@ from . import distances, matching
 from .kalman import CHI2INV95, KalmanFilter
 
 
-def ctx_score(boxes: np.ndarray) -> np.ndarray:
+def box_area(boxes: np.ndarray) -> np.ndarray:
     """Box area: among equally ambiguous detections the larger (nearer) person is embedded first."""
     return boxes[:, 2] * boxes[:, 3]
 
@@ -174,7 +174,7 @@ class Tracker:
                     need[di] = False
         if limit and need.sum() > limit:
             near = ((ctx["gating"] <= self.gating_threshold) | (ctx["iou_cost"] < 1.0)).sum(axis=0)
-            order = np.lexsort((-ctx_score(boxes), -near))  # most tracks nearby first, then the larger box
+            order = np.lexsort((-box_area(boxes), -near))  # most tracks nearby first, then the larger box
             chosen = [d for d in order if need[d]][:limit]
             need[:] = False
             need[chosen] = True
