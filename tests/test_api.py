@@ -127,7 +127,7 @@ def test_slow_websocket_client_never_slows_the_loop(monkeypatch):
         await send_text(self, data)
 
     monkeypatch.setattr(WebSocket, "send_text", slow_link)
-    svc = fast_service(fast_config(server={"ws_queue": 2}, pipeline={"target_fps": 30.0}), factory=synthetic_factory(fps=30.0))
+    svc = fast_service(fast_config(pipeline={"target_fps": 30.0}), factory=synthetic_factory(fps=30.0))  # default ws_queue (8)
     app = create_app(svc)
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))

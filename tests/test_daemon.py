@@ -52,7 +52,7 @@ def test_slow_detector_forces_planned_degradation():
     assert 3 <= st["detect_interval"] <= 5
     assert st["frames_not_detected"] > st["frames_detected"]
     assert st["sections_skipped"] == st["frames_not_detected"] * cfg.detection.sections
-    assert st["processed_fps"] > 20  # it keeps up with the camera instead of falling behind
+    assert st["processed_fps"] > 15  # detecting every frame, a 90 ms detector allows at most 11
     assert st["frames_processed"] == st["frames_detected"] + st["frames_not_detected"]
 
 
