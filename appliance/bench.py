@@ -326,7 +326,7 @@ def bench_stitch(args) -> int:
         vy = fy[0] if fy else float("nan")
         result[name] = {"ours_nearest_ms": ours[False], "ours_blended_ms": ours[True], "v360_gbrp_ms": v, "v360_yuv420p_ms": vy}
         print(f"{name:<28}{ours[False]:14.2f}{ours[True]:14.2f}{v:11.2f}{vy:14.2f}{ours[False] / v:13.2f}x{ours[True] / v:13.2f}x")
-    if not _ffmpeg_available():
+    if not ff:
         print("(ffmpeg not found: apt-get install ffmpeg for the comparison)")
     if args.json:
         import json
@@ -334,8 +334,3 @@ def bench_stitch(args) -> int:
         print(json.dumps(result, indent=2))
     return 0
 
-
-def _ffmpeg_available() -> bool:
-    import shutil
-
-    return shutil.which("ffmpeg") is not None

@@ -25,6 +25,13 @@ log = logging.getLogger(__name__)
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 
 
+def pace(start: float, media_time: float) -> None:
+    """Sleep until ``media_time`` seconds after the monotonic ``start``: deliver a file as a camera would."""
+    delay = start + media_time - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+
+
 @dataclass
 class Frame:
     index: int  # 0-based position in the source
@@ -70,9 +77,7 @@ class VideoFileSource:
             while frame is not None:
                 ts = index / self.fps
                 if self.paced:
-                    delay = start + ts - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
+                    pace(start, ts)
                 yield Frame(index, ts, frame)
                 index += 1
                 ok, frame = cap.read()
@@ -116,9 +121,7 @@ class ImageFolderSource:
                 self.size = (img.shape[1], img.shape[0])
             ts = index / self.fps
             if self.paced:
-                delay = start + ts - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+                pace(start, ts)
             decoded += 1
             yield Frame(index, ts, img)
         if decoded == 0:

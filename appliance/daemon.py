@@ -339,7 +339,8 @@ class Service:
         with self._listeners_lock:
             listeners = list(self._listeners)
         if listeners:
-            message = json.dumps({**body, "events": events}).encode()
+            # the tracks are serialised once: the WebSocket message is /tracks' JSON plus the events
+            message = tracks_json[:-1] + b', "events": ' + json.dumps(events).encode() + b"}"
             for fn in listeners:
                 fn(message)  # each listener only enqueues: a slow client never blocks the loop
 

@@ -99,8 +99,10 @@ class SectionedDetector:
             self._pool.shutdown(wait=False)
 
     def layout_for(self, width: int, height: int) -> _Letterbox:
+        """The sections of geometry.section_layout (what --draw shows), in model-input pixels."""
         c = self.cfg
-        y0, y1 = geometry.band_rows(c.band_pitch_top, c.band_pitch_bottom, height)
+        sections = geometry.section_layout(width, height, c.band_pitch_top, c.band_pitch_bottom, c.resize_width,
+                                           c.sections, c.section_width, c.section_stride, c.keep_fraction)
         if self.backend.fixed_input_size:
             in_w, in_h = self.backend.fixed_input_size
         else:
@@ -111,9 +113,11 @@ class SectionedDetector:
         band_w = int(round(c.resize_width * scale))
         band_h = min(in_h, int(round(c.resize_height * scale)))
         sec_w = min(in_w, int(round(c.section_width * scale)))
-        starts = tuple(int(round(k * c.section_stride * scale)) % band_w for k in range(c.sections))
-        margin = (1.0 - c.keep_fraction) / 2.0 * c.section_width * scale
-        return _Letterbox((width, height), y0, y1, (band_w, band_h), starts, (sec_w, band_h), (in_w, in_h), (margin, sec_w - margin))
+        r = band_w / width  # input pixels -> resized-band pixels
+        starts = tuple(int(round(sec.x0 * r)) % band_w for sec in sections)
+        first = sections[0]
+        keep = ((first.keep_x0 - first.x0) * r, (first.keep_x1 - first.x0) * r)
+        return _Letterbox((width, height), first.y0, first.y0 + first.height, (band_w, band_h), starts, (sec_w, band_h), (in_w, in_h), keep)
 
     def preprocess(self, frame: np.ndarray) -> np.ndarray:
         """(sections, in_h, in_w, 3) uint8: every section letterboxed into the model's input."""

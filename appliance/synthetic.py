@@ -14,7 +14,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .capture import Frame
+from .capture import Frame, pace
 
 
 @dataclass(frozen=True)
@@ -85,8 +85,6 @@ class SyntheticSource:
         while not self.frame_count or index < self.frame_count:
             ts = index / self.fps
             if self.paced:
-                delay = start + ts - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+                pace(start, ts)
             yield Frame(index, ts, self.render(ts))
             index += 1
