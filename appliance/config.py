@@ -9,13 +9,14 @@ from __future__ import annotations
 import os
 import tomllib
 from pathlib import Path
-from typing import Literal
+from typing import Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import ConfigError
+from .resources import default_config_path
 
-DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent.parent / "config" / "appliance.toml"
+ModelT = TypeVar("ModelT", bound=BaseModel)
 
 
 class _Section(BaseModel):
@@ -108,7 +109,7 @@ class SourceConfig(_Section):
 
 
 class StitchConfig(_Section):
-    """Dual-fisheye cameras: the profile (config/profiles/NAME.toml) and the equirect size."""
+    """Dual-fisheye cameras: the profile (a shipped name, see `appliance cameras`, or a .toml path) and the equirect size."""
 
     profile: str = ""
     equirect_size: str = Field("", pattern=r"^(\d+x\d+)?$")
@@ -147,7 +148,7 @@ class ApplianceConfig(_Section):
     reid: ReidConfig = ReidConfig()
 
 
-def _format_error(err: ValidationError, source: str) -> str:
+def format_validation_error(err: ValidationError, source: str) -> str:
     lines = []
     for e in err.errors():
         key = ".".join(str(p) for p in e["loc"]) or "(top level)"
@@ -155,14 +156,34 @@ def _format_error(err: ValidationError, source: str) -> str:
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
         lines.append(f"{key}: {msg}")
-    return f"invalid config {source}:\n  " + "\n  ".join(lines)
+    return f"invalid {source}:\n  " + "\n  ".join(lines)
+
+
+def validate_model(model: type[ModelT], data: dict, source: str) -> ModelT:
+    """``model`` validated from ``data``; errors become one ConfigError that names each key."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source)) from None
+
+
+def load_toml_model(model: type[ModelT], path: Path, what: str) -> ModelT:
+    """Read a TOML file into ``model``: an unreadable, non-UTF-8, malformed or invalid file is one clear ConfigError."""
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as exc:
+        raise ConfigError(f"cannot read {what} {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{what} {path} is not UTF-8 text (byte {exc.start})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what} {path} is not valid TOML: {exc}") from None
+    return validate_model(model, data, f"{what} {path}")
 
 
 def parse_config(data: dict, source: str = "<dict>") -> ApplianceConfig:
-    try:
-        return ApplianceConfig.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(_format_error(err, source)) from None
+    return validate_model(ApplianceConfig, data, f"config {source}")
 
 
 def load_config(path: str | os.PathLike | None = None) -> ApplianceConfig:
@@ -170,19 +191,11 @@ def load_config(path: str | os.PathLike | None = None) -> ApplianceConfig:
     if path is None:
         path = os.environ.get("APPLIANCE_CONFIG") or None
     if path is None:
-        if not DEFAULT_CONFIG_PATH.is_file():
+        default = default_config_path()
+        if not default.is_file():
             return ApplianceConfig()
-        path = DEFAULT_CONFIG_PATH
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read config {path}: {exc.strerror or exc}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"config {path} is not valid TOML: {exc}") from None
-    return parse_config(data, str(path))
+        path = default
+    return load_toml_model(ApplianceConfig, Path(path), "config")
 
 
 def with_overrides(cfg: ApplianceConfig, **sections: dict) -> ApplianceConfig:

@@ -58,6 +58,23 @@ def normalize_boxes(boxes, width: float) -> np.ndarray:
     return out
 
 
+def clip_boxes(boxes, width: float, height: float, cylinder: bool = True) -> np.ndarray:
+    """Copy of ``boxes`` (N, 4) inside the frame: rows clipped to [0, H); on the cylinder x wrapped into [0, W)
+    and w at most W, on a plain image columns clipped to [0, W)."""
+    out = np.array(boxes, dtype=np.float64).reshape(-1, 4)
+    y1 = np.clip(out[:, 1], 0, height)
+    y2 = np.clip(out[:, 1] + out[:, 3], 0, height)
+    out[:, 1], out[:, 3] = y1, y2 - y1
+    if cylinder:
+        out[:, 0] = np.mod(out[:, 0], width)
+        out[:, 2] = np.minimum(out[:, 2], width)
+    else:
+        x1 = np.clip(out[:, 0], 0, width)
+        x2 = np.clip(out[:, 0] + out[:, 2], 0, width)
+        out[:, 0], out[:, 2] = x1, x2 - x1
+    return out
+
+
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Plane IoU matrix (N, M) of boxes (N, 4) and (M, 4)."""
     a = np.asarray(a, dtype=np.float64).reshape(-1, 4)

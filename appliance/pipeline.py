@@ -1,4 +1,10 @@
-"""One frame in, tracks out: detection, re-id embedding where needed, DeepSORT on the cylinder."""
+"""One frame in, tracks out: detection, re-id embedding where needed, DeepSORT on the cylinder.
+
+The stage between the parts (camera frames, vision, tracking) and their users
+(the real-time service, the command line, the benchmarks): it wires a
+detector, an embedder and a tracker from the config, and says what clients see
+of each track (``TrackView``).
+"""
 
 from __future__ import annotations
 
@@ -8,10 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import geometry
-from .config import ApplianceConfig, with_overrides
-from .detect import Detections, build_detector
-from .reid import build_embedder
-from .tracking import Tracker
+from .config import ApplianceConfig, TrackerConfig, with_overrides
+from .tracking import KalmanFilter, Tracker
+from .vision.detect import build_detector
+from .vision.detections import Detections, Detector
+from .vision.reid import ReidEmbedder, build_embedder
 
 
 @dataclass
@@ -65,16 +72,26 @@ def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
     return with_overrides(cfg, detection={"mode": mode}, tracker={"cylinder": mode == "proposed"})
 
 
+def build_tracker(tc: TrackerConfig, width: float | None) -> Tracker:
+    """A DeepSORT tracker with the config's parameters, on a cylinder of circumference ``width`` (None: a plain image)."""
+    kalman = KalmanFilter(width, tc.std_weight_position, tc.std_weight_velocity)
+    return Tracker(width, max_age=tc.max_age, n_init=tc.n_init, max_iou_distance=tc.max_iou_distance,
+                   max_cosine_distance=tc.max_cosine_distance, nn_budget=tc.nn_budget, gate_position_only=tc.gate_position_only,
+                   reid_skip_unambiguous=tc.reid_skip_unambiguous, reid_refresh_frames=tc.reid_refresh_frames, kalman=kalman)
+
+
 class Pipeline:
-    def __init__(self, cfg: ApplianceConfig, detector=None, embedder="auto", fps: float = 30.0):
+    """Detector, embedder and tracker for one stream; ``process`` takes one frame."""
+
+    def __init__(self, cfg: ApplianceConfig, detector: Detector | None = None, embedder: ReidEmbedder | None | str = "auto",
+                 fps: float = 30.0):
         self.cfg = cfg
-        self.detector = detector or build_detector(cfg)
-        self.embedder = build_embedder(cfg) if embedder == "auto" else embedder
+        self.detector: Detector = detector or build_detector(cfg)
+        self.embedder: ReidEmbedder | None = build_embedder(cfg) if embedder == "auto" else embedder  # type: ignore[assignment]
         self.fps = fps
         self.cylinder = cfg.tracker.cylinder
         self._tracker: Tracker | None = None
         self._size: tuple[int, int] | None = None
-        self._last_seen: dict[int, int] = {}  # track id -> source frame index of its last detection
 
     @property
     def tracker(self) -> Tracker | None:
@@ -83,15 +100,14 @@ class Pipeline:
     def _tracker_for(self, size: tuple[int, int]) -> Tracker:
         if self._tracker is None or self._size != size:
             self._size = size
-            self._tracker = Tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None)
+            self._tracker = build_tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None)
         return self._tracker
 
-    def process(self, image: np.ndarray, index: int, timestamp: float, detections: Detections | None = None, detect: bool = True) -> TrackedFrame:
+    def process(self, image: np.ndarray, index: int, timestamp: float, detect: bool = True) -> TrackedFrame:
         """Track one frame.
 
-        ``detections`` replaces the detector's; ``detect=False`` runs no detector
-        and carries the tracks on their Kalman prediction (the real-time loop's
-        way to stay within its budget).
+        ``detect=False`` runs no detector and carries the tracks on their Kalman
+        prediction (the real-time loop's way to stay within its budget).
         """
         h, w = image.shape[:2]
         times = FrameTimes()
@@ -103,7 +119,7 @@ class Pipeline:
             times.track_ms = (time.perf_counter() - t0) * 1e3
             return TrackedFrame(index, timestamp, (w, h), views, Detections.empty(), times, detected=False)
         t0 = time.perf_counter()
-        dets = self.detector.detect(image) if detections is None else detections
+        dets = self.detector.detect(image)
         t1 = time.perf_counter()
         tracker.predict()
         features = None
@@ -114,13 +130,7 @@ class Pipeline:
                 features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder)
             times.crops = int(need.sum())
         t2 = time.perf_counter()
-        tracker.update(dets.boxes, dets.scores, features)
-        for t in tracker.tracks:
-            if t.time_since_update == 0:
-                self._last_seen[t.track_id] = index
-        if len(self._last_seen) > 4 * len(tracker.tracks) + 64:  # forget tracks long deleted
-            alive = {t.track_id for t in tracker.tracks}
-            self._last_seen = {k: v for k, v in self._last_seen.items() if k in alive}
+        tracker.update(dets.boxes, dets.scores, features, frame_index=index)
         views = self.views(tracker, w, h)
         t3 = time.perf_counter()
         times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3
@@ -129,10 +139,7 @@ class Pipeline:
     def views(self, tracker: Tracker, w: int, h: int) -> list[TrackView]:
         out = []
         for t in tracker.output_tracks():
-            box = t.box(tracker.width)
-            if not tracker.width:  # a plain image: keep the written box inside it
-                x1, x2 = np.clip([box[0], box[0] + box[2]], 0, w)
-                box[0], box[2] = x1, x2 - x1
+            box = geometry.clip_boxes(t.box(tracker.width)[None], w, h, cylinder=bool(tracker.width))[0]
             (yaw, pitch), = geometry.box_center_angles(box[None], w, h)
             (wd, hd), = geometry.box_angular_size(box[None], w, h)
             vx, vy = t.velocity()
@@ -140,7 +147,7 @@ class Pipeline:
                 id=t.track_id, box=[float(v) for v in box], yaw=float(yaw), pitch=float(pitch),
                 width_deg=float(wd), height_deg=float(hd),
                 yaw_rate=float(vx * 360.0 / w * self.fps), pitch_rate=float(-vy * 180.0 / h * self.fps),
-                age=int(t.age), last_seen=int(self._last_seen.get(t.track_id, -1)), confidence=float(t.score),
+                age=int(t.age), last_seen=int(t.last_seen), confidence=float(t.score),
                 seam_crossings=int(t.seam_crossings),
             ))
         return out

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from appliance.models import shared_dir
+from appliance.resources import shared_dir
 
 
 def need_shared(relative: str) -> Path:

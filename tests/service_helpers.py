@@ -5,10 +5,23 @@ from __future__ import annotations
 import time
 
 from appliance.config import ApplianceConfig, with_overrides
-from appliance.daemon import Service
-from appliance.detect import MotionDetector
+from appliance.service.loop import Service
+from appliance.vision.motion import MotionDetector
 from appliance.pipeline import Pipeline
-from appliance.synthetic import SyntheticSource
+from appliance.camera.synthetic import SyntheticSource
+
+
+class IterSource:
+    """Any iterable of frames as a FrameSource (what the capture thread needs: fps, skipped, path, close)."""
+
+    def __init__(self, frames, fps=60.0, path="fake"):
+        self._frames, self.fps, self.path, self.skipped = frames, fps, path, 0
+
+    def __iter__(self):
+        return iter(self._frames)
+
+    def close(self):
+        pass
 
 
 def fast_config(**sections) -> ApplianceConfig:

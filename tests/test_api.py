@@ -7,7 +7,7 @@ import time
 import pytest
 from fastapi.testclient import TestClient
 
-from appliance.api import create_app
+from appliance.service.api import create_app
 
 from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
 

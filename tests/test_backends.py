@@ -3,11 +3,12 @@ import math
 import numpy as np
 import pytest
 
-from appliance.backends import UltralyticsBackend, YoloxBackend, load_backend, sniff_backend, yolox_grids
+from appliance.vision.backends import UltralyticsBackend, YoloxBackend, load_backend, sniff_backend, yolox_grids
 from appliance.config import ApplianceConfig, parse_config
-from appliance.detect import MotionDetector, build_detector
+from appliance.vision.detect import build_detector
+from appliance.vision.motion import MotionDetector
 from appliance.errors import ModelError
-from appliance.models import require_model
+from appliance.resources import require_model
 
 from tiny_models import ultralytics_model, yolox_model
 

@@ -1,5 +1,6 @@
-from appliance.calibrate import calibrate, disagreement, profile_toml, shared_band_directions
-from appliance.stitch import Profile, load_profile, render_dual_fisheye
+from appliance.camera.calibrate import calibrate, disagreement, profile_toml, shared_band_directions
+from appliance.camera.profiles import Profile, load_profile
+from appliance.camera.stitch import render_dual_fisheye
 
 from test_stitch import texture
 
@@ -26,3 +27,16 @@ def test_disagreement_is_zero_for_a_perfect_profile():
     frame = render_dual_fisheye(texture(720, 360), prof, (720, 360))
     d = disagreement(prof, [frame], shared_band_directions(prof))
     assert d < 5.0  # two bilinear resamplings of a detailed texture
+
+
+def test_profile_toml_survives_quotes_and_backslashes(tmp_path):
+    """A description with '"' and '\\' (a Windows path, a quoted model name) reads back unchanged."""
+    import tomllib
+
+    nominal = load_profile("generic-dfe")
+    odd = Profile(**{**nominal.model_dump(), "description": 'Gear 360 "SM-C200" from C:\\cams\\unit 7', "name": 'my "cam"'})
+    text = profile_toml(odd)
+    assert tomllib.loads(text) == odd.model_dump()
+    path = tmp_path / "odd.toml"
+    path.write_text(text)
+    assert load_profile(str(path)) == odd

@@ -5,7 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from appliance.capture import ImageFolderSource, open_source
+from appliance.camera.files import ImageFolderSource
+from appliance.camera.sources import open_source
 from appliance.errors import SourceError
 
 

@@ -8,9 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from appliance.cameras import find_cameras, format_cameras
-from appliance.capture import MjpegHttpSource, V4L2Source, open_source, parse_camera_uri
-from appliance.daemon import CaptureThread, LatestFrame
+from appliance.camera.usb import find_cameras, format_cameras
+from appliance.camera.live import MjpegHttpSource, V4L2Source, parse_camera_uri
+from appliance.camera.sources import open_source
+from appliance.service.capture import CaptureThread, LatestFrame
 from appliance.errors import SourceError
 
 from service_helpers import wait_for

@@ -3,14 +3,15 @@ import sys
 
 import pytest
 
-from appliance.config import DEFAULT_CONFIG_PATH, ApplianceConfig, load_config, parse_config
+from appliance.config import ApplianceConfig, load_config, parse_config
+from appliance.resources import default_config_path
 from appliance.errors import ConfigError
 
 
 def test_shipped_config_is_the_default():
     # The documented file and the model's defaults must not drift apart.
-    assert DEFAULT_CONFIG_PATH.is_file()
-    assert load_config(DEFAULT_CONFIG_PATH) == ApplianceConfig()
+    assert default_config_path().is_file()
+    assert load_config(default_config_path()) == ApplianceConfig()
 
 
 @pytest.mark.parametrize(

@@ -9,13 +9,13 @@ import time
 import numpy as np
 import pytest
 
-from appliance.capture import Frame
-from appliance.daemon import LatestFrame
-from appliance.detect import MotionDetector
+from appliance.camera.frames import Frame
+from appliance.service.capture import LatestFrame
+from appliance.vision.motion import MotionDetector
 from appliance.errors import SourceError
-from appliance.sdnotify import Notifier
+from appliance.service.sdnotify import Notifier
 
-from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
+from service_helpers import IterSource, fast_config, fast_service, synthetic_factory, wait_for
 
 
 def test_latest_frame_keeps_only_the_newest():
@@ -51,7 +51,8 @@ def test_slow_detector_forces_planned_degradation():
     # a 90 ms detector against a 33 ms budget: detect every 3rd or 4th frame, carry the others
     assert 3 <= st["detect_interval"] <= 5
     assert st["frames_not_detected"] > st["frames_detected"]
-    assert st["sections_skipped"] == st["frames_not_detected"] * cfg.detection.sections
+    assert st["sections_per_frame"] == 1  # the motion detector runs, whatever detection.sections says
+    assert st["sections_skipped"] == st["frames_not_detected"] * st["sections_per_frame"]
     assert st["processed_fps"] > 15  # detecting every frame, a 90 ms detector allows at most 11
     assert st["frames_processed"] == st["frames_detected"] + st["frames_not_detected"]
 
@@ -81,7 +82,7 @@ class UnpluggableCamera:
         self.opens += 1
         if not self.plugged.is_set():
             raise SourceError("camera /dev/video9: no such device")
-        return self._frames()
+        return IterSource(self._frames())
 
     def _frames(self):
         i = 0
@@ -115,14 +116,24 @@ def test_reconnects_after_the_camera_vanishes():
         svc.stop()
 
 
+class CorruptingSource:
+    """40 frames, every tenth of them not a colour image (what a broken driver hands over)."""
+
+    fps, skipped, path = 30.0, 0, "fake"
+
+    def __iter__(self):
+        for i in range(40):
+            img = np.zeros((320, 640), np.uint8) if i % 10 == 5 else np.full((320, 640, 3), 90, np.uint8)
+            yield Frame(i, i / 30, img)
+            time.sleep(0.005)
+
+    def close(self):
+        pass
+
+
 def test_corrupt_frames_are_skipped_and_counted():
     def factory():
-        def gen():
-            for i in range(40):
-                img = np.zeros((320, 640), np.uint8) if i % 10 == 5 else np.full((320, 640, 3), 90, np.uint8)
-                yield Frame(i, i / 30, img)
-                time.sleep(0.005)
-        return gen()
+        return CorruptingSource()
 
     factory.uri = "fake"
     svc = fast_service(fast_config(source={"loop": False}), factory=factory)
@@ -241,9 +252,10 @@ def test_service_stitches_a_dual_fisheye_source(tmp_path):
     """stitch.profile in the config: the loop tracks on the stitched panorama."""
     import cv2
 
-    from appliance.daemon import make_source_factory
-    from appliance.stitch import load_profile, render_dual_fisheye
-    from appliance.synthetic import SyntheticSource
+    from appliance.service.capture import SourceOpener
+    from appliance.camera.profiles import load_profile
+    from appliance.camera.stitch import render_dual_fisheye
+    from appliance.camera.synthetic import SyntheticSource
 
     scene = SyntheticSource(width=1280, height=640)
     dual = tmp_path / "dual.avi"
@@ -253,7 +265,7 @@ def test_service_stitches_a_dual_fisheye_source(tmp_path):
         vw.write(render_dual_fisheye(scene.render(k / 15), prof, (1280, 640)))
     vw.release()
     cfg = fast_config(source={"uri": str(dual), "paced": False}, stitch={"profile": "generic-dfe", "equirect_size": "960x480"})
-    svc = fast_service(cfg, factory=make_source_factory(cfg))
+    svc = fast_service(cfg, factory=SourceOpener.from_config(cfg))
     svc.start()
     try:
         assert wait_for(lambda: svc.published is not None, timeout=10)
@@ -264,8 +276,46 @@ def test_service_stitches_a_dual_fisheye_source(tmp_path):
 
 
 def test_bad_profile_is_a_start_up_error():
-    from appliance.daemon import make_source_factory
+    from appliance.service.capture import SourceOpener
     from appliance.errors import ConfigError
 
     with pytest.raises(ConfigError, match="known profiles"):
-        make_source_factory(fast_config(stitch={"profile": "no-such-camera"}))
+        SourceOpener.from_config(fast_config(stitch={"profile": "no-such-camera"}))
+
+
+def test_the_camera_profile_is_read_once_not_on_every_reconnect(tmp_path):
+    """A reconnect reopens the camera with the profile read at start-up (the file may be gone or half-written by then)."""
+    from appliance.camera.profiles import load_profile
+    from appliance.camera.stitch import render_dual_fisheye
+    from appliance.camera.synthetic import SyntheticSource
+    from appliance.resources import profiles_dir
+    from appliance.service.capture import SourceOpener
+
+    import cv2
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    prof = load_profile("generic-dfe")
+    for k in range(3):
+        cv2.imwrite(str(folder / f"{k:03d}.png"), render_dual_fisheye(SyntheticSource(width=640, height=320).render(k / 15), prof, (640, 320)))
+    mine = tmp_path / "mine.toml"
+    mine.write_text((profiles_dir() / "generic-dfe.toml").read_text())
+    opener = SourceOpener.from_config(fast_config(source={"uri": str(folder), "paced": False}, stitch={"profile": str(mine)}))
+    mine.write_text("this is [not a profile")  # edited (or removed) while the daemon runs
+    for _ in range(2):  # two reconnects
+        src = opener()
+        first = next(iter(src))
+        src.close()
+        assert first.image.shape == (320, 640, 3)
+
+
+def test_stats_report_the_detector_that_runs():
+    """With the motion fallback running, /stats says 1 input per frame, not the configured 6 sections."""
+    from appliance.pipeline import Pipeline
+
+    cfg = fast_config()
+    assert cfg.detection.sections == 6
+    svc = fast_service(cfg)
+    svc.step((Frame(0, 0.0, np.full((320, 640, 3), 90, np.uint8)), time.time()), time.monotonic())
+    assert svc.stats()["sections_per_frame"] == 1
+    assert isinstance(svc.pipeline, Pipeline) and svc.pipeline.detector.is_fallback

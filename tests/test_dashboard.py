@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from appliance.api import create_app
+from appliance.service.api import create_app
 
 from service_helpers import fast_service, synthetic_factory, wait_for
 

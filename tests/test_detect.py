@@ -3,8 +3,9 @@ import numpy as np
 import pytest
 
 from appliance.config import ApplianceConfig
-from appliance.detect import BandDetector, MotionDetector, SectionedDetector, build_detector
-from appliance.synthetic import SyntheticSource
+from appliance.vision.detect import BandDetector, SectionedDetector, build_detector
+from appliance.vision.motion import MotionDetector
+from appliance.camera.synthetic import SyntheticSource
 
 
 class RedBlobBackend:

@@ -6,7 +6,8 @@ import math
 import pytest
 
 from appliance.cli import main
-from appliance.evaluate import COLUMNS, EvalInputError, evaluate, load_mot
+from appliance.evaluation.metrics import COLUMNS, evaluate
+from appliance.evaluation.mot import EvalInputError, load_mot
 
 from conftest import need_shared
 

@@ -4,8 +4,8 @@ import pytest
 
 from appliance.config import ApplianceConfig
 from appliance.pipeline import Pipeline, config_for_mode
-from appliance.simulate import Scenario, SimulatedDetector, person
-from appliance.tracking import Tracker
+from appliance.evaluation.simulate import Scenario, SimulatedDetector, person
+from appliance.pipeline import build_tracker
 
 from track_helpers import params
 
@@ -14,7 +14,7 @@ def test_unambiguous_matches_are_not_embedded():
     t = np.arange(60) / 30.0
     sc = Scenario("one", [person(20 * t, frames=60), person(-120 + 0 * t, frames=60)], 60)
     dets = SimulatedDetector(miss_rate=0.0, jitter=0.01, false_positives=0.0).run(sc)
-    tr = Tracker(params(reid_refresh_frames=10), 1280.0)
+    tr = build_tracker(params(reid_refresh_frames=10), 1280.0)
     embedded = []
     for fd in dets:
         tr.predict()
@@ -29,7 +29,7 @@ def test_unambiguous_matches_are_not_embedded():
 
 
 def test_crop_cap_takes_the_most_ambiguous():
-    tr = Tracker(params(), 1280.0)
+    tr = build_tracker(params(), 1280.0)
     boxes = np.array([[100, 300, 30, 90], [112, 300, 30, 90], [600, 300, 30, 90], [900, 300, 30, 90]], float)
     for _ in range(4):
         tr.predict()
@@ -98,3 +98,30 @@ def test_baseline_loses_her_at_the_seam(crossing_frames):
     pipe.close()
     ids = seam_person_ids(results)
     assert len(set(ids)) != 1 or len(ids) < 40
+
+
+def test_last_seen_is_the_source_index_of_the_last_detection():
+    """One record of when a track was last seen (the track's), in source frame indices across skipped and coasted frames."""
+    from appliance.config import ApplianceConfig, with_overrides
+    from appliance.vision.detections import Detections, StageTimes
+
+    box = np.array([[600.0, 300.0, 40.0, 110.0]])
+
+    class OneBox:
+        mode, is_fallback, description, sections_per_frame, timing = "proposed", False, "one box", 1, StageTimes()
+
+        def detect(self, frame):
+            return Detections(box.copy(), np.array([0.9]), np.array([0]))
+
+        def close(self):
+            pass
+
+    cfg = with_overrides(ApplianceConfig(), reid={"enabled": False})
+    pipe = Pipeline(cfg, detector=OneBox(), embedder=None)
+    image = np.zeros((720, 1280, 3), np.uint8)
+    for index in (0, 2, 4, 6):  # the loop skipped every other camera frame
+        result = pipe.process(image, index, index / 30)
+    assert [t.last_seen for t in result.tracks] == [6]
+    result = pipe.process(image, 8, 8 / 30, detect=False)  # coasted: not seen again
+    (track,) = pipe.tracker.tracks
+    assert [t.last_seen for t in result.tracks] == [6] and track.last_seen == 6

@@ -6,8 +6,8 @@ import pytest
 
 from appliance.cli import main
 from appliance.errors import ConfigError
-from appliance.stitch import (Profile, StitchedSource, Stitcher, fisheye_project, list_profiles,
-                              load_profile, psnr, render_dual_fisheye)
+from appliance.camera.profiles import Profile, list_profiles, load_profile
+from appliance.camera.stitch import StitchedSource, Stitcher, fisheye_project, psnr, render_dual_fisheye
 
 BAND = slice(200, 520)  # pitch +40..-40 of a 720-row frame
 
@@ -149,9 +149,11 @@ def test_stitch_rejects_equirect_profile(tmp_path, capsys):
 
 
 def test_stitched_source_follows_a_size_change():
-    from appliance.capture import Frame
+    from appliance.camera.frames import Frame
+
+    from service_helpers import IterSource
 
     prof = load_profile("generic-dfe")
     frames = [Frame(0, 0, np.zeros((360, 720, 3), np.uint8)), Frame(1, 0.1, np.zeros((720, 1440, 3), np.uint8))]
-    out = list(StitchedSource(frames, prof))
+    out = list(StitchedSource(IterSource(frames), prof))
     assert [f.image.shape for f in out] == [(360, 720, 3), (720, 1440, 3)]

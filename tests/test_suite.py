@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from appliance.cli import main
-from appliance.simulate import SimulatedDetector, basic360, ground_truth
-from appliance.suite import SuiteParams, run_suite
+from appliance.evaluation.simulate import SimulatedDetector, basic360, ground_truth
+from appliance.evaluation.suite import SuiteParams, run_suite
 
 
 def test_generator_is_seeded_and_parameterised():

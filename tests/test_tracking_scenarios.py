@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from appliance.simulate import Scenario, SimulatedDetector, ground_truth, person
+from appliance.evaluation.simulate import Scenario, SimulatedDetector, ground_truth, person
 
 from track_helpers import ids_per_person, run_tracker
 
@@ -67,12 +67,12 @@ def test_plain_deepsort_breaks_at_the_seam(name):
 
 
 def test_seam_crossings_are_counted():
-    from appliance.tracking import Tracker
+    from appliance.pipeline import build_tracker
     from track_helpers import params
 
     sc = SCENARIOS["cross left to right"]
     dets = SimulatedDetector(miss_rate=0.0, jitter=0.01, false_positives=0.0).run(sc)
-    tr = Tracker(params(), W)
+    tr = build_tracker(params(), W)
     for fd in dets:
         tr.predict()
         tr.update(fd.boxes, fd.scores, fd.features)

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from appliance.reid import crop_wrapped
+from appliance.vision.reid import crop_wrapped
 from appliance.tracking import KalmanFilter
 from appliance.tracking.distances import nearest_cosine_cost, normalize
 from appliance.tracking.matching import matching_cascade, min_cost_matching
-from appliance.tracking.tracker import boxes_to_xyah, xyah_to_boxes
+from appliance.tracking.track import boxes_to_xyah, xyah_to_boxes
 
 W = 1280.0
 

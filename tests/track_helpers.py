@@ -7,8 +7,8 @@ from scipy.optimize import linear_sum_assignment
 
 from appliance import geometry
 from appliance.config import ApplianceConfig, with_overrides
-from appliance.simulate import FrameDetections
-from appliance.tracking import Tracker
+from appliance.evaluation.simulate import FrameDetections
+from appliance.pipeline import build_tracker
 
 
 def params(**overrides):
@@ -18,14 +18,13 @@ def params(**overrides):
 
 def run_tracker(dets: list[FrameDetections], width: float | None, shift: float = 0.0, use_features=True, **overrides):
     """Per frame: list of (track id, box, gt id of the detection it follows or 0)."""
-    tracker = Tracker(params(**overrides), width)
+    tracker = build_tracker(params(**overrides), width)
     out = []
     for fd in dets:
         boxes = fd.boxes.copy()
         if shift:
             boxes[:, 0] = np.mod(boxes[:, 0] + shift, width)
-        tracker.predict()
-        tracker.update(boxes, fd.scores, fd.features if use_features else None)
+        tracker.step(boxes, fd.scores, fd.features if use_features else None)
         out.append([(t.track_id, t.box(width)) for t in tracker.output_tracks()])
     return out
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Refine a camera profile's lens centers, radii and rotation from real dual-fisheye frames.
 
-    python tools/calibrate_profile.py --input DUAL.mp4 --profile theta-s --output config/profiles/my-theta.toml [--frames 8]
+    python tools/calibrate_profile.py --input DUAL.mp4 --profile theta-s --output my-theta.toml [--frames 8]
 
 Frames are taken evenly from the video; the refined profile is written as TOML,
 named after the output file. The disagreement between the two lenses in the
@@ -17,8 +17,8 @@ from pathlib import Path
 import cv2
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.calibrate import calibrate, profile_toml  # noqa: E402
-from appliance.stitch import load_profile  # noqa: E402
+from appliance.camera.calibrate import calibrate, profile_toml  # noqa: E402
+from appliance.camera.profiles import load_profile  # noqa: E402
 
 
 def main() -> int:

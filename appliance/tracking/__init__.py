@@ -1,6 +1,12 @@
-"""Online multi-person tracking: DeepSORT on the cylinder of an equirectangular frame."""
+"""Online multi-person tracking: DeepSORT on the cylinder of an equirectangular frame.
+
+One concept per module: ``kalman`` (the motion model), ``distances`` (association
+costs), ``matching`` (Hungarian matching and the cascade), ``track`` (one
+person's state), ``tracker`` (the frame-by-frame DeepSORT loop).
+"""
 
 from .kalman import KalmanFilter
-from .tracker import Track, Tracker, TrackState
+from .track import Track, TrackState
+from .tracker import Tracker
 
 __all__ = ["KalmanFilter", "Track", "Tracker", "TrackState"]

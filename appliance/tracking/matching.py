@@ -51,8 +51,3 @@ def matching_cascade(cost_fn: CostFn, max_distance: float, ages: Sequence[int], 
         matches += m
     matched = {t for t, _ in matches}
     return matches, [t for t in track_idx if t not in matched], unmatched_d
-
-
-def gate(cost: np.ndarray, gating_distance: np.ndarray, threshold: float) -> np.ndarray:
-    """Costs of pairs outside the Kalman gate become infinite."""
-    return np.where(gating_distance > threshold, INFTY_COST, cost)

@@ -26,13 +26,12 @@ anyway every ``reid_refresh_frames``.
 
 from __future__ import annotations
 
-from enum import IntEnum
-
 import numpy as np
 
 from .. import geometry
 from . import distances, matching
 from .kalman import CHI2INV95, KalmanFilter
+from .track import Track, TrackState, boxes_to_xyah, xyah_to_boxes
 
 
 def box_area(boxes: np.ndarray) -> np.ndarray:
@@ -40,97 +39,46 @@ def box_area(boxes: np.ndarray) -> np.ndarray:
     return boxes[:, 2] * boxes[:, 3]
 
 
-class TrackState(IntEnum):
-    TENTATIVE = 1
-    CONFIRMED = 2
-    DELETED = 3
-
-
-def boxes_to_xyah(boxes: np.ndarray, width: float | None) -> np.ndarray:
-    """(N, 4) x, y, w, h -> (N, 4) center x, center y, aspect w/h, height (center x wrapped on a cylinder)."""
-    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    out = np.empty_like(b)
-    out[:, 0] = b[:, 0] + b[:, 2] / 2
-    out[:, 1] = b[:, 1] + b[:, 3] / 2
-    out[:, 2] = b[:, 2] / np.maximum(b[:, 3], 1e-9)
-    out[:, 3] = b[:, 3]
-    if width:
-        out[:, 0] = np.mod(out[:, 0], width)
-    return out
-
-
-def xyah_to_boxes(xyah: np.ndarray, width: float | None) -> np.ndarray:
-    """Inverse of boxes_to_xyah; x wrapped into [0, W) on a cylinder."""
-    s = np.asarray(xyah, dtype=np.float64).reshape(-1, 4)
-    w = s[:, 2] * s[:, 3]
-    out = np.stack([s[:, 0] - w / 2, s[:, 1] - s[:, 3] / 2, w, s[:, 3]], axis=1)
-    if width:
-        out[:, 0] = np.mod(out[:, 0], width)
-    return out
-
-
-class Track:
-    """One person's state: Kalman mean (8,) and covariance (8, 8), counters, appearance gallery (k, D)."""
-
-    def __init__(self, track_id: int, mean: np.ndarray, cov: np.ndarray, score: float, frame: int, n_init: int, budget: int):
-        self.track_id = track_id
-        self.mean = mean
-        self.cov = cov
-        self.score = score
-        self.hits = 1
-        self.age = 1
-        self.time_since_update = 0
-        self.state = TrackState.CONFIRMED if n_init <= 1 else TrackState.TENTATIVE
-        self.first_frame = frame
-        self.last_update_frame = frame
-        self.last_feature_frame = -(10**9)
-        self.seam_crossings = 0
-        self.last_cx = float(mean[0])
-        self._budget = budget
-        self._gallery: np.ndarray | None = None
-        self._gallery_len = 0
-        self._gallery_pos = 0
-
-    @property
-    def gallery(self) -> np.ndarray:
-        """(k, D) unit features, at most ``budget`` of the latest."""
-        if self._gallery is None:
-            return np.zeros((0, 0), np.float32)
-        return self._gallery[: self._gallery_len]
-
-    @property
-    def gallery_size(self) -> int:
-        return self._gallery_len
-
-    def add_feature(self, feature: np.ndarray, frame: int) -> None:
-        if self._gallery is None:
-            self._gallery = np.zeros((self._budget, len(feature)), np.float32)
-        self._gallery[self._gallery_pos] = feature  # ring buffer: the oldest is overwritten
-        self._gallery_pos = (self._gallery_pos + 1) % self._budget
-        self._gallery_len = min(self._gallery_len + 1, self._budget)
-        self.last_feature_frame = frame
-
-    def is_confirmed(self) -> bool:
-        return self.state == TrackState.CONFIRMED
-
-    def box(self, width: float | None) -> np.ndarray:
-        return xyah_to_boxes(self.mean[:4], width)[0]
-
-    def velocity(self) -> np.ndarray:
-        """(vx, vy) of the box center in pixels per frame."""
-        return self.mean[4:6].copy()
-
-
 class Tracker:
-    """DeepSORT over a cylinder of circumference ``width`` (None: a plain image, the paper's baseline)."""
+    """DeepSORT over a cylinder of circumference ``width`` (None: a plain image, the paper's baseline).
 
-    def __init__(self, params, width: float | None, kalman: KalmanFilter | None = None):
-        self.p = params
+    Parameters are DeepSORT's (the values of its reference application are the
+    defaults): ``max_age`` frames a confirmed track survives unseen, ``n_init``
+    hits that confirm a track, ``max_iou_distance`` and ``max_cosine_distance``
+    the ceilings of the IoU and appearance stages, ``nn_budget`` features kept
+    per track, ``gate_position_only`` gates on the center alone. Re-id cost:
+    ``reid_skip_unambiguous`` leaves certain matches unembedded, refreshed every
+    ``reid_refresh_frames``. ``kalman`` is the motion model (default: a
+    KalmanFilter on the same cylinder).
+    """
+
+    def __init__(
+        self,
+        width: float | None = None,
+        *,
+        max_age: int = 30,
+        n_init: int = 3,
+        max_iou_distance: float = 0.7,
+        max_cosine_distance: float = 0.2,
+        nn_budget: int = 100,
+        gate_position_only: bool = False,
+        reid_skip_unambiguous: bool = True,
+        reid_refresh_frames: int = 10,
+        kalman: KalmanFilter | None = None,
+    ):
         self.width = width
-        self.kf = kalman or KalmanFilter(width, params.std_weight_position, params.std_weight_velocity)
+        self.max_age = max_age
+        self.n_init = n_init
+        self.max_iou_distance = max_iou_distance
+        self.max_cosine_distance = max_cosine_distance
+        self.nn_budget = nn_budget
+        self.gate_position_only = gate_position_only
+        self.reid_skip_unambiguous = reid_skip_unambiguous
+        self.reid_refresh_frames = reid_refresh_frames
+        self.kf = kalman or KalmanFilter(width)
         if (self.kf.width or None) != (width or None):
             raise ValueError("the Kalman filter and the tracker must agree on the cylinder width")
-        self.gating_threshold = CHI2INV95[2 if params.gate_position_only else 4]
+        self.gating_threshold = CHI2INV95[2 if gate_position_only else 4]
         self.tracks: list[Track] = []
         self.frame = 0
         self._next_id = 1
@@ -156,6 +104,11 @@ class Tracker:
             t.age += 1
             t.time_since_update += step
 
+    def step(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None, frame_index: int | None = None) -> None:
+        """One frame with detections: predict, then update."""
+        self.predict()
+        self.update(boxes, scores, features, frame_index)
+
     def needs_embedding(self, boxes: np.ndarray, limit: int = 0) -> np.ndarray:
         """(M,) bool: which detections of this frame need an appearance feature (call after predict).
 
@@ -168,9 +121,9 @@ class Tracker:
         if not self.tracks or not len(boxes):
             return need if not limit else need & (np.arange(len(boxes)) < limit)
         ctx = self._context(boxes)
-        if self.p.reid_skip_unambiguous:
+        if self.reid_skip_unambiguous:
             for ti, di in self._unambiguous_pairs(ctx):
-                if self.frame - self.tracks[ti].last_feature_frame < self.p.reid_refresh_frames:
+                if self.frame - self.tracks[ti].last_feature_frame < self.reid_refresh_frames:
                     need[di] = False
         if limit and need.sum() > limit:
             near = ((ctx["gating"] <= self.gating_threshold) | (ctx["iou_cost"] < 1.0)).sum(axis=0)
@@ -180,8 +133,13 @@ class Tracker:
             need[chosen] = True
         return need
 
-    def update(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None) -> None:
-        """Associate this frame's detections (M, 4) with the tracks, with features (M, D) or NaN rows where absent."""
+    def update(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None, frame_index: int | None = None) -> None:
+        """Associate this frame's detections (M, 4) with the tracks, with features (M, D) or NaN rows where absent.
+
+        ``frame_index``: the caller's number for this frame (a source frame index), kept as each
+        updated track's ``last_seen``; default the tracker's own frame count.
+        """
+        seen = self.frame if frame_index is None else int(frame_index)
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         m = len(boxes)
@@ -205,7 +163,7 @@ class Tracker:
 
             gated = self._gated_appearance(ctx, feats, has_feat)
             m_a, um_a, unmatched_d = matching.matching_cascade(
-                lambda ti, di: gated[np.ix_(ti, di)], self.p.max_cosine_distance,
+                lambda ti, di: gated[np.ix_(ti, di)], self.max_cosine_distance,
                 [self.tracks[i].time_since_update for i in confirmed], confirmed, unmatched_d,
             )
             # DeepSORT gives the IoU stage only tracks missed for one frame; a track with no
@@ -215,7 +173,7 @@ class Tracker:
             um_a = [i for i in um_a if i not in set(second)]
             iou = ctx["iou_cost"]
             m_b, um_b, unmatched_d = matching.min_cost_matching(
-                lambda ti, di: iou[np.ix_(ti, di)], self.p.max_iou_distance, iou_candidates, unmatched_d,
+                lambda ti, di: iou[np.ix_(ti, di)], self.max_iou_distance, iou_candidates, unmatched_d,
             )
             matches += m_a + m_b
             unmatched_t = um_a + um_b
@@ -225,13 +183,13 @@ class Tracker:
             di = np.array([d for _, d in matches])
             new_mean, new_cov = self.kf.update(ctx["mean"][ti], ctx["cov"][ti], meas[di], ctx["S_inv"][ti])
             for k, (i, d) in enumerate(zip(ti, di)):
-                self._mark_hit(self.tracks[i], new_mean[k], new_cov[k], scores[d], feats[d] if has_feat[d] else None)
+                self._mark_hit(self.tracks[i], new_mean[k], new_cov[k], scores[d], feats[d] if has_feat[d] else None, seen)
         for i in unmatched_t:
             self._mark_missed(self.tracks[i])
         if unmatched_d:
             new_mean, new_cov = self.kf.initiate(meas[unmatched_d])
             for k, d in enumerate(unmatched_d):
-                t = Track(self._next_id, new_mean[k], new_cov[k], float(scores[d]), self.frame, self.p.n_init, self.p.nn_budget)
+                t = Track(self._next_id, new_mean[k], new_cov[k], float(scores[d]), seen, self.n_init, self.nn_budget)
                 self._next_id += 1
                 if has_feat[d]:
                     t.add_feature(feats[d], self.frame)
@@ -253,8 +211,8 @@ class Tracker:
         cov = np.stack([t.cov for t in self.tracks])
         meas = boxes_to_xyah(boxes, self.width)
         full = self.kf.innovation_inverse(mean, cov)
-        gate_proj = self.kf.innovation_inverse(mean, cov, True) if self.p.gate_position_only else full
-        gating = self.kf.gating_distance(mean, cov, meas, self.p.gate_position_only, projected=gate_proj)
+        gate_proj = self.kf.innovation_inverse(mean, cov, True) if self.gate_position_only else full
+        gating = self.kf.gating_distance(mean, cov, meas, self.gate_position_only, projected=gate_proj)
         track_boxes = xyah_to_boxes(mean[:, :4], self.width)
         ctx = {"frame": self.frame, "boxes": boxes.copy(), "mean": mean, "cov": cov, "S_inv": full[1],
                "gating": gating, "iou_cost": distances.iou_cost(track_boxes, boxes, self.width)}
@@ -280,11 +238,11 @@ class Tracker:
             if not t.is_confirmed() or t.time_since_update != 1 or per_track[ti] != 1:
                 continue
             di = int(np.argmax(near[ti]))
-            if per_det[di] == 1 and ctx["iou_cost"][ti, di] <= self.p.max_iou_distance:
+            if per_det[di] == 1 and ctx["iou_cost"][ti, di] <= self.max_iou_distance:
                 pairs.append((ti, di))
         return pairs
 
-    def _mark_hit(self, t: Track, mean, cov, score, feature) -> None:
+    def _mark_hit(self, t: Track, mean, cov, score, feature, seen: int) -> None:
         if self.width:
             # the short way from the last corrected center to this one leaves [0, W): it crossed the seam
             moved = t.last_cx + geometry.circular_dx(mean[0], t.last_cx, self.width)
@@ -295,12 +253,12 @@ class Tracker:
         t.score = float(score)
         t.hits += 1
         t.time_since_update = 0
-        t.last_update_frame = self.frame
+        t.last_seen = seen
         if feature is not None:
             t.add_feature(feature, self.frame)
-        if t.state == TrackState.TENTATIVE and t.hits >= self.p.n_init:
+        if t.state == TrackState.TENTATIVE and t.hits >= self.n_init:
             t.state = TrackState.CONFIRMED
 
     def _mark_missed(self, t: Track) -> None:
-        if t.state == TrackState.TENTATIVE or t.time_since_update > self.p.max_age:
+        if t.state == TrackState.TENTATIVE or t.time_since_update > self.max_age:
             t.state = TrackState.DELETED

@@ -8,7 +8,6 @@ sessions in parallel threads.
 
 from __future__ import annotations
 
-import logging
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -16,10 +15,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import models
-from .errors import ModelError
-
-log = logging.getLogger(__name__)
+from ..config import ApplianceConfig
+from ..errors import ModelError
+from ..resources import optional_model
+from .sessions import available_cores, load_onnx, make_session, tensor_shape
 
 REID_EXPECTED = "a re-id ONNX model: input float32 [1, 256, 128, 3] (NHWC, BGR 0-255), output [1, D]"
 CROP_SIZE = (128, 256)  # width, height
@@ -51,21 +50,20 @@ class ReidEmbedder:
 
     def __init__(self, path: Path, sessions: int):
         self.path = path
-        model = models.load_onnx(path, REID_EXPECTED)
-        inp = models.tensor_shape(model.graph.input[0])
-        out = models.tensor_shape(model.graph.output[0])
+        model = load_onnx(path, REID_EXPECTED)
+        inp = tensor_shape(model.graph.input[0])
+        out = tensor_shape(model.graph.output[0])
         if inp[1:] != [256, 128, 3] or len(out) != 2 or not isinstance(out[1], int):
             raise ModelError(f"model {path} has input {inp} and output {out}; expected {REID_EXPECTED}")
         self.dim = out[1]
         self.sessions_count = max(1, sessions)
         data = model.SerializeToString()
-        self._sessions = [models.make_session(data, 1, path, REID_EXPECTED) for _ in range(self.sessions_count)]
+        self._sessions = [make_session(data, 1, path, REID_EXPECTED) for _ in range(self.sessions_count)]
         self._input = self._sessions[0].get_inputs()[0].name
         self._local = threading.local()
         self._pool = ThreadPoolExecutor(self.sessions_count, thread_name_prefix="reid") if self.sessions_count > 1 else None
         self._slot = iter(range(10**12))
         self._slot_lock = threading.Lock()
-        self.crops_embedded = 0
 
     def _session(self):
         sess = getattr(self._local, "session", None)
@@ -87,7 +85,6 @@ class ReidEmbedder:
             return np.zeros((0, self.dim), np.float32)
         width = frame.shape[1] if cylinder else None
         crops = [crop_wrapped(frame, b, width) for b in boxes]
-        self.crops_embedded += len(crops)
         if self._pool is None or len(crops) == 1:
             feats = [self._embed_one(c) for c in crops]
         else:
@@ -99,18 +96,14 @@ class ReidEmbedder:
             self._pool.shutdown(wait=False)
 
 
-def build_embedder(cfg) -> ReidEmbedder | None:
+def build_embedder(cfg: ApplianceConfig) -> ReidEmbedder | None:
     """The configured embedder; None when re-id is disabled or its model file is missing (with a warning).
 
     A malformed model file is an error.
     """
     if not cfg.reid.enabled:
         return None
-    path = models.find_model(cfg.reid.model, cfg.models_dir)
+    path = optional_model(cfg.reid.model, cfg.models_dir, "re-id model", "TRACKING WITHOUT APPEARANCE (motion and IoU only)")
     if path is None:
-        log.warning(
-            "no re-id model %r found (looked in: %s); TRACKING WITHOUT APPEARANCE (motion and IoU only)",
-            cfg.reid.model, ", ".join(str(d) for d in models.model_search_dirs(cfg.models_dir)),
-        )
         return None
-    return ReidEmbedder(path, cfg.reid.sessions or models.available_cores())
+    return ReidEmbedder(path, cfg.reid.sessions or available_cores())

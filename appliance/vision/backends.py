@@ -20,9 +20,9 @@ from typing import Protocol
 
 import numpy as np
 
-from . import models
-from .errors import ModelError
-from .geometry import nms_cylinder
+from ..errors import ModelError
+from ..geometry import nms_cylinder
+from .sessions import load_onnx, make_session, tensor_shape
 
 YOLOX_EXPECTED = "a YOLOX ONNX model: input float32 [1, 3, H, W] (BGR 0-255), output [1, rows, 5 + classes]"
 ULTRALYTICS_EXPECTED = "an Ultralytics YOLOv8/YOLO11 ONNX model: input float32 [1, 3, H, W] (RGB 0-1), output [1, 4 + classes, N]"
@@ -107,9 +107,9 @@ class YoloxBackend:
         self.person_class = person_class
         self.score_threshold = score_threshold
         self.nms_iou = nms_iou
-        self._model = models.load_onnx(path, YOLOX_EXPECTED)
-        inp = models.tensor_shape(self._model.graph.input[0])
-        out = models.tensor_shape(self._model.graph.output[0])
+        self._model = load_onnx(path, YOLOX_EXPECTED)
+        inp = tensor_shape(self._model.graph.input[0])
+        out = tensor_shape(self._model.graph.output[0])
         if len(inp) != 4 or inp[1] != 3 or len(out) != 3 or not isinstance(out[2], int) or out[2] < 6:
             raise ModelError(f"model {path} has input {inp} and output {out}; expected {YOLOX_EXPECTED}")
         self.num_classes = out[2] - 5
@@ -135,7 +135,7 @@ class YoloxBackend:
         del model.graph.value_info[:]
         if batch > 1:
             _free_batch_in_head_reshapes(model, 5 + self.num_classes)
-        return models.make_session(model.SerializeToString(), intra_threads, self.path, YOLOX_EXPECTED)
+        return make_session(model.SerializeToString(), intra_threads, self.path, YOLOX_EXPECTED)
 
     def infer(self, images: np.ndarray, intra_threads: int) -> list[np.ndarray]:
         b, h, w, _ = images.shape
@@ -167,9 +167,9 @@ class UltralyticsBackend:
         self.person_class = person_class
         self.score_threshold = score_threshold
         self.nms_iou = nms_iou
-        model = models.load_onnx(path, ULTRALYTICS_EXPECTED)
-        inp = models.tensor_shape(model.graph.input[0])
-        out = models.tensor_shape(model.graph.output[0])
+        model = load_onnx(path, ULTRALYTICS_EXPECTED)
+        inp = tensor_shape(model.graph.input[0])
+        out = tensor_shape(model.graph.output[0])
         if len(inp) != 4 or inp[1] != 3 or len(out) != 3 or not isinstance(out[1], int) or out[1] < 5:
             raise ModelError(f"model {path} has input {inp} and output {out}; expected {ULTRALYTICS_EXPECTED}")
         self.num_classes = out[1] - 4
@@ -179,7 +179,7 @@ class UltralyticsBackend:
         self.fixed_input_size = (fixed_hw[1], fixed_hw[0]) if all(isinstance(v, int) for v in fixed_hw) else None
         self._fixed_batch = inp[0] if isinstance(inp[0], int) else None
         self._bytes = model.SerializeToString()
-        self._sessions = _SessionCache(lambda intra: models.make_session(self._bytes, intra, self.path, ULTRALYTICS_EXPECTED))
+        self._sessions = _SessionCache(lambda intra: make_session(self._bytes, intra, self.path, ULTRALYTICS_EXPECTED))
 
     def infer(self, images: np.ndarray, intra_threads: int) -> list[np.ndarray]:
         sess = self._sessions.get((intra_threads,))
@@ -199,8 +199,8 @@ class UltralyticsBackend:
 
 def sniff_backend(path: Path) -> str:
     """'yolox' or 'ultralytics' from the output layout of an ONNX file."""
-    model = models.load_onnx(path, f"{YOLOX_EXPECTED}, or {ULTRALYTICS_EXPECTED}")
-    out = models.tensor_shape(model.graph.output[0])
+    model = load_onnx(path, f"{YOLOX_EXPECTED}, or {ULTRALYTICS_EXPECTED}")
+    out = tensor_shape(model.graph.output[0])
     if len(out) == 3 and isinstance(out[2], int) and out[2] >= 6 and (not isinstance(out[1], int) or out[1] > out[2]):
         return "yolox"
     if len(out) == 3 and isinstance(out[1], int) and out[1] >= 5:

@@ -14,7 +14,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from .capture import Frame, pace
+from .frames import Frame, pace
 
 
 @dataclass(frozen=True)
@@ -57,6 +57,9 @@ class SyntheticSource:
             Walker(-60.0, 12.0, -6.0, 38.0, (30, 120, 40)),
             Walker(40.0, -10.0, -3.0, 26.0, (60, 60, 60)),
         ]
+
+    def close(self) -> None:
+        pass  # nothing held open
 
     def render(self, t: float) -> np.ndarray:
         w, h = self.size

@@ -1,10 +1,5 @@
 """Dual-fisheye -> equirectangular stitching with maps computed once per profile and size.
 
-A camera profile (config/profiles/NAME.toml) says how a frame is laid out:
-``equirect`` (nothing to do) or ``dual_fisheye``: two equidistant fisheye
-lenses (r = f * theta) side by side, each with its image circle's center and
-radius (as fractions of the frame height), field of view and orientation.
-
 World frame: z forward (yaw 0), x right (yaw +90 deg), y up. A lens looking at
 yaw psi is the forward lens turned by psi about the vertical axis; in its image,
 right is the lens's right and up is world up (roll and pitch refine that).
@@ -18,78 +13,14 @@ compensated by a radial gain.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from .config import _format_error
-from .errors import ConfigError
-
-PROFILES_DIR = Path(__file__).resolve().parent.parent / "config" / "profiles"
-
-
-class Lens(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    center_x: float = Field(..., description="image circle center x, as a fraction of the frame height")
-    center_y: float = Field(..., description="image circle center y, as a fraction of the frame height")
-    radius: float = Field(..., gt=0.0, le=2.0, description="image circle radius, as a fraction of the frame height")
-    fov_deg: float = Field(195.0, gt=90.0, le=280.0)
-    yaw_deg: float = Field(0.0, ge=-360.0, le=360.0)
-    pitch_deg: float = Field(0.0, ge=-90.0, le=90.0)
-    roll_deg: float = Field(0.0, ge=-180.0, le=180.0)
-    #: vignetting: brightness at the image circle's edge relative to its center (1 = none)
-    edge_brightness: float = Field(1.0, gt=0.1, le=1.0)
-
-
-class Profile(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    name: str
-    description: str = ""
-    layout: Literal["equirect", "dual_fisheye"]
-    #: width / height of the frames this profile is for (2 for side-by-side square lenses)
-    aspect: float = Field(2.0, gt=0.2, le=8.0)
-    lenses: list[Lens] = []
-    blend_deg: float = Field(5.0, ge=0.0, le=45.0)
-    compensate_falloff: bool = False
-    #: USB ids of cameras that use this profile, "vvvv:pppp"
-    usb_ids: list[str] = []
-
-    @model_validator(mode="after")
-    def _check(self):
-        if self.layout == "dual_fisheye" and len(self.lenses) != 2:
-            raise ValueError("a dual_fisheye profile needs exactly two lenses")
-        if self.layout == "equirect" and self.lenses:
-            raise ValueError("an equirect profile has no lenses")
-        return self
-
-
-def load_profile(name_or_path: str, profiles_dir: Path | None = None) -> Profile:
-    """A profile by name (config/profiles/NAME.toml) or path; errors name the file and the key."""
-    p = Path(name_or_path)
-    if p.suffix != ".toml":
-        p = (profiles_dir or PROFILES_DIR) / f"{name_or_path}.toml"
-    if not p.is_file():
-        known = ", ".join(sorted(x.stem for x in (profiles_dir or PROFILES_DIR).glob("*.toml")))
-        raise ConfigError(f"camera profile {name_or_path!r} not found ({p}); known profiles: {known}")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"profile {p} is not valid TOML: {exc}") from None
-    try:
-        return Profile.model_validate(data)
-    except ValidationError as err:
-        raise ConfigError(_format_error(err, f"profile {p}")) from None
-
-
-def list_profiles(profiles_dir: Path | None = None) -> list[Profile]:
-    return [load_profile(str(p)) for p in sorted((profiles_dir or PROFILES_DIR).glob("*.toml"))]
+from ..errors import ConfigError
+from .frames import Frame, FrameSource
+from .profiles import Lens, Profile
 
 
 # -- geometry (pure) ---------------------------------------------------------------------------------
@@ -216,12 +147,6 @@ class Stitcher:
                 rects.append(_BlendRect(rs, cs, m0, m1, np.ascontiguousarray(w0[rs, cs], np.float32), np.ascontiguousarray(w1[rs, cs], np.float32)))
         return rects
 
-    @property
-    def blend_fraction(self) -> float:
-        """Share of output pixels that are blended from both lenses."""
-        out_w, out_h = self.output_size
-        return sum((r.rows.stop - r.rows.start) * (r.cols.stop - r.cols.start) for r in self.rects) / (out_w * out_h)
-
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         if (frame.shape[1], frame.shape[0]) != self.input_size:
             raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, the stitcher was built for {self.input_size[0]}x{self.input_size[1]}")
@@ -271,28 +196,21 @@ class StitchedSource:
     changes (a camera renegotiated). ``output_size`` None: 2H x H of the input.
     """
 
-    def __init__(self, source, profile: Profile, output_size: tuple[int, int] | None = None, blend: bool = True):
+    def __init__(self, source: FrameSource, profile: Profile, output_size: tuple[int, int] | None = None, blend: bool = True):
         self.source = source
         self.profile = profile
         self.output_size = output_size
         self.blend = blend
-        self.fps = getattr(source, "fps", 0.0)
-        self.frame_count = getattr(source, "frame_count", 0)
-        self.path = getattr(source, "path", "")
+        self.fps = source.fps
+        self.path = source.path
         self._stitcher: Stitcher | None = None
 
     @property
     def skipped(self) -> int:
-        return getattr(self.source, "skipped", 0)
-
-    @property
-    def size(self):
-        return self.output_size
+        return self.source.skipped
 
     def close(self) -> None:
-        close = getattr(self.source, "close", None)
-        if close:
-            close()
+        self.source.close()
 
     def stitch(self, image: np.ndarray) -> np.ndarray:
         h, w = image.shape[:2]
@@ -302,8 +220,6 @@ class StitchedSource:
         return self._stitcher(image)
 
     def __iter__(self):
-        from .capture import Frame
-
         for f in self.source:
             yield Frame(f.index, f.timestamp, self.stitch(f.image))
 
@@ -316,13 +232,3 @@ def parse_size(text: str) -> tuple[int, int]:
     if not (16 <= w <= 16384 and 16 <= h <= 16384):
         raise ConfigError(f"size {text} is out of range (16..16384)")
     return w, h
-
-
-def with_profile(source, profile_name: str | None, size: str | None, blend: bool = True):
-    """``source`` itself for equirect input (no profile, or an equirect profile), else stitched."""
-    if not profile_name:
-        return source
-    profile = load_profile(profile_name)
-    if profile.layout == "equirect":
-        return source
-    return StitchedSource(source, profile, parse_size(size) if size else None, blend)

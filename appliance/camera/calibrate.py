@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 from scipy.optimize import minimize
 
-from .stitch import Profile, equirect_directions, fisheye_project
+from .profiles import Profile
+from .stitch import equirect_directions, fisheye_project
 
 # Lens 0's center stays put: moving it turns the whole rig, which the shared band cannot see.
 PARAMS = [("0", "radius"), ("1", "center_x"), ("1", "center_y"), ("1", "radius"), ("1", "yaw_deg"), ("1", "pitch_deg"), ("1", "roll_deg")]
@@ -84,18 +85,12 @@ def calibrate(profile: Profile, frames: list[np.ndarray], max_evals: int = 1500)
 
 
 def profile_toml(profile: Profile) -> str:
-    """A profile as TOML text (the format of config/profiles/*.toml)."""
-    def val(v):
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return '"' + v.replace("\\\\", "\\\\\\\\").replace('"', '\\\\"') + '"'
-        if isinstance(v, list):
-            return "[" + ", ".join(val(x) for x in v) + "]"
-        return repr(round(float(v), 6)) if isinstance(v, float) else str(v)
+    """A profile as TOML text (the format of the shipped camera/profiles/*.toml), written by a TOML library."""
+    import tomli_w
 
     data = profile.model_dump()
-    lines = [f"{k} = {val(v)}" for k, v in data.items() if k != "lenses"]
-    for lens in data["lenses"]:
-        lines += ["", "[[lenses]]"] + [f"{k} = {val(v)}" for k, v in lens.items()]
-    return "\n".join(lines) + "\n"
+    for lens in data["lenses"]:  # six decimals: far below what a lens fit resolves
+        for key, value in lens.items():
+            if isinstance(value, float):
+                lens[key] = round(value, 6)
+    return tomli_w.dumps(data)

@@ -6,60 +6,31 @@
   the middle part of their section, map them back to the input frame and merge
   across sections with NMS on the cylinder.
 * BandDetector (baseline): one detection on the whole band.
-* MotionDetector: background subtraction for a static camera; the fallback when
-  no model file is found.
+* build_detector picks the one the config asks for, or the motion fallback
+  (vision.motion) when no model file is found.
 
 All return ``Detections`` in input-frame pixels, x wrapped into [0, W).
 """
 
 from __future__ import annotations
 
-import logging
 import math
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from . import geometry, models
+from .. import geometry
+from ..config import ApplianceConfig, DetectionConfig, DetectorConfig
+from ..resources import optional_model
 from .backends import ULTRALYTICS_EXPECTED, YOLOX_EXPECTED, DetectorBackend, load_backend
-from .config import ApplianceConfig, DetectionConfig, DetectorConfig
-
-log = logging.getLogger(__name__)
+from .detections import Detections, Detector, StageTimes, finish_boxes
+from .motion import MotionDetector
+from .sessions import available_cores
 
 PAD_VALUE = 114  # YOLOX's letterbox fill
-
-
-@dataclass
-class Detections:
-    """Person boxes of one frame: ``boxes`` (N, 4) x, y, w, h with x in [0, W); ``scores`` (N,)."""
-
-    boxes: np.ndarray
-    scores: np.ndarray
-    #: index of the section each box came from (-1 for whole-band detectors), (N,)
-    sections: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-    @classmethod
-    def empty(cls) -> "Detections":
-        return cls(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=np.int64))
-
-    def __len__(self) -> int:
-        return len(self.scores)
-
-
-@dataclass
-class StageTimes:
-    """Milliseconds spent on the last frame, by stage."""
-
-    preprocess_ms: float = 0.0
-    inference_ms: float = 0.0
-    postprocess_ms: float = 0.0
-
-    @property
-    def total_ms(self) -> float:
-        return self.preprocess_ms + self.inference_ms + self.postprocess_ms
 
 
 @dataclass(frozen=True)
@@ -73,13 +44,14 @@ class _Letterbox:
     starts: tuple[int, ...]  # x of each section in the resized band
     section_size: tuple[int, int]  # (width, height) of a section in the resized band
     input_size: tuple[int, int]  # (width, height) fed to the model
-    keep: tuple[float, float]  # middle part [lo, hi) of a section, in input pixels
+    sections: tuple[geometry.Section, ...]  # in input-frame pixels: their middle parts decide which boxes are kept
 
 
 class SectionedDetector:
     """The proposed multi-section detector."""
 
     mode = "proposed"
+    is_fallback = False
 
     def __init__(self, backend: DetectorBackend, detection: DetectionConfig, detector: DetectorConfig, strategy: str, threads: int):
         if strategy not in ("batch", "threads", "sequential"):
@@ -93,6 +65,14 @@ class SectionedDetector:
         self._layout: _Letterbox | None = None
         self._batch: np.ndarray | None = None
         self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="sections") if strategy == "threads" and self.threads > 1 else None
+
+    @property
+    def sections_per_frame(self) -> int:
+        return self.cfg.sections
+
+    @property
+    def description(self) -> str:
+        return f"{self.backend.name} {self.mode}"
 
     def close(self) -> None:
         if self._pool:
@@ -116,8 +96,8 @@ class SectionedDetector:
         r = band_w / width  # input pixels -> resized-band pixels
         starts = tuple(int(round(sec.x0 * r)) % band_w for sec in sections)
         first = sections[0]
-        keep = ((first.keep_x0 - first.x0) * r, (first.keep_x1 - first.x0) * r)
-        return _Letterbox((width, height), first.y0, first.y0 + first.height, (band_w, band_h), starts, (sec_w, band_h), (in_w, in_h), keep)
+        return _Letterbox((width, height), first.y0, first.y0 + first.height, (band_w, band_h), starts, (sec_w, band_h),
+                          (in_w, in_h), tuple(sections))
 
     def preprocess(self, frame: np.ndarray) -> np.ndarray:
         """(sections, in_h, in_w, 3) uint8: every section letterboxed into the model's input."""
@@ -144,17 +124,14 @@ class SectionedDetector:
         return [f.result()[0] for f in futures]
 
     def postprocess(self, per_section: list[np.ndarray]) -> Detections:
+        """Boxes (K, 5) per section in model-input pixels -> kept boxes in input-frame pixels, merged."""
         lay = self._layout
+        assert lay is not None, "postprocess follows preprocess"
         w, h = lay.frame_size
         ax = lay.band_size[0] / w
         ay = lay.band_size[1] / (lay.y1 - lay.y0)
-        lo, hi = lay.keep
         boxes, scores, secs = [], [], []
         for k, det in enumerate(per_section):
-            if len(det) == 0:
-                continue
-            cx = det[:, 0] + det[:, 2] / 2
-            det = det[(cx >= lo) & (cx < hi)]
             if len(det) == 0:
                 continue
             b = np.empty((len(det), 4))
@@ -162,12 +139,15 @@ class SectionedDetector:
             b[:, 1] = det[:, 1] / ay + lay.y0
             b[:, 2] = det[:, 2] / ax
             b[:, 3] = det[:, 3] / ay
-            boxes.append(b)
-            scores.append(det[:, 4])
-            secs.append(np.full(len(det), k))
+            keep = geometry.in_keep_zone(np.mod(b[:, 0] + b[:, 2] / 2, w), lay.sections[k], w)
+            if not keep.any():
+                continue
+            boxes.append(b[keep])
+            scores.append(det[keep, 4])
+            secs.append(np.full(int(keep.sum()), k))
         if not boxes:
             return Detections.empty()
-        return _finish(np.concatenate(boxes), np.concatenate(scores), np.concatenate(secs), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height)
+        return finish_boxes(np.concatenate(boxes), np.concatenate(scores), np.concatenate(secs), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height)
 
     def detect(self, frame: np.ndarray) -> Detections:
         t0 = time.perf_counter()
@@ -181,24 +161,6 @@ class SectionedDetector:
         return dets
 
 
-def _finish(boxes, scores, secs, width, height, merge_iou, min_height, cylinder=True) -> Detections:
-    """Clip vertically (and horizontally on a plain image), drop tiny boxes, merge duplicates with NMS."""
-    y1 = np.clip(boxes[:, 1], 0, height)
-    y2 = np.clip(boxes[:, 1] + boxes[:, 3], 0, height)
-    boxes[:, 1], boxes[:, 3] = y1, y2 - y1
-    if cylinder:
-        boxes[:, 0] = np.mod(boxes[:, 0], width)
-        boxes[:, 2] = np.minimum(boxes[:, 2], width)
-    else:
-        x1 = np.clip(boxes[:, 0], 0, width)
-        x2 = np.clip(boxes[:, 0] + boxes[:, 2], 0, width)
-        boxes[:, 0], boxes[:, 2] = x1, x2 - x1
-    ok = (boxes[:, 3] >= min_height) & (boxes[:, 2] > 0)
-    boxes, scores, secs = boxes[ok], scores[ok], secs[ok]
-    keep = geometry.nms_cylinder(boxes, scores, merge_iou, width if cylinder else None)
-    return Detections(boxes[keep], scores[keep], secs[keep])
-
-
 class BandDetector:
     """The paper's baseline: the whole band letterboxed into one detector input.
 
@@ -206,6 +168,8 @@ class BandDetector:
     """
 
     mode = "baseline"
+    is_fallback = False
+    sections_per_frame = 1
 
     def __init__(self, backend: DetectorBackend, detection: DetectionConfig, detector: DetectorConfig, threads: int):
         self.backend = backend
@@ -234,82 +198,18 @@ class BandDetector:
         if len(det):
             b = det[:, :4] / np.array([bw / w, bh / (y1 - y0), bw / w, bh / (y1 - y0)])
             b[:, 1] += y0
-            out = _finish(b, det[:, 4].copy(), np.full(len(det), -1), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height, cylinder=False)
+            out = finish_boxes(b, det[:, 4].copy(), np.full(len(det), -1), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height, cylinder=False)
         else:
             out = Detections.empty()
         self.timing = StageTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3)
         return out
 
-    def close(self) -> None:
-        pass
-
-
-class MotionDetector:
-    """Moving-blob detector for a static camera (no model weights needed).
-
-    MOG2 background subtraction on a downscaled band; blobs are boxes. Blobs that
-    touch both the left and the right edge at overlapping rows are one person on
-    the seam and are joined into one box.
-    """
-
-    mode = "motion"
-
-    def __init__(self, detection: DetectionConfig, min_area_fraction: float = 0.0004, work_width: int = 640):
-        self.cfg = detection
-        self.work_width = work_width
-        self.min_area_fraction = min_area_fraction
-        self.subtractor = cv2.createBackgroundSubtractorMOG2(history=300, varThreshold=25, detectShadows=False)
-        self.kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-        self.timing = StageTimes()
-
-    def detect(self, frame: np.ndarray) -> Detections:
-        t0 = time.perf_counter()
-        h, w = frame.shape[:2]
-        y0, y1 = geometry.band_rows(self.cfg.band_pitch_top, self.cfg.band_pitch_bottom, h)
-        s = self.work_width / w
-        small = cv2.resize(frame[y0:y1], (self.work_width, max(1, int(round((y1 - y0) * s)))), interpolation=cv2.INTER_AREA)
-        t1 = time.perf_counter()
-        mask = self.subtractor.apply(small)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self.kernel)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self.kernel, iterations=2)
-        n, _, stats, _ = cv2.connectedComponentsWithStats((mask > 0).astype(np.uint8))
-        t2 = time.perf_counter()
-        min_area = self.min_area_fraction * mask.size * 4
-        blobs = [tuple(int(v) for v in stats[i, :4]) for i in range(1, n) if stats[i, 4] >= min_area / 4 and stats[i, 3] >= 4]
-        blobs = _join_seam_blobs(blobs, mask.shape[1])
-        if not blobs:
-            self.timing = StageTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3)
-            return Detections.empty()
-        b = np.array(blobs, dtype=np.float64) / s
-        b[:, 1] += y0
-        areas = b[:, 2] * b[:, 3]
-        scores = np.clip(areas / (areas.max() + 1e-9), 0.3, 1.0) * 0.9
-        out = _finish(b, scores, np.full(len(b), -1), w, h, 0.3, 4.0)
-        self.timing = StageTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3)
-        return out
+    @property
+    def description(self) -> str:
+        return f"{self.backend.name} {self.mode}"
 
     def close(self) -> None:
         pass
-
-
-def _join_seam_blobs(blobs: list[tuple[int, int, int, int]], width: int) -> list[tuple[int, int, int, int]]:
-    """Join a blob touching x = 0 with one touching x = W at overlapping rows into one wrapped box."""
-    left = [b for b in blobs if b[0] == 0]
-    right = [b for b in blobs if b[0] + b[2] >= width]
-    joined = set()
-    out = [b for b in blobs if b not in left and b not in right]
-    for r in right:
-        for l in left:
-            if l in joined:
-                continue
-            if min(r[1] + r[3], l[1] + l[3]) > max(r[1], l[1]):
-                top = min(r[1], l[1])
-                bottom = max(r[1] + r[3], l[1] + l[3])
-                out.append((r[0], top, width - r[0] + l[2], bottom - top))
-                joined.update([l, r])
-                break
-    out += [b for b in left + right if b not in joined]
-    return out
 
 
 def resolve_strategy(parallel: str) -> str:
@@ -318,21 +218,17 @@ def resolve_strategy(parallel: str) -> str:
     return "threads" if parallel == "auto" else parallel
 
 
-def build_detector(cfg: ApplianceConfig, mode: str | None = None):
+def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
     """The detector the config asks for; the motion fallback (with a warning) when no model file exists."""
     mode = mode or cfg.detection.mode
     dc = cfg.detector
-    threads = dc.threads or models.available_cores()
+    threads = dc.threads or available_cores()
     if dc.backend == "motion":
         return MotionDetector(cfg.detection)
-    path = models.find_model(dc.model, cfg.models_dir)
+    expected = ULTRALYTICS_EXPECTED if dc.backend == "ultralytics" else YOLOX_EXPECTED
+    path = optional_model(dc.model, cfg.models_dir, f"detector model ({expected})",
+                          "FALLING BACK to the motion detector, which only sees moving people")
     if path is None:
-        log.warning(
-            "no detector model %r found (looked in: %s; expected %s); FALLING BACK to the motion detector, which only sees moving people",
-            dc.model,
-            ", ".join(str(d) for d in models.model_search_dirs(cfg.models_dir)),
-            YOLOX_EXPECTED if dc.backend != "ultralytics" else ULTRALYTICS_EXPECTED,
-        )
         return MotionDetector(cfg.detection)
     backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou)
     if mode == "baseline":

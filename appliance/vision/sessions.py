@@ -1,58 +1,11 @@
-"""Finding and loading model files.
-
-A model name is looked up, in order, as: an absolute or existing path; in the
-config's ``models_dir``; in ``$APPLIANCE_MODELS``; in ``../shared/models`` next to
-the project (development and CI). A missing or malformed file is a ModelError
-that names the path and what the model was expected to look like.
-"""
+"""ONNX models: parsing with a clear error, tensor shapes, onnxruntime sessions tuned for a small CPU."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from .errors import ModelError
-
-PROJECT_ROOT = Path(__file__).resolve().parent.parent
-SHARED_DIR_ENV = "APPLIANCE_SHARED"
-
-
-def shared_dir() -> Path:
-    """``$APPLIANCE_SHARED`` or ``../shared`` beside the project root."""
-    env = os.environ.get(SHARED_DIR_ENV)
-    return Path(env) if env else PROJECT_ROOT.parent / "shared"
-
-
-def model_search_dirs(models_dir: str | None = None) -> list[Path]:
-    dirs = []
-    if models_dir:
-        dirs.append(Path(models_dir))
-    env = os.environ.get("APPLIANCE_MODELS")
-    if env:
-        dirs.append(Path(env))
-    dirs.append(shared_dir() / "models")
-    return dirs
-
-
-def find_model(name: str, models_dir: str | None = None) -> Path | None:
-    """Path of model ``name``, or None when it is in none of the search places."""
-    direct = Path(name)
-    if direct.is_absolute() or direct.parent != Path("."):
-        return direct if direct.is_file() else None
-    for d in model_search_dirs(models_dir):
-        p = d / name
-        if p.is_file():
-            return p
-    return None
-
-
-def require_model(name: str, models_dir: str | None, expected: str) -> Path:
-    """Like find_model, but a missing file is a ModelError naming where it was looked for."""
-    path = find_model(name, models_dir)
-    if path is None:
-        places = ", ".join(str(d / name) for d in model_search_dirs(models_dir)) if Path(name).parent == Path(".") else name
-        raise ModelError(f"model {name!r} not found (looked in: {places}); expected {expected}")
-    return path
+from ..errors import ModelError
 
 
 def load_onnx(path: Path, expected: str):

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import evaluate as ev
-from .config import ApplianceConfig
-from .simulate import Scenario, SimulatedDetector, basic360, ground_truth
-from .tracking import Tracker
+from ..config import ApplianceConfig, TrackerConfig
+from ..pipeline import build_tracker
+from . import metrics as ev
+from .simulate import FrameDetections, Scenario, SimulatedDetector, basic360, ground_truth
 
 SECTION_SCALE = 416 / (960 * 1280 / 2880)
 BAND_SCALE = 416 / 1280
@@ -45,13 +45,12 @@ class SuiteParams:
     full_pixels: float = 48.0
 
 
-def track_rows(dets, params, width: float | None) -> np.ndarray:
+def track_rows(dets: list[FrameDetections], params: TrackerConfig, width: float | None) -> np.ndarray:
     """MOT rows (frame, id, x, y, w, h, conf) of DeepSORT's output for simulated detections."""
-    tracker = Tracker(params, width)
+    tracker = build_tracker(params, width)
     rows = []
     for f, fd in enumerate(dets, start=1):
-        tracker.predict()
-        tracker.update(fd.boxes, fd.scores, fd.features)
+        tracker.step(fd.boxes, fd.scores, fd.features)
         for t in tracker.output_tracks():
             x, y, w, h = t.box(width)
             rows.append((f, t.track_id, x, y, w, h, t.score))
@@ -80,11 +79,7 @@ def run_suite(p: SuiteParams, cfg: ApplianceConfig | None = None) -> tuple[dict[
         r = run_scenario(sc, p, cfg)
         for m in results:
             results[m].append(r[m])
-    tables = {}
-    for m, rs in results.items():
-        rows = {r.name: ev.table_row(r) for r in rs}
-        rows["Total"] = ev.table_row(ev.combine(rs))
-        tables[m] = rows
+    tables = {m: ev.table_with_total(rs) for m, rs in results.items()}
     return tables["baseline"], tables["proposed"], scenarios
 
 

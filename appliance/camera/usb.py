@@ -79,7 +79,7 @@ def profile_for(usb_id: str, profiles) -> str | None:
 
 def find_cameras(usb_list=None, sysfs: Path = Path("/sys/class/video4linux"), profiles=None) -> tuple[list[Camera], list[str]]:
     """The spherical cameras attached, and notes on what could not be looked at."""
-    from .stitch import list_profiles
+    from .profiles import list_profiles
 
     notes = []
     if usb_list is None:

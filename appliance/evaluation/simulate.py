@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import geometry
+from .. import geometry
 
 
 @dataclass(frozen=True)
@@ -134,9 +134,8 @@ class SimulatedDetector:
                 b = np.concatenate([b, fp])
                 ids = np.concatenate([ids, np.zeros(n_fp, dtype=int)])
             if self.plain:  # a plain image ends at its edges
-                x1 = np.clip(b[:, 0], 0, sc.width)
-                x2 = np.clip(b[:, 0] + b[:, 2], 0, sc.width)
-                b[:, 0], b[:, 2] = x1, np.maximum(x2 - x1, 1.0)
+                b = geometry.clip_boxes(b, sc.width, np.inf, cylinder=False)
+                b[:, 2] = np.maximum(b[:, 2], 1.0)
             else:
                 b[:, 0] = np.mod(b[:, 0], sc.width)
             feats = np.zeros((len(b), self.dim))
@@ -193,3 +192,15 @@ def basic360(frames: int = 240, width: int = 1280, height: int = 720, speed: flo
                  description="people sit far away (small boxes)", **kw),
     ]
     return sc
+
+
+def crowd_scenario(people: int, frames: int, width: int = 1280, height: int = 720, seed: int = 0):
+    """``people`` walkers spread around the camera at random speeds, some across the seam."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / 30.0
+    walkers = [
+        person(float(y0) + float(v) * t, pitch=float(p), width_deg=6.0, height_deg=20.0, frames=frames, depth=float(d))
+        for y0, v, p, d in zip(np.linspace(-180, 180, people, endpoint=False) + rng.uniform(-3, 3, people),
+                               rng.uniform(-25, 25, people), rng.uniform(-12, 0, people), rng.uniform(1, 10, people))
+    ]
+    return Scenario(f"crowd-{people}", walkers, frames, width, height)

@@ -1,0 +1,1 @@
+"""Measuring the appliance: MOTChallenge files and metrics, simulated scenarios, the scenario suite, benchmarks."""

@@ -1,0 +1,56 @@
+"""WebSocket /ws/tracks: every update, with its track events; a slow client loses its oldest updates, never the loop's time."""
+
+from __future__ import annotations
+
+import asyncio
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from ..loop import Service
+from .auth import authorized
+
+router = APIRouter(tags=["live"])
+
+
+@router.websocket("/ws/tracks")
+async def ws_tracks(ws: WebSocket) -> None:
+    app = ws.app
+    service: Service = app.state.service
+    if not authorized(ws.headers.get("authorization"), ws.query_params.get("token"), app.state.token):
+        await ws.close(code=1008, reason="missing or wrong bearer token")
+        return
+    await ws.accept()
+    loop = asyncio.get_running_loop()
+    queue: asyncio.Queue[bytes] = asyncio.Queue(maxsize=service.cfg.server.ws_queue)
+
+    def offer(message: bytes) -> None:  # on the event loop
+        if queue.full():
+            queue.get_nowait()  # this client is behind: it loses the oldest update
+            app.state.ws_dropped += 1
+        queue.put_nowait(message)
+
+    def listener(message: bytes) -> None:  # on the processing thread: never blocks
+        loop.call_soon_threadsafe(offer, message)
+
+    async def receive_until_closed() -> None:
+        try:
+            while True:
+                await ws.receive_text()
+        except (WebSocketDisconnect, RuntimeError):
+            return
+
+    service.add_listener(listener)
+    closed = asyncio.create_task(receive_until_closed())
+    try:
+        while not closed.done():
+            getter = asyncio.create_task(queue.get())
+            done, _ = await asyncio.wait({getter, closed}, return_when=asyncio.FIRST_COMPLETED)
+            if getter not in done:
+                getter.cancel()
+                break
+            await ws.send_text(getter.result().decode())
+    except (WebSocketDisconnect, RuntimeError, ConnectionError):
+        pass
+    finally:
+        service.remove_listener(listener)
+        closed.cancel()

@@ -1,0 +1,29 @@
+"""The service's state: GET /health, /stats, /config."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends, Request
+
+from ..loop import Service
+from .deps import get_service
+from .schemas import HealthOut
+
+router = APIRouter(tags=["status"])
+
+
+@router.get("/health", summary="Serving state, camera and detector", response_model=HealthOut)
+async def get_health(service: Service = Depends(get_service)) -> dict:
+    return service.health()
+
+
+@router.get("/stats", summary="Rates, skipped frames, stage times, budget, latency")
+async def get_stats(request: Request, service: Service = Depends(get_service)) -> dict:
+    return {**service.stats(), "ws_dropped": request.app.state.ws_dropped}
+
+
+@router.get("/config", summary="The effective configuration (the token masked)")
+async def get_config(service: Service = Depends(get_service)) -> dict:
+    data = service.cfg.model_dump()
+    if data["server"]["token"]:
+        data["server"]["token"] = "***"
+    return data

@@ -1,0 +1,53 @@
+"""Tracks and the panorama: GET /tracks, /tracks/{id}, /snapshot.jpg."""
+
+from __future__ import annotations
+
+import cv2
+from fastapi import APIRouter, Depends, HTTPException, Request
+from fastapi.responses import JSONResponse, Response
+
+from ... import draw
+from ..loop import Service
+from .deps import get_service, latest
+from .schemas import TrackOut, TracksOut
+
+router = APIRouter(tags=["tracks"])
+
+NO_FRAME_YET = {"frame": -1, "seq": None, "timestamp": None, "size": None, "detected": False, "tracks": []}
+
+
+# Handlers that only read published state are async: no thread-pool hop per request.
+@router.get("/tracks", summary="The tracks of the latest processed frame", response_model=TracksOut)
+async def get_tracks(service: Service = Depends(get_service)) -> Response:
+    pub = service.published
+    if pub is None:
+        return JSONResponse(NO_FRAME_YET)
+    return Response(pub.tracks_json, media_type="application/json")  # serialised once per frame by the loop
+
+
+@router.get("/tracks/{track_id}", summary="One track of the latest processed frame", response_model=TrackOut)
+async def get_track(track_id: int, service: Service = Depends(get_service)) -> dict:
+    pub = latest(service)
+    for t in pub.result.tracks:
+        if t.id == track_id:
+            return t.as_dict()
+    raise HTTPException(404, f"no track {track_id} in frame {pub.result.index}")
+
+
+@router.get("/snapshot.jpg", summary="The latest panorama with the tracks drawn", response_class=Response)
+def get_snapshot(request: Request, raw: bool = False, service: Service = Depends(get_service)) -> Response:
+    """``raw=true``: the panorama alone (the dashboard draws the boxes itself)."""
+    pub = latest(service)
+    key = (pub.result.index, raw)
+    cache = getattr(request.app.state, "snapshot", None)
+    if cache and cache[0] == key:
+        return Response(cache[1], media_type="image/jpeg")
+    img = pub.image
+    if not raw:
+        img = img.copy()
+        draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, service.cfg.server.snapshot_quality])
+    if not ok:
+        raise HTTPException(500, "JPEG encoding failed")
+    request.app.state.snapshot = (key, buf.tobytes())
+    return Response(request.app.state.snapshot[1], media_type="image/jpeg")

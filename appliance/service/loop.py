@@ -1,0 +1,285 @@
+"""The real-time service: a capture thread, a processing loop under a frame-time budget, published state.
+
+* The processing loop runs at most target_fps (a faster camera's extra frames
+  are left out and counted) and detects, embeds and tracks. When detection
+  would overrun the frame budget (1000 / target_fps ms), it detects only every
+  k-th frame and carries the tracks on their Kalman prediction in between; k
+  follows the measured cost. Frames not detected are counted, never silent.
+* Each processed frame is published: a JSON snapshot for GET /tracks and
+  WebSocket listeners (with track events: new, lost, crossed the seam), and the
+  figures of /stats. The loop pings the systemd watchdog and says READY after
+  its first frame.
+
+``Service.step(item, now)`` is one turn of the loop's logic, so the budget,
+coasting and events are tested without wall-clock sleeps.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..camera.frames import Frame
+from ..config import ApplianceConfig
+from ..pipeline import Pipeline, TrackedFrame
+from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
+from .events import TrackEvents
+from .rates import RateMeter
+from .sdnotify import Notifier
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Published:
+    """What the API serves of the last processed frame."""
+
+    result: TrackedFrame
+    image: np.ndarray
+    captured_at: float
+    tracks_json: bytes  # GET /tracks, serialised once per frame
+
+
+class Service:
+    """Capture, processing and publication; the API reads from it.
+
+    ``timer`` measures processing time (ms budget); tests pass a fake one.
+    """
+
+    def __init__(self, cfg: ApplianceConfig, source_factory: SourceFactory | None = None, pipeline: Pipeline | None = None,
+                 notifier: Notifier | None = None, timer: Callable[[], float] = time.perf_counter):
+        self.cfg = cfg
+        self.source_factory: SourceFactory = source_factory or SourceOpener.from_config(cfg)
+        uri = self.source_factory.uri
+        self.synthetic = uri == "synthetic"
+        self.source_name = "built-in synthetic scene" if self.synthetic else uri
+        self.pipeline = pipeline or Pipeline(cfg)
+        self.notifier = notifier or Notifier()
+        self.timer = timer
+        self.slot = LatestFrame()
+        self._stop = threading.Event()
+        self.capture = CaptureThread(self.source_factory, self.slot, cfg.source.loop, (cfg.source.reconnect_initial_s, cfg.source.reconnect_max_s),
+                                     self._stop)
+        self._thread = threading.Thread(target=self._loop, name="processing", daemon=True)
+        self._listeners: list[Callable[[bytes], None]] = []
+        self._listeners_lock = threading.Lock()
+        self.published: Published | None = None
+        self.started_at = time.monotonic()
+        self.budget_ms = 1000.0 / cfg.pipeline.target_fps
+        self.detect_interval = 1
+        self.frames_processed = 0
+        self.frames_detected = 0
+        self.frames_coasted = 0
+        self.frames_failed = 0
+        self.frames_over_rate = 0
+        self.updates_published = 0
+        self.ready = False
+        self._ema = {"detect_ms": 0.0, "reid_ms": 0.0, "track_ms": 0.0, "total_ms": 0.0, "full_ms": 0.0}
+        self._latencies: collections.deque[float] = collections.deque(maxlen=2000)
+        self._processed_meter = RateMeter()
+        self._published_meter = RateMeter()
+        self._events = TrackEvents()
+        self._since_detect = math.inf
+        self._next_due = -math.inf
+        if self.synthetic:
+            log.warning("no camera and no footage: running on the EMBEDDED DEFAULT, a built-in synthetic 360-degree scene")
+        if self.pipeline.detector.is_fallback:
+            log.warning("detector: %s - only moving people are seen", self.pipeline.detector.description)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        self.started_at = time.monotonic()
+        self.capture.start()
+        self._thread.start()
+
+    def stop(self, timeout: float = 3.0) -> None:
+        self.notifier.stopping()
+        self._stop.set()
+        self.slot.wake()
+        self._thread.join(timeout)
+        self.capture.join(timeout)
+        self.pipeline.close()
+        self.notifier.close()
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    # -- listeners (WebSocket) -----------------------------------------------------------------
+    def add_listener(self, fn: Callable[[bytes], None]) -> None:
+        with self._listeners_lock:
+            self._listeners.append(fn)
+
+    def remove_listener(self, fn: Callable[[bytes], None]) -> None:
+        with self._listeners_lock:
+            if fn in self._listeners:
+                self._listeners.remove(fn)
+
+    @property
+    def listener_count(self) -> int:
+        return len(self._listeners)
+
+    # -- the loop ------------------------------------------------------------------------------
+    def _loop(self) -> None:
+        _lower_priority(self.cfg.pipeline.nice)
+        while not self._stop.is_set():
+            item = self.slot.get(timeout=0.5)
+            self.notifier.watchdog()
+            if item is not None:
+                self.step(item, time.monotonic())
+
+    def step(self, item: tuple[Frame, float], now: float) -> TrackedFrame | None:
+        """One frame from the slot at monotonic time ``now``: rate cap, detect or coast, account, publish.
+
+        Returns what was published, or None when the frame was left out (over the
+        rate) or failed.
+        """
+        frame, captured_at = item
+        period = self.budget_ms / 1e3
+        # At most target_fps: a faster camera's extra frames are left out (and counted), so the
+        # CPU the loop does not need stays free for the API. A frame is due once per period
+        # (a quarter period early is fine: camera jitter); after a slow frame one is due at once.
+        if now < self._next_due - 0.25 * period:
+            self.frames_over_rate += 1
+            return None
+        self._next_due = max(self._next_due + period, now - period)
+        detect = self._since_detect + 1 >= self.detect_interval
+        t0 = self.timer()
+        try:
+            result = self.pipeline.process(frame.image, frame.index, frame.timestamp, detect=detect)
+        except Exception:  # one bad frame must not stop the service
+            self.frames_failed += 1
+            log.exception("processing frame %d failed", frame.index)
+            return None
+        total_ms = (self.timer() - t0) * 1e3
+        self._since_detect = 0 if detect else self._since_detect + 1
+        self._account(result, total_ms, now)
+        self._publish(result, frame.image, captured_at, now)
+        if not self.ready:
+            self.ready = True
+            self.notifier.ready(f"tracking on {self.source_name}")
+        return result
+
+    def _account(self, result: TrackedFrame, total_ms: float, now: float) -> None:
+        self.frames_processed += 1
+        self._processed_meter.tick(now)
+        a = 0.2
+        t = result.times
+        self._ema["total_ms"] += a * (total_ms - self._ema["total_ms"])
+        self._ema["track_ms"] += a * (t.track_ms - self._ema["track_ms"])
+        if result.detected:
+            self.frames_detected += 1
+            self._ema["detect_ms"] += a * (t.detect_ms - self._ema["detect_ms"])
+            self._ema["reid_ms"] += a * (t.reid_ms - self._ema["reid_ms"])
+            self._ema["full_ms"] += a * (total_ms - self._ema["full_ms"])
+            # Detect every k-th frame, k the smallest that keeps the mean frame time in budget.
+            needed = math.ceil(self._ema["full_ms"] / self.budget_ms)
+            self.detect_interval = int(min(self.cfg.pipeline.max_detect_interval, max(1, needed)))
+        else:
+            self.frames_coasted += 1
+
+    def _publish(self, result: TrackedFrame, image: np.ndarray, captured_at: float, now: float) -> None:
+        tracks = [t.as_dict() for t in result.tracks]
+        self.updates_published += 1
+        body = {"frame": result.index, "seq": self.updates_published, "timestamp": captured_at, "size": list(result.size),
+                "detected": result.detected, "tracks": tracks}
+        tracker = self.pipeline.tracker
+        alive = {t.track_id for t in tracker.tracks} if tracker else set()
+        events = self._events.update(result.tracks, alive)
+        tracks_json = json.dumps(body).encode()
+        self.published = Published(result, image, captured_at, tracks_json)
+        self._latencies.append((time.time() - captured_at) * 1e3)
+        self._published_meter.tick(now)
+        with self._listeners_lock:
+            listeners = list(self._listeners)
+        if listeners:
+            # the tracks are serialised once: the WebSocket message is /tracks' JSON plus the events
+            message = tracks_json[:-1] + b', "events": ' + json.dumps(events).encode() + b"}"
+            for fn in listeners:
+                fn(message)  # each listener only enqueues: a slow client never blocks the loop
+
+    # -- what the API reports ------------------------------------------------------------------------
+    def stats(self) -> dict:
+        lat = np.array(self._latencies) if self._latencies else np.zeros(0)
+        sections = self.pipeline.detector.sections_per_frame
+        return {
+            "uptime_s": time.monotonic() - self.started_at,
+            "camera_fps": self.capture.meter.rate(),
+            "source_nominal_fps": self.capture.source_fps,
+            "processed_fps": self._processed_meter.rate(),
+            "published_fps": self._published_meter.rate(),
+            "frames_captured": self.capture.frames,
+            "frames_processed": self.frames_processed,
+            "frames_skipped": self.slot.overwritten + self.frames_over_rate,
+            "frames_skipped_busy": self.slot.overwritten,
+            "frames_skipped_over_rate": self.frames_over_rate,
+            "frames_corrupt": self.capture.corrupt,
+            "frames_failed": self.frames_failed,
+            "frames_detected": self.frames_detected,
+            "frames_not_detected": self.frames_coasted,
+            "detect_interval": self.detect_interval,
+            "sections_per_frame": sections,
+            "sections_skipped": self.frames_coasted * sections,
+            "budget_ms": self.budget_ms,
+            "frame_ms": self._ema["total_ms"],
+            "detect_ms": self._ema["detect_ms"],
+            "reid_ms": self._ema["reid_ms"],
+            "tracking_ms": self._ema["track_ms"],
+            "latency_ms_p50": float(np.percentile(lat, 50)) if len(lat) else None,
+            "latency_ms_p95": float(np.percentile(lat, 95)) if len(lat) else None,
+            "updates_published": self.updates_published,
+            "tracks": len(self.published.result.tracks) if self.published else 0,
+            "reconnects": self.capture.reconnects,
+            "ws_clients": self.listener_count,
+            "rss_mb": _rss_mb(),
+        }
+
+    def health(self) -> dict:
+        now = time.monotonic()
+        age = None if self.capture.last_frame_at is None else now - self.capture.last_frame_at
+        stalled = age is None or age > self.cfg.pipeline.stall_s
+        det = self.pipeline.detector
+        status = "ok"
+        if not self.capture.connected or stalled or det.is_fallback or self.synthetic or not self.running:
+            status = "degraded"
+        return {
+            "status": status,
+            "serving": True,
+            "processing": self.running,
+            "ready": self.ready,
+            "camera_connected": self.capture.connected and not stalled,
+            "source": self.source_name,
+            "embedded_default_source": self.synthetic,
+            "last_frame_age_s": age,
+            "source_error": self.capture.last_error or None,
+            "detector": det.description,
+            "detector_loaded": not det.is_fallback,
+            "reid_loaded": self.pipeline.embedder is not None,
+        }
+
+
+def _lower_priority(nice: int) -> None:
+    """Nice this thread (and the worker threads it starts, which inherit it) so the API thread wins the CPU."""
+    if nice <= 0 or not hasattr(os, "setpriority"):
+        return
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+    except OSError as exc:  # not allowed here: run at normal priority
+        log.info("cannot lower the processing priority: %s", exc)
+
+
+def _rss_mb() -> float | None:
+    try:
+        with open(f"/proc/{os.getpid()}/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return None

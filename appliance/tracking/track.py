@@ -1,0 +1,89 @@
+"""One person's track: its Kalman state, life cycle and appearance gallery; box <-> state conversions."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+
+class TrackState(IntEnum):
+    TENTATIVE = 1
+    CONFIRMED = 2
+    DELETED = 3
+
+
+def boxes_to_xyah(boxes: np.ndarray, width: float | None) -> np.ndarray:
+    """(N, 4) x, y, w, h -> (N, 4) center x, center y, aspect w/h, height (center x wrapped on a cylinder)."""
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    out = np.empty_like(b)
+    out[:, 0] = b[:, 0] + b[:, 2] / 2
+    out[:, 1] = b[:, 1] + b[:, 3] / 2
+    out[:, 2] = b[:, 2] / np.maximum(b[:, 3], 1e-9)
+    out[:, 3] = b[:, 3]
+    if width:
+        out[:, 0] = np.mod(out[:, 0], width)
+    return out
+
+
+def xyah_to_boxes(xyah: np.ndarray, width: float | None) -> np.ndarray:
+    """Inverse of boxes_to_xyah; x wrapped into [0, W) on a cylinder."""
+    s = np.asarray(xyah, dtype=np.float64).reshape(-1, 4)
+    w = s[:, 2] * s[:, 3]
+    out = np.stack([s[:, 0] - w / 2, s[:, 1] - s[:, 3] / 2, w, s[:, 3]], axis=1)
+    if width:
+        out[:, 0] = np.mod(out[:, 0], width)
+    return out
+
+
+class Track:
+    """One person's state: Kalman mean (8,) and covariance (8, 8), counters, appearance gallery (k, D)."""
+
+    def __init__(self, track_id: int, mean: np.ndarray, cov: np.ndarray, score: float, frame: int, n_init: int, budget: int):
+        """``mean`` (8,) and ``cov`` (8, 8) from the Kalman filter's initiate; ``frame`` the tracker's frame count."""
+        self.track_id = track_id
+        self.mean = mean
+        self.cov = cov
+        self.score = score
+        self.hits = 1
+        self.age = 1
+        self.time_since_update = 0
+        self.state = TrackState.CONFIRMED if n_init <= 1 else TrackState.TENTATIVE
+        #: the caller's frame index of the last detection (the tracker's own frame count when not given)
+        self.last_seen = frame
+        self.last_feature_frame = -(10**9)
+        self.seam_crossings = 0
+        self.last_cx = float(mean[0])
+        self._budget = budget
+        self._gallery: np.ndarray | None = None
+        self._gallery_len = 0
+        self._gallery_pos = 0
+
+    @property
+    def gallery(self) -> np.ndarray:
+        """(k, D) unit features, at most ``budget`` of the latest."""
+        if self._gallery is None:
+            return np.zeros((0, 0), np.float32)
+        return self._gallery[: self._gallery_len]
+
+    @property
+    def gallery_size(self) -> int:
+        return self._gallery_len
+
+    def add_feature(self, feature: np.ndarray, frame: int) -> None:
+        if self._gallery is None:
+            self._gallery = np.zeros((self._budget, len(feature)), np.float32)
+        self._gallery[self._gallery_pos] = feature  # ring buffer: the oldest is overwritten
+        self._gallery_pos = (self._gallery_pos + 1) % self._budget
+        self._gallery_len = min(self._gallery_len + 1, self._budget)
+        self.last_feature_frame = frame
+
+    def is_confirmed(self) -> bool:
+        return self.state == TrackState.CONFIRMED
+
+    def box(self, width: float | None) -> np.ndarray:
+        return xyah_to_boxes(self.mean[:4], width)[0]
+
+    def velocity(self) -> np.ndarray:
+        """(vx, vy) of the box center in pixels per frame."""
+        return self.mean[4:6].copy()

@@ -1,0 +1,75 @@
+"""What a detector gives (``Detections``) and what the pipeline and the service need of a detector."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from .. import geometry
+
+
+@dataclass
+class Detections:
+    """Person boxes of one frame: ``boxes`` (N, 4) x, y, w, h with x in [0, W); ``scores`` (N,)."""
+
+    boxes: np.ndarray
+    scores: np.ndarray
+    #: index of the section each box came from (-1 for whole-band detectors), (N,)
+    sections: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @classmethod
+    def empty(cls) -> "Detections":
+        return cls(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=np.int64))
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+
+@dataclass
+class StageTimes:
+    """Milliseconds spent on the last frame, by stage."""
+
+    preprocess_ms: float = 0.0
+    inference_ms: float = 0.0
+    postprocess_ms: float = 0.0
+
+    @property
+    def total_ms(self) -> float:
+        return self.preprocess_ms + self.inference_ms + self.postprocess_ms
+
+
+class Detector(Protocol):
+    """A person detector for equirectangular frames."""
+
+    #: "proposed" (sections), "baseline" (the whole band) or "motion" (the fallback)
+    mode: str
+    #: the last frame's stage times
+    timing: StageTimes
+
+    @property
+    def sections_per_frame(self) -> int:
+        """Detector inputs per frame: what one detection costs, as /stats reports it."""
+
+    @property
+    def is_fallback(self) -> bool:
+        """True for the motion detector that runs when no model file was found."""
+
+    @property
+    def description(self) -> str:
+        """One line for /health: backend and mode."""
+
+    def detect(self, frame: np.ndarray) -> Detections: ...
+
+    def close(self) -> None: ...
+
+
+def finish_boxes(boxes: np.ndarray, scores: np.ndarray, sections: np.ndarray, width: int, height: int,
+                 merge_iou: float, min_height: float, cylinder: bool = True) -> Detections:
+    """Boxes (N, 4) in frame pixels -> Detections: clipped to the frame, tiny ones dropped, duplicates merged by NMS."""
+    boxes = geometry.clip_boxes(boxes, width, height, cylinder)
+    ok = (boxes[:, 3] >= min_height) & (boxes[:, 2] > 0)
+    boxes, scores, sections = boxes[ok], scores[ok], sections[ok]
+    keep = geometry.nms_cylinder(boxes, scores, merge_iou, width if cylinder else None)
+    return Detections(boxes[keep], scores[keep], sections[keep])
