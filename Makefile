@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test bench clean
+.PHONY: install run test check bench clean
 
 install: $(STAMP)
 
@@ -24,7 +24,14 @@ $(STAMP): pyproject.toml Makefile
 run: install
 	$(BIN)/appliance serve
 
-test: install
+# The habits CI enforces, then the suite: lint and format, types, the layers of imports (pyproject.toml).
+check: install
+	$(BIN)/ruff check appliance tests tools
+	$(BIN)/ruff format --check appliance tests tools
+	$(BIN)/mypy
+	$(BIN)/lint-imports
+
+test: check
 	$(BIN)/python -m pytest
 
 bench: install

@@ -75,7 +75,9 @@ def _draw_detection_frame(cfg, detector, image, dets, out_file) -> None:
     img = image.copy()
     c = cfg.detection
     if detector.mode == "proposed":
-        sections = geometry.section_layout(w, h, c.band_pitch_top, c.band_pitch_bottom, c.resize_width, c.sections, c.section_width, c.section_stride, c.keep_fraction)
+        sections = geometry.section_layout(
+            w, h, c.band_pitch_top, c.band_pitch_bottom, c.resize_width, c.sections, c.section_width, c.section_stride, c.keep_fraction
+        )
     else:
         y0, y1 = geometry.band_rows(c.band_pitch_top, c.band_pitch_bottom, h)
         sections = [geometry.Section(0, 0.0, float(w), y0, y1 - y0, 0.0, float(w))]
@@ -116,7 +118,7 @@ def cmd_track(args) -> int:
                     if writer is None:
                         h, w = frame.image.shape[:2]
                         Path(args.draw_video).parent.mkdir(parents=True, exist_ok=True)
-                        writer = cv2.VideoWriter(str(args.draw_video), cv2.VideoWriter_fourcc(*"mp4v"), src.fps, (w, h))
+                        writer = cv2.VideoWriter(str(args.draw_video), cv2.VideoWriter.fourcc(*"mp4v"), src.fps, (w, h))
                         if not writer.isOpened():
                             raise ApplianceError(f"cannot write video {args.draw_video}")
                     img = frame.image.copy()
@@ -128,8 +130,10 @@ def cmd_track(args) -> int:
         if writer is not None:
             writer.release()
     elapsed = time.perf_counter() - start
-    print(f"{n_frames} frames, {len(ids)} track IDs written, {crops} re-id crops, mode {args.mode or cfg.detection.mode}, "
-          f"{n_frames / max(elapsed, 1e-9):.1f} frames/s end to end -> {out_path}")
+    print(
+        f"{n_frames} frames, {len(ids)} track IDs written, {crops} re-id crops, mode {args.mode or cfg.detection.mode}, "
+        f"{n_frames / max(elapsed, 1e-9):.1f} frames/s end to end -> {out_path}"
+    )
     if args.draw_video:
         print(f"drawn -> {args.draw_video}")
     return 0
@@ -153,7 +157,7 @@ def cmd_eval(args) -> int:
         pairs.append((names[k] if names else default, gp, Path(r)))
     if not pairs:
         raise ApplianceError("nothing to evaluate: give --gt GT.txt --res RESULT.txt (repeatable) or --seqmap FILE")
-    seen = {}
+    seen: dict[str, int] = {}
     for i, (n, g, r) in enumerate(pairs):  # names must be unique: they key the output
         if n in seen or n == "Total":
             seen[n] = seen.get(n, 1) + 1
@@ -175,13 +179,17 @@ def cmd_eval_suite(args) -> int:
 
     from .evaluation import suite
 
-    params = suite.SuiteParams(frames=args.frames, width=args.width, height=args.height, speed=args.speed, people=args.people, seed=args.seed)
+    params = suite.SuiteParams(
+        frames=args.frames, width=args.width, height=args.height, speed=args.speed, people=args.people, seed=args.seed
+    )
     baseline, proposed, scenarios = suite.run_suite(params, load_config(args.config))
     if args.json:
         print(json.dumps({"baseline": baseline, "proposed": proposed}, indent=2))
     else:
-        print(f"scenario suite: {len(scenarios)} scenarios, {params.frames} frames of {params.width}x{params.height}, "
-              f"{params.people} people, speed x{params.speed}, seed {params.seed}; evaluated on the cylinder\n")
+        print(
+            f"scenario suite: {len(scenarios)} scenarios, {params.frames} frames of {params.width}x{params.height}, "
+            f"{params.people} people, speed x{params.speed}, seed {params.seed}; evaluated on the cylinder\n"
+        )
         print(suite.format_comparison(baseline, proposed, scenarios))
     if args.chart:
         suite.write_chart(baseline, proposed, Path(args.chart))
@@ -207,7 +215,7 @@ def cmd_stitch(args) -> int:
         for frame in stitched:
             if writer is None:
                 h, w = frame.image.shape[:2]
-                writer = cv2.VideoWriter(str(out_path), cv2.VideoWriter_fourcc(*"mp4v"), stitched.fps or 30.0, (w, h))
+                writer = cv2.VideoWriter(str(out_path), cv2.VideoWriter.fourcc(*"mp4v"), stitched.fps or 30.0, (w, h))
                 if not writer.isOpened():
                     raise ApplianceError(f"cannot write video {out_path}")
             writer.write(frame.image)
@@ -277,6 +285,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-level", default=os.environ.get("APPLIANCE_LOG_LEVEL", "INFO"))
     sub = p.add_subparsers(dest="command", required=True)
 
+    _add_video_commands(sub)
+    _add_evaluation_commands(sub)
+    _add_camera_and_service_commands(sub)
+    add_bench_parser(sub)
+    return p
+
+
+def _add_video_commands(sub) -> None:
     d = sub.add_parser("detect", help="detect people in a video or image folder, write MOTChallenge detection rows")
     d.add_argument("--source", required=True, help="video file, image folder, or 'synthetic'")
     d.add_argument("--output", required=True, help="DETS.txt to write")
@@ -300,6 +316,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--draw-video", metavar="OUT.mp4", help="render boxes and IDs into a video")
     t.set_defaults(func=cmd_track)
 
+
+def _add_evaluation_commands(sub) -> None:
     e = sub.add_parser("eval", help="MOTChallenge metrics (IDF1 ... MOTAL, HOTA) per sequence and in total")
     e.add_argument("--gt", action="append", help="ground truth GT.txt (repeat with --res for several sequences)")
     e.add_argument("--res", action="append", help="tracker result RESULT.txt")
@@ -323,6 +341,8 @@ def build_parser() -> argparse.ArgumentParser:
     es.add_argument("--json", action="store_true")
     es.set_defaults(func=cmd_eval_suite)
 
+
+def _add_camera_and_service_commands(sub) -> None:
     st = sub.add_parser("stitch", help="dual fisheye video -> equirectangular video")
     st.add_argument("--input", required=True, help="DUAL.mp4 (or image folder, camera, stream)")
     st.add_argument("--output", required=True, help="EQUI.mp4")
@@ -341,9 +361,6 @@ def build_parser() -> argparse.ArgumentParser:
     sv.add_argument("--host", help="override server.host")
     sv.add_argument("--port", type=int, help="override server.port")
     sv.set_defaults(func=cmd_serve)
-
-    add_bench_parser(sub)
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:

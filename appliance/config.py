@@ -7,10 +7,10 @@ out-of-range values are errors that name the key (``detection.sections: ...``).
 from __future__ import annotations
 
 import os
-import tomllib
 from pathlib import Path
 from typing import Literal, TypeVar
 
+import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import ConfigError

@@ -11,8 +11,9 @@ from . import geometry
 def id_color(track_id: int) -> tuple[int, int, int]:
     """A stable, distinct BGR color for an ID."""
     hue = (int(track_id) * 47) % 180
-    hsv = np.uint8([[[hue, 220, 255]]])
-    return tuple(int(v) for v in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0])
+    hsv = np.array([[[hue, 220, 255]]], dtype=np.uint8)
+    b, g, r = (int(v) for v in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0, 0])
+    return b, g, r
 
 
 def draw_box(img: np.ndarray, box, color, label: str | None = None, thickness: int = 2) -> None:

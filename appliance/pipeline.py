@@ -75,16 +75,26 @@ def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
 def build_tracker(tc: TrackerConfig, width: float | None) -> Tracker:
     """A DeepSORT tracker with the config's parameters, on a cylinder of circumference ``width`` (None: a plain image)."""
     kalman = KalmanFilter(width, tc.std_weight_position, tc.std_weight_velocity)
-    return Tracker(width, max_age=tc.max_age, n_init=tc.n_init, max_iou_distance=tc.max_iou_distance,
-                   max_cosine_distance=tc.max_cosine_distance, nn_budget=tc.nn_budget, gate_position_only=tc.gate_position_only,
-                   reid_skip_unambiguous=tc.reid_skip_unambiguous, reid_refresh_frames=tc.reid_refresh_frames, kalman=kalman)
+    return Tracker(
+        width,
+        max_age=tc.max_age,
+        n_init=tc.n_init,
+        max_iou_distance=tc.max_iou_distance,
+        max_cosine_distance=tc.max_cosine_distance,
+        nn_budget=tc.nn_budget,
+        gate_position_only=tc.gate_position_only,
+        reid_skip_unambiguous=tc.reid_skip_unambiguous,
+        reid_refresh_frames=tc.reid_refresh_frames,
+        kalman=kalman,
+    )
 
 
 class Pipeline:
     """Detector, embedder and tracker for one stream; ``process`` takes one frame."""
 
-    def __init__(self, cfg: ApplianceConfig, detector: Detector | None = None, embedder: ReidEmbedder | None | str = "auto",
-                 fps: float = 30.0):
+    def __init__(
+        self, cfg: ApplianceConfig, detector: Detector | None = None, embedder: ReidEmbedder | None | str = "auto", fps: float = 30.0
+    ):
         self.cfg = cfg
         self.detector: Detector = detector or build_detector(cfg)
         self.embedder: ReidEmbedder | None = build_embedder(cfg) if embedder == "auto" else embedder  # type: ignore[assignment]
@@ -140,16 +150,25 @@ class Pipeline:
         out = []
         for t in tracker.output_tracks():
             box = geometry.clip_boxes(t.box(tracker.width)[None], w, h, cylinder=bool(tracker.width))[0]
-            (yaw, pitch), = geometry.box_center_angles(box[None], w, h)
-            (wd, hd), = geometry.box_angular_size(box[None], w, h)
+            ((yaw, pitch),) = geometry.box_center_angles(box[None], w, h)
+            ((wd, hd),) = geometry.box_angular_size(box[None], w, h)
             vx, vy = t.velocity()
-            out.append(TrackView(
-                id=t.track_id, box=[float(v) for v in box], yaw=float(yaw), pitch=float(pitch),
-                width_deg=float(wd), height_deg=float(hd),
-                yaw_rate=float(vx * 360.0 / w * self.fps), pitch_rate=float(-vy * 180.0 / h * self.fps),
-                age=int(t.age), last_seen=int(t.last_seen), confidence=float(t.score),
-                seam_crossings=int(t.seam_crossings),
-            ))
+            out.append(
+                TrackView(
+                    id=t.track_id,
+                    box=[float(v) for v in box],
+                    yaw=float(yaw),
+                    pitch=float(pitch),
+                    width_deg=float(wd),
+                    height_deg=float(hd),
+                    yaw_rate=float(vx * 360.0 / w * self.fps),
+                    pitch_rate=float(-vy * 180.0 / h * self.fps),
+                    age=int(t.age),
+                    last_seen=int(t.last_seen),
+                    confidence=float(t.score),
+                    seam_crossings=int(t.seam_crossings),
+                )
+            )
         return out
 
     def close(self) -> None:

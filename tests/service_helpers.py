@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import time
 
+from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig, with_overrides
+from appliance.pipeline import Pipeline
 from appliance.service.loop import Service
 from appliance.vision.motion import MotionDetector
-from appliance.pipeline import Pipeline
-from appliance.camera.synthetic import SyntheticSource
 
 
 class IterSource:

@@ -1,15 +1,13 @@
 import asyncio
 import json
-
 import threading
 import time
 
 import pytest
 from fastapi.testclient import TestClient
+from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
 
 from appliance.service.api import create_app
-
-from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
 
 
 @pytest.fixture
@@ -58,7 +56,18 @@ def test_health_stats_config_snapshot_docs(client):
     assert h["serving"] and h["camera_connected"] and h["embedded_default_source"] and h["detector_loaded"] is False
     assert h["status"] == "degraded"  # synthetic scene and motion fallback: said, not hidden
     st = client.get("/stats").json()
-    for key in ("camera_fps", "processed_fps", "published_fps", "frames_skipped", "sections_skipped", "detect_ms", "tracking_ms", "budget_ms", "uptime_s", "latency_ms_p95"):
+    for key in (
+        "camera_fps",
+        "processed_fps",
+        "published_fps",
+        "frames_skipped",
+        "sections_skipped",
+        "detect_ms",
+        "tracking_ms",
+        "budget_ms",
+        "uptime_s",
+        "latency_ms_p95",
+    ):
         assert key in st
     assert st["camera_fps"] > 10 and st["processed_fps"] > 10
     cfg = client.get("/config").json()
@@ -102,9 +111,11 @@ def test_token_protects_every_endpoint():
             assert c.get(path).status_code == 401, path
             assert c.get(path, headers={"Authorization": "Bearer wrong"}).status_code == 401
         assert c.get("/health", headers={"Authorization": "Bearer s3cret"}).status_code == 200
-        with pytest.raises(Exception):
-            with c.websocket_connect("/ws/tracks") as ws:
-                ws.receive_text()
+        from starlette.websockets import WebSocketDisconnect
+
+        with pytest.raises(WebSocketDisconnect) as refused, c.websocket_connect("/ws/tracks") as ws:
+            ws.receive_text()
+        assert refused.value.code == 1008
         assert wait_for(lambda: svc.published is not None)
         with c.websocket_connect("/ws/tracks?token=s3cret") as ws:
             assert "tracks" in json.loads(ws.receive_text())

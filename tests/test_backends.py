@@ -2,15 +2,14 @@ import math
 
 import numpy as np
 import pytest
+from tiny_models import ultralytics_model, yolox_model
 
-from appliance.vision.backends import UltralyticsBackend, YoloxBackend, load_backend, sniff_backend, yolox_grids
 from appliance.config import ApplianceConfig, parse_config
-from appliance.vision.detect import build_detector
-from appliance.vision.motion import MotionDetector
 from appliance.errors import ModelError
 from appliance.resources import require_model
-
-from tiny_models import ultralytics_model, yolox_model
+from appliance.vision.backends import UltralyticsBackend, YoloxBackend, load_backend, sniff_backend, yolox_grids
+from appliance.vision.detect import build_detector
+from appliance.vision.motion import MotionDetector
 
 
 def test_ultralytics_decoder(tmp_path):

@@ -8,7 +8,7 @@ from appliance.cli import main
 def run_json(capsys, args):
     assert main(args) == 0
     out = capsys.readouterr().out
-    return json.loads(out[out.index("{"):])
+    return json.loads(out[out.index("{") :])
 
 
 def test_bench_detect(capsys, yolox_path, meeting_clip):

@@ -1,8 +1,8 @@
+from test_stitch import texture
+
 from appliance.camera.calibrate import calibrate, disagreement, profile_toml, shared_band_directions
 from appliance.camera.profiles import Profile, load_profile
 from appliance.camera.stitch import render_dual_fisheye
-
-from test_stitch import texture
 
 
 def test_calibration_recovers_a_misaligned_lens(tmp_path):
@@ -12,7 +12,10 @@ def test_calibration_recovers_a_misaligned_lens(tmp_path):
     frames = [render_dual_fisheye(texture(720, 360, seed=s), truth, (720, 360)) for s in (1, 2)]
     refined, before, after = calibrate(nominal, frames)
     assert after < 0.5 * before
-    err = lambda p: (abs(p.lenses[1].center_x - 1.508) * 360, abs(p.lenses[1].yaw_deg - 181.5), abs(p.lenses[1].roll_deg + 1.0))
+
+    def err(p):
+        return (abs(p.lenses[1].center_x - 1.508) * 360, abs(p.lenses[1].yaw_deg - 181.5), abs(p.lenses[1].roll_deg + 1.0))
+
     e0, e1 = err(nominal), err(refined)
     assert e1[1] < 0.5 * e0[1] and e1[2] < 0.5 * e0[2]  # closer to the truth than where it started
     # the written profile loads back as the refined one

@@ -82,8 +82,12 @@ def test_empty_image_folder(tmp_path):
 def test_cli_detect_bad_video_is_one_line(tmp_path, content):
     bad = tmp_path / "bad.mp4"
     bad.write_bytes(content)
-    r = subprocess.run([sys.executable, "-m", "appliance.cli", "detect", "--source", str(bad), "--output", str(tmp_path / "d.txt")],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "appliance.cli", "detect", "--source", str(bad), "--output", str(tmp_path / "d.txt")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2
     assert r.stderr.strip().splitlines()[-1].startswith("error: video")
     assert "Traceback" not in r.stderr

@@ -7,14 +7,13 @@ import time
 import cv2
 import numpy as np
 import pytest
+from service_helpers import wait_for
 
-from appliance.camera.usb import find_cameras, format_cameras
 from appliance.camera.live import MjpegHttpSource, V4L2Source, parse_camera_uri
 from appliance.camera.sources import open_source
-from appliance.service.capture import CaptureThread, LatestFrame
+from appliance.camera.usb import find_cameras, format_cameras
 from appliance.errors import SourceError
-
-from service_helpers import wait_for
+from appliance.service.capture import CaptureThread, LatestFrame
 
 
 def jpeg(value: int, size=(64, 32)) -> np.ndarray:
@@ -51,16 +50,27 @@ class FakeV4L2Device:
         if prop in (cv2.CAP_PROP_FOURCC, cv2.CAP_PROP_FRAME_WIDTH, cv2.CAP_PROP_FRAME_HEIGHT, cv2.CAP_PROP_FPS):
             want = dict(self.props)
             fourcc = "".join(chr((int(want.get(cv2.CAP_PROP_FOURCC, 0)) >> 8 * i) & 0xFF) for i in range(4))
+
             # the driver picks the offered mode nearest to what was asked
             def cost(m):
-                return (m[0] != fourcc) * 1e6 + abs(m[1] - want.get(cv2.CAP_PROP_FRAME_WIDTH, m[1])) + abs(m[3] - want.get(cv2.CAP_PROP_FPS, m[3]))
+                return (
+                    (m[0] != fourcc) * 1e6
+                    + abs(m[1] - want.get(cv2.CAP_PROP_FRAME_WIDTH, m[1]))
+                    + abs(m[3] - want.get(cv2.CAP_PROP_FPS, m[3]))
+                )
+
             self.mode = min(self.modes, key=cost)
         return True
 
     def get(self, prop):
         f, w, h, fps = self.mode
-        return {cv2.CAP_PROP_FOURCC: float(cv2.VideoWriter_fourcc(*f)), cv2.CAP_PROP_FRAME_WIDTH: float(w),
-                cv2.CAP_PROP_FRAME_HEIGHT: float(h), cv2.CAP_PROP_FPS: float(fps), cv2.CAP_PROP_BUFFERSIZE: self.props.get(cv2.CAP_PROP_BUFFERSIZE, 4)}.get(prop, 0.0)
+        return {
+            cv2.CAP_PROP_FOURCC: float(cv2.VideoWriter_fourcc(*f)),
+            cv2.CAP_PROP_FRAME_WIDTH: float(w),
+            cv2.CAP_PROP_FRAME_HEIGHT: float(h),
+            cv2.CAP_PROP_FPS: float(fps),
+            cv2.CAP_PROP_BUFFERSIZE: self.props.get(cv2.CAP_PROP_BUFFERSIZE, 4),
+        }.get(prop, 0.0)
 
     def read(self):
         if not self.plugged:
@@ -129,7 +139,9 @@ def test_camera_unplug_and_replug_through_the_capture_thread():
         devices.append(FakeV4L2Device(THETA_S_MODES))
         return devices[-1]
 
-    factory = lambda: V4L2Source("/dev/video7", open_capture=opener)
+    def factory():
+        return V4L2Source("/dev/video7", open_capture=opener)
+
     slot, stop = LatestFrame(), threading.Event()
     cap = CaptureThread(factory, slot, loop_files=False, backoff=(0.02, 0.1), stop=stop)
     cap.start()
@@ -149,7 +161,10 @@ def test_camera_unplug_and_replug_through_the_capture_thread():
 
 
 def test_camera_uri_options():
-    assert parse_camera_uri("/dev/video2?size=1920x960&fps=29.97&fourcc=yuyv") == ("/dev/video2", {"width": 1920, "height": 960, "fps": 29.97, "fourcc": "YUYV"})
+    assert parse_camera_uri("/dev/video2?size=1920x960&fps=29.97&fourcc=yuyv") == (
+        "/dev/video2",
+        {"width": 1920, "height": 960, "fps": 29.97, "fourcc": "YUYV"},
+    )
     assert parse_camera_uri("v4l2:///dev/video0") == ("/dev/video0", {})
     with pytest.raises(SourceError, match="size must be"):
         parse_camera_uri("/dev/video0?size=big")

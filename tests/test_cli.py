@@ -33,8 +33,21 @@ def test_detect_baseline_mode(tmp_path, meeting_clip, yolox_path):
 
 
 def test_draw_beyond_the_end_is_an_error(tmp_path, capsys):
-    rc = main(["detect", "--source", "synthetic", "--output", str(tmp_path / "d.txt"), "--max-frames", "3", "--draw", "9",
-               "--draw-out", str(tmp_path / "x.png")])
+    rc = main(
+        [
+            "detect",
+            "--source",
+            "synthetic",
+            "--output",
+            str(tmp_path / "d.txt"),
+            "--max-frames",
+            "3",
+            "--draw",
+            "9",
+            "--draw-out",
+            str(tmp_path / "x.png"),
+        ]
+    )
     assert rc == 2
     assert "only 3 frames" in capsys.readouterr().err
 

@@ -4,8 +4,8 @@ import sys
 import pytest
 
 from appliance.config import ApplianceConfig, load_config, parse_config
-from appliance.resources import default_config_path
 from appliance.errors import ConfigError
+from appliance.resources import default_config_path
 
 
 def test_shipped_config_is_the_default():
@@ -49,8 +49,12 @@ def test_missing_file(tmp_path):
 def test_cli_reports_config_error_without_traceback(tmp_path):
     p = tmp_path / "c.toml"
     p.write_text("[detection]\nkeep_fraction = 2.0\n")
-    r = subprocess.run([sys.executable, "-m", "appliance.cli", "detect", "--config", str(p), "--source", "synthetic", "--output", str(tmp_path / "d.txt")],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "appliance.cli", "detect", "--config", str(p), "--source", "synthetic", "--output", str(tmp_path / "d.txt")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2
     assert "detection.keep_fraction" in r.stderr
     assert "Traceback" not in r.stderr

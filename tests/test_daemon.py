@@ -8,14 +8,13 @@ import time
 
 import numpy as np
 import pytest
+from service_helpers import IterSource, fast_config, fast_service, synthetic_factory, wait_for
 
 from appliance.camera.frames import Frame
-from appliance.service.capture import LatestFrame
-from appliance.vision.motion import MotionDetector
 from appliance.errors import SourceError
+from appliance.service.capture import LatestFrame
 from appliance.service.sdnotify import Notifier
-
-from service_helpers import IterSource, fast_config, fast_service, synthetic_factory, wait_for
+from appliance.vision.motion import MotionDetector
 
 
 def test_latest_frame_keeps_only_the_newest():
@@ -203,8 +202,13 @@ def test_sigterm_stops_cleanly_within_5_s(tmp_path):
     sock.settimeout(20)
     port = free_port()
     env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "3000000"}
-    proc = subprocess.Popen([sys.executable, "-m", "appliance.cli", "serve", "--config", str(cfg), "--port", str(port)],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "appliance.cli", "serve", "--config", str(cfg), "--port", str(port)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         got = [sock.recv(4096).decode()]
         while not got[-1].startswith("READY=1"):  # watchdog pings may come first
@@ -221,7 +225,7 @@ def test_sigterm_stops_cleanly_within_5_s(tmp_path):
         try:
             while True:
                 rest.append(sock.recv(4096).decode())
-        except socket.timeout:
+        except TimeoutError:
             pass
     finally:
         if proc.poll() is None:
@@ -252,10 +256,10 @@ def test_service_stitches_a_dual_fisheye_source(tmp_path):
     """stitch.profile in the config: the loop tracks on the stitched panorama."""
     import cv2
 
-    from appliance.service.capture import SourceOpener
     from appliance.camera.profiles import load_profile
     from appliance.camera.stitch import render_dual_fisheye
     from appliance.camera.synthetic import SyntheticSource
+    from appliance.service.capture import SourceOpener
 
     scene = SyntheticSource(width=1280, height=640)
     dual = tmp_path / "dual.avi"
@@ -276,8 +280,8 @@ def test_service_stitches_a_dual_fisheye_source(tmp_path):
 
 
 def test_bad_profile_is_a_start_up_error():
-    from appliance.service.capture import SourceOpener
     from appliance.errors import ConfigError
+    from appliance.service.capture import SourceOpener
 
     with pytest.raises(ConfigError, match="known profiles"):
         SourceOpener.from_config(fast_config(stitch={"profile": "no-such-camera"}))
@@ -285,19 +289,21 @@ def test_bad_profile_is_a_start_up_error():
 
 def test_the_camera_profile_is_read_once_not_on_every_reconnect(tmp_path):
     """A reconnect reopens the camera with the profile read at start-up (the file may be gone or half-written by then)."""
+    import cv2
+
     from appliance.camera.profiles import load_profile
     from appliance.camera.stitch import render_dual_fisheye
     from appliance.camera.synthetic import SyntheticSource
     from appliance.resources import profiles_dir
     from appliance.service.capture import SourceOpener
 
-    import cv2
-
     folder = tmp_path / "frames"
     folder.mkdir()
     prof = load_profile("generic-dfe")
     for k in range(3):
-        cv2.imwrite(str(folder / f"{k:03d}.png"), render_dual_fisheye(SyntheticSource(width=640, height=320).render(k / 15), prof, (640, 320)))
+        cv2.imwrite(
+            str(folder / f"{k:03d}.png"), render_dual_fisheye(SyntheticSource(width=640, height=320).render(k / 15), prof, (640, 320))
+        )
     mine = tmp_path / "mine.toml"
     mine.write_text((profiles_dir() / "generic-dfe.toml").read_text())
     opener = SourceOpener.from_config(fast_config(source={"uri": str(folder), "paced": False}, stitch={"profile": str(mine)}))

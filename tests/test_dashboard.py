@@ -8,10 +8,9 @@ import threading
 from pathlib import Path
 
 import pytest
+from service_helpers import fast_service, synthetic_factory, wait_for
 
 from appliance.service.api import create_app
-
-from service_helpers import fast_service, synthetic_factory, wait_for
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -32,8 +31,18 @@ def browser():
     chromium, chromedriver = ensure_browser()
     opts = webdriver.ChromeOptions()
     opts.binary_location = chromium
-    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--disable-quic", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--window-size=1400,900"):
+    for flag in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1400,900",
+    ):
         opts.add_argument(flag)
     driver = webdriver.Chrome(service=DriverService(executable_path=chromedriver), options=opts)
     driver.set_page_load_timeout(30)
@@ -71,7 +80,8 @@ def free_port():
 def rows(driver):
     """{track id: bearing} as the page lists them (read in one script: the table is redrawn on every update)."""
     pairs = driver.execute_script(
-        "return [...document.querySelectorAll('#tracks tr')].map(r => [r.dataset.id, r.querySelector('.bearing').textContent]);")
+        "return [...document.querySelectorAll('#tracks tr')].map(r => [r.dataset.id, r.querySelector('.bearing').textContent]);"
+    )
     return {int(i): float(b.rstrip("°")) for i, b in pairs}
 
 
@@ -91,9 +101,15 @@ def test_dashboard_shows_follows_and_survives_a_restart(browser, tmp_path):
         # the canvas has boxes drawn, the stats are filled in, the panorama loaded
         painted = browser.execute_script(
             "const c = document.getElementById('overlay'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
-            "let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;")
+            "let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;"
+        )
         assert painted > 100
-        assert wait_for(lambda: browser.execute_script("return document.querySelector('#stats dd[data-key=processed_fps]')?.textContent") not in (None, "–"), timeout=5)
+        assert wait_for(
+            lambda: (
+                browser.execute_script("return document.querySelector('#stats dd[data-key=processed_fps]')?.textContent") not in (None, "–")
+            ),
+            timeout=5,
+        )
         assert browser.execute_script("return document.getElementById('panorama').naturalWidth") > 0
         browser.save_screenshot(str(tmp_path / "dashboard.png"))
         out_dir = os.environ.get("APPLIANCE_TEST_ARTIFACTS")

@@ -2,10 +2,10 @@ import cv2
 import numpy as np
 import pytest
 
+from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig
 from appliance.vision.detect import BandDetector, SectionedDetector, build_detector
 from appliance.vision.motion import MotionDetector
-from appliance.camera.synthetic import SyntheticSource
 
 
 class RedBlobBackend:

@@ -4,18 +4,68 @@ import json
 import math
 
 import pytest
+from conftest import need_shared
 
 from appliance.cli import main
 from appliance.evaluation.metrics import COLUMNS, evaluate
 from appliance.evaluation.mot import EvalInputError, load_mot
 
-from conftest import need_shared
-
 # The reference table of ../shared/eval-reference/README.md (py-motmetrics and TrackEval agree on it).
 REFERENCE = {
-    "TUD-Campus": dict(IDF1=55.7659, IDP=72.9730, IDR=45.1253, Rcll=58.2173, Prcn=94.1441, GT=8, MT=1, PT=6, ML=1, FP=13, FN=150, IDSW=7, FM=7, MOTA=52.6462, MOTP=(1 - 0.277201) * 100, HOTA=39.14),
-    "TUD-Stadtmitte": dict(IDF1=64.4619, IDP=81.9760, IDR=53.1142, Rcll=60.8997, Prcn=93.9920, GT=10, MT=5, PT=4, ML=1, FP=45, FN=452, IDSW=7, FM=6, MOTA=56.4014, MOTP=(1 - 0.345904) * 100, HOTA=39.78),
-    "Total": dict(IDF1=62.4296, IDP=79.9176, IDR=51.2211, Rcll=60.2640, Prcn=94.0268, GT=18, MT=6, PT=10, ML=2, FP=58, FN=602, IDSW=14, FM=13, MOTA=55.5116, MOTP=(1 - 0.330177) * 100, HOTA=40.00),
+    "TUD-Campus": dict(
+        IDF1=55.7659,
+        IDP=72.9730,
+        IDR=45.1253,
+        Rcll=58.2173,
+        Prcn=94.1441,
+        GT=8,
+        MT=1,
+        PT=6,
+        ML=1,
+        FP=13,
+        FN=150,
+        IDSW=7,
+        FM=7,
+        MOTA=52.6462,
+        MOTP=(1 - 0.277201) * 100,
+        HOTA=39.14,
+    ),
+    "TUD-Stadtmitte": dict(
+        IDF1=64.4619,
+        IDP=81.9760,
+        IDR=53.1142,
+        Rcll=60.8997,
+        Prcn=93.9920,
+        GT=10,
+        MT=5,
+        PT=4,
+        ML=1,
+        FP=45,
+        FN=452,
+        IDSW=7,
+        FM=6,
+        MOTA=56.4014,
+        MOTP=(1 - 0.345904) * 100,
+        HOTA=39.78,
+    ),
+    "Total": dict(
+        IDF1=62.4296,
+        IDP=79.9176,
+        IDR=51.2211,
+        Rcll=60.2640,
+        Prcn=94.0268,
+        GT=18,
+        MT=6,
+        PT=10,
+        ML=2,
+        FP=58,
+        FN=602,
+        IDSW=14,
+        FM=13,
+        MOTA=55.5116,
+        MOTP=(1 - 0.330177) * 100,
+        HOTA=40.00,
+    ),
 }
 
 
@@ -46,7 +96,10 @@ def toy(tmp_path):
     frame 2: id 7 again;  frame 3: id 8 (an ID switch);  frame 4: missed, and a false positive elsewhere.
     """
     gt = write(tmp_path / "gt.txt", [f"{f},1,95,0,10,10,1,-1,-1,-1" for f in (1, 2, 3, 4)])
-    res = write(tmp_path / "res.txt", ["1,7,-5,0,10,10,1,-1,-1,-1", "2,7,95,0,10,10,1,-1,-1,-1", "3,8,95,0,10,10,1,-1,-1,-1", "4,9,50,0,10,10,1,-1,-1,-1"])
+    res = write(
+        tmp_path / "res.txt",
+        ["1,7,-5,0,10,10,1,-1,-1,-1", "2,7,95,0,10,10,1,-1,-1,-1", "3,8,95,0,10,10,1,-1,-1,-1", "4,9,50,0,10,10,1,-1,-1,-1"],
+    )
     return gt, res
 
 

@@ -1,13 +1,11 @@
 import cv2
 import numpy as np
 import pytest
+from track_helpers import params
 
 from appliance.config import ApplianceConfig
-from appliance.pipeline import Pipeline, config_for_mode
 from appliance.evaluation.simulate import Scenario, SimulatedDetector, person
-from appliance.pipeline import build_tracker
-
-from track_helpers import params
+from appliance.pipeline import Pipeline, build_tracker, config_for_mode
 
 
 def test_unambiguous_matches_are_not_embedded():

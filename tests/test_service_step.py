@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+from service_helpers import fast_config, synthetic_factory
 
 from appliance.camera.frames import Frame
 from appliance.pipeline import FrameTimes, TrackedFrame, TrackView
 from appliance.service.loop import Service
 from appliance.vision.detections import Detections, StageTimes
-
-from service_helpers import fast_config, synthetic_factory
 
 
 class FakeClock:

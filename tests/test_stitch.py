@@ -4,10 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
-from appliance.cli import main
-from appliance.errors import ConfigError
 from appliance.camera.profiles import Profile, list_profiles, load_profile
 from appliance.camera.stitch import StitchedSource, Stitcher, fisheye_project, psnr, render_dual_fisheye
+from appliance.cli import main
+from appliance.errors import ConfigError
 
 BAND = slice(200, 520)  # pitch +40..-40 of a 720-row frame
 
@@ -40,8 +40,16 @@ def test_generic_dfe_geometry():
     prof = load_profile("generic-dfe")
     h = 720
     l0, l1 = prof.lenses
-    d = lambda yaw, pitch: np.array([math.cos(math.radians(pitch)) * math.sin(math.radians(yaw)), math.sin(math.radians(pitch)),
-                                     math.cos(math.radians(pitch)) * math.cos(math.radians(yaw))])
+
+    def d(yaw, pitch):
+        return np.array(
+            [
+                math.cos(math.radians(pitch)) * math.sin(math.radians(yaw)),
+                math.sin(math.radians(pitch)),
+                math.cos(math.radians(pitch)) * math.cos(math.radians(yaw)),
+            ]
+        )
+
     x, y, th = fisheye_project(d(0, 0), l0, h)
     assert (x, y, th) == pytest.approx((360, 360, 0), abs=1e-6)
     x, y, th = fisheye_project(d(180, 0), l1, h)
@@ -61,7 +69,7 @@ def texture(w=1280, h=720, seed=0):
     yaw = np.linspace(0, 2 * np.pi, w, endpoint=False)[None, :]
     pitch = np.linspace(0, np.pi, h)[:, None]
     for c in range(3):
-        for k in range(6):
+        for _k in range(6):
             fx, fy = rng.integers(1, 12), rng.integers(1, 10)
             img[..., c] += np.sin(fx * yaw + rng.uniform(0, 6)) * np.cos(fy * pitch + rng.uniform(0, 6))
     img = (img - img.min()) / (img.max() - img.min()) * 255
@@ -82,7 +90,7 @@ def test_round_trip_catches_a_wrong_profile():
     prof = load_profile("generic-dfe")
     dfe = render_dual_fisheye(eq, prof, (1440, 720))
     lenses = [prof.lenses[0], prof.lenses[1].model_copy(update={"yaw_deg": 182.0})]
-    wrong = Profile(**{**prof.model_dump(), "lenses": [l.model_dump() for l in lenses]})
+    wrong = Profile(**{**prof.model_dump(), "lenses": [lens.model_dump() for lens in lenses]})
     good = psnr(Stitcher(prof, (1440, 720), (1280, 720))(dfe)[BAND], eq[BAND])
     bad = psnr(Stitcher(wrong, (1440, 720), (1280, 720))(dfe)[BAND], eq[BAND])
     assert bad < good - 6
@@ -107,8 +115,8 @@ def test_round_trip_on_real_footage(meeting_frames):
 def test_falloff_compensation_undoes_vignetting():
     eq = np.full((720, 1280, 3), 160, np.uint8)
     prof = load_profile("generic-dfe")
-    dark = [l.model_copy(update={"edge_brightness": 0.7}) for l in prof.lenses]
-    vignetted_prof = Profile(**{**prof.model_dump(), "lenses": [l.model_dump() for l in dark], "compensate_falloff": True})
+    dark = [lens.model_copy(update={"edge_brightness": 0.7}) for lens in prof.lenses]
+    vignetted_prof = Profile(**{**prof.model_dump(), "lenses": [lens.model_dump() for lens in dark], "compensate_falloff": True})
     dfe = render_dual_fisheye(eq, prof, (1440, 720)).astype(np.float64)
     # darken the rendered image as such a lens would
     ys, xs = np.mgrid[0:720, 0:1440] + 0.5
@@ -140,7 +148,24 @@ def test_stitch_command_and_stitched_detect(tmp_path):
     dets = tmp_path / "d.txt"
     cfg = tmp_path / "c.toml"
     cfg.write_text('[detector]\nbackend = "motion"\n')
-    assert main(["detect", "--config", str(cfg), "--source", str(dual), "--output", str(dets), "--profile", "generic-dfe", "--equirect-size", "1280x640"]) == 0
+    assert (
+        main(
+            [
+                "detect",
+                "--config",
+                str(cfg),
+                "--source",
+                str(dual),
+                "--output",
+                str(dets),
+                "--profile",
+                "generic-dfe",
+                "--equirect-size",
+                "1280x640",
+            ]
+        )
+        == 0
+    )
 
 
 def test_stitch_rejects_equirect_profile(tmp_path, capsys):
@@ -149,9 +174,9 @@ def test_stitch_rejects_equirect_profile(tmp_path, capsys):
 
 
 def test_stitched_source_follows_a_size_change():
-    from appliance.camera.frames import Frame
-
     from service_helpers import IterSource
+
+    from appliance.camera.frames import Frame
 
     prof = load_profile("generic-dfe")
     frames = [Frame(0, 0, np.zeros((360, 720, 3), np.uint8)), Frame(1, 0.1, np.zeros((720, 1440, 3), np.uint8))]

@@ -21,7 +21,10 @@ def test_generator_is_seeded_and_parameterised():
 def test_scenarios_do_what_their_names_say():
     sc = {s.name: s for s in basic360(frames=240)}
     gt = {n: ground_truth(s) for n, s in sc.items()}
-    seam = lambda g: ((g[:, 2] + g[:, 4]) > 1280).any()
+
+    def seam(g):
+        return ((g[:, 2] + g[:, 4]) > 1280).any()
+
     assert seam(gt["boundary"]) and seam(gt["run"]) and seam(gt["back"])
     assert not seam(gt["distance"]) and not seam(gt["sit"])
     assert gt["distance"][:, 5].max() > 3 * gt["sit"][:, 5].max()  # near and large vs far and small

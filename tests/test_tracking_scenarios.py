@@ -2,11 +2,11 @@
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from track_helpers import ids_per_person, run_tracker
 
 from appliance.evaluation.simulate import Scenario, SimulatedDetector, ground_truth, person
-
-from track_helpers import ids_per_person, run_tracker
 
 W, H, N = 1280, 720, 180
 t = np.arange(N) / 30.0
@@ -22,7 +22,9 @@ SCENARIOS = {
     "stand on the seam": scenario("stand", person(180 + 0.5 * np.sin(t), frames=N)),
     "two cross each other on the seam": scenario("two", person(165 + 15 * t, pitch=-4), person(-165 - 15 * t, pitch=-6, depth=2.0)),
     "run around the camera": scenario("run", person(-180 + 120 * t), frames=N),
-    "occluded behind another": scenario("occl", person(-30 + 20 * t, depth=1.0), person(0, pitch=-3, width_deg=7, height_deg=22, frames=N, depth=2.0)),
+    "occluded behind another": scenario(
+        "occl", person(-30 + 20 * t, depth=1.0), person(0, pitch=-3, width_deg=7, height_deg=22, frames=N, depth=2.0)
+    ),
 }
 
 
@@ -67,8 +69,9 @@ def test_plain_deepsort_breaks_at_the_seam(name):
 
 
 def test_seam_crossings_are_counted():
-    from appliance.pipeline import build_tracker
     from track_helpers import params
+
+    from appliance.pipeline import build_tracker
 
     sc = SCENARIOS["cross left to right"]
     dets = SimulatedDetector(miss_rate=0.0, jitter=0.01, false_positives=0.0).run(sc)

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from appliance.vision.reid import crop_wrapped
 from appliance.tracking import KalmanFilter
 from appliance.tracking.distances import nearest_cosine_cost, normalize
 from appliance.tracking.matching import matching_cascade, min_cost_matching
 from appliance.tracking.track import boxes_to_xyah, xyah_to_boxes
+from appliance.vision.reid import crop_wrapped
 
 W = 1280.0
 
@@ -95,7 +95,9 @@ def test_kalman_equals_the_textbook_equations():
     F = np.eye(8)
     F[:4, 4:] = np.eye(4)
     h = mean[:, 3]
-    q = np.stack([np.diag(np.array([h[i] / 20, h[i] / 20, 1e-2, h[i] / 20, h[i] / 160, h[i] / 160, 1e-5, h[i] / 160]) ** 2) for i in range(3)])
+    q = np.stack(
+        [np.diag(np.array([h[i] / 20, h[i] / 20, 1e-2, h[i] / 20, h[i] / 160, h[i] / 160, 1e-5, h[i] / 160]) ** 2) for i in range(3)]
+    )
     m2, c2 = kf.predict(mean, cov)
     np.testing.assert_allclose(m2, mean @ F.T)
     np.testing.assert_allclose(c2, F @ cov @ F.T + q, rtol=1e-12, atol=1e-9)

@@ -25,7 +25,8 @@ def constant_output_model(input_shape, output: np.ndarray, path, input_name="ima
         numpy_helper.from_array(output, "const"),
     ]
     graph = helper.make_graph(
-        nodes, "tiny",
+        nodes,
+        "tiny",
         [helper.make_tensor_value_info(input_name, TensorProto.FLOAT, list(input_shape))],
         [helper.make_tensor_value_info("output", TensorProto.FLOAT, list(output.shape))],
         inits,

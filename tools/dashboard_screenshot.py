@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Start `appliance serve` on a source, open the dashboard in headless Chromium, save a screenshot.
 
-    python tools/dashboard_screenshot.py --out out/dashboard.png [--source VIDEO] [--wait 20]
+python tools/dashboard_screenshot.py --out out/dashboard.png [--source VIDEO] [--wait 20]
 """
 
 from __future__ import annotations
@@ -31,8 +31,17 @@ def main() -> None:
     proc = start_server(args.source, port)
     opts = webdriver.ChromeOptions()
     opts.binary_location = shutil.which("chromium")
-    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run",
-                 "--disable-background-networking", "--disable-component-update", "--disable-sync", "--window-size=1500,820"):
+    for flag in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-dev-shm-usage",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--window-size=1500,820",
+    ):
         opts.add_argument(flag)
     driver = webdriver.Chrome(service=Service(executable_path=shutil.which("chromedriver")), options=opts)
     try:

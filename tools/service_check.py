@@ -34,8 +34,17 @@ def free_port() -> int:
 
 def start_server(source: str, port: int, extra_env: dict | None = None) -> subprocess.Popen:
     exe = ROOT / ".venv" / "bin" / "appliance"
-    cmd = [str(exe) if exe.exists() else sys.executable, *([] if exe.exists() else ["-m", "appliance.cli"]),
-           "--log-level", "WARNING", "serve", "--source", source, "--port", str(port)]
+    cmd = [
+        str(exe) if exe.exists() else sys.executable,
+        *([] if exe.exists() else ["-m", "appliance.cli"]),
+        "--log-level",
+        "WARNING",
+        "serve",
+        "--source",
+        source,
+        "--port",
+        str(port),
+    ]
     proc = subprocess.Popen(cmd, env={**os.environ, **(extra_env or {})}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
@@ -102,12 +111,25 @@ def soak(args) -> None:
         while time.monotonic() - t0 < args.duration:
             lat, n = asyncio.run(ws_latency(port, min(args.interval, args.duration)))
             st = http_get_json(port, "/stats")
-            samples.append({"t": time.monotonic() - t0, "rss_mb": st["rss_mb"], "processed_fps": st["processed_fps"],
-                            "published_fps": st["published_fps"], "ws_p50": pct(lat, 50), "ws_p95": pct(lat, 95), "updates": n,
-                            "svc_p50": st["latency_ms_p50"], "svc_p95": st["latency_ms_p95"]})
+            samples.append(
+                {
+                    "t": time.monotonic() - t0,
+                    "rss_mb": st["rss_mb"],
+                    "processed_fps": st["processed_fps"],
+                    "published_fps": st["published_fps"],
+                    "ws_p50": pct(lat, 50),
+                    "ws_p95": pct(lat, 95),
+                    "updates": n,
+                    "svc_p50": st["latency_ms_p50"],
+                    "svc_p95": st["latency_ms_p95"],
+                }
+            )
             s = samples[-1]
-            print(f"t={s['t']:6.0f}s rss={s['rss_mb']:.0f} MB processed={s['processed_fps']:.1f} fps published={s['published_fps']:.1f}/s "
-                  f"latency capture->client p50={s['ws_p50']:.0f} p95={s['ws_p95']:.0f} ms", flush=True)
+            print(
+                f"t={s['t']:6.0f}s rss={s['rss_mb']:.0f} MB processed={s['processed_fps']:.1f} fps published={s['published_fps']:.1f}/s "
+                f"latency capture->client p50={s['ws_p50']:.0f} p95={s['ws_p95']:.0f} ms",
+                flush=True,
+            )
         final = http_get_json(port, "/stats")
     finally:
         stop_server(proc)
@@ -115,11 +137,13 @@ def soak(args) -> None:
     print(json.dumps(final, indent=2))
     rss = [s["rss_mb"] for s in samples]
     half = len(rss) // 2
-    print(f"\nsummary over {args.duration:.0f} s: latency capture->WebSocket client p50 {statistics.median([s['ws_p50'] for s in samples]):.0f} ms, "
-          f"p95 {statistics.median([s['ws_p95'] for s in samples]):.0f} ms (median of {len(samples)} windows); "
-          f"updates published {statistics.fmean([s['published_fps'] for s in samples]):.1f}/s; "
-          f"RSS first {rss[0]:.0f} MB, max {max(rss):.0f} MB, last {rss[-1]:.0f} MB, "
-          f"mean of 2nd half - 1st half {statistics.fmean(rss[half:]) - statistics.fmean(rss[:half] or rss):+.1f} MB")
+    print(
+        f"\nsummary over {args.duration:.0f} s: latency capture->WebSocket client p50 {statistics.median([s['ws_p50'] for s in samples]):.0f} ms, "
+        f"p95 {statistics.median([s['ws_p95'] for s in samples]):.0f} ms (median of {len(samples)} windows); "
+        f"updates published {statistics.fmean([s['published_fps'] for s in samples]):.1f}/s; "
+        f"RSS first {rss[0]:.0f} MB, max {max(rss):.0f} MB, last {rss[-1]:.0f} MB, "
+        f"mean of 2nd half - 1st half {statistics.fmean(rss[half:]) - statistics.fmean(rss[:half] or rss):+.1f} MB"
+    )
 
 
 # -- load --------------------------------------------------------------------------------------------
@@ -196,13 +220,17 @@ def load(args) -> None:
         stop_server(proc)
     dt = b["uptime_s"] - a["uptime_s"]
     loaded_fps = (b["frames_processed"] - a["frames_processed"]) / dt
-    print(f"GET /tracks: {len(latencies)} requests in {args.duration:.0f} s = {len(latencies) / args.duration:.0f} req/s over {args.connections} "
-          f"connections; latency p50 {pct(latencies, 50):.2f} ms, p99 {pct(latencies, 99):.2f} ms, max {max(latencies):.1f} ms; errors {len(errors)}")
+    print(
+        f"GET /tracks: {len(latencies)} requests in {args.duration:.0f} s = {len(latencies) / args.duration:.0f} req/s over {args.connections} "
+        f"connections; latency p50 {pct(latencies, 50):.2f} ms, p99 {pct(latencies, 99):.2f} ms, max {max(latencies):.1f} ms; errors {len(errors)}"
+    )
     if counts:
         missing = [max(f) - min(f) + 1 - len(f) for f in frames if f]
-        print(f"WebSocket: {args.ws} clients, updates received per client min {min(counts)}, median {statistics.median(counts):.0f}; "
-              f"updates missed between a client's first and last: max {max(missing)} "
-              f"(server dropped {b['ws_dropped'] - a['ws_dropped']} for slow clients)")
+        print(
+            f"WebSocket: {args.ws} clients, updates received per client min {min(counts)}, median {statistics.median(counts):.0f}; "
+            f"updates missed between a client's first and last: max {max(missing)} "
+            f"(server dropped {b['ws_dropped'] - a['ws_dropped']} for slow clients)"
+        )
     print(f"processed fps: {quiet_fps:.2f} without load, {loaded_fps:.2f} under load ({100 * (loaded_fps / quiet_fps - 1):+.1f}%)")
 
 

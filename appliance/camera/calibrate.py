@@ -23,7 +23,7 @@ STEPS = np.array([0.01, 0.01, 0.01, 0.01, 1.0, 1.0, 1.0])
 
 
 def _with(profile: Profile, x: np.ndarray) -> Profile:
-    lenses = [l.model_dump() for l in profile.lenses]
+    lenses = [lens.model_dump() for lens in profile.lenses]
     for (k, name), v in zip(PARAMS, x):
         lenses[int(k)][name] = float(v)
     return Profile(**{**profile.model_dump(), "lenses": lenses})

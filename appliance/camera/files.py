@@ -5,10 +5,11 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import cv2
+import numpy as np
 
 from ..errors import SourceError
 from .frames import Frame, pace
@@ -41,7 +42,8 @@ class VideoFileSource:
             cap.release()
             raise SourceError(f"video {self.path}: no frame could be decoded (truncated or corrupt)")
         self.size = (first.shape[1], first.shape[0])
-        self._cap, self._first = cap, first
+        self._cap: cv2.VideoCapture | None = cap
+        self._first: np.ndarray | None = first
 
     def close(self) -> None:
         if self._cap is not None:
@@ -49,7 +51,8 @@ class VideoFileSource:
             self._cap = self._first = None
 
     def __iter__(self) -> Iterator[Frame]:
-        cap, frame = self._cap, self._first
+        cap: cv2.VideoCapture | None = self._cap
+        frame: np.ndarray | None = self._first
         if cap is None:
             cap = cv2.VideoCapture(str(self.path))
             ok, frame = cap.read()
@@ -102,7 +105,9 @@ class ImageFolderSource:
             img = self._read(f)
             if img is None or (self.size and (img.shape[1], img.shape[0]) != self.size):
                 self.skipped += 1
-                log.warning("image %s skipped: %s", f, "cannot be decoded" if img is None else f"size {img.shape[1]}x{img.shape[0]} differs")
+                log.warning(
+                    "image %s skipped: %s", f, "cannot be decoded" if img is None else f"size {img.shape[1]}x{img.shape[0]} differs"
+                )
                 continue
             if self.size is None:
                 self.size = (img.shape[1], img.shape[0])

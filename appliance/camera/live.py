@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -31,7 +31,16 @@ class V4L2Source:
     (the camera unplugged) raises SourceError; the capture thread reconnects.
     """
 
-    def __init__(self, device: str, width: int = 1280, height: int = 720, fps: float = 15.0, fourcc: str = "MJPG", open_capture=None, fail_after: int = 30):
+    def __init__(
+        self,
+        device: str,
+        width: int = 1280,
+        height: int = 720,
+        fps: float = 15.0,
+        fourcc: str = "MJPG",
+        open_capture=None,
+        fail_after: int = 30,
+    ):
         self.device = device
         self.path = device
         self.skipped = 0
@@ -42,7 +51,7 @@ class V4L2Source:
         cap = opener(device)
         if not cap.isOpened():
             raise SourceError(f"camera {device}: cannot be opened (busy, or not a video capture device)")
-        cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*fourcc))
+        cap.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*fourcc))
         cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)
         cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
         cap.set(cv2.CAP_PROP_FPS, fps)
@@ -53,7 +62,9 @@ class V4L2Source:
         self.fps = float(cap.get(cv2.CAP_PROP_FPS) or fps)
         self.requested = (fourcc, width, height, fps)
         if (self.fourcc, *self.size) != (fourcc, width, height) or abs(self.fps - fps) > 0.5:
-            log.info("camera %s: asked for %s %dx%d@%g, got %s %dx%d@%g", device, fourcc, width, height, fps, self.fourcc, *self.size, self.fps)
+            log.info(
+                "camera %s: asked for %s %dx%d@%g, got %s %dx%d@%g", device, fourcc, width, height, fps, self.fourcc, *self.size, self.fps
+            )
         self._cap = cap
 
     def close(self) -> None:
@@ -100,9 +111,13 @@ class MjpegHttpSource:
         self.fps = 0.0
         self.max_part = max_part
         if url.startswith("osc://"):
-            host = url[len("osc://"):].rstrip("/")
-            req = urllib.request.Request(f"http://{host}/osc/commands/execute", data=b'{"name": "camera.getLivePreview"}',
-                                         headers={"Content-Type": "application/json;charset=utf-8"}, method="POST")
+            host = url[len("osc://") :].rstrip("/")
+            req = urllib.request.Request(
+                f"http://{host}/osc/commands/execute",
+                data=b'{"name": "camera.getLivePreview"}',
+                headers={"Content-Type": "application/json;charset=utf-8"},
+                method="POST",
+            )
         else:
             req = urllib.request.Request(url)
         try:
@@ -146,7 +161,7 @@ class MjpegHttpSource:
                 raise
             while True:
                 if len(buf) > self.max_part:
-                    buf = buf[-len(delim or b"xx"):]  # no part end in sight: resynchronise
+                    buf = buf[-len(delim or b"xx") :]  # no part end in sight: resynchronise
                     break
                 if delim is None:
                     start = buf.find(b"\xff\xd8")
@@ -199,9 +214,9 @@ def parse_camera_uri(uri: str) -> tuple[str, dict]:
 
     path, _, query = uri.partition("?")
     if path.startswith("v4l2://"):
-        path = path[len("v4l2://"):]
+        path = path[len("v4l2://") :]
     opts = {k: v[-1] for k, v in parse_qs(query).items()}
-    kw = {}
+    kw: dict[str, int | float | str] = {}
     if "size" in opts:
         try:
             w, h = opts["size"].lower().split("x")

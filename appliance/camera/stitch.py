@@ -22,7 +22,6 @@ from ..errors import ConfigError
 from .frames import Frame, FrameSource
 from .profiles import Lens, Profile
 
-
 # -- geometry (pure) ---------------------------------------------------------------------------------
 
 
@@ -40,7 +39,9 @@ def equirect_directions(width: int, height: int) -> np.ndarray:
     yaw = (np.arange(width) + 0.5) / width * 2 * np.pi - np.pi
     pitch = np.pi / 2 - (np.arange(height) + 0.5) / height * np.pi
     cp = np.cos(pitch)[:, None]
-    return np.stack([cp * np.sin(yaw)[None, :], np.broadcast_to(np.sin(pitch)[:, None], (height, width)), cp * np.cos(yaw)[None, :]], axis=-1)
+    return np.stack(
+        [cp * np.sin(yaw)[None, :], np.broadcast_to(np.sin(pitch)[:, None], (height, width)), cp * np.cos(yaw)[None, :]], axis=-1
+    )
 
 
 def fisheye_project(dirs: np.ndarray, lens: Lens, frame_h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -144,12 +145,16 @@ class Stitcher:
                 rs, cs = slice(r0, r1), slice(int(c0), int(c1))
                 m0 = cv2.convertMaps(proj[0][0][rs, cs].astype(np.float32), proj[0][1][rs, cs].astype(np.float32), cv2.CV_16SC2)
                 m1 = cv2.convertMaps(proj[1][0][rs, cs].astype(np.float32), proj[1][1][rs, cs].astype(np.float32), cv2.CV_16SC2)
-                rects.append(_BlendRect(rs, cs, m0, m1, np.ascontiguousarray(w0[rs, cs], np.float32), np.ascontiguousarray(w1[rs, cs], np.float32)))
+                rects.append(
+                    _BlendRect(rs, cs, m0, m1, np.ascontiguousarray(w0[rs, cs], np.float32), np.ascontiguousarray(w1[rs, cs], np.float32))
+                )
         return rects
 
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         if (frame.shape[1], frame.shape[0]) != self.input_size:
-            raise ValueError(f"frame is {frame.shape[1]}x{frame.shape[0]}, the stitcher was built for {self.input_size[0]}x{self.input_size[1]}")
+            raise ValueError(
+                f"frame is {frame.shape[1]}x{frame.shape[0]}, the stitcher was built for {self.input_size[0]}x{self.input_size[1]}"
+            )
         out = cv2.remap(frame, *self._map, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
         if self._gain_full is not None:
             out = np.clip(out * self._gain_full, 0, 255).astype(np.uint8)

@@ -8,8 +8,8 @@ motion fallback detector can see them.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -43,7 +43,9 @@ def _background(width: int, height: int, seed: int) -> np.ndarray:
 class SyntheticSource:
     """Frames of the synthetic scene, endless (``frames=None``) or a fixed number."""
 
-    def __init__(self, width: int = 1280, height: int = 720, fps: float = 15.0, frames: int | None = None, seed: int = 7, paced: bool = False):
+    def __init__(
+        self, width: int = 1280, height: int = 720, fps: float = 15.0, frames: int | None = None, seed: int = 7, paced: bool = False
+    ):
         self.size = (width, height)
         self.fps = fps
         self.frame_count = frames or 0

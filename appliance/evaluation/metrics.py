@@ -19,6 +19,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -49,8 +50,16 @@ def build_sequence(gt: np.ndarray, res: np.ndarray, width: float | None, num_fra
     n = int(max(gt[:, 0].max(initial=0), res[:, 0].max(initial=0), num_frames or 0))
     gt_map = {v: i for i, v in enumerate(np.unique(gt[:, 1]).astype(int))}
     tr_map = {v: i for i, v in enumerate(np.unique(res[:, 1]).astype(int))}
-    data = {"num_timesteps": n, "num_gt_ids": len(gt_map), "num_tracker_ids": len(tr_map),
-            "num_gt_dets": len(gt), "num_tracker_dets": len(res), "gt_ids": [], "tracker_ids": [], "similarity_scores": []}
+    data: dict[str, Any] = {
+        "num_timesteps": n,
+        "num_gt_ids": len(gt_map),
+        "num_tracker_ids": len(tr_map),
+        "num_gt_dets": len(gt),
+        "num_tracker_dets": len(res),
+        "gt_ids": [],
+        "tracker_ids": [],
+        "similarity_scores": [],
+    }
     gt_by_frame = _split_by_frame(gt, n)
     res_by_frame = _split_by_frame(res, n)
     for g, r in zip(gt_by_frame, res_by_frame):
@@ -78,7 +87,9 @@ class SequenceResult:
     num_frames: int
 
 
-def evaluate_sequence(name: str, gt: np.ndarray, res: np.ndarray, width: float | None = None, num_frames: int | None = None) -> SequenceResult:
+def evaluate_sequence(
+    name: str, gt: np.ndarray, res: np.ndarray, width: float | None = None, num_frames: int | None = None
+) -> SequenceResult:
     data = build_sequence(gt, res, width, num_frames)
     raw = {}
     for metric in _trackeval_metrics():
@@ -98,17 +109,31 @@ def combine(results: list[SequenceResult]) -> SequenceResult:
 def table_row(r: SequenceResult) -> dict:
     """The paper's columns, as the MOTChallenge devkit reports them."""
     clear, ident, hota = r.raw["CLEAR"], r.raw["Identity"], r.raw["HOTA"]
-    pct = lambda v: 100.0 * float(v)
+
+    def pct(v):
+        return 100.0 * float(v)
+
     # The devkit's MOTAL, log10(IDSW + 1); TrackEval's own uses log10(IDSW).
     gt_dets = max(1.0, float(clear["CLR_TP"] + clear["CLR_FN"]))
     motal = 1.0 - (clear["CLR_FN"] + clear["CLR_FP"] + math.log10(clear["IDSW"] + 1)) / gt_dets
     return {
-        "IDF1": pct(ident["IDF1"]), "IDP": pct(ident["IDP"]), "IDR": pct(ident["IDR"]),
-        "Rcll": pct(clear["CLR_Re"]), "Prcn": pct(clear["CLR_Pr"]),
+        "IDF1": pct(ident["IDF1"]),
+        "IDP": pct(ident["IDP"]),
+        "IDR": pct(ident["IDR"]),
+        "Rcll": pct(clear["CLR_Re"]),
+        "Prcn": pct(clear["CLR_Pr"]),
         "FAR": float(clear["CLR_FP"]) / max(1, r.num_frames),
-        "GT": int(clear["MT"] + clear["PT"] + clear["ML"]), "MT": int(clear["MT"]), "PT": int(clear["PT"]), "ML": int(clear["ML"]),
-        "FP": int(clear["CLR_FP"]), "FN": int(clear["CLR_FN"]), "IDSW": int(clear["IDSW"]), "FM": int(clear["Frag"]),
-        "MOTA": pct(clear["MOTA"]), "MOTP": pct(clear["MOTP"]), "MOTAL": pct(motal),
+        "GT": int(clear["MT"] + clear["PT"] + clear["ML"]),
+        "MT": int(clear["MT"]),
+        "PT": int(clear["PT"]),
+        "ML": int(clear["ML"]),
+        "FP": int(clear["CLR_FP"]),
+        "FN": int(clear["CLR_FN"]),
+        "IDSW": int(clear["IDSW"]),
+        "FM": int(clear["Frag"]),
+        "MOTA": pct(clear["MOTA"]),
+        "MOTP": pct(clear["MOTP"]),
+        "MOTAL": pct(motal),
         "HOTA": pct(np.mean(hota["HOTA"])),
     }
 

@@ -11,6 +11,7 @@ noise), deterministically for a seed.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,10 @@ def linear(start: float, end: float, frames: int) -> np.ndarray:
 def person(yaw, pitch=-5.0, width_deg=9.0, height_deg=28.0, frames=None, depth=1.0, visible=None) -> Person:
     yaw = np.asarray(yaw, dtype=np.float64)
     n = len(yaw) if frames is None else frames
-    full = lambda v: np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy()
+
+    def full(v):
+        return np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)).copy()
+
     vis = None if visible is None else np.broadcast_to(np.asarray(visible, dtype=bool), (n,)).copy()
     return Person(full(yaw), full(pitch), full(width_deg), full(height_deg), full(depth), vis)
 
@@ -104,7 +108,7 @@ class SimulatedDetector:
         """Detections for every frame of the scenario (index 0 is frame 1)."""
         gt = ground_truth(sc) if gt is None else gt
         rng = np.random.default_rng((self.seed, 1))
-        depth = {pid: p.depth for pid, p in enumerate(sc.people, start=1)}
+        depth = {pid: np.ones(sc.frames) if p.depth is None else p.depth for pid, p in enumerate(sc.people, start=1)}
         out = []
         for f in range(1, sc.frames + 1):
             rows = gt[gt[:, 0] == f]
@@ -169,27 +173,66 @@ def basic360(frames: int = 240, width: int = 1280, height: int = 720, speed: flo
     n = frames
     t = np.arange(n) / 30.0
     s = speed
-    kw = dict(frames=n, width=width, height=height)
+    kw: dict[str, Any] = dict(frames=n, width=width, height=height)
 
     def extra(k: int) -> list[Person]:  # people beyond the scenario's own, standing or strolling
         return [person(float(rng.uniform(-120, 120)) + 3 * s * t * rng.choice([-1, 1]), frames=n, depth=2.0) for _ in range(k)]
 
     more = max(0, people - 2)
     sc = [
-        Scenario("boundary", [person(150 + 25 * s * t, frames=n), person(-150 - 20 * s * t, pitch=-6, frames=n)] + extra(more),
-                 description="two people walk across the seam, in opposite directions", crosses_seam=True, **kw),
-        Scenario("back", [person(60 + 8 * s * np.sin(t), frames=n), person(-150 - 15 * s * t, frames=n, pitch=-4)] + extra(more),
-                 description="one turns away from the camera; the other walks across the seam behind it", crosses_seam=True, **kw),
-        Scenario("distance", [person(-30 + 5 * s * t, pitch=-15, width_deg=24, height_deg=70, frames=n), person(100 - 6 * s * t, frames=n)] + extra(more),
-                 description="one stands close to the camera (a large box)", **kw),
-        Scenario("jump", [person(0 + 2 * s * t, pitch=-5 + 6 * np.abs(np.sin(4 * s * t)), frames=n), person(-90, frames=n)] + extra(more),
-                 description="one jumps in front of the camera", **kw),
-        Scenario("overlap", [person(-20 + 30 * s * np.sin(0.5 * t), frames=n, depth=1.0), person(0, pitch=-3, width_deg=7, height_deg=22, frames=n, depth=2.0)] + extra(more),
-                 description="one walks in front of the other, hiding them", **kw),
-        Scenario("run", [person(-180 + 90 * s * t, frames=n), person(90 - 70 * s * t, pitch=-7, frames=n)] + extra(more),
-                 description="two run around the camera, across the seam", crosses_seam=True, **kw),
-        Scenario("sit", [person(-120 + 2 * s * t, pitch=-2, width_deg=4, height_deg=11, frames=n), person(140 + 1 * s * t, pitch=-1, width_deg=4, height_deg=12, frames=n)] + extra(more),
-                 description="people sit far away (small boxes)", **kw),
+        Scenario(
+            "boundary",
+            [person(150 + 25 * s * t, frames=n), person(-150 - 20 * s * t, pitch=-6, frames=n)] + extra(more),
+            description="two people walk across the seam, in opposite directions",
+            crosses_seam=True,
+            **kw,
+        ),
+        Scenario(
+            "back",
+            [person(60 + 8 * s * np.sin(t), frames=n), person(-150 - 15 * s * t, frames=n, pitch=-4)] + extra(more),
+            description="one turns away from the camera; the other walks across the seam behind it",
+            crosses_seam=True,
+            **kw,
+        ),
+        Scenario(
+            "distance",
+            [person(-30 + 5 * s * t, pitch=-15, width_deg=24, height_deg=70, frames=n), person(100 - 6 * s * t, frames=n)] + extra(more),
+            description="one stands close to the camera (a large box)",
+            **kw,
+        ),
+        Scenario(
+            "jump",
+            [person(0 + 2 * s * t, pitch=-5 + 6 * np.abs(np.sin(4 * s * t)), frames=n), person(-90, frames=n)] + extra(more),
+            description="one jumps in front of the camera",
+            **kw,
+        ),
+        Scenario(
+            "overlap",
+            [
+                person(-20 + 30 * s * np.sin(0.5 * t), frames=n, depth=1.0),
+                person(0, pitch=-3, width_deg=7, height_deg=22, frames=n, depth=2.0),
+            ]
+            + extra(more),
+            description="one walks in front of the other, hiding them",
+            **kw,
+        ),
+        Scenario(
+            "run",
+            [person(-180 + 90 * s * t, frames=n), person(90 - 70 * s * t, pitch=-7, frames=n)] + extra(more),
+            description="two run around the camera, across the seam",
+            crosses_seam=True,
+            **kw,
+        ),
+        Scenario(
+            "sit",
+            [
+                person(-120 + 2 * s * t, pitch=-2, width_deg=4, height_deg=11, frames=n),
+                person(140 + 1 * s * t, pitch=-1, width_deg=4, height_deg=12, frames=n),
+            ]
+            + extra(more),
+            description="people sit far away (small boxes)",
+            **kw,
+        ),
     ]
     return sc
 
@@ -200,7 +243,11 @@ def crowd_scenario(people: int, frames: int, width: int = 1280, height: int = 72
     t = np.arange(frames) / 30.0
     walkers = [
         person(float(y0) + float(v) * t, pitch=float(p), width_deg=6.0, height_deg=20.0, frames=frames, depth=float(d))
-        for y0, v, p, d in zip(np.linspace(-180, 180, people, endpoint=False) + rng.uniform(-3, 3, people),
-                               rng.uniform(-25, 25, people), rng.uniform(-12, 0, people), rng.uniform(1, 10, people))
+        for y0, v, p, d in zip(
+            np.linspace(-180, 180, people, endpoint=False) + rng.uniform(-3, 3, people),
+            rng.uniform(-25, 25, people),
+            rng.uniform(-12, 0, people),
+            rng.uniform(1, 10, people),
+        )
     ]
     return Scenario(f"crowd-{people}", walkers, frames, width, height)

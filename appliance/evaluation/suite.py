@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -57,12 +58,19 @@ def track_rows(dets: list[FrameDetections], params: TrackerConfig, width: float 
     return np.array(rows, dtype=np.float64).reshape(-1, 7)
 
 
-def run_scenario(sc: Scenario, p: SuiteParams, cfg: ApplianceConfig) -> dict[str, dict]:
+def run_scenario(sc: Scenario, p: SuiteParams, cfg: ApplianceConfig) -> dict[str, ev.SequenceResult]:
     gt = ground_truth(sc)
     gt7 = np.concatenate([gt, np.ones((len(gt), 1))], axis=1)
-    common = dict(miss_rate=p.miss_rate, jitter=p.jitter, false_positives=p.false_positives, embedding_noise=p.embedding_noise,
-                  min_pixels=p.min_pixels, full_pixels=p.full_pixels, seed=p.seed)
-    out = {}
+    common: dict[str, Any] = dict(
+        miss_rate=p.miss_rate,
+        jitter=p.jitter,
+        false_positives=p.false_positives,
+        embedding_noise=p.embedding_noise,
+        min_pixels=p.min_pixels,
+        full_pixels=p.full_pixels,
+        seed=p.seed,
+    )
+    out: dict[str, ev.SequenceResult] = {}
     for method, scale, plain in (("baseline", BAND_SCALE * sc.width / 1280, True), ("proposed", SECTION_SCALE * sc.width / 1280, False)):
         dets = SimulatedDetector(input_scale=scale, plain=plain, **common).run(sc, gt)
         res = track_rows(dets, cfg.tracker, None if plain else float(sc.width))
@@ -74,7 +82,7 @@ def run_suite(p: SuiteParams, cfg: ApplianceConfig | None = None) -> tuple[dict[
     """(baseline rows, proposed rows, scenarios): the devkit columns per scenario and a Total row."""
     cfg = cfg or ApplianceConfig()
     scenarios = basic360(p.frames, p.width, p.height, p.speed, p.people, p.seed)
-    results = {"baseline": [], "proposed": []}
+    results: dict[str, list[ev.SequenceResult]] = {"baseline": [], "proposed": []}
     for sc in scenarios:
         r = run_scenario(sc, p, cfg)
         for m in results:
@@ -84,15 +92,21 @@ def run_suite(p: SuiteParams, cfg: ApplianceConfig | None = None) -> tuple[dict[
 
 
 def format_comparison(baseline: dict, proposed: dict, scenarios: list[Scenario]) -> str:
-    lines = [ev.format_table(baseline, "The baseline method (whole band, plain DeepSORT)"), "",
-             ev.format_table(proposed, "The proposed method (sections, DeepSORT on the cylinder)"), "",
-             f"{'Name':<10}{'seam':>6}{'MOTA base':>11}{'MOTA prop':>11}{'dMOTA':>8}{'IDSW base':>11}{'IDSW prop':>11}{'dIDSW':>7}"]
+    lines = [
+        ev.format_table(baseline, "The baseline method (whole band, plain DeepSORT)"),
+        "",
+        ev.format_table(proposed, "The proposed method (sections, DeepSORT on the cylinder)"),
+        "",
+        f"{'Name':<10}{'seam':>6}{'MOTA base':>11}{'MOTA prop':>11}{'dMOTA':>8}{'IDSW base':>11}{'IDSW prop':>11}{'dIDSW':>7}",
+    ]
     crossing = {s.name: s.crosses_seam for s in scenarios}
     for name in baseline:
         b, q = baseline[name], proposed[name]
         seam = "" if name == "Total" else ("yes" if crossing[name] else "no")
-        lines.append(f"{name:<10}{seam:>6}{b['MOTA']:11.1f}{q['MOTA']:11.1f}{q['MOTA'] - b['MOTA']:+8.1f}"
-                     f"{b['IDSW']:11d}{q['IDSW']:11d}{q['IDSW'] - b['IDSW']:+7d}")
+        lines.append(
+            f"{name:<10}{seam:>6}{b['MOTA']:11.1f}{q['MOTA']:11.1f}{q['MOTA'] - b['MOTA']:+8.1f}"
+            f"{b['IDSW']:11d}{q['IDSW']:11d}{q['IDSW'] - b['IDSW']:+7d}"
+        )
     return "\n".join(lines)
 
 

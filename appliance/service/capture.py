@@ -11,8 +11,9 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -30,7 +31,9 @@ log = logging.getLogger(__name__)
 class SourceFactory(Protocol):
     """Opens the source anew each time it is called (the capture thread calls it to reconnect)."""
 
-    uri: str
+    @property
+    def uri(self) -> str:
+        """The resolved URI: what /health names as the source ("synthetic" for the built-in scene)."""
 
     def __call__(self) -> FrameSource: ...
 
@@ -51,8 +54,13 @@ class SourceOpener:
     @classmethod
     def from_config(cls, cfg: ApplianceConfig) -> SourceOpener:
         st = cfg.stitch
-        return cls(resolve_uri(cfg.source.uri), cfg.source.paced, load_profile(st.profile) if st.profile else None,
-                   parse_size(st.equirect_size) if st.equirect_size else None, st.blend)
+        return cls(
+            resolve_uri(cfg.source.uri),
+            cfg.source.paced,
+            load_profile(st.profile) if st.profile else None,
+            parse_size(st.equirect_size) if st.equirect_size else None,
+            st.blend,
+        )
 
     def __call__(self) -> FrameSource:
         return open_source(self.uri, paced=self.paced, profile=self.profile, equirect_size=self.equirect_size, blend=self.blend)
@@ -96,15 +104,27 @@ class LatestFrame:
 
 def valid_frame(img: object) -> bool:
     """A decodable BGR frame of a usable size (a driver can hand over anything)."""
-    return (isinstance(img, np.ndarray) and img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint8
-            and img.shape[0] >= 16 and img.shape[1] >= 16)
+    return (
+        isinstance(img, np.ndarray)
+        and img.ndim == 3
+        and img.shape[2] == 3
+        and img.dtype == np.uint8
+        and img.shape[0] >= 16
+        and img.shape[1] >= 16
+    )
 
 
 class CaptureThread(threading.Thread):
     """Reads the source into the slot; reconnects with exponential backoff; counts what it could not use."""
 
-    def __init__(self, open_source: Callable[[], FrameSource], slot: LatestFrame, loop_files: bool, backoff: tuple[float, float],
-                 stop: threading.Event):
+    def __init__(
+        self,
+        open_source: Callable[[], FrameSource],
+        slot: LatestFrame,
+        loop_files: bool,
+        backoff: tuple[float, float],
+        stop: threading.Event,
+    ):
         super().__init__(name="capture", daemon=True)
         self.open_source = open_source
         self.slot = slot

@@ -23,8 +23,8 @@ import math
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -55,10 +55,16 @@ class Service:
     ``timer`` measures processing time (ms budget); tests pass a fake one.
     """
 
-    def __init__(self, cfg: ApplianceConfig, source_factory: SourceFactory | None = None, pipeline: Pipeline | None = None,
-                 notifier: Notifier | None = None, timer: Callable[[], float] = time.perf_counter):
+    def __init__(
+        self,
+        cfg: ApplianceConfig,
+        source_factory: SourceFactory | None = None,
+        pipeline: Pipeline | None = None,
+        notifier: Notifier | None = None,
+        timer: Callable[[], float] = time.perf_counter,
+    ):
         self.cfg = cfg
-        self.source_factory: SourceFactory = source_factory or SourceOpener.from_config(cfg)
+        self.source_factory: SourceFactory = source_factory if source_factory is not None else SourceOpener.from_config(cfg)
         uri = self.source_factory.uri
         self.synthetic = uri == "synthetic"
         self.source_name = "built-in synthetic scene" if self.synthetic else uri
@@ -67,8 +73,9 @@ class Service:
         self.timer = timer
         self.slot = LatestFrame()
         self._stop = threading.Event()
-        self.capture = CaptureThread(self.source_factory, self.slot, cfg.source.loop, (cfg.source.reconnect_initial_s, cfg.source.reconnect_max_s),
-                                     self._stop)
+        self.capture = CaptureThread(
+            self.source_factory, self.slot, cfg.source.loop, (cfg.source.reconnect_initial_s, cfg.source.reconnect_max_s), self._stop
+        )
         self._thread = threading.Thread(target=self._loop, name="processing", daemon=True)
         self._listeners: list[Callable[[bytes], None]] = []
         self._listeners_lock = threading.Lock()
@@ -190,8 +197,14 @@ class Service:
     def _publish(self, result: TrackedFrame, image: np.ndarray, captured_at: float, now: float) -> None:
         tracks = [t.as_dict() for t in result.tracks]
         self.updates_published += 1
-        body = {"frame": result.index, "seq": self.updates_published, "timestamp": captured_at, "size": list(result.size),
-                "detected": result.detected, "tracks": tracks}
+        body = {
+            "frame": result.index,
+            "seq": self.updates_published,
+            "timestamp": captured_at,
+            "size": list(result.size),
+            "detected": result.detected,
+            "tracks": tracks,
+        }
         tracker = self.pipeline.tracker
         alive = {t.track_id for t in tracker.tracks} if tracker else set()
         events = self._events.update(result.tracks, alive)

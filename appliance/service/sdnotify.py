@@ -29,7 +29,7 @@ class Notifier:
         return self._sock is not None
 
     def notify(self, message: str) -> bool:
-        if not self._sock:
+        if not self._sock or not self.address:
             return False
         try:
             self._sock.sendto(message.encode(), self.address)

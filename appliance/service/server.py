@@ -43,8 +43,20 @@ def serve(cfg: ApplianceConfig, log_level: str = "info") -> None:
     sys.setswitchinterval(0.001)
     service = Service(cfg)
     app = create_app(service, token)
-    log.info("serving on http://%s:%d (source: %s%s)", cfg.server.host, cfg.server.port, service.source_name,
-             ", bearer token required" if token else "")
-    config = uvicorn.Config(app, host=cfg.server.host, port=cfg.server.port, log_level=log_level.lower(),
-                            timeout_graceful_shutdown=2, access_log=False, lifespan="on")
+    log.info(
+        "serving on http://%s:%d (source: %s%s)",
+        cfg.server.host,
+        cfg.server.port,
+        service.source_name,
+        ", bearer token required" if token else "",
+    )
+    config = uvicorn.Config(
+        app,
+        host=cfg.server.host,
+        port=cfg.server.port,
+        log_level=log_level.lower(),
+        timeout_graceful_shutdown=2,
+        access_log=False,
+        lifespan="on",
+    )
     Server(config).run()

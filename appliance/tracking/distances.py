@@ -21,7 +21,9 @@ def normalize(features: np.ndarray) -> np.ndarray:
     return f / np.maximum(n, 1e-12)
 
 
-def nearest_cosine_cost(galleries: list[np.ndarray], features: np.ndarray, allowed: np.ndarray | None = None, fill: float = 1.0) -> np.ndarray:
+def nearest_cosine_cost(
+    galleries: list[np.ndarray], features: np.ndarray, allowed: np.ndarray | None = None, fill: float = 1.0
+) -> np.ndarray:
     """Smallest cosine distance from each track's gallery (k_i, D) to each feature (M, D).
 
     Features and galleries are unit rows. Only pairs where ``allowed`` (N, M) is

@@ -47,7 +47,9 @@ class KalmanFilter:
         mean = np.concatenate([z, np.zeros_like(z)], axis=1)
         h = z[:, 3]
         p, v = self.std_pos, self.std_vel
-        std = np.stack([2 * p * h, 2 * p * h, np.full_like(h, 1e-2), 2 * p * h, 10 * v * h, 10 * v * h, np.full_like(h, 1e-5), 10 * v * h], axis=1)
+        std = np.stack(
+            [2 * p * h, 2 * p * h, np.full_like(h, 1e-2), 2 * p * h, 10 * v * h, 10 * v * h, np.full_like(h, 1e-5), 10 * v * h], axis=1
+        )
         cov = np.zeros((len(z), 8, 8))
         idx = np.arange(8)
         cov[:, idx, idx] = std**2
@@ -84,7 +86,9 @@ class KalmanFilter:
         S[:, idx, idx] += std**2
         return mean[:, :4].copy(), S
 
-    def update(self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, S_inv: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def update(
+        self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, S_inv: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Correct N tracks with N matched measurements (row i with row i).
 
         ``S_inv``: the innovation covariances' inverses if already computed (the gate has them).
@@ -107,8 +111,14 @@ class KalmanFilter:
             proj, S = proj[:, :2], S[:, :2, :2]
         return proj, np.linalg.inv(S)
 
-    def gating_distance(self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, only_position: bool = False,
-                        projected: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    def gating_distance(
+        self,
+        mean: np.ndarray,
+        cov: np.ndarray,
+        measurements: np.ndarray,
+        only_position: bool = False,
+        projected: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
         """Squared Mahalanobis distance (N tracks, M measurements) in measurement space."""
         proj, S_inv = projected or self.innovation_inverse(mean, cov, only_position)
         z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)[:, : proj.shape[1]]

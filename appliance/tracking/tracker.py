@@ -144,7 +144,7 @@ class Tracker:
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         m = len(boxes)
         has_feat = np.zeros(m, dtype=bool) if features is None else ~np.isnan(features).any(axis=1)
-        feats = None if features is None else distances.normalize(np.where(has_feat[:, None], features, 0.0))
+        feats = np.zeros((m, 0), np.float32) if features is None else distances.normalize(np.where(has_feat[:, None], features, 0.0))
         meas = boxes_to_xyah(boxes, self.width)
 
         matches: list[tuple[int, int]] = []
@@ -152,31 +152,7 @@ class Tracker:
         unmatched_d = list(range(m))
         if self.tracks and m:
             ctx = self._context(boxes)
-            # Pairs whose match is certain and that were not embedded: matched directly.
-            direct = [(t, d) for t, d in self._unambiguous_pairs(ctx) if not has_feat[d]]
-            matches += direct
-            taken_t = {t for t, _ in direct}
-            taken_d = {d for _, d in direct}
-            unmatched_d = [d for d in unmatched_d if d not in taken_d]
-            confirmed = [i for i, t in enumerate(self.tracks) if t.is_confirmed() and i not in taken_t]
-            unconfirmed = [i for i, t in enumerate(self.tracks) if not t.is_confirmed()]
-
-            gated = self._gated_appearance(ctx, feats, has_feat)
-            m_a, um_a, unmatched_d = matching.matching_cascade(
-                lambda ti, di: gated[np.ix_(ti, di)], self.max_cosine_distance,
-                [self.tracks[i].time_since_update for i in confirmed], confirmed, unmatched_d,
-            )
-            # DeepSORT gives the IoU stage only tracks missed for one frame; a track with no
-            # appearance evidence (re-id off or missing) could never come back otherwise.
-            second = [i for i in um_a if self.tracks[i].time_since_update == 1 or self.tracks[i].gallery_size == 0]
-            iou_candidates = unconfirmed + second
-            um_a = [i for i in um_a if i not in set(second)]
-            iou = ctx["iou_cost"]
-            m_b, um_b, unmatched_d = matching.min_cost_matching(
-                lambda ti, di: iou[np.ix_(ti, di)], self.max_iou_distance, iou_candidates, unmatched_d,
-            )
-            matches += m_a + m_b
-            unmatched_t = um_a + um_b
+            matches, unmatched_t, unmatched_d = self._associate(ctx, feats, has_feat)
 
         if matches:
             ti = np.array([t for t, _ in matches])
@@ -214,10 +190,48 @@ class Tracker:
         gate_proj = self.kf.innovation_inverse(mean, cov, True) if self.gate_position_only else full
         gating = self.kf.gating_distance(mean, cov, meas, self.gate_position_only, projected=gate_proj)
         track_boxes = xyah_to_boxes(mean[:, :4], self.width)
-        ctx = {"frame": self.frame, "boxes": boxes.copy(), "mean": mean, "cov": cov, "S_inv": full[1],
-               "gating": gating, "iou_cost": distances.iou_cost(track_boxes, boxes, self.width)}
+        ctx = {
+            "frame": self.frame,
+            "boxes": boxes.copy(),
+            "mean": mean,
+            "cov": cov,
+            "S_inv": full[1],
+            "gating": gating,
+            "iou_cost": distances.iou_cost(track_boxes, boxes, self.width),
+        }
         self._ctx_cache = ctx
         return ctx
+
+    def _associate(self, ctx: dict, feats: np.ndarray, has_feat: np.ndarray) -> tuple[list[tuple[int, int]], list[int], list[int]]:
+        """DeepSORT's association of all tracks with all detections: (matches, unmatched tracks, unmatched detections)."""
+        # Pairs whose match is certain and that were not embedded: matched directly.
+        direct = [(t, d) for t, d in self._unambiguous_pairs(ctx) if not has_feat[d]]
+        taken_t = {t for t, _ in direct}
+        taken_d = {d for _, d in direct}
+        unmatched_d = [d for d in range(len(has_feat)) if d not in taken_d]
+        confirmed = [i for i, t in enumerate(self.tracks) if t.is_confirmed() and i not in taken_t]
+        unconfirmed = [i for i, t in enumerate(self.tracks) if not t.is_confirmed()]
+
+        gated = self._gated_appearance(ctx, feats, has_feat)
+        m_a, um_a, unmatched_d = matching.matching_cascade(
+            lambda ti, di: gated[np.ix_(ti, di)],
+            self.max_cosine_distance,
+            [self.tracks[i].time_since_update for i in confirmed],
+            confirmed,
+            unmatched_d,
+        )
+        # DeepSORT gives the IoU stage only tracks missed for one frame; a track with no
+        # appearance evidence (re-id off or missing) could never come back otherwise.
+        second = [i for i in um_a if self.tracks[i].time_since_update == 1 or self.tracks[i].gallery_size == 0]
+        um_a = [i for i in um_a if i not in set(second)]
+        iou = ctx["iou_cost"]
+        m_b, um_b, unmatched_d = matching.min_cost_matching(
+            lambda ti, di: iou[np.ix_(ti, di)],
+            self.max_iou_distance,
+            unconfirmed + second,
+            unmatched_d,
+        )
+        return direct + m_a + m_b, um_a + um_b, unmatched_d
 
     def _gated_appearance(self, ctx: dict, feats: np.ndarray | None, has_feat: np.ndarray) -> np.ndarray:
         """Appearance cost of confirmed tracks, computed only inside the gate; INFTY elsewhere."""

@@ -29,9 +29,12 @@ ULTRALYTICS_EXPECTED = "an Ultralytics YOLOv8/YOLO11 ONNX model: input float32 [
 
 
 class DetectorBackend(Protocol):
-    name: str
-    #: (width, height) the model must be fed, or None if any multiple of 32 works.
-    fixed_input_size: tuple[int, int] | None
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def fixed_input_size(self) -> tuple[int, int] | None:
+        """(width, height) the model must be fed, or None if any multiple of 32 works."""
 
     def infer(self, images: np.ndarray, intra_threads: int) -> list[np.ndarray]: ...
 
@@ -175,8 +178,8 @@ class UltralyticsBackend:
         self.num_classes = out[1] - 4
         if person_class >= self.num_classes:
             raise ModelError(f"model {path} has {self.num_classes} classes; person_class {person_class} is out of range")
-        fixed_hw = inp[2:4]
-        self.fixed_input_size = (fixed_hw[1], fixed_hw[0]) if all(isinstance(v, int) for v in fixed_hw) else None
+        in_h, in_w = inp[2], inp[3]
+        self.fixed_input_size: tuple[int, int] | None = (in_w, in_h) if isinstance(in_w, int) and isinstance(in_h, int) else None
         self._fixed_batch = inp[0] if isinstance(inp[0], int) else None
         self._bytes = model.SerializeToString()
         self._sessions = _SessionCache(lambda intra: make_session(self._bytes, intra, self.path, ULTRALYTICS_EXPECTED))
@@ -211,5 +214,6 @@ def sniff_backend(path: Path) -> str:
 def load_backend(kind: str, path: Path, person_class: int, score_threshold: float, nms_iou: float) -> DetectorBackend:
     if kind == "auto":
         kind = sniff_backend(path)
-    cls = {"yolox": YoloxBackend, "ultralytics": UltralyticsBackend}[kind]
-    return cls(path, person_class, score_threshold, nms_iou)
+    if kind == "yolox":
+        return YoloxBackend(path, person_class, score_threshold, nms_iou)
+    return UltralyticsBackend(path, person_class, score_threshold, nms_iou)

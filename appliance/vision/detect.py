@@ -81,8 +81,17 @@ class SectionedDetector:
     def layout_for(self, width: int, height: int) -> _Letterbox:
         """The sections of geometry.section_layout (what --draw shows), in model-input pixels."""
         c = self.cfg
-        sections = geometry.section_layout(width, height, c.band_pitch_top, c.band_pitch_bottom, c.resize_width,
-                                           c.sections, c.section_width, c.section_stride, c.keep_fraction)
+        sections = geometry.section_layout(
+            width,
+            height,
+            c.band_pitch_top,
+            c.band_pitch_bottom,
+            c.resize_width,
+            c.sections,
+            c.section_width,
+            c.section_stride,
+            c.keep_fraction,
+        )
         if self.backend.fixed_input_size:
             in_w, in_h = self.backend.fixed_input_size
         else:
@@ -96,8 +105,9 @@ class SectionedDetector:
         r = band_w / width  # input pixels -> resized-band pixels
         starts = tuple(int(round(sec.x0 * r)) % band_w for sec in sections)
         first = sections[0]
-        return _Letterbox((width, height), first.y0, first.y0 + first.height, (band_w, band_h), starts, (sec_w, band_h),
-                          (in_w, in_h), tuple(sections))
+        return _Letterbox(
+            (width, height), first.y0, first.y0 + first.height, (band_w, band_h), starts, (sec_w, band_h), (in_w, in_h), tuple(sections)
+        )
 
     def preprocess(self, frame: np.ndarray) -> np.ndarray:
         """(sections, in_h, in_w, 3) uint8: every section letterboxed into the model's input."""
@@ -106,13 +116,14 @@ class SectionedDetector:
             self._layout = self.layout_for(w, h)
             in_w, in_h = self._layout.input_size
             self._batch = np.full((self.cfg.sections, in_h, in_w, 3), PAD_VALUE, dtype=np.uint8)
-        lay = self._layout
+        lay, batch = self._layout, self._batch
+        assert batch is not None
         band = cv2.resize(frame[lay.y0 : lay.y1], lay.band_size, interpolation=cv2.INTER_LINEAR)
         sec_w, sec_h = lay.section_size
         band = np.concatenate([band, band[:, :sec_w]], axis=1)  # wrap around the seam
         for k, x in enumerate(lay.starts):
-            self._batch[k, :sec_h, :sec_w] = band[:, x : x + sec_w]
-        return self._batch
+            batch[k, :sec_h, :sec_w] = band[:, x : x + sec_w]
+        return batch
 
     def _infer(self, batch: np.ndarray) -> list[np.ndarray]:
         if self.strategy == "batch":
@@ -147,7 +158,9 @@ class SectionedDetector:
             secs.append(np.full(int(keep.sum()), k))
         if not boxes:
             return Detections.empty()
-        return finish_boxes(np.concatenate(boxes), np.concatenate(scores), np.concatenate(secs), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height)
+        return finish_boxes(
+            np.concatenate(boxes), np.concatenate(scores), np.concatenate(secs), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height
+        )
 
     def detect(self, frame: np.ndarray) -> Detections:
         t0 = time.perf_counter()
@@ -198,7 +211,9 @@ class BandDetector:
         if len(det):
             b = det[:, :4] / np.array([bw / w, bh / (y1 - y0), bw / w, bh / (y1 - y0)])
             b[:, 1] += y0
-            out = finish_boxes(b, det[:, 4].copy(), np.full(len(det), -1), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height, cylinder=False)
+            out = finish_boxes(
+                b, det[:, 4].copy(), np.full(len(det), -1), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height, cylinder=False
+            )
         else:
             out = Detections.empty()
         self.timing = StageTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3)
@@ -226,8 +241,9 @@ def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
     if dc.backend == "motion":
         return MotionDetector(cfg.detection)
     expected = ULTRALYTICS_EXPECTED if dc.backend == "ultralytics" else YOLOX_EXPECTED
-    path = optional_model(dc.model, cfg.models_dir, f"detector model ({expected})",
-                          "FALLING BACK to the motion detector, which only sees moving people")
+    path = optional_model(
+        dc.model, cfg.models_dir, f"detector model ({expected})", "FALLING BACK to the motion detector, which only sees moving people"
+    )
     if path is None:
         return MotionDetector(cfg.detection)
     backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou)

@@ -20,7 +20,7 @@ class Detections:
     sections: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @classmethod
-    def empty(cls) -> "Detections":
+    def empty(cls) -> Detections:
         return cls(np.zeros((0, 4)), np.zeros(0), np.zeros(0, dtype=np.int64))
 
     def __len__(self) -> int:
@@ -65,8 +65,16 @@ class Detector(Protocol):
     def close(self) -> None: ...
 
 
-def finish_boxes(boxes: np.ndarray, scores: np.ndarray, sections: np.ndarray, width: int, height: int,
-                 merge_iou: float, min_height: float, cylinder: bool = True) -> Detections:
+def finish_boxes(
+    boxes: np.ndarray,
+    scores: np.ndarray,
+    sections: np.ndarray,
+    width: int,
+    height: int,
+    merge_iou: float,
+    min_height: float,
+    cylinder: bool = True,
+) -> Detections:
     """Boxes (N, 4) in frame pixels -> Detections: clipped to the frame, tiny ones dropped, duplicates merged by NMS."""
     boxes = geometry.clip_boxes(boxes, width, height, cylinder)
     ok = (boxes[:, 3] >= min_height) & (boxes[:, 2] > 0)

@@ -46,7 +46,11 @@ class MotionDetector:
         n, _, stats, _ = cv2.connectedComponentsWithStats((mask > 0).astype(np.uint8))
         t2 = time.perf_counter()
         min_area = self.min_area_fraction * mask.size * 4
-        blobs = [tuple(int(v) for v in stats[i, :4]) for i in range(1, n) if stats[i, 4] >= min_area / 4 and stats[i, 3] >= 4]
+        blobs = [
+            (int(stats[i, 0]), int(stats[i, 1]), int(stats[i, 2]), int(stats[i, 3]))
+            for i in range(1, n)
+            if stats[i, 4] >= min_area / 4 and stats[i, 3] >= 4
+        ]
         blobs = _join_seam_blobs(blobs, mask.shape[1])
         if not blobs:
             self.timing = StageTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3)
@@ -70,14 +74,14 @@ def _join_seam_blobs(blobs: list[tuple[int, int, int, int]], width: int) -> list
     joined = set()
     out = [b for b in blobs if b not in left and b not in right]
     for r in right:
-        for l in left:
-            if l in joined:
+        for lb in left:
+            if lb in joined:
                 continue
-            if min(r[1] + r[3], l[1] + l[3]) > max(r[1], l[1]):
-                top = min(r[1], l[1])
-                bottom = max(r[1] + r[3], l[1] + l[3])
-                out.append((r[0], top, width - r[0] + l[2], bottom - top))
-                joined.update([l, r])
+            if min(r[1] + r[3], lb[1] + lb[3]) > max(r[1], lb[1]):
+                top = min(r[1], lb[1])
+                bottom = max(r[1] + r[3], lb[1] + lb[3])
+                out.append((r[0], top, width - r[0] + lb[2], bottom - top))
+                joined.update([lb, r])
                 break
     out += [b for b in left + right if b not in joined]
     return out

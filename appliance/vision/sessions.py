@@ -22,9 +22,9 @@ def load_onnx(path: Path, expected: str):
     return model
 
 
-def tensor_shape(value_info) -> list:
+def tensor_shape(value_info) -> list[int | str | None]:
     """Shape of a graph input/output: ints for fixed dims, strings (or None) for free ones."""
-    dims = []
+    dims: list[int | str | None] = []
     for d in value_info.type.tensor_type.shape.dim:
         if d.HasField("dim_value"):
             dims.append(int(d.dim_value))

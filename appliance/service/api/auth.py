@@ -14,7 +14,7 @@ def authorized(header: str | None, query_token: str | None, token: str) -> bool:
         return True
     if header and header.startswith("Bearer ") and hmac.compare_digest(header[7:].encode(), token.encode()):
         return True
-    return bool(query_token) and hmac.compare_digest(query_token.encode(), token.encode())
+    return query_token is not None and query_token != "" and hmac.compare_digest(query_token.encode(), token.encode())
 
 
 class BearerTokenMiddleware:
@@ -30,7 +30,9 @@ class BearerTokenMiddleware:
             header = headers.get(b"authorization", b"").decode("latin-1") or None
             query = dict(p.split("=", 1) for p in scope.get("query_string", b"").decode().split("&") if "=" in p)
             if not authorized(header, query.get("token"), self.token):
-                response = JSONResponse({"detail": "missing or wrong bearer token"}, status_code=401, headers={"WWW-Authenticate": "Bearer"})
+                response = JSONResponse(
+                    {"detail": "missing or wrong bearer token"}, status_code=401, headers={"WWW-Authenticate": "Bearer"}
+                )
                 await response(scope, receive, send)
                 return
         await self.app(scope, receive, send)

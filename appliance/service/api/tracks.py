@@ -13,7 +13,7 @@ from .schemas import TrackOut, TracksOut
 
 router = APIRouter(tags=["tracks"])
 
-NO_FRAME_YET = {"frame": -1, "seq": None, "timestamp": None, "size": None, "detected": False, "tracks": []}
+NO_FRAME_YET: dict[str, object] = {"frame": -1, "seq": None, "timestamp": None, "size": None, "detected": False, "tracks": []}
 
 
 # Handlers that only read published state are async: no thread-pool hop per request.
