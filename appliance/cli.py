@@ -7,6 +7,7 @@ User errors (bad config, missing model, unreadable video) print one line
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
 import sys
@@ -23,10 +24,39 @@ log = logging.getLogger("appliance")
 SYNTHETIC_FRAMES = 300  # what the command line takes of the endless synthetic scene unless --max-frames says
 
 
-def _open(source: str | None, frames: int | None = None, profile: str | None = None, size: str | None = None) -> FrameSource:
+def _open(cfg, source: str | None, frames: int | None = None, profile: str | None = None, size: str | None = None) -> FrameSource:
+    from .camera.mount import mount_matrix
     from .camera.sources import open_source
 
-    return open_source(source, profile=profile, equirect_size=size, synthetic_frames=frames or SYNTHETIC_FRAMES)
+    return open_source(
+        source, profile=profile, equirect_size=size, synthetic_frames=frames or SYNTHETIC_FRAMES, mount=mount_matrix(cfg.mount)
+    )
+
+
+class _VideoOut:
+    """An mp4 written frame by frame, opened at the first frame's size."""
+
+    def __init__(self, path: str | None, fps: float):
+        import cv2
+
+        self.path, self.fps = path, fps or 30.0
+        self._writer: cv2.VideoWriter | None = None
+
+    def write(self, img) -> None:
+        import cv2
+
+        if self.path is None:
+            return
+        if self._writer is None:
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter.fourcc(*"mp4v"), self.fps, (img.shape[1], img.shape[0]))
+            if not self._writer.isOpened():
+                raise ApplianceError(f"cannot write video {self.path}")
+        self._writer.write(img)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
 
 
 def cmd_detect(args) -> int:
@@ -36,7 +66,7 @@ def cmd_detect(args) -> int:
     cfg = load_config(args.config)
     if args.mode:
         cfg = with_overrides(cfg, detection={"mode": args.mode})
-    src = _open(args.source, args.max_frames, args.profile, args.equirect_size)
+    src = _open(cfg, args.source, args.max_frames, args.profile, args.equirect_size)
     detector = build_detector(cfg)
     out_path = Path(args.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -96,15 +126,17 @@ def cmd_track(args) -> int:
     from .pipeline import Pipeline, config_for_mode
 
     cfg = config_for_mode(load_config(args.config), args.mode)
-    src = _open(args.source, args.max_frames, args.profile, args.equirect_size)
+    if args.no_ego:
+        cfg = with_overrides(cfg, ego={"enabled": False})
+    src = _open(cfg, args.source, args.max_frames, args.profile, args.equirect_size)
     pipe = Pipeline(cfg, fps=src.fps)
     out_path = Path(args.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    writer = None
+    video = _VideoOut(args.draw_video, src.fps)
     n_frames, ids, crops = 0, set(), 0
     start = time.perf_counter()
     try:
-        with out_path.open("w") as out:
+        with out_path.open("w") as out, _ego_log(args.ego_out) as ego_log:
             for frame in src:
                 if args.max_frames and n_frames >= args.max_frames:
                     break
@@ -112,31 +144,49 @@ def cmd_track(args) -> int:
                 for t in result.tracks:
                     out.write(format_row(frame.index + 1, t.id, t.box, t.confidence))
                     ids.add(t.id)
+                ego_log(frame.index + 1, result.ego)
                 n_frames += 1
                 crops += result.times.crops
                 if args.draw_video:
-                    if writer is None:
-                        h, w = frame.image.shape[:2]
-                        Path(args.draw_video).parent.mkdir(parents=True, exist_ok=True)
-                        writer = cv2.VideoWriter(str(args.draw_video), cv2.VideoWriter.fourcc(*"mp4v"), src.fps, (w, h))
-                        if not writer.isOpened():
-                            raise ApplianceError(f"cannot write video {args.draw_video}")
                     img = frame.image.copy()
                     draw.draw_tracks(img, [t.id for t in result.tracks], [t.box for t in result.tracks])
                     cv2.putText(img, f"frame {frame.index + 1}", (10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2, cv2.LINE_AA)
-                    writer.write(img)
+                    video.write(img)
     finally:
         pipe.close()
-        if writer is not None:
-            writer.release()
+        video.close()
     elapsed = time.perf_counter() - start
     print(
         f"{n_frames} frames, {len(ids)} track IDs written, {crops} re-id crops, mode {args.mode or cfg.detection.mode}, "
-        f"{n_frames / max(elapsed, 1e-9):.1f} frames/s end to end -> {out_path}"
+        f"camera rotation {'followed' if cfg.ego.enabled else 'off'}, {n_frames / max(elapsed, 1e-9):.1f} frames/s end to end -> {out_path}"
     )
-    if args.draw_video:
-        print(f"drawn -> {args.draw_video}")
+    for extra in (args.draw_video, args.ego_out):
+        if extra:
+            print(f"-> {extra}")
     return 0
+
+
+@contextlib.contextmanager
+def _ego_log(path: str | None):
+    """A CSV of the per-frame camera motion (``--ego-out``): a writer function, a no-op without a path."""
+    if not path:
+        yield lambda frame, ego: None
+        return
+    from .rotation import matrix_to_ypr
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as f:
+        f.write("frame,source,reliable,d_yaw,d_pitch,d_roll,yaw,pitch,roll,rate_dps,estimate_ms,reason\n")
+
+        def write(frame: int, ego) -> None:
+            dy, dp, dr = matrix_to_ypr(ego.rotation)
+            y, p, r = matrix_to_ypr(ego.orientation)
+            f.write(
+                f"{frame},{ego.source},{int(ego.reliable)},{dy:.4f},{dp:.4f},{dr:.4f},{y:.3f},{p:.3f},{r:.3f},"
+                f"{ego.rate_dps:.2f},{ego.estimate_ms:.2f},{ego.reason.replace(',', ';')}\n"
+            )
+
+        yield write
 
 
 def cmd_eval(args) -> int:
@@ -314,6 +364,8 @@ def _add_video_commands(sub) -> None:
     t.add_argument("--profile", help="camera profile of a dual-fisheye source (a shipped name or a .toml path); it is stitched first")
     t.add_argument("--equirect-size", metavar="WxH", help="stitched size (default 2H x H of the input)")
     t.add_argument("--draw-video", metavar="OUT.mp4", help="render boxes and IDs into a video")
+    t.add_argument("--ego-out", metavar="EGO.csv", help="write the per-frame camera rotation (estimated or pushed) as CSV")
+    t.add_argument("--no-ego", action="store_true", help="do not follow the camera's rotation (the static-camera baseline; ego.enabled)")
     t.set_defaults(func=cmd_track)
 
 

@@ -104,8 +104,15 @@ class SourceConfig(_Section):
     uri: str = "auto"
     paced: bool = True
     loop: bool = True
-    reconnect_initial_s: float = Field(0.5, gt=0.0, le=60.0)
-    reconnect_max_s: float = Field(10.0, gt=0.0, le=600.0)
+    # A backoff too small to sleep on spins the CPU and floods the log: at least 10 ms.
+    reconnect_initial_s: float = Field(0.5, ge=0.01, le=60.0)
+    reconnect_max_s: float = Field(10.0, ge=0.01, le=600.0)
+
+    @model_validator(mode="after")
+    def _check_backoff(self):
+        if self.reconnect_max_s < self.reconnect_initial_s:
+            raise ValueError(f"reconnect_max_s ({self.reconnect_max_s}) must not be below reconnect_initial_s ({self.reconnect_initial_s})")
+        return self
 
 
 class StitchConfig(_Section):
@@ -127,6 +134,39 @@ class PipelineConfig(_Section):
     nice: int = Field(5, ge=0, le=19)
 
 
+class MountConfig(_Section):
+    """How the camera is mounted; frames are turned upright before anything else sees them.
+
+    ``inverted``: hung upside down (under a drone, from a ceiling). yaw/pitch/roll (degrees) add a
+    tilt on top, e.g. a mast that leans: the camera's orientation in the robot's frame.
+    """
+
+    orientation: Literal["upright", "inverted"] = "upright"
+    yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
+    pitch_deg: float = Field(0.0, ge=-90.0, le=90.0)
+    roll_deg: float = Field(0.0, ge=-180.0, le=180.0)
+
+    @property
+    def is_upright(self) -> bool:
+        return self.orientation == "upright" and self.yaw_deg == self.pitch_deg == self.roll_deg == 0.0
+
+
+class EgoConfig(_Section):
+    """The camera's own rotation between frames (a robot or drone that turns), and tracking through it."""
+
+    # Carry every track through the camera's rotation before association (false: the static-camera baseline).
+    enabled: bool = True
+    # Estimate the rotation from the images (sparse features on a downscaled panorama, a robust fit).
+    estimate: bool = True
+    # A heading pushed to POST /ego is used instead of the image estimate while it is at most this old.
+    external_max_age_s: float = Field(0.5, gt=0.0, le=60.0)
+    # The estimator's grey work image width and corner count: cost against accuracy.
+    work_width: int = Field(320, ge=64, le=2048)
+    max_features: int = Field(120, ge=20, le=2000)
+    # Points beyond this pitch are not used (the panorama stretches them).
+    pole_limit_deg: float = Field(65.0, ge=20.0, le=85.0)
+
+
 class ServerConfig(_Section):
     host: str = "127.0.0.1"
     port: int = Field(8080, ge=0, le=65535)
@@ -140,6 +180,8 @@ class ApplianceConfig(_Section):
     models_dir: str | None = None
     source: SourceConfig = SourceConfig()
     stitch: StitchConfig = StitchConfig()
+    mount: MountConfig = MountConfig()
+    ego: EgoConfig = EgoConfig()
     pipeline: PipelineConfig = PipelineConfig()
     server: ServerConfig = ServerConfig()
     detection: DetectionConfig = DetectionConfig()

@@ -33,7 +33,9 @@ def _free_port() -> int:
 def installed(tmp_path_factory) -> Path:
     venv = tmp_path_factory.mktemp("venv")
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-    pip = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", str(ROOT)], capture_output=True, text=True, timeout=600)
+    pip = subprocess.run(
+        [str(venv / "bin" / "python"), "-m", "pip", "install", "--quiet", str(ROOT)], capture_output=True, text=True, timeout=600
+    )
     if pip.returncode != 0:
         msg = f"pip install . failed (no registry?): {pip.stderr.strip()[-400:]}"
         if os.environ.get("CI", "").lower() == "true":
@@ -54,16 +56,28 @@ def test_installed_package_stitches_with_a_shipped_profile(installed, tmp_path):
     cv2.imwrite(str(dual), rng.integers(0, 255, (360, 720, 3), dtype=np.uint8))
     work = tmp_path / "elsewhere"
     work.mkdir()
-    run = subprocess.run([str(installed), "stitch", "--input", str(tmp_path), "--profile", "theta-s", "--output", "out.mp4"],
-                         cwd=work, env=_clean_env(tmp_path), capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [str(installed), "stitch", "--input", str(tmp_path), "--profile", "theta-s", "--output", "out.mp4"],
+        cwd=work,
+        env=_clean_env(tmp_path),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     assert "profile theta-s" in run.stdout and (work / "out.mp4").stat().st_size > 0
 
 
 def test_installed_package_serves_the_api_and_dashboard(installed, tmp_path):
     port = _free_port()
-    proc = subprocess.Popen([str(installed), "serve", "--source", "synthetic", "--port", str(port)], cwd=tmp_path,
-                            env=_clean_env(tmp_path), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [str(installed), "serve", "--source", "synthetic", "--port", str(port)],
+        cwd=tmp_path,
+        env=_clean_env(tmp_path),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         health, page = None, b""
         deadline = time.monotonic() + 60

@@ -42,8 +42,9 @@ class ScriptedPipeline:
         self.script = script or (lambda n: [])
         self.calls = []
 
-    def process(self, image, index, timestamp, detect=True):
+    def process(self, image, index, timestamp, detect=True, external=None):
         self.calls.append(detect)
+        self.external = external
         self.clock.t += (self.detect_ms if detect else 1.0) / 1e3
         tracks = self.script(len(self.calls))
         return TrackedFrame(index, timestamp, (64, 32), tracks, Detections.empty(), FrameTimes(self.detect_ms if detect else 0.0), detect)
@@ -53,7 +54,22 @@ class ScriptedPipeline:
 
 
 def view(tid, seam=0):
-    return TrackView(tid, [1.0, 2.0, 3.0, 4.0], 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1, 0, 0.9, seam)
+    return TrackView(
+        id=tid,
+        box=[1.0, 2.0, 3.0, 4.0],
+        yaw=0.0,
+        pitch=0.0,
+        world_yaw=0.0,
+        world_pitch=0.0,
+        width_deg=1.0,
+        height_deg=1.0,
+        yaw_rate=0.0,
+        pitch_rate=0.0,
+        age=1,
+        last_seen=0,
+        confidence=0.9,
+        seam_crossings=seam,
+    )
 
 
 def service(detect_ms, target_fps=10.0, script=None):

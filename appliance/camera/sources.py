@@ -13,8 +13,11 @@ import logging
 import os
 from pathlib import Path
 
+import numpy as np
+
 from ..resources import default_media
 from .frames import FrameSource
+from .mount import MountedSource
 from .profiles import Profile, load_profile
 from .stitch import StitchedSource, parse_size
 
@@ -73,14 +76,17 @@ def open_source(
     equirect_size: str | tuple[int, int] | None = None,
     blend: bool = True,
     synthetic_frames: int | None = None,
+    mount: np.ndarray | None = None,
 ) -> FrameSource:
     """Open ``uri`` (see the module docstring); with a dual-fisheye ``profile`` its frames come out equirectangular.
 
     ``profile`` is a name, a path or an already loaded Profile (what a reconnecting
     service passes, so the file is read once). ``synthetic_frames``: how many
-    frames the synthetic scene gives (None: endless).
+    frames the synthetic scene gives (None: endless). ``mount``: the camera's
+    orientation on the robot (camera.mount.mount_matrix): frames are turned upright.
     """
     prof = load_profile(profile) if isinstance(profile, str) and profile else (profile or None)
     size = parse_size(equirect_size) if isinstance(equirect_size, str) and equirect_size else (equirect_size or None)
     src = open_raw(resolve_uri(uri), paced=paced, synthetic_frames=synthetic_frames)
-    return with_profile(src, prof if isinstance(prof, Profile) else None, size if isinstance(size, tuple) else None, blend)
+    src = with_profile(src, prof if isinstance(prof, Profile) else None, size if isinstance(size, tuple) else None, blend)
+    return src if mount is None else MountedSource(src, mount)

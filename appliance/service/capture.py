@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 
 from ..camera.frames import Frame, FrameSource
+from ..camera.mount import mount_matrix
 from ..camera.profiles import Profile, load_profile
 from ..camera.sources import SYNTHETIC, describe_source, open_source, resolve_uri
 from ..camera.stitch import parse_size
@@ -50,6 +51,7 @@ class SourceOpener:
     profile: Profile | None = None
     equirect_size: tuple[int, int] | None = None
     blend: bool = True
+    mount: np.ndarray | None = None  # the camera's orientation on the robot; None: upright
 
     @classmethod
     def from_config(cls, cfg: ApplianceConfig) -> SourceOpener:
@@ -60,10 +62,13 @@ class SourceOpener:
             load_profile(st.profile) if st.profile else None,
             parse_size(st.equirect_size) if st.equirect_size else None,
             st.blend,
+            mount_matrix(cfg.mount),
         )
 
     def __call__(self) -> FrameSource:
-        return open_source(self.uri, paced=self.paced, profile=self.profile, equirect_size=self.equirect_size, blend=self.blend)
+        return open_source(
+            self.uri, paced=self.paced, profile=self.profile, equirect_size=self.equirect_size, blend=self.blend, mount=self.mount
+        )
 
     @property
     def description(self) -> str:

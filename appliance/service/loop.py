@@ -33,6 +33,7 @@ from ..config import ApplianceConfig
 from ..pipeline import Pipeline, TrackedFrame
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
 from .events import TrackEvents
+from .heading import ExternalHeading
 from .rates import RateMeter
 from .sdnotify import Notifier
 
@@ -95,6 +96,10 @@ class Service:
         self._processed_meter = RateMeter()
         self._published_meter = RateMeter()
         self._events = TrackEvents()
+        self.heading = ExternalHeading(cfg.ego.external_max_age_s)
+        self.frames_ego_unreliable = 0
+        self._ego_ema_ms = 0.0
+        self._ego_rate = 0.0
         self._since_detect = math.inf
         self._next_due = -math.inf
         if self.synthetic:
@@ -160,9 +165,10 @@ class Service:
             return None
         self._next_due = max(self._next_due + period, now - period)
         detect = self._since_detect + 1 >= self.detect_interval
+        external = self.heading.fresh(time.time())
         t0 = self.timer()
         try:
-            result = self.pipeline.process(frame.image, frame.index, frame.timestamp, detect=detect)
+            result = self.pipeline.process(frame.image, frame.index, frame.timestamp, detect=detect, external=external)
         except Exception:  # one bad frame must not stop the service
             self.frames_failed += 1
             log.exception("processing frame %d failed", frame.index)
@@ -183,6 +189,11 @@ class Service:
         t = result.times
         self._ema["total_ms"] += a * (total_ms - self._ema["total_ms"])
         self._ema["track_ms"] += a * (t.track_ms - self._ema["track_ms"])
+        ego = result.ego
+        self._ego_ema_ms += a * (ego.estimate_ms - self._ego_ema_ms)
+        self._ego_rate = ego.rate_dps
+        if ego.source == "none":
+            self.frames_ego_unreliable += 1
         if result.detected:
             self.frames_detected += 1
             self._ema["detect_ms"] += a * (t.detect_ms - self._ema["detect_ms"])
@@ -203,6 +214,7 @@ class Service:
             "timestamp": captured_at,
             "size": list(result.size),
             "detected": result.detected,
+            "camera": result.ego.as_dict(),
             "tracks": tracks,
         }
         tracker = self.pipeline.tracker
@@ -254,6 +266,20 @@ class Service:
             "reconnects": self.capture.reconnects,
             "ws_clients": self.listener_count,
             "rss_mb": _rss_mb(),
+            **self._ego_stats(),
+        }
+
+    def _ego_stats(self) -> dict:
+        pub = self.published
+        source = pub.result.ego.source if pub else ("off" if not self.cfg.ego.enabled else "none")
+        age = self.heading.age(time.time())
+        return {
+            "ego_source": source,
+            "camera_rotation_dps": self._ego_rate,
+            "ego_estimate_ms": self._ego_ema_ms,
+            "frames_ego_unreliable": self.frames_ego_unreliable,
+            "external_heading_age_s": age,
+            "external_headings": self.heading.pushed,
         }
 
     def health(self) -> dict:

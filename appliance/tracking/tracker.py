@@ -104,6 +104,20 @@ class Tracker:
             t.age += 1
             t.time_since_update += step
 
+    def states(self) -> tuple[np.ndarray, np.ndarray]:
+        """All tracks' Kalman means (N, 8) and covariances (N, 8, 8), in ``self.tracks`` order."""
+        if not self.tracks:
+            return np.zeros((0, 8)), np.zeros((0, 8, 8))
+        return np.stack([t.mean for t in self.tracks]), np.stack([t.cov for t in self.tracks])
+
+    def set_states(self, mean: np.ndarray, cov: np.ndarray) -> None:
+        """Replace all tracks' states (the camera turned: the caller carried them through its rotation)."""
+        if len(mean) != len(self.tracks) or len(cov) != len(self.tracks):
+            raise ValueError(f"{len(mean)} states for {len(self.tracks)} tracks")
+        for t, m, c in zip(self.tracks, mean, cov):
+            t.mean, t.cov = np.asarray(m, dtype=np.float64), np.asarray(c, dtype=np.float64)
+        self._ctx_cache = None
+
     def step(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None, frame_index: int | None = None) -> None:
         """One frame with detections: predict, then update."""
         self.predict()

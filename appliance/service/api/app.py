@@ -1,7 +1,8 @@
 """The API application: routers over the Service, the token middleware, the dashboard.
 
 GET /tracks, /tracks/{id}, /snapshot.jpg (tracks), /health, /stats, /config
-(status), WebSocket /ws/tracks (live), the OpenAPI docs and the dashboard at /.
+(status), WebSocket /ws/tracks (live), POST /ego (camera motion), the OpenAPI
+docs and the dashboard at /.
 With a token set, every endpoint needs ``Authorization: Bearer <token>``
 (WebSocket clients, which browsers cannot give headers, may pass ``?token=``).
 """
@@ -18,10 +19,10 @@ from fastapi.staticfiles import StaticFiles
 from ... import __version__
 from ...resources import static_dir
 from ..loop import Service
-from . import live, status, tracks
+from . import ego, live, status, tracks
 from .auth import BearerTokenMiddleware
 
-ENDPOINTS = ["/tracks", "/tracks/{id}", "/health", "/stats", "/snapshot.jpg", "/config", "/ws/tracks", "/docs"]
+ENDPOINTS = ["/tracks", "/tracks/{id}", "/health", "/stats", "/snapshot.jpg", "/config", "/ws/tracks", "/ego", "/docs"]
 
 
 def create_app(service: Service, token: str = "", manage_service: bool = True) -> FastAPI:
@@ -43,7 +44,7 @@ def create_app(service: Service, token: str = "", manage_service: bool = True) -
     app.state.ws_dropped = 0
     if token:
         app.add_middleware(BearerTokenMiddleware, token=token)
-    for area in (tracks, status, live):
+    for area in (tracks, status, live, ego):
         app.include_router(area.router)
     _mount_dashboard(app)
     return app

@@ -2,22 +2,35 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 
 class TrackOut(BaseModel):
     id: int
     box: list[float] = Field(description="x, y, w, h in panorama pixels; x in [0, W), x + w > W across the seam")
-    yaw: float = Field(description="degrees, -180..180, of the box center")
-    pitch: float = Field(description="degrees, -90..90, of the box center")
+    yaw: float = Field(description="degrees, -180..180, of the box center in the current frame")
+    pitch: float = Field(description="degrees, -90..90, of the box center in the current frame")
+    world_yaw: float = Field(description="degrees, relative to the heading at start (or to the pushed heading)")
+    world_pitch: float
     width_deg: float
     height_deg: float
-    yaw_rate: float = Field(description="degrees per second")
+    yaw_rate: float = Field(description="the person's own motion, degrees per second")
     pitch_rate: float = Field(description="degrees per second")
     age: int = Field(description="frames since the track started")
     last_seen: int = Field(description="source frame index (from 0) of its last detection")
     confidence: float
     seam_crossings: int
+
+
+class CameraOut(BaseModel):
+    source: str = Field(description="where this frame's rotation came from: external, image, none (unsure: no rotation), off")
+    reliable: bool
+    reason: str | None
+    rotation_rate_dps: float = Field(description="the camera's rotation rate, degrees per second")
+    yaw: float = Field(description="the camera's heading in the world frame, degrees")
+    pitch: float
+    roll: float
+    estimate_ms: float
 
 
 class TracksOut(BaseModel):
@@ -26,6 +39,7 @@ class TracksOut(BaseModel):
     timestamp: float | None = Field(description="capture wall-clock time, seconds since the epoch")
     size: list[int] | None = Field(description="panorama width, height")
     detected: bool = Field(description="whether the detector ran on this frame (else the tracks coast on their prediction)")
+    camera: CameraOut | None = None
     tracks: list[TrackOut]
 
 
@@ -46,3 +60,23 @@ class HealthOut(BaseModel):
 
 class Endpoints(BaseModel):
     endpoints: list[str]
+
+
+class EgoIn(BaseModel):
+    """The camera's heading in the world (the robot's, with the mount applied): degrees, as ypr_to_matrix composes them."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    yaw: float = Field(ge=-360.0, le=360.0, allow_inf_nan=False, description="degrees, positive turns right")
+    pitch: float = Field(0.0, ge=-90.0, le=90.0, allow_inf_nan=False, description="degrees, positive tilts up")
+    roll: float = Field(0.0, ge=-180.0, le=180.0, allow_inf_nan=False, description="degrees")
+    timestamp: float | None = Field(
+        None, gt=0.0, allow_inf_nan=False, description="seconds since the epoch when it was measured; default: now"
+    )
+
+
+class EgoOut(BaseModel):
+    accepted: bool
+    fresh: bool = Field(description="whether it is recent enough to be used (ego.external_max_age_s)")
+    age_s: float
+    max_age_s: float

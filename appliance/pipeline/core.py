@@ -13,12 +13,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import geometry
-from .config import ApplianceConfig, TrackerConfig, with_overrides
-from .tracking import KalmanFilter, Tracker
-from .vision.detect import build_detector
-from .vision.detections import Detections, Detector
-from .vision.reid import ReidEmbedder, build_embedder
+from .. import geometry
+from ..config import ApplianceConfig, TrackerConfig, with_overrides
+from ..rotation import carry_states_through_rotation
+from ..tracking import KalmanFilter, Tracker
+from ..tracking.track import xyah_to_boxes
+from ..vision.detect import build_detector
+from ..vision.detections import Detections, Detector
+from ..vision.reid import ReidEmbedder, build_embedder
+from .ego import CameraMotion, EgoMotion
 
 
 @dataclass
@@ -27,11 +30,13 @@ class TrackView:
 
     id: int
     box: list[float]  # x, y, w, h; x in [0, W), x + w > W across the seam
-    yaw: float
+    yaw: float  # degrees, in the current frame: where to point a camera now
     pitch: float
+    world_yaw: float  # degrees, relative to the heading at start (or to a pushed heading)
+    world_pitch: float
     width_deg: float
     height_deg: float
-    yaw_rate: float  # degrees per second
+    yaw_rate: float  # the person's own motion, degrees per second (frame timestamps)
     pitch_rate: float
     age: int  # frames since the track started
     last_seen: int  # frame index (from 0) of its last detection
@@ -63,6 +68,7 @@ class TrackedFrame:
     detections: Detections
     times: FrameTimes = field(default_factory=FrameTimes)
     detected: bool = True
+    ego: EgoMotion = field(default_factory=EgoMotion)
 
 
 def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
@@ -100,8 +106,13 @@ class Pipeline:
         self.embedder: ReidEmbedder | None = build_embedder(cfg) if embedder == "auto" else embedder  # type: ignore[assignment]
         self.fps = fps
         self.cylinder = cfg.tracker.cylinder
+        # The camera's rotation is carried on the cylinder only (the plain baseline knows no wrap-around).
+        self.motion = CameraMotion(cfg.ego if self.cylinder else cfg.ego.model_copy(update={"enabled": False}))
         self._tracker: Tracker | None = None
         self._size: tuple[int, int] | None = None
+        self._last_timestamp: float | None = None
+        self.frame_interval = 1.0 / fps  # seconds between processed frames, from their timestamps
+        self._interval_measured = False
 
     @property
     def tracker(self) -> Tracker | None:
@@ -113,21 +124,56 @@ class Pipeline:
             self._tracker = build_tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None)
         return self._tracker
 
-    def process(self, image: np.ndarray, index: int, timestamp: float, detect: bool = True) -> TrackedFrame:
+    def _frame_interval(self, timestamp: float) -> float:
+        """Seconds since the previous processed frame, smoothed: what turns per-step velocities into rates."""
+        if self._last_timestamp is not None:
+            dt = timestamp - self._last_timestamp
+            if 0.0 < dt < 10.0:  # a file that starts over, or a clock step, says nothing about the rate
+                self.frame_interval = dt if not self._interval_measured else self.frame_interval + 0.2 * (dt - self.frame_interval)
+                self._interval_measured = True
+        self._last_timestamp = timestamp
+        return self.frame_interval
+
+    def _follow_camera(self, tracker: Tracker, image: np.ndarray, external: np.ndarray | None) -> EgoMotion:
+        """Estimate the camera's rotation since the last frame and carry every track through it (before predict)."""
+        h, w = image.shape[:2]
+        mean, cov = tracker.states()
+        people = None
+        if len(mean):  # where the people were: points on them move on their own; a margin for their motion
+            people = xyah_to_boxes(mean[:, :4], w)
+            people[:, 0] -= 0.1 * people[:, 2]
+            people[:, 1] -= 0.1 * people[:, 3]
+            people[:, 2:] *= 1.2
+            people[:, 0] = np.mod(people[:, 0], w)
+        ego = self.motion.update(image, self.frame_interval, people, external)
+        if len(mean) and ego.source != "off" and not np.allclose(ego.rotation, np.eye(3)):
+            tracker.set_states(*carry_states_through_rotation(mean, cov, ego.rotation, w, h))
+        return ego
+
+    def process(
+        self, image: np.ndarray, index: int, timestamp: float, detect: bool = True, external: np.ndarray | None = None
+    ) -> TrackedFrame:
         """Track one frame.
 
-        ``detect=False`` runs no detector and carries the tracks on their Kalman
-        prediction (the real-time loop's way to stay within its budget).
+        The tracks are first carried through the camera's rotation since the
+        previous frame (``external``: the camera's orientation from a pushed
+        heading, used instead of the image estimate). ``detect=False`` runs no
+        detector and carries the tracks on their Kalman prediction (the
+        real-time loop's way to stay within its budget).
         """
         h, w = image.shape[:2]
         times = FrameTimes()
         tracker = self._tracker_for((w, h))
+        self._frame_interval(timestamp)
+        t_ego = time.perf_counter()
+        ego = self._follow_camera(tracker, image, external)
+        ego_ms = (time.perf_counter() - t_ego) * 1e3
         if not detect:
             t0 = time.perf_counter()
             tracker.predict(detection_follows=False)
             views = self.views(tracker, w, h)
-            times.track_ms = (time.perf_counter() - t0) * 1e3
-            return TrackedFrame(index, timestamp, (w, h), views, Detections.empty(), times, detected=False)
+            times.track_ms = (time.perf_counter() - t0) * 1e3 + ego_ms
+            return TrackedFrame(index, timestamp, (w, h), views, Detections.empty(), times, detected=False, ego=ego)
         t0 = time.perf_counter()
         dets = self.detector.detect(image)
         t1 = time.perf_counter()
@@ -143,15 +189,17 @@ class Pipeline:
         tracker.update(dets.boxes, dets.scores, features, frame_index=index)
         views = self.views(tracker, w, h)
         t3 = time.perf_counter()
-        times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3
-        return TrackedFrame(index, timestamp, (w, h), views, dets, times)
+        times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3 + ego_ms
+        return TrackedFrame(index, timestamp, (w, h), views, dets, times, ego=ego)
 
     def views(self, tracker: Tracker, w: int, h: int) -> list[TrackView]:
         out = []
+        per_second = 1.0 / self.frame_interval  # Kalman velocities are per processed frame
         for t in tracker.output_tracks():
             box = geometry.clip_boxes(t.box(tracker.width)[None], w, h, cylinder=bool(tracker.width))[0]
             ((yaw, pitch),) = geometry.box_center_angles(box[None], w, h)
             ((wd, hd),) = geometry.box_angular_size(box[None], w, h)
+            world_yaw, world_pitch = self.motion.world_bearings(yaw, pitch)
             vx, vy = t.velocity()
             out.append(
                 TrackView(
@@ -159,10 +207,12 @@ class Pipeline:
                     box=[float(v) for v in box],
                     yaw=float(yaw),
                     pitch=float(pitch),
+                    world_yaw=float(world_yaw),
+                    world_pitch=float(world_pitch),
                     width_deg=float(wd),
                     height_deg=float(hd),
-                    yaw_rate=float(vx * 360.0 / w * self.fps),
-                    pitch_rate=float(-vy * 180.0 / h * self.fps),
+                    yaw_rate=float(vx * 360.0 / w * per_second),
+                    pitch_rate=float(-vy * 180.0 / h * per_second),
                     age=int(t.age),
                     last_seen=int(t.last_seen),
                     confidence=float(t.score),
