@@ -170,10 +170,26 @@ class EgoConfig(_Section):
 class ServerConfig(_Section):
     host: str = "127.0.0.1"
     port: int = Field(8080, ge=0, le=65535)
-    # Bearer token required on every endpoint when set ($APPLIANCE_TOKEN overrides).
+    # Bearer token required on every data endpoint when set. Better kept out of this file:
+    # token_file (readable by the service only), a systemd credential named "token"
+    # ($CREDENTIALS_DIRECTORY/token), or $APPLIANCE_TOKEN; the first found wins, this key last.
     token: str = ""
+    token_file: str = ""
+    # Host names the API answers to besides the loopback names and `host` (DNS rebinding);
+    # "*" answers to any (a camera on a LAN reached by several names).
+    allowed_hosts: list[str] = []
+    # Web origins (scheme://host:port) whose pages may open the WebSocket besides the API's own.
+    allowed_origins: list[str] = []
+    # The OpenAPI pages /docs and /redoc load their scripts from a public CDN: off unless asked for.
+    docs: bool = False
     ws_queue: int = Field(8, ge=1, le=1000)
     snapshot_quality: int = Field(80, ge=10, le=100)
+    # Connections served at once (more get 503) and how long an idle keep-alive connection is kept.
+    limit_concurrency: int = Field(256, ge=8, le=65536)
+    keep_alive_s: float = Field(5.0, gt=0.0, le=300.0)
+    # A request's header block: at most this many bytes, complete within this many seconds (slowloris).
+    max_header_bytes: int = Field(16384, ge=1024, le=1048576)
+    header_timeout_s: float = Field(10.0, gt=0.0, le=300.0)
 
 
 class ApplianceConfig(_Section):

@@ -25,7 +25,12 @@ class IterSource:
 
 
 def fast_config(**sections) -> ApplianceConfig:
-    base = {"source": {"uri": "synthetic", "paced": False}, "reid": {"enabled": False}, "detector": {"backend": "motion"}}
+    base = {
+        "source": {"uri": "synthetic", "paced": False},
+        "reid": {"enabled": False},
+        "detector": {"backend": "motion"},
+        "server": {"allowed_hosts": ["testserver"]},  # the host name of FastAPI's TestClient
+    }
     for k, v in sections.items():
         base.setdefault(k, {}).update(v)
     return with_overrides(ApplianceConfig(), **base)

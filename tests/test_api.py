@@ -75,7 +75,8 @@ def test_health_stats_config_snapshot_docs(client):
     snap = client.get("/snapshot.jpg")
     assert snap.status_code == 200 and snap.headers["content-type"] == "image/jpeg" and snap.content[:2] == b"\xff\xd8"
     assert client.get("/openapi.json").json()["paths"]["/tracks"]
-    assert client.get("/docs").status_code == 200
+    assert client.get("/docs").status_code == 404  # off by default: its scripts come from a CDN
+    assert client.get("/openapi.json").status_code == 200
 
 
 def test_websocket_updates_and_events(client):
@@ -107,7 +108,9 @@ def test_websocket_events_new_lost_seam():
 def test_token_protects_every_endpoint():
     svc = fast_service()
     with TestClient(create_app(svc, token="s3cret")) as c:
-        for path in ("/tracks", "/health", "/stats", "/config", "/snapshot.jpg", "/docs", "/openapi.json", "/"):
+        for path in ("/", "/static/app.js", "/static/style.css"):  # the dashboard's page and files hold no data
+            assert c.get(path).status_code == 200, path
+        for path in ("/tracks", "/health", "/stats", "/config", "/snapshot.jpg", "/docs", "/openapi.json"):
             assert c.get(path).status_code == 401, path
             assert c.get(path, headers={"Authorization": "Bearer wrong"}).status_code == 401
         assert c.get("/health", headers={"Authorization": "Bearer s3cret"}).status_code == 200

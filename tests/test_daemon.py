@@ -8,10 +8,12 @@ import time
 
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 from service_helpers import IterSource, fast_config, fast_service, synthetic_factory, wait_for
 
 from appliance.camera.frames import Frame
 from appliance.errors import SourceError
+from appliance.service.api import create_app
 from appliance.service.capture import LatestFrame
 from appliance.service.sdnotify import Notifier
 from appliance.vision.motion import MotionDetector
@@ -151,17 +153,35 @@ def test_ready_and_watchdog_on_a_fake_notify_socket(tmp_path):
     sock.settimeout(5)
     notifier = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "300000"})
     svc = fast_service(notifier=notifier)
-    svc.start()
-    try:
+    with TestClient(create_app(svc)):  # READY and the watchdog come from the API's event loop
         messages = []
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and not (any("READY=1" in m for m in messages) and sum("WATCHDOG=1" in m for m in messages) >= 3):
             messages.append(sock.recv(4096).decode())
-    finally:
-        svc.stop()
-        sock.close()
-    assert any(m.startswith("READY=1") for m in messages)
+    sock.close()
+    assert messages[0].startswith("READY=1")
     assert sum(m == "WATCHDOG=1" for m in messages) >= 3
+
+
+def test_ready_comes_without_a_camera_and_the_watchdog_needs_the_loop(tmp_path):
+    """No camera at boot: READY=1 when the API serves (health says degraded), not never; a stuck loop stops the pings."""
+    path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(5)
+
+    def no_camera():
+        raise SourceError("camera /dev/video9: no such device")
+
+    no_camera.uri = "/dev/video9"
+    svc = fast_service(notifier=Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "3000000"}), factory=no_camera)
+    with TestClient(create_app(svc)) as c:
+        assert sock.recv(4096).decode().startswith("READY=1")
+        h = c.get("/health").json()
+        assert h["status"] == "degraded" and not h["camera_connected"]
+        assert svc.watchdog_tick()  # the loop turns (it waits for frames)
+        assert not svc.watchdog_tick(now=svc.heartbeat + 60)  # a loop stuck for a minute: no ping
+    sock.close()
 
 
 def test_notifier_abstract_socket_and_no_socket():

@@ -53,11 +53,12 @@ def browser():
 class ServerThread:
     """uvicorn serving the API over a fast service, on a fixed port so a restart is the same address."""
 
-    def __init__(self, port: int):
+    def __init__(self, port: int, token: str = ""):
         import uvicorn
 
         self.service = fast_service(factory=synthetic_factory(fps=15.0))
-        self.server = uvicorn.Server(uvicorn.Config(create_app(self.service), host="127.0.0.1", port=port, log_level="warning"))
+        app = create_app(self.service, token)
+        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
         self.thread = threading.Thread(target=self.server.run, daemon=True)
 
     def start(self):
@@ -128,3 +129,66 @@ def test_dashboard_shows_follows_and_survives_a_restart(browser, tmp_path):
         assert wait_for(lambda: set(rows(browser)) & new_ids, timeout=10)
     finally:
         srv2.stop()
+
+
+def test_dashboard_works_with_a_token(browser):
+    """The page and its scripts are public; the data comes with the token the page was opened with."""
+    from urllib.parse import quote
+
+    port, token = free_port(), "t/k+n= 🔑"
+    srv = ServerThread(port, token=token).start()
+    try:
+        browser.get(f"http://127.0.0.1:{port}/?token={quote(token, safe='')}")
+        assert wait_for(lambda: browser.find_element("id", "connection").text == "live", timeout=15)
+        assert wait_for(lambda: len(rows(browser)) >= 2, timeout=15), "no tracks listed with a token"
+        assert wait_for(lambda: browser.execute_script("return document.getElementById('panorama').naturalWidth") > 0, timeout=10)
+        assert wait_for(lambda: "live frame" in browser.find_element("id", "staleness").text, timeout=10)
+    finally:
+        srv.stop()
+
+
+class OtherOrigin:
+    """A page served from another origin (another port) that tries to read the appliance's WebSocket."""
+
+    def __init__(self, target_port: int):
+        import http.server
+
+        page = (
+            "<!doctype html><title>elsewhere</title><script>"
+            f"window.got = []; window.closed = null; const ws = new WebSocket('ws://127.0.0.1:{target_port}/ws/tracks');"
+            "ws.onmessage = (e) => window.got.push(e.data.length); ws.onclose = (e) => { window.closed = e.code; };"
+            "</script>"
+        ).encode()
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def do_GET(self):
+                self.send_response(200)
+                self.send_header("Content-Type", "text/html")
+                self.end_headers()
+                self.wfile.write(page)
+
+            def log_message(self, *args):
+                pass
+
+        self.port = free_port()
+        self.httpd = http.server.HTTPServer(("127.0.0.1", self.port), Handler)
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+    def stop(self):
+        self.httpd.shutdown()
+
+
+def test_a_page_of_another_origin_cannot_read_the_tracks(browser):
+    port = free_port()
+    srv = ServerThread(port).start()
+    other = OtherOrigin(port)
+    try:
+        browser.get(f"http://127.0.0.1:{other.port}/")
+        assert wait_for(lambda: browser.execute_script("return window.closed") is not None, timeout=10)
+        assert browser.execute_script("return window.got.length") == 0  # not one update read
+        # the appliance's own page on its own origin still reads them
+        browser.get(f"http://127.0.0.1:{port}/")
+        assert wait_for(lambda: len(rows(browser)) >= 2, timeout=15)
+    finally:
+        other.stop()
+        srv.stop()

@@ -39,6 +39,9 @@ from .sdnotify import Notifier
 
 log = logging.getLogger(__name__)
 
+#: a processing loop that has not turned for this long is stuck (it wakes every 0.5 s without frames)
+LOOP_STUCK_S = 5.0
+
 
 @dataclass
 class Published:
@@ -91,6 +94,7 @@ class Service:
         self.frames_over_rate = 0
         self.updates_published = 0
         self.ready = False
+        self.heartbeat = time.monotonic()  # the processing loop's last turn (the watchdog checks it)
         self._ema = {"detect_ms": 0.0, "reid_ms": 0.0, "track_ms": 0.0, "total_ms": 0.0, "full_ms": 0.0}
         self._latencies: collections.deque[float] = collections.deque(maxlen=2000)
         self._processed_meter = RateMeter()
@@ -126,6 +130,20 @@ class Service:
     def running(self) -> bool:
         return self._thread.is_alive()
 
+    # -- systemd ----------------------------------------------------------------------------------
+    def serving(self) -> None:
+        """The API answers: READY=1 now, camera or not (/health says degraded until frames come)."""
+        self.notifier.ready(f"serving; waiting for frames from {self.source_name}")
+
+    def watchdog_tick(self, now: float | None = None) -> bool:
+        """WATCHDOG=1 if the processing loop turned recently; called from the API's event loop, so a stuck
+        API or a stuck loop both stop the pings and systemd restarts the unit. Returns whether it pinged."""
+        now = time.monotonic() if now is None else now
+        if not self.running or now - self.heartbeat > LOOP_STUCK_S:
+            return False
+        self.notifier.watchdog()
+        return True
+
     # -- listeners (WebSocket) -----------------------------------------------------------------
     def add_listener(self, fn: Callable[[bytes], None]) -> None:
         with self._listeners_lock:
@@ -145,7 +163,7 @@ class Service:
         _lower_priority(self.cfg.pipeline.nice)
         while not self._stop.is_set():
             item = self.slot.get(timeout=0.5)
-            self.notifier.watchdog()
+            self.heartbeat = time.monotonic()
             if item is not None:
                 self.step(item, time.monotonic())
 
@@ -179,7 +197,7 @@ class Service:
         self._publish(result, frame.image, captured_at, now)
         if not self.ready:
             self.ready = True
-            self.notifier.ready(f"tracking on {self.source_name}")
+            self.notifier.status(f"tracking on {self.source_name}")
         return result
 
     def _account(self, result: TrackedFrame, total_ms: float, now: float) -> None:

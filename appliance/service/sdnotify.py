@@ -37,6 +37,9 @@ class Notifier:
         except OSError:
             return False
 
+    def status(self, status: str) -> None:
+        self.notify(f"STATUS={status}")
+
     def ready(self, status: str = "") -> None:
         self.notify("READY=1" + (f"\nSTATUS={status}" if status else ""))
 

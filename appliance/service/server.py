@@ -1,62 +1,101 @@
-"""Running the daemon: the Service and its API under uvicorn, with a clean exit on SIGTERM/SIGINT."""
+"""Running the daemon: the Service and its API under uvicorn, with bounds on clients, clean signals, reload on SIGHUP.
+
+SIGTERM and SIGINT stop it with status 0. SIGHUP reloads: the config file is read
+again and the service restarts with it in the same process (a bad file keeps the
+running config and says why).
+"""
 
 from __future__ import annotations
 
 import contextlib
 import logging
-import os
 import signal
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from types import FrameType
 
 import uvicorn
 
 from ..config import ApplianceConfig
+from ..errors import ConfigError
+from . import logs
 from .api import create_app
+from .credentials import resolve_token
+from .http import bounded_protocol, connection_cap, raise_fd_limit
 from .loop import Service
 
 log = logging.getLogger("appliance")
 
 
 class Server(uvicorn.Server):
-    """uvicorn's server, exiting with status 0 after SIGTERM/SIGINT (uvicorn re-raises the signal)."""
+    """uvicorn's server: exits with status 0 after SIGTERM/SIGINT (uvicorn re-raises the signal); SIGHUP asks for a reload."""
+
+    reload_requested = False
 
     @contextlib.contextmanager
     def capture_signals(self) -> Iterator[None]:
         if threading.current_thread() is not threading.main_thread():
             yield
             return
-        previous = {sig: signal.signal(sig, self.handle_exit) for sig in (signal.SIGINT, signal.SIGTERM)}
+        signals = {signal.SIGINT: self.handle_exit, signal.SIGTERM: self.handle_exit, signal.SIGHUP: self._reload}
+        previous = {sig: signal.signal(sig, handler) for sig, handler in signals.items()}
         try:
             yield
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
 
+    def _reload(self, sig: int, frame: FrameType | None) -> None:
+        self.reload_requested = True
+        self.should_exit = True
 
-def serve(cfg: ApplianceConfig, log_level: str = "info") -> None:
-    """Capture, track in real time, serve REST and WebSocket until stopped (what `make run` starts)."""
-    token = os.environ.get("APPLIANCE_TOKEN") or cfg.server.token
-    # The processing thread holds the GIL in short Python stretches; a 1 ms switch interval
-    # (default 5 ms) keeps API requests from queueing behind them.
-    sys.setswitchinterval(0.001)
-    service = Service(cfg)
-    app = create_app(service, token)
-    log.info(
-        "serving on http://%s:%d (source: %s%s)",
-        cfg.server.host,
-        cfg.server.port,
-        service.source_name,
-        ", bearer token required" if token else "",
-    )
-    config = uvicorn.Config(
+
+def uvicorn_config(app, cfg: ApplianceConfig, log_level: str) -> uvicorn.Config:
+    s = cfg.server
+    cap = connection_cap(s.limit_concurrency, raise_fd_limit())
+    return uvicorn.Config(
         app,
-        host=cfg.server.host,
-        port=cfg.server.port,
+        host=s.host,
+        port=s.port,
         log_level=log_level.lower(),
+        http=bounded_protocol(s.max_header_bytes, s.header_timeout_s, cap),
+        # the websockets library validates text frames itself: invalid UTF-8 is closed with 1007, no traceback
+        ws="websockets",
+        limit_concurrency=cap,
+        timeout_keep_alive=int(max(1, round(s.keep_alive_s))),
         timeout_graceful_shutdown=2,
         access_log=False,
         lifespan="on",
     )
-    Server(config).run()
+
+
+def serve(cfg: ApplianceConfig, log_level: str = "info", reload: Callable[[], ApplianceConfig] | None = None) -> None:
+    """Capture, track in real time, serve REST and WebSocket until stopped (what `make run` starts).
+
+    ``reload``: how SIGHUP gets the new config (the command line reads its config file again).
+    """
+    # The processing thread holds the GIL in short Python stretches; a 1 ms switch interval
+    # (default 5 ms) keeps API requests from queueing behind them.
+    sys.setswitchinterval(0.001)
+    while True:
+        token = resolve_token(cfg.server)
+        service = Service(cfg)
+        app = create_app(service, token)
+        log.info(
+            "serving on http://%s:%d (source: %s%s)",
+            cfg.server.host,
+            cfg.server.port,
+            service.source_name,
+            ", bearer token required" if token else "",
+        )
+        server = Server(uvicorn_config(app, cfg, log_level))
+        logs.install()
+        server.run()
+        if not server.reload_requested or reload is None:
+            return
+        try:
+            cfg = reload()
+            log.info("SIGHUP: configuration reloaded")
+        except ConfigError as exc:
+            log.error("SIGHUP: the new configuration is refused, going on with the running one: %s", exc)

@@ -1,14 +1,16 @@
 """The API application: routers over the Service, the token middleware, the dashboard.
 
 GET /tracks, /tracks/{id}, /snapshot.jpg (tracks), /health, /stats, /config
-(status), WebSocket /ws/tracks (live), POST /ego (camera motion), the OpenAPI
-docs and the dashboard at /.
-With a token set, every endpoint needs ``Authorization: Bearer <token>``
-(WebSocket clients, which browsers cannot give headers, may pass ``?token=``).
+(status), WebSocket /ws/tracks (live), POST /ego (camera motion), /openapi.json
+(and the /docs pages when ``server.docs``) and the dashboard at /. With a token
+set, every data endpoint needs ``Authorization: Bearer <token>`` or ``?token=``
+(WebSocket clients in browsers cannot give headers); the dashboard's page and
+static files are public. Every request must name an allowed Host.
 """
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -20,7 +22,7 @@ from ... import __version__
 from ...resources import static_dir
 from ..loop import Service
 from . import ego, live, status, tracks
-from .auth import BearerTokenMiddleware
+from .security import AccessGuard, HeadAsGet, allowed_host_names
 
 ENDPOINTS = ["/tracks", "/tracks/{id}", "/health", "/stats", "/snapshot.jpg", "/config", "/ws/tracks", "/ego", "/docs"]
 
@@ -30,24 +32,47 @@ def create_app(service: Service, token: str = "", manage_service: bool = True) -
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        watchdog = None
         if manage_service:
             service.start()
+            service.serving()
+            watchdog = asyncio.create_task(_watchdog(service))
         try:
             yield
         finally:
+            if watchdog is not None:
+                watchdog.cancel()
             if manage_service:
                 service.stop()
 
-    app = FastAPI(title="360-degree people-tracking appliance", version=__version__, lifespan=lifespan)
+    server = service.cfg.server
+    app = FastAPI(
+        title="360-degree people-tracking appliance",
+        version=__version__,
+        lifespan=lifespan,
+        docs_url="/docs" if server.docs else None,
+        redoc_url="/redoc" if server.docs else None,
+    )
     app.state.service = service
     app.state.token = token
+    app.state.allowed_origins = list(server.allowed_origins)
     app.state.ws_dropped = 0
-    if token:
-        app.add_middleware(BearerTokenMiddleware, token=token)
+    app.state.ws_refused = 0
+    # the last added runs first: HEAD becomes GET, then the host and the token are checked
+    app.add_middleware(AccessGuard, token=token, hosts=allowed_host_names(server.host, server.allowed_hosts))
+    app.add_middleware(HeadAsGet)
     for area in (tracks, status, live, ego):
         app.include_router(area.router)
     _mount_dashboard(app)
     return app
+
+
+async def _watchdog(service: Service) -> None:
+    """Pings systemd's watchdog from the event loop, while the processing loop turns too."""
+    period_s = min(1.0, service.notifier.watchdog_interval or 1.0)
+    while True:
+        service.watchdog_tick()
+        await asyncio.sleep(period_s)
 
 
 def _mount_dashboard(app: FastAPI) -> None:

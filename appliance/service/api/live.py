@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
 from ..loop import Service
-from .auth import authorized
+from .security import authorized, origin_allowed
+
+log = logging.getLogger(__name__)
 
 router = APIRouter(tags=["live"])
 
@@ -16,7 +19,12 @@ router = APIRouter(tags=["live"])
 async def ws_tracks(ws: WebSocket) -> None:
     app = ws.app
     service: Service = app.state.service
-    if not authorized(ws.headers.get("authorization"), ws.query_params.get("token"), app.state.token):
+    if not origin_allowed(ws.scope, app.state.allowed_origins):
+        app.state.ws_refused += 1
+        await ws.close(code=1008, reason="cross-origin WebSocket refused (server.allowed_origins)")
+        return
+    if not authorized(ws.scope, app.state.token):
+        app.state.ws_refused += 1
         await ws.close(code=1008, reason="missing or wrong bearer token")
         return
     await ws.accept()
@@ -33,9 +41,15 @@ async def ws_tracks(ws: WebSocket) -> None:
         loop.call_soon_threadsafe(offer, message)
 
     async def receive_until_closed() -> None:
+        """Clients only listen: a binary frame is closed with 1003 (unsupported data), as RFC 6455 says."""
         try:
             while True:
-                await ws.receive_text()
+                message = await ws.receive()
+                if message["type"] == "websocket.disconnect":
+                    return
+                if message.get("bytes") is not None:
+                    await ws.close(code=1003, reason="binary frames are not accepted")
+                    return
         except (WebSocketDisconnect, RuntimeError):
             return
 

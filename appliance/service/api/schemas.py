@@ -41,6 +41,7 @@ class TracksOut(BaseModel):
     detected: bool = Field(description="whether the detector ran on this frame (else the tracks coast on their prediction)")
     camera: CameraOut | None = None
     tracks: list[TrackOut]
+    age_s: float | None = Field(None, description="seconds since this frame was captured: a camera gone makes it grow")
 
 
 class HealthOut(BaseModel):

@@ -18,7 +18,7 @@ async def get_health(service: Service = Depends(get_service)) -> dict:
 
 @router.get("/stats", summary="Rates, skipped frames, stage times, budget, latency")
 async def get_stats(request: Request, service: Service = Depends(get_service)) -> dict:
-    return {**service.stats(), "ws_dropped": request.app.state.ws_dropped}
+    return {**service.stats(), "ws_dropped": request.app.state.ws_dropped, "ws_refused": request.app.state.ws_refused}
 
 
 @router.get("/config", summary="The effective configuration (the token masked)")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import cv2
 from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
@@ -13,7 +15,15 @@ from .schemas import TrackOut, TracksOut
 
 router = APIRouter(tags=["tracks"])
 
-NO_FRAME_YET: dict[str, object] = {"frame": -1, "seq": None, "timestamp": None, "size": None, "detected": False, "tracks": []}
+NO_FRAME_YET: dict[str, object] = {
+    "frame": -1,
+    "seq": None,
+    "timestamp": None,
+    "size": None,
+    "detected": False,
+    "tracks": [],
+    "age_s": None,
+}
 
 
 # Handlers that only read published state are async: no thread-pool hop per request.
@@ -22,7 +32,9 @@ async def get_tracks(service: Service = Depends(get_service)) -> Response:
     pub = service.published
     if pub is None:
         return JSONResponse(NO_FRAME_YET)
-    return Response(pub.tracks_json, media_type="application/json")  # serialised once per frame by the loop
+    # serialised once per frame by the loop; only the frame's age is the request's own
+    age = b', "age_s": %.3f}' % max(0.0, time.time() - pub.captured_at)
+    return Response(pub.tracks_json[:-1] + age, media_type="application/json")
 
 
 @router.get("/tracks/{track_id}", summary="One track of the latest processed frame", response_model=TrackOut)

@@ -111,6 +111,11 @@ async function poll() {
     const h = $("health");
     h.textContent = `${health.status}: ${health.source}`;
     h.className = `badge ${health.status === "ok" ? "online" : "degraded"}`;
+    // The tracks are only as new as their frame: say so when the camera has gone quiet.
+    const tracks = await fetch(withToken("/tracks")).then((r) => r.json());
+    const age = tracks.age_s, s = $("staleness");
+    s.textContent = age == null ? "no frame yet" : age > 2 ? `stale: frame ${age.toFixed(0)} s old` : "live frame";
+    s.className = `badge ${age != null && age <= 2 ? "online" : "degraded"}`;
   } catch (e) { /* the server is restarting: the next poll will tell */ }
   setTimeout(poll, 1000);
 }
