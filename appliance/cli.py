@@ -1,4 +1,4 @@
-"""Command line: ``appliance serve | detect | track | eval | eval-suite | bench``.
+"""Command line: ``appliance serve | detect | track | eval | eval-suite | bench | stitch | calibrate``.
 
 User errors (bad config, missing model, unreadable video) print one line
 ``error: ...`` and exit with status 2, never a traceback.
@@ -249,33 +249,94 @@ def cmd_eval_suite(args) -> int:
 
 
 def cmd_stitch(args) -> int:
+    """Dual fisheye -> equirect: an image to an image, a video or folder to a video (or its first frame to an image)."""
     import cv2
 
+    from .camera.checks import check_frame
     from .camera.profiles import load_profile
-    from .camera.sources import open_source
+    from .camera.sources import open_raw
+    from .camera.stills import is_image_path, read_image
+    from .camera.stitch import Stitcher, parse_size
 
     profile = load_profile(args.profile)
     if profile.layout != "dual_fisheye":
         raise ApplianceError(f"profile {profile.name} is {profile.layout}: nothing to stitch")
-    stitched = open_source(args.input, profile=profile, equirect_size=args.equirect_size, blend=not args.no_blend)
+    size = parse_size(args.equirect_size) if args.equirect_size else None
     out_path = Path(args.output)
+    to_image = is_image_path(out_path)
+    if not to_image and out_path.suffix.lower() not in (".mp4", ".avi", ".mov", ".mkv"):
+        raise ApplianceError(f"output {out_path}: give an image (.jpg, .png) or a video (.mp4) file")
+    if Path(args.input).is_file() and is_image_path(args.input):
+        frames = iter([read_image(args.input)])
+        fps = 30.0
+    else:
+        src = open_raw(str(args.input))
+        frames = (f.image for f in src)
+        fps = src.fps or 30.0
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    writer, n = None, 0
+    stitcher, writer, n = None, None, 0
+    w = h = 0
     try:
-        for frame in stitched:
+        for image in frames:
+            check_frame(image, profile)  # the wrong profile, a blank or a cut frame: one clear line
+            if stitcher is None:
+                in_size = (image.shape[1], image.shape[0])
+                stitcher = Stitcher(profile, in_size, size or (2 * in_size[1], in_size[1]), blend=not args.no_blend, lens_only=args.lens)
+            pano = stitcher(image)
+            h, w = pano.shape[:2]
+            n += 1
+            if to_image:
+                if not cv2.imwrite(str(out_path), pano):
+                    raise ApplianceError(f"cannot write {out_path}")
+                break
             if writer is None:
-                h, w = frame.image.shape[:2]
-                writer = cv2.VideoWriter(str(out_path), cv2.VideoWriter.fourcc(*"mp4v"), stitched.fps or 30.0, (w, h))
+                writer = cv2.VideoWriter(str(out_path), cv2.VideoWriter.fourcc(*"mp4v"), fps, (w, h))
                 if not writer.isOpened():
                     raise ApplianceError(f"cannot write video {out_path}")
-            writer.write(frame.image)
-            n += 1
+            writer.write(pano)
             if args.max_frames and n >= args.max_frames:
                 break
     finally:
         if writer is not None:
             writer.release()
-    print(f"{n} frames stitched with profile {profile.name} -> {out_path} ({w}x{h})")
+    if n == 0:
+        raise ApplianceError(f"{args.input}: no frame to stitch")
+    what = f"lens {args.lens} alone" if args.lens is not None else "stitched"
+    print(f"{n} frame{'s' if n != 1 else ''} {what} with profile {profile.name} -> {out_path} ({w}x{h})")
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    """Fit a dual-fisheye profile to a camera's own frames; write it only if it is better than the start."""
+    from .camera.calibrate import calibrate, profile_toml
+    from .camera.profiles import load_profile
+    from .camera.stills import sample_frames
+
+    start = load_profile(args.profile)
+    if start.layout != "dual_fisheye":
+        raise ApplianceError(f"profile {start.name} is {start.layout}: nothing to calibrate")
+    frames = sample_frames(args.input, args.frames)
+    result = calibrate(start, frames, refine=not args.no_refine)
+
+    def seams(v: list[float]) -> str:
+        return ", ".join(f"{name} {d:.2f} deg" for name, d in zip(("east", "west"), v))
+
+    print(f"{len(frames)} frame{'s' if len(frames) != 1 else ''} of {frames[0].shape[1]}x{frames[0].shape[0]}, {result.seconds:.1f} s")
+    print(f"seam misalignment: before {seams(result.before_deg)}; after {seams(result.after_deg)}")
+    print(
+        f"feature matches {result.matches} ({result.inliers} kept), median ray angle "
+        f"{result.ray_error_before_deg:.2f} -> {result.ray_error_after_deg:.2f} deg"
+    )
+    for note in result.notes:
+        print(f"note: {note}")
+    if not result.improved:
+        raise ApplianceError(f"the calibration is not better than profile {start.name}: nothing written")
+    out = Path(args.output)
+    source = Path(args.input).name
+    fitted = result.profile.model_copy(update={"name": out.stem, "description": f"{start.description} (calibrated on {source})".strip()})
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(profile_toml(fitted))
+    print(f"profile -> {out}")
     return 0
 
 
@@ -290,16 +351,17 @@ def cmd_serve(args) -> int:
     """The daemon: capture, track in real time, serve REST and WebSocket (what `make run` starts)."""
     from .service.server import serve
 
-    cfg = load_config(args.config)
-    over: dict[str, dict] = {}
-    if args.source:
-        over["source"] = {"uri": args.source}
-    server = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
-    if server:
-        over["server"] = server
-    if over:
-        cfg = with_overrides(cfg, **over)
-    serve(cfg, args.log_level)
+    def config():
+        cfg = load_config(args.config)
+        over: dict[str, dict] = {}
+        if args.source:
+            over["source"] = {"uri": args.source}
+        server = {k: v for k, v in (("host", args.host), ("port", args.port)) if v is not None}
+        if server:
+            over["server"] = server
+        return with_overrides(cfg, **over) if over else cfg
+
+    serve(config(), args.log_level, reload=config)
     return 0
 
 
@@ -395,14 +457,23 @@ def _add_evaluation_commands(sub) -> None:
 
 
 def _add_camera_and_service_commands(sub) -> None:
-    st = sub.add_parser("stitch", help="dual fisheye video -> equirectangular video")
-    st.add_argument("--input", required=True, help="DUAL.mp4 (or image folder, camera, stream)")
-    st.add_argument("--output", required=True, help="EQUI.mp4")
+    st = sub.add_parser("stitch", help="dual fisheye -> equirectangular: an image to an image, a video or image folder to a video")
+    st.add_argument("--input", required=True, help="IMAGE, VIDEO or image folder (or camera, stream) of dual-fisheye frames")
+    st.add_argument("--output", required=True, help="OUT.jpg / OUT.png (one frame) or OUT.mp4")
     st.add_argument("--profile", required=True, help="camera profile (a shipped name or a .toml path): generic-dfe, theta-s, gear360, ...")
     st.add_argument("--equirect-size", metavar="WxH")
     st.add_argument("--no-blend", action="store_true", help="nearest lens only, no feathering")
+    st.add_argument("--lens", type=int, choices=[0, 1], help="that lens's projection alone, black where it does not see")
     st.add_argument("--max-frames", type=int, default=None)
     st.set_defaults(func=cmd_stitch)
+
+    ca = sub.add_parser("calibrate", help="fit a dual-fisheye camera profile to the camera's own frames (written only if better)")
+    ca.add_argument("--input", required=True, help="VIDEO, IMAGE or image folder of dual-fisheye frames from the camera")
+    ca.add_argument("--profile", required=True, help="starting profile (a shipped name or a .toml path)")
+    ca.add_argument("--output", required=True, help="NEW.toml to write")
+    ca.add_argument("--frames", type=int, default=10, help="frames taken evenly from a video or folder")
+    ca.add_argument("--no-refine", action="store_true", help="features only, without the gradient refinement (faster)")
+    ca.set_defaults(func=cmd_calibrate)
 
     cm = sub.add_parser("cameras", help="list the spherical cameras attached and their profiles")
     cm.set_defaults(func=cmd_cameras)

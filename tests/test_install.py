@@ -53,7 +53,7 @@ def _clean_env(tmp_path: Path) -> dict:
 def test_installed_package_stitches_with_a_shipped_profile(installed, tmp_path):
     dual = tmp_path / "dual.png"
     rng = np.random.default_rng(0)
-    cv2.imwrite(str(dual), rng.integers(0, 255, (360, 720, 3), dtype=np.uint8))
+    cv2.imwrite(str(dual), rng.integers(0, 255, (360, 640, 3), dtype=np.uint8))  # 16:9, the Theta S live stream
     work = tmp_path / "elsewhere"
     work.mkdir()
     run = subprocess.run(

@@ -179,6 +179,81 @@ def test_stitched_source_follows_a_size_change():
     from appliance.camera.frames import Frame
 
     prof = load_profile("generic-dfe")
-    frames = [Frame(0, 0, np.zeros((360, 720, 3), np.uint8)), Frame(1, 0.1, np.zeros((720, 1440, 3), np.uint8))]
+    frames = [
+        Frame(0, 0, render_dual_fisheye(texture(720, 360), prof, (720, 360))),
+        Frame(1, 0.1, render_dual_fisheye(texture(), prof, (1440, 720))),
+    ]
     out = list(StitchedSource(IterSource(frames), prof))
     assert [f.image.shape for f in out] == [(360, 720, 3), (720, 1440, 3)]
+
+
+def test_stitched_source_skips_blank_and_cut_frames_and_refuses_the_wrong_aspect():
+    from service_helpers import IterSource
+
+    from appliance.camera.frames import Frame
+    from appliance.errors import SourceError
+
+    prof = load_profile("generic-dfe")
+    good = render_dual_fisheye(texture(720, 360), prof, (720, 360))
+    cut = good.copy()
+    cut[200:] = 128  # what a JPEG cut short decodes to
+    frames = [Frame(0, 0, good), Frame(1, 0.1, np.full_like(good, 128)), Frame(2, 0.2, cut), Frame(3, 0.3, good)]
+    src = StitchedSource(IterSource(frames), prof)
+    assert len(list(src)) == 2 and src.skipped == 2
+    wrong = StitchedSource(IterSource([Frame(0, 0, render_dual_fisheye(texture(), prof, (1280, 720)))]), prof)
+    with pytest.raises(SourceError, match="aspect"):
+        list(wrong)
+
+
+def test_stitch_command_image_to_image_and_one_lens(tmp_path, capsys):
+    prof = load_profile("generic-dfe")
+    eq = texture()
+    dual = tmp_path / "dual.png"
+    cv2.imwrite(str(dual), render_dual_fisheye(eq, prof, (1440, 720)))
+    out = tmp_path / "equi.png"
+    assert main(["stitch", "--input", str(dual), "--profile", "generic-dfe", "--output", str(out), "--equirect-size", "1280x720"]) == 0
+    assert psnr(cv2.imread(str(out))[BAND], eq[BAND]) > 33
+    one = tmp_path / "lens1.png"
+    assert (
+        main(
+            ["stitch", "--input", str(dual), "--profile", "generic-dfe", "--lens", "1", "--output", str(one), "--equirect-size", "1280x720"]
+        )
+        == 0
+    )
+    lens1 = cv2.imread(str(one))
+    assert lens1[360, 640].max() == 0 and lens1[360, 10].max() > 0  # yaw 0 is lens 0's alone; yaw -180 is lens 1's
+
+
+@pytest.mark.parametrize(
+    "what,message",
+    [("aspect", "aspect"), ("grey", "blank"), ("cut", "truncated JPEG")],
+)
+def test_stitch_command_refuses_bad_input(tmp_path, capsys, what, message):
+    prof = load_profile("generic-dfe")
+    path = tmp_path / "in.jpg"
+    if what == "aspect":
+        cv2.imwrite(str(path), render_dual_fisheye(texture(), prof, (960, 720)))
+    elif what == "grey":
+        cv2.imwrite(str(path), np.full((720, 1440, 3), 128, np.uint8))
+    else:
+        ok, data = cv2.imencode(".jpg", render_dual_fisheye(texture(), prof, (1440, 720)))
+        path.write_bytes(data.tobytes()[: len(data) // 10])
+    out = tmp_path / "o.png"
+    assert main(["stitch", "--input", str(path), "--profile", "generic-dfe", "--output", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and not out.exists()
+
+
+def test_check_frame_on_a_decoded_cut_jpeg(tmp_path):
+    """A cut JPEG read by OpenCV comes back whole-sized with grey rows: the frame check refuses it too."""
+    from appliance.camera.checks import check_frame
+    from appliance.errors import SourceError
+
+    prof = load_profile("generic-dfe")
+    ok, data = cv2.imencode(".jpg", render_dual_fisheye(texture(), prof, (1440, 720)))
+    path = tmp_path / "cut.jpg"
+    path.write_bytes(data.tobytes()[: len(data) // 2])
+    img = cv2.imread(str(path))
+    with pytest.raises(SourceError, match="truncated"):
+        check_frame(img, prof)
+    check_frame(render_dual_fisheye(texture(), prof, (1440, 720)), prof)  # a good frame passes

@@ -1,87 +1,360 @@
-"""Refine a dual-fisheye profile from real frames: make the two lenses agree where both see.
+"""Calibrate a dual-fisheye profile on real frames: make the two lenses agree where both see.
 
-Lens 0 fixes the world frame (its center stays; its radius is refined). The
-search moves lens 1's image circle (center, radius) and turns it (yaw, pitch, roll) to minimise the mean absolute
-difference between what the two lenses show of the band they share.
+1. Each lens's image circle: rays cast from the profile's center to the outermost bright point, a
+   robust circle fit to those points (``detect_circle``), the median over the frames.
+2. Features where the lenses overlap: each lens's view of each seam rendered as a small equirect
+   patch, SIFT matches between the two lenses' patches (ratio test), every match taken back to the
+   pixels it came from in the frame, so that the data do not depend on the profile being fitted.
+3. A robust least-squares fit (``scipy.optimize.least_squares``, soft-L1 loss, then outliers dropped)
+   of the angle between the two rays of every match, over all frames: one focal length for both lenses
+   (free, the two drift apart), lens 1's yaw, pitch and roll. Lens 0 fixes the world frame. Matches
+   below the horizon (the floor, the holder: near, so with parallax) weigh less; k1 and k2 stay as the
+   profile has them (the overlap alone cannot fix them).
+4. An exposure gain per lens and channel from the overlap (``seam.exposure_gains``).
+
+The result is judged by an independent measure, the gradient alignment at each seam
+(``seam.seam_misalignment``); a fit that is not better than the start is not kept.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import least_squares, minimize
 
+from ..errors import SourceError
+from .checks import check_frame
+from .lens import focal_px, fov_for_focal, project, unproject
 from .profiles import Profile
-from .stitch import equirect_directions, fisheye_project
+from .seam import exposure_gains, lens_view, overlap_half_deg, patch_directions, seam_correlation, seam_misalignment, seam_yaws_deg
 
-# Lens 0's center stays put: moving it turns the whole rig, which the shared band cannot see.
-PARAMS = [("0", "radius"), ("1", "center_x"), ("1", "center_y"), ("1", "radius"), ("1", "yaw_deg"), ("1", "pitch_deg"), ("1", "roll_deg")]
-# search scale of each parameter: fractions of the height for circles, degrees for angles
-STEPS = np.array([0.01, 0.01, 0.01, 0.01, 1.0, 1.0, 1.0])
+#: fewest matches (all seams, all frames) a fit is made from: fewer means a blank or featureless overlap
+MIN_MATCHES = 20
+#: what a seam that cannot be measured counts as when comparing profiles (degrees)
+UNMEASURED_DEG = 10.0
 
 
-def _with(profile: Profile, x: np.ndarray) -> Profile:
+# -- image circles ------------------------------------------------------------------------------------
+
+
+def detect_circle(
+    grey: np.ndarray, x_range: tuple[float, float], guess: tuple[float, float, float], rays: int = 360
+) -> tuple[float, float, float]:
+    """Image circle (cx, cy, r) in pixels of the lens whose picture lies in columns ``x_range`` of ``grey`` (H, W).
+
+    From ``guess`` (cx, cy, r), rays are cast outward to the outermost point brighter than a fifth of the
+    disc's median (and than 18 grey levels); rays that reach the frame's or the half's edge still bright
+    are left out (the circle is cut there). A circle is fitted to the rest, robustly (soft-L1, 1 px).
+    """
+    h, w = grey.shape
+    g = cv2.GaussianBlur(grey.astype(np.float32), (5, 5), 0)
+    cx, cy, r = guess
+    x_lo, x_hi = x_range
+    yy, xx = np.mgrid[0:h, int(x_lo) : int(x_hi)]
+    inner = np.hypot(xx + 0.5 - cx, yy + 0.5 - cy) < 0.8 * r
+    if not inner.any():
+        raise SourceError("no image circle: the profile's lens center lies outside the frame")
+    level = max(18.0, 0.2 * float(np.median(g[:, int(x_lo) : int(x_hi)][inner])))
+    angles = np.linspace(0, 2 * np.pi, rays, endpoint=False)
+    rho = np.arange(0.4 * r, 1.6 * r, 0.5)
+    px = cx + np.cos(angles)[:, None] * rho[None, :]
+    py = cy + np.sin(angles)[:, None] * rho[None, :]
+    inside = (px >= x_lo + 1) & (px < x_hi - 1) & (py >= 1) & (py < h - 1)
+    vals = cv2.remap(g, (px - 0.5).astype(np.float32), (py - 0.5).astype(np.float32), cv2.INTER_LINEAR)
+    bright = (vals > level) & inside
+    pts = []
+    for k in range(rays):
+        idx = np.flatnonzero(bright[k])
+        if not len(idx):
+            continue
+        last = idx[-1]
+        # still bright at the last sample inside the frame: the circle runs off the frame on this ray
+        if last + 1 >= len(rho) or not inside[k, last + 1]:
+            continue
+        pts.append((px[k, last], py[k, last]))
+    if len(pts) < 12:
+        raise SourceError(f"no image circle found (only {len(pts)} edge points): a blank frame or the wrong profile")
+    p = np.asarray(pts)
+
+    def resid(c):
+        return np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) - c[2]
+
+    fit = least_squares(resid, [cx, cy, r], loss="soft_l1", f_scale=1.0)
+    n_rays = len(p)
+    keep = np.abs(resid(fit.x)) < 3.0  # a bright object at the edge, a flare: not the circle
+    if keep.sum() >= 12:
+        p = p[keep]
+        fit = least_squares(resid, fit.x, loss="soft_l1", f_scale=1.0)
+    # a circle is believed only if most rays agree on it: flare or a lit surround blurs the edge
+    agree = float(np.mean(np.abs(resid(fit.x)) < 2.0)) * len(p) / n_rays
+    if agree < 0.8:
+        raise SourceError(f"the image circle's edge is unclear (only {agree:.0%} of the rays agree on one circle)")
+    return float(fit.x[0]), float(fit.x[1]), float(fit.x[2])
+
+
+def detect_circles(frames: list[np.ndarray], profile: Profile, notes: list[str] | None = None) -> Profile:
+    """``profile`` with each lens's center and radius from its image circle (median over ``frames``).
+
+    A lens whose circle is found in fewer than half the frames (or far from the profile's: over 8% of the radius away)
+    keeps the profile's circle, and ``notes`` says so.
+    """
     lenses = [lens.model_dump() for lens in profile.lenses]
-    for (k, name), v in zip(PARAMS, x):
-        lenses[int(k)][name] = float(v)
+    for k, lens in enumerate(profile.lenses):
+        found = []
+        for f in frames:
+            grey = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
+            h, w = grey.shape
+            half = w / len(profile.lenses)
+            guess = (lens.center_x * h, lens.center_y * h, lens.radius * h)
+            try:
+                c = detect_circle(grey, (k * half, (k + 1) * half), guess)
+            except SourceError:
+                continue
+            if max(abs(a - b) for a, b in zip(c, guess)) <= 0.08 * guess[2]:
+                found.append(c)
+        if 2 * len(found) < len(frames):  # a circle seen in a few frames only is flare or noise, not the lens
+            if notes is not None:
+                notes.append(f"lens {k}: no clear image circle, the profile's is kept")
+            continue
+        cx, cy, r = np.median(np.asarray(found), axis=0) / frames[0].shape[0]
+        lenses[k].update(center_x=float(cx), center_y=float(cy), radius=float(r))
     return Profile(**{**profile.model_dump(), "lenses": lenses})
 
 
-def _vector(profile: Profile) -> np.ndarray:
-    return np.array([getattr(profile.lenses[int(k)], name) for k, name in PARAMS], dtype=np.float64)
+# -- feature matches in the overlap -------------------------------------------------------------------
 
 
-def shared_band_directions(profile: Profile, width: int = 720, margin_deg: float = 4.0) -> np.ndarray:
-    """(N, 3) world directions both lenses see with some margin, from a coarse equirect grid."""
-    d = equirect_directions(width, width // 2).reshape(-1, 3)
-    keep = np.ones(len(d), dtype=bool)
-    for lens in profile.lenses:
-        th = fisheye_project(d, lens, 1)[2]
-        keep &= th < math.radians(lens.fov_deg / 2 - margin_deg)
-    return d[keep]
+@dataclass
+class Matches:
+    """Matched points of the two lenses, as frame pixels (N, 2) each, with a weight (N,) and a seam index (N,)."""
+
+    lens0: np.ndarray
+    lens1: np.ndarray
+    weight: np.ndarray
+    seam: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.weight)
+
+    @staticmethod
+    def join(parts: list[Matches]) -> Matches:
+        if not parts:
+            return Matches(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0, int))
+        return Matches(*(np.concatenate([getattr(m, n) for m in parts]) for n in ("lens0", "lens1", "weight", "seam")))
 
 
-def disagreement(profile: Profile, frames: list[np.ndarray], dirs: np.ndarray) -> float:
-    """Mean absolute difference (0-255) between the lenses' views of ``dirs`` over the frames."""
-    h = frames[0].shape[0]
-    maps = []
-    n = len(dirs)
-    cols = 1024  # remap wants both sides under 32767: lay the points out as rows of 1024
-    rows = -(-n // cols)
-    for lens in profile.lenses:
-        x, y, _ = fisheye_project(dirs, lens, h)
-        pad = rows * cols - n
-        mx = np.concatenate([x - 0.5, np.full(pad, -1.0)]).astype(np.float32).reshape(rows, cols)
-        my = np.concatenate([y - 0.5, np.full(pad, -1.0)]).astype(np.float32).reshape(rows, cols)
-        maps.append((mx, my))
-    total = 0.0
-    for f in frames:
-        a = cv2.remap(f, *maps[0], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-        b = cv2.remap(f, *maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-        total += float(np.mean(np.abs(a - b).reshape(-1, a.shape[-1])[:n]))
-    return total / len(frames)
+def _far_weight(pitch_deg: np.ndarray) -> np.ndarray:
+    """Weight of a match by its elevation: below the horizon the scene is nearer (floor, holder), with parallax."""
+    below = np.clip(-pitch_deg - 10.0, 0.0, None)
+    return 1.0 / (1.0 + (below / 20.0) ** 2)
 
 
-def calibrate(profile: Profile, frames: list[np.ndarray], max_evals: int = 1500) -> tuple[Profile, float, float]:
-    """(refined profile, disagreement before, after). Frames: dual-fisheye BGR images of one camera."""
-    if profile.layout != "dual_fisheye":
-        raise ValueError("only dual-fisheye profiles can be calibrated")
-    small = [cv2.GaussianBlur(f, (5, 5), 0) for f in frames]  # a smoother error surface
-    dirs = shared_band_directions(profile)
-    x0 = _vector(profile)
-    before = disagreement(profile, small, dirs)
+def match_overlap(
+    frame: np.ndarray, profile: Profile, res_deg: float = 0.1, search_deg: float = 6.0, pitch_half_deg: float = 70.0
+) -> Matches:
+    """SIFT matches between the two lenses' views of each seam of ``frame`` (H, W, 3), as frame pixels.
+
+    Each lens's patch reaches ``search_deg`` beyond the overlap the profile claims, so that a profile
+    several degrees off still shows both lenses' pictures of the same things.
+    """
+    grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+    h = grey.shape[0]
+    sift = cv2.SIFT.create(nfeatures=1500, contrastThreshold=0.02)
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    yaw_half = overlap_half_deg(profile) + search_deg
+    parts = []
+    for s, yaw in enumerate(seam_yaws_deg(profile)):
+        dirs = patch_directions(yaw, yaw_half, pitch_half_deg, res_deg)
+        feats = []
+        for k in range(2):
+            img, valid = lens_view(grey, profile, k, dirs, margin_deg=-search_deg)
+            mask = cv2.erode(valid.astype(np.uint8), np.ones((9, 9), np.uint8))  # no corners on the circle's edge
+            kp, desc = sift.detectAndCompute(np.clip(img, 0, 255).astype(np.uint8), mask)
+            feats.append((kp, desc))
+        (kp0, d0), (kp1, d1) = feats
+        if d0 is None or d1 is None or len(kp0) < 2 or len(kp1) < 2:
+            continue
+        good = [m for m, n in (p for p in matcher.knnMatch(d0, d1, k=2) if len(p) == 2) if m.distance < 0.75 * n.distance]
+        if not good:
+            continue
+        uv0 = np.array([kp0[m.queryIdx].pt for m in good])
+        uv1 = np.array([kp1[m.trainIdx].pt for m in good])
+        pts = []
+        for k, uv in enumerate((uv0, uv1)):
+            # keypoint (u, v), pixel centers at integers -> patch direction -> that lens's frame pixel
+            yaw_d = np.radians(yaw - yaw_half + (uv[:, 0] + 0.5) * res_deg)
+            pitch_d = np.radians(pitch_half_deg - (uv[:, 1] + 0.5) * res_deg)
+            d = np.stack([np.cos(pitch_d) * np.sin(yaw_d), np.sin(pitch_d), np.cos(pitch_d) * np.cos(yaw_d)], axis=-1)
+            x, y, _ = project(d, profile.lenses[k], h)
+            pts.append((np.stack([x, y], axis=-1), np.degrees(pitch_d)))
+        near = np.abs(uv0 - uv1).max(axis=1) * res_deg < 2 * search_deg  # a match across the patch is a false one
+        weight = _far_weight(0.5 * (pts[0][1] + pts[1][1]))
+        parts.append(Matches(pts[0][0][near], pts[1][0][near], weight[near], np.full(int(near.sum()), s)))
+    return Matches.join(parts)
+
+
+# -- the fit ------------------------------------------------------------------------------------------
+
+
+def _with_params(start: Profile, x: np.ndarray, frame_h: float) -> Profile:
+    """``start`` with one focal length x[0] (f / frame height) and lens 1's yaw, pitch, roll x[1:4]."""
+    lenses = [lens.model_dump() for lens in start.lenses]
+    for k, lens in enumerate(start.lenses):
+        lenses[k]["fov_deg"] = fov_for_focal(lens, float(x[0]))
+    lenses[1].update(yaw_deg=float(x[1]), pitch_deg=float(x[2]), roll_deg=float(x[3]))
+    return Profile(**{**start.model_dump(), "lenses": lenses})
+
+
+def ray_angles_deg(matches: Matches, profile: Profile, frame_h: float) -> np.ndarray:
+    """(N,) angle in degrees between the two rays of every match under ``profile``."""
+    d0, _ = unproject(matches.lens0[:, 0], matches.lens0[:, 1], profile.lenses[0], frame_h)
+    d1, _ = unproject(matches.lens1[:, 0], matches.lens1[:, 1], profile.lenses[1], frame_h)
+    return np.degrees(np.arccos(np.clip(np.sum(d0 * d1, axis=-1), -1.0, 1.0)))
+
+
+def fit_lenses(matches: Matches, start: Profile, frame_h: float) -> tuple[Profile, np.ndarray]:
+    """(fitted profile, inlier mask (N,)) from ``matches``: shared focal length, lens 1's rotation."""
+    l1 = start.lenses[1]
+    x0 = np.array([focal_px(start.lenses[0], 1.0), l1.yaw_deg, l1.pitch_deg, l1.roll_deg])
+    sw = np.sqrt(matches.weight)[:, None]
+
+    def residuals(x, use):
+        try:
+            p = _with_params(start, x, frame_h)
+        except ValueError:  # a field of view out of range: far from any answer
+            return np.full(3 * int(use.sum()), 1e3)
+        d0, _ = unproject(matches.lens0[use, 0], matches.lens0[use, 1], p.lenses[0], frame_h)
+        d1, _ = unproject(matches.lens1[use, 0], matches.lens1[use, 1], p.lenses[1], frame_h)
+        return (np.degrees(d0 - d1) * sw[use]).ravel()  # chord ~ angle for small angles, in degrees
+
+    scale = np.array([0.02, 1.0, 1.0, 1.0])  # one step of each: 2% of f, a degree
+    use = np.ones(len(matches), bool)
+    x = x0
+    # a wide loss first (the start may be degrees off), then a tight one on what agrees
+    for f_scale, cut in ((2.0, 3.0), (0.3, 1.0), (0.1, 0.5)):
+        x = least_squares(residuals, x, args=(use,), loss="soft_l1", f_scale=f_scale, x_scale=scale, max_nfev=200).x
+        err = ray_angles_deg(matches, _with_params(start, x, frame_h), frame_h)
+        new_use = err < max(cut, 3.0 * float(np.median(err)))
+        if new_use.sum() < MIN_MATCHES // 2:
+            break
+        use = new_use
+    return _with_params(start, x, frame_h), use
+
+
+def refine_on_gradients(frames: list[np.ndarray], start: Profile, max_evals: int = 120) -> Profile:
+    """``start`` moved (shared focal length, lens 1's rotation) to maximise the seams' gradient correlation.
+
+    What features leave: a seam with few matches, or matches spread unevenly along it. Powell's
+    method, a few tenths of a degree around the feature fit.
+    """
+    h = float(frames[0].shape[0])
+    l1 = start.lenses[1]
+    x0 = np.array([focal_px(start.lenses[0], 1.0), l1.yaw_deg, l1.pitch_deg, l1.roll_deg])
+    steps = np.array([0.004 * x0[0], 0.2, 0.2, 0.2])  # 0.4% of f, 0.2 deg
 
     def cost(z):
         try:
-            return disagreement(_with(profile, x0 + z * STEPS), small, dirs)
-        except ValueError:  # a parameter left its valid range
-            return 1e9
+            p = _with_params(start, x0 + z * steps, h)
+        except ValueError:
+            return 10.0
+        return -float(np.mean([np.mean(seam_correlation(f, p)) for f in frames]))
 
-    res = minimize(cost, np.zeros(len(x0)), method="Powell", options={"maxfev": max_evals, "xtol": 1e-3, "ftol": 1e-4})
-    best = _with(profile, x0 + res.x * STEPS)
-    return best, before, disagreement(best, small, dirs)
+    res = minimize(cost, np.zeros(4), method="Powell", options={"maxfev": max_evals, "xtol": 0.05, "ftol": 1e-4})
+    return _with_params(start, x0 + res.x * steps, h)
+
+
+# -- the whole calibration ----------------------------------------------------------------------------
+
+
+@dataclass
+class CalibrationResult:
+    """What ``calibrate`` found; misalignments are [east, west] degrees, averaged over the frames."""
+
+    profile: Profile  # the better of the start and the fit
+    start: Profile
+    before_deg: list[float]
+    after_deg: list[float]
+    improved: bool
+    matches: int
+    inliers: int
+    ray_error_before_deg: float  # median angle between matched rays
+    ray_error_after_deg: float
+    seconds: float
+    notes: list[str] = field(default_factory=list)
+
+
+def measure(frames: list[np.ndarray], profile: Profile) -> list[float]:
+    """[east, west] seam misalignment (degrees) averaged over the frames; unmeasurable frames left out."""
+    per = np.array([[s.degrees for s in seam_misalignment(f, profile)] for f in frames], dtype=np.float64)
+    out = []
+    for col in per.T:
+        ok = col[np.isfinite(col)]
+        out.append(float(ok.mean()) if len(ok) else math.nan)
+    return out
+
+
+def _total(deg: list[float]) -> float:
+    return float(sum(UNMEASURED_DEG if not math.isfinite(v) else v for v in deg))
+
+
+def calibrate(
+    start: Profile, frames: list[np.ndarray], circles: bool = True, refine: bool = True, exposure: bool = True
+) -> CalibrationResult:
+    """Fit ``start`` (a dual-fisheye profile) to ``frames`` (dual-fisheye BGR images of one camera).
+
+    Raises SourceError on frames the profile cannot describe (aspect), blank frames and an overlap with
+    too few features to fit anything. ``result.profile`` is never worse than ``start`` by the seam
+    measure: when the fit does not improve it, it is ``start`` and ``improved`` is False.
+    """
+    t0 = time.perf_counter()
+    if start.layout != "dual_fisheye":
+        raise SourceError(f"profile {start.name} is {start.layout}: only dual-fisheye profiles can be calibrated")
+    if not frames:
+        raise SourceError("no frames to calibrate on")
+    for k, f in enumerate(frames):
+        try:
+            check_frame(f, start)
+        except SourceError as exc:
+            raise SourceError(f"frame {k}: {exc}; nothing calibrated") from None
+    h = float(frames[0].shape[0])
+    notes: list[str] = []
+    before = measure(frames, start)
+    base = detect_circles(frames, start, notes) if circles else start
+    matches = Matches.join([match_overlap(f, base) for f in frames])
+    if len(matches) < MIN_MATCHES:
+        raise SourceError(
+            f"only {len(matches)} feature matches where the lenses overlap (at least {MIN_MATCHES}): featureless or blank input"
+        )
+    err_before = float(np.median(ray_angles_deg(matches, start, h)))
+    fitted, inliers = fit_lenses(matches, base, h)
+    if refine:
+        # three frames say as much about the gradients as ten (the camera is the same), at a third of the cost
+        refined = refine_on_gradients(frames[:: max(1, len(frames) // 3)][:3], fitted)
+        if _total(measure(frames, refined)) < _total(measure(frames, fitted)):
+            fitted = refined
+        else:
+            notes.append("the gradient refinement did not improve the feature fit: left out")
+    err_after = float(np.median(ray_angles_deg(matches, fitted, h)[inliers]))
+    if exposure:
+        gains = exposure_gains(frames, fitted)
+        fitted = Profile(**{**fitted.model_dump(), "lenses": [{**ln.model_dump(), **_rounded(g)} for ln, g in zip(fitted.lenses, gains)]})
+    after = measure(frames, fitted)
+    improved = _total(after) < _total(before)
+    if not improved:
+        notes.append(f"the fit ({_total(after):.2f} deg over both seams) is not better than the start ({_total(before):.2f} deg)")
+    best = fitted if improved else start
+    best = best.model_copy(update={"seam_residual_deg": [round(v, 3) for v in (after if improved else before)]})
+    return CalibrationResult(
+        best, start, before, after, improved, len(matches), int(inliers.sum()), err_before, err_after, time.perf_counter() - t0, notes
+    )
+
+
+def _rounded(gains: dict) -> dict:
+    return {k: tuple(round(float(v), 4) for v in vals) for k, vals in gains.items()}
 
 
 def profile_toml(profile: Profile) -> str:
@@ -93,4 +366,6 @@ def profile_toml(profile: Profile) -> str:
         for key, value in lens.items():
             if isinstance(value, float):
                 lens[key] = round(value, 6)
+            elif isinstance(value, tuple):
+                lens[key] = [round(v, 6) for v in value]
     return tomli_w.dumps(data)

@@ -1,15 +1,20 @@
 """Camera profiles: how a camera's frame is laid out, as package data (``camera/profiles/NAME.toml``).
 
-``equirect`` needs nothing done; ``dual_fisheye`` is two equidistant fisheye
-lenses (r = f * theta) side by side, each with its image circle's center and
-radius (as fractions of the frame height), field of view and orientation.
+``equirect`` needs nothing done; ``dual_fisheye`` is two fisheye lenses side by
+side, each with its image circle's center and radius (as fractions of the frame
+height), field of view, radial polynomial (r = f * theta * (1 + k1 theta^2 + k2 theta^4),
+equidistant when k1 = k2 = 0; f is what puts the field of view's edge on the
+circle), orientation (yaw, pitch, roll at any angle) and exposure gain. Fields
+added over time are optional, so older profile files keep loading.
 """
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..config import load_toml_model
@@ -29,6 +34,25 @@ class Lens(BaseModel):
     roll_deg: float = Field(0.0, ge=-180.0, le=180.0)
     #: vignetting: brightness at the image circle's edge relative to its center (1 = none)
     edge_brightness: float = Field(1.0, gt=0.1, le=1.0)
+    #: radial polynomial of the angle from the axis (radians): r = f * theta * (1 + k1 theta^2 + k2 theta^4)
+    k1: float = Field(0.0, ge=-0.5, le=0.5)
+    k2: float = Field(0.0, ge=-0.5, le=0.5)
+    #: exposure gain per channel (B, G, R) that makes this lens agree with the other where both see
+    gain_bgr: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    #: brightness gain at the east and the west seam on top of gain_bgr, mixed across the lens by how far east a
+    #: direction lies (flare and fall-off differ from one side of a lens to the other)
+    seam_gains: tuple[float, float] = (1.0, 1.0)
+
+    @model_validator(mode="after")
+    def _check_lens(self):
+        # r(theta) must grow up to the field of view's edge, or one pixel would see two directions
+        th = np.linspace(0.0, math.radians(self.fov_deg / 2), 64)
+        slope = 1.0 + 3.0 * self.k1 * th**2 + 5.0 * self.k2 * th**4
+        if float(slope.min()) <= 0.05:
+            raise ValueError(f"k1 = {self.k1}, k2 = {self.k2}: the radius stops growing inside the field of view")
+        if not all(0.2 <= g <= 5.0 for g in (*self.gain_bgr, *self.seam_gains)):
+            raise ValueError(f"gain_bgr {self.gain_bgr}, seam_gains {self.seam_gains}: each gain must be within 0.2..5")
+        return self
 
 
 class Profile(BaseModel):
@@ -44,6 +68,8 @@ class Profile(BaseModel):
     compensate_falloff: bool = False
     #: USB ids of cameras that use this profile, "vvvv:pppp"
     usb_ids: list[str] = []
+    #: seam misalignment (degrees, east seam then west seam) measured when the profile was calibrated
+    seam_residual_deg: list[float] = []
 
     @model_validator(mode="after")
     def _check(self):

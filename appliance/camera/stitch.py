@@ -12,6 +12,7 @@ compensated by a radial gain.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -19,19 +20,21 @@ import cv2
 import numpy as np
 
 from ..errors import ConfigError
+from ..rotation import ypr_to_matrix
+from .checks import FrameProblem, check_frame
 from .frames import Frame, FrameSource
+from .lens import project, seam_axes, unproject
 from .profiles import Lens, Profile
+from .seam import side_gain
 
-# -- geometry (pure) ---------------------------------------------------------------------------------
+log = logging.getLogger(__name__)
+
+# -- geometry (pure; the lens model is camera.lens) ---------------------------------------------------
 
 
 def rotation(yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
     """Lens-to-world rotation: turned by yaw about y (up), then tilted by pitch about x, rolled about z."""
-    y, p, r = (math.radians(v) for v in (yaw_deg, pitch_deg, roll_deg))
-    ry = np.array([[math.cos(y), 0, math.sin(y)], [0, 1, 0], [-math.sin(y), 0, math.cos(y)]])
-    rx = np.array([[1, 0, 0], [0, math.cos(p), math.sin(p)], [0, -math.sin(p), math.cos(p)]])
-    rz = np.array([[math.cos(r), -math.sin(r), 0], [math.sin(r), math.cos(r), 0], [0, 0, 1]])
-    return ry @ rx @ rz
+    return ypr_to_matrix(yaw_deg, pitch_deg, roll_deg)
 
 
 def equirect_directions(width: int, height: int) -> np.ndarray:
@@ -46,27 +49,12 @@ def equirect_directions(width: int, height: int) -> np.ndarray:
 
 def fisheye_project(dirs: np.ndarray, lens: Lens, frame_h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """World directions (..., 3) -> lens pixel x, y (in the whole frame) and angle from its axis theta."""
-    d = dirs @ rotation(lens.yaw_deg, lens.pitch_deg, lens.roll_deg)  # world -> lens (R^T applied to rows)
-    theta = np.arccos(np.clip(d[..., 2], -1.0, 1.0))
-    rxy = np.hypot(d[..., 0], d[..., 1])
-    f = lens.radius * frame_h / math.radians(lens.fov_deg / 2)
-    r = f * theta
-    safe = np.where(rxy > 1e-12, rxy, 1.0)
-    x = lens.center_x * frame_h + r * d[..., 0] / safe
-    y = lens.center_y * frame_h - r * d[..., 1] / safe
-    return x, y, theta
+    return project(dirs, lens, frame_h)
 
 
 def fisheye_unproject(x: np.ndarray, y: np.ndarray, lens: Lens, frame_h: int) -> tuple[np.ndarray, np.ndarray]:
     """Lens pixel coordinates -> world directions (..., 3) and the angle from the axis."""
-    f = lens.radius * frame_h / math.radians(lens.fov_deg / 2)
-    dx = x - lens.center_x * frame_h
-    dy = lens.center_y * frame_h - y
-    r = np.hypot(dx, dy)
-    theta = r / f
-    s = np.sin(theta) / np.where(r > 1e-12, r, 1.0)
-    d = np.stack([dx * s, dy * s, np.cos(theta)], axis=-1)
-    return d @ rotation(lens.yaw_deg, lens.pitch_deg, lens.roll_deg).T, theta
+    return unproject(x, y, lens, frame_h)
 
 
 # -- the stitcher ------------------------------------------------------------------------------------
@@ -78,48 +66,113 @@ class _BlendRect:
     cols: slice
     map0: tuple[np.ndarray, np.ndarray]
     map1: tuple[np.ndarray, np.ndarray]
-    w0: np.ndarray  # float32 weights, w0 + w1 = 1 (times the fall-off gain when compensating)
+    w0: np.ndarray  # float32 (h, w[, 3]) weights, w0 + w1 = 1 (times each lens's gain when there are gains)
     w1: np.ndarray
 
 
 class Stitcher:
-    """Dual fisheye (in_w x in_h) -> equirect (out_w x out_h); maps are built once."""
+    """Dual fisheye (in_w x in_h) -> equirect (out_w x out_h); maps are built once.
 
-    def __init__(self, profile: Profile, input_size: tuple[int, int], output_size: tuple[int, int], blend: bool = True, bands: int = 64):
+    Every output pixel is taken from the lens that sees it best (furthest inside its field of view),
+    and across each seam the two lenses are feathered over a band ``blend_deg`` wide. ``seam_offsets_deg``
+    (east, west; + toward lens 1) moves each seam within the overlap (``seam.place_seams``: away from people);
+    ``set_seam_offsets`` changes them without rebuilding the lens maps. ``lens_only`` k: lens k's
+    projection alone, black where it does not see (for checking a calibration). Each lens's exposure gain
+    (``gain_bgr``) and, with ``compensate_falloff``, its radial fall-off are applied.
+    """
+
+    def __init__(
+        self,
+        profile: Profile,
+        input_size: tuple[int, int],
+        output_size: tuple[int, int],
+        blend: bool = True,
+        bands: int = 64,
+        seam_offsets_deg: tuple[float, float] = (0.0, 0.0),
+        lens_only: int | None = None,
+    ):
         if profile.layout != "dual_fisheye":
             raise ValueError(f"profile {profile.name} is {profile.layout}: nothing to stitch")
+        if lens_only not in (None, 0, 1):
+            raise ConfigError(f"lens {lens_only}: a dual-fisheye profile has lenses 0 and 1")
         self.profile = profile
         self.input_size = input_size
         self.output_size = output_size
         self.blend = blend and profile.blend_deg > 0
+        self.bands = bands
+        self.lens_only = lens_only
         in_w, in_h = input_size
         out_w, out_h = output_size
         dirs = equirect_directions(out_w, out_h)
-        # continuous coordinates (a pixel's center at +0.5) -> remap's pixel indices
-        proj = [(x - 0.5, y - 0.5, th) for x, y, th in (fisheye_project(dirs, lens, in_h) for lens in profile.lenses)]
-        half = [math.radians(lens.fov_deg / 2) for lens in profile.lenses]
-        # margin inside each image circle: how far (radians) a pixel lies from the lens's edge
-        margin = [h - p[2] for h, p in zip(half, proj)]
-        nearest = margin[0] >= margin[1]
-        mx = np.where(nearest, proj[0][0], proj[1][0]).astype(np.float32)
-        my = np.where(nearest, proj[0][1], proj[1][1]).astype(np.float32)
-        self._map = cv2.convertMaps(mx, my, cv2.CV_16SC2)
-        gains = [self._gain(lens, p[2], h) for lens, p, h in zip(profile.lenses, proj, half)]
-        self._gain_full = None
-        if profile.compensate_falloff:
-            self._gain_full = np.where(nearest, gains[0], gains[1]).astype(np.float32)[..., None]
+        self._proj = []
+        margins = []
+        half_w = in_w / 2
+        for k, lens in enumerate(profile.lenses):
+            x, y, th = project(dirs, lens, in_h)
+            m = math.radians(lens.fov_deg / 2) - th  # how far (radians) inside the lens's field of view
+            # a lens sees only its own half of the frame: beyond it is the other lens's picture
+            m = np.where((x >= k * half_w) & (x < (k + 1) * half_w), m, -1.0)
+            # continuous coordinates (a pixel's center at +0.5) -> remap's pixel indices
+            self._proj.append(((x - 0.5).astype(np.float32), (y - 0.5).astype(np.float32)))
+            margins.append(m)
+        self._margins = margins
+        self._east = dirs @ seam_axes(profile.lenses)[0]  # +1 at the east seam, -1 at the west
+        thetas = [math.radians(lens.fov_deg / 2) - m for lens, m in zip(profile.lenses, margins)]
+        self._gains = self._lens_gains(profile, thetas, self._east)
+        self.seam_offsets_deg = (0.0, 0.0)
         self.rects: list[_BlendRect] = []
-        if self.blend:
-            # Feather across a band blend_deg wide centred where both lenses are equally far
-            # inside their image circles; each lens only where it sees at all.
-            width = math.radians(profile.blend_deg)
-            w0 = np.clip(0.5 + (margin[0] - margin[1]) / width, 0.0, 1.0)
-            w0 = np.where(margin[1] <= 0, 1.0, np.where(margin[0] <= 0, 0.0, w0))
-            w1 = 1.0 - w0
-            both = (w0 > 0) & (w1 > 0)
-            if profile.compensate_falloff:
-                w0, w1 = w0 * gains[0], w1 * gains[1]
-            self.rects = self._cover(both, proj, w0, w1, bands)
+        self._build(seam_offsets_deg)
+
+    @staticmethod
+    def _lens_gains(profile: Profile, thetas: list[np.ndarray], east: np.ndarray) -> list[np.ndarray] | None:
+        """Per lens (H, W, 3) float32 gain (exposure, per seam side, times fall-off), or None when every gain is 1."""
+        exposure = [np.asarray(lens.gain_bgr, np.float32) for lens in profile.lenses]
+        sides = [lens.seam_gains for lens in profile.lenses]
+        if not profile.compensate_falloff and all(np.allclose(g, 1.0) for g in exposure) and all(np.allclose(s, 1.0) for s in sides):
+            return None
+        gains = []
+        for lens, th, g in zip(profile.lenses, thetas, exposure):
+            half = math.radians(lens.fov_deg / 2)
+            radial_gain = Stitcher._gain(lens, th, half) if profile.compensate_falloff else np.ones(th.shape)
+            radial_gain = radial_gain * side_gain(east, lens.seam_gains)
+            gains.append((radial_gain.astype(np.float32)[..., None] * g[None, None, :]).astype(np.float32))
+        return gains
+
+    def set_seam_offsets(self, offsets_deg: tuple[float, float]) -> None:
+        """Move the seams (degrees, east and west, + toward lens 1); the lens maps stay."""
+        if tuple(offsets_deg) != self.seam_offsets_deg:
+            self._build(offsets_deg)
+
+    def _build(self, offsets_deg: tuple[float, float]) -> None:
+        self.seam_offsets_deg = (float(offsets_deg[0]), float(offsets_deg[1]))
+        m0, m1 = self._margins
+        if self.lens_only is not None:
+            k = self.lens_only
+            sees = self._margins[k] > 0
+            mx = np.where(sees, self._proj[k][0], -10.0).astype(np.float32)  # off the frame: black
+            my = np.where(sees, self._proj[k][1], -10.0).astype(np.float32)
+            self._map = cv2.convertMaps(mx, my, cv2.CV_16SC2)
+            self._gain_full = None if self._gains is None else self._gains[k]
+            self.rects = []
+            return
+        east, west = (math.radians(v) for v in self.seam_offsets_deg)
+        # the offset at a direction: east's on the east side, west's on the west, mixed over the poles
+        offset = (east + west) / 2 + (east - west) / 2 * np.clip(self._east / 0.35, -1.0, 1.0)
+        # lens 0's share: 1/2 on the seam, where (m0 - m1) / 2 + offset = 0 (both equally far inside, moved)
+        width = math.radians(self.profile.blend_deg) if self.blend else 1e-6
+        w0 = np.clip(0.5 + ((m0 - m1) / 2 + offset) / width, 0.0, 1.0)
+        w0 = np.where(m1 <= 0, 1.0, np.where(m0 <= 0, 0.0, w0))
+        first = w0 >= 0.5
+        mx = np.where(first, self._proj[0][0], self._proj[1][0])
+        my = np.where(first, self._proj[0][1], self._proj[1][1])
+        self._map = cv2.convertMaps(mx, my, cv2.CV_16SC2)
+        self._gain_full = None if self._gains is None else np.where(first[..., None], self._gains[0], self._gains[1])
+        w1 = 1.0 - w0
+        both = (w0 > 0) & (w1 > 0)
+        if self._gains is not None:
+            w0 = w0[..., None] * self._gains[0]
+            w1 = w1[..., None] * self._gains[1]
+        self.rects = self._cover(both, self._proj, w0, w1, self.bands)
 
     @staticmethod
     def _gain(lens: Lens, theta: np.ndarray, half: float) -> np.ndarray:
@@ -143,8 +196,8 @@ class Stitcher:
             ends = np.concatenate([cols[breaks], [cols[-1]]]) + 1
             for c0, c1 in zip(starts, ends):
                 rs, cs = slice(r0, r1), slice(int(c0), int(c1))
-                m0 = cv2.convertMaps(proj[0][0][rs, cs].astype(np.float32), proj[0][1][rs, cs].astype(np.float32), cv2.CV_16SC2)
-                m1 = cv2.convertMaps(proj[1][0][rs, cs].astype(np.float32), proj[1][1][rs, cs].astype(np.float32), cv2.CV_16SC2)
+                m0 = cv2.convertMaps(proj[0][0][rs, cs], proj[0][1][rs, cs], cv2.CV_16SC2)
+                m1 = cv2.convertMaps(proj[1][0][rs, cs], proj[1][1][rs, cs], cv2.CV_16SC2)
                 rects.append(
                     _BlendRect(rs, cs, m0, m1, np.ascontiguousarray(w0[rs, cs], np.float32), np.ascontiguousarray(w1[rs, cs], np.float32))
                 )
@@ -161,9 +214,8 @@ class Stitcher:
         for r in self.rects:
             a = cv2.remap(frame, *r.map0, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             b = cv2.remap(frame, *r.map1, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-            if self.profile.compensate_falloff:
-                mixed = a * r.w0[..., None] + b * r.w1[..., None]
-                out[r.rows, r.cols] = np.clip(mixed, 0, 255).astype(np.uint8)
+            if r.w0.ndim == 3:
+                out[r.rows, r.cols] = np.clip(a * r.w0 + b * r.w1, 0, 255).astype(np.uint8)
             else:
                 out[r.rows, r.cols] = cv2.blendLinear(a, b, r.w0, r.w1)
         return out
@@ -199,6 +251,9 @@ class StitchedSource:
 
     The stitcher is built for the first frame's size and rebuilt if the size
     changes (a camera renegotiated). ``output_size`` None: 2H x H of the input.
+    Every frame is checked first (``checks.check_frame``): a frame of the wrong
+    aspect is an error (the wrong profile); a blank or truncated one is skipped,
+    counted in ``skipped`` and logged.
     """
 
     def __init__(self, source: FrameSource, profile: Profile, output_size: tuple[int, int] | None = None, blend: bool = True):
@@ -208,25 +263,48 @@ class StitchedSource:
         self.blend = blend
         self.fps = source.fps
         self.path = source.path
+        self.refused = 0
         self._stitcher: Stitcher | None = None
+        self._seams = (0.0, 0.0)
 
     @property
     def skipped(self) -> int:
-        return self.source.skipped
+        return self.source.skipped + self.refused
 
     def close(self) -> None:
         self.source.close()
+
+    def set_seam_offsets(self, offsets_deg: tuple[float, float]) -> None:
+        """Where the seams go from the next frame on (``seam.place_seams``)."""
+        self._seams = (float(offsets_deg[0]), float(offsets_deg[1]))
+        if self._stitcher is not None:
+            self._stitcher.set_seam_offsets(self._seams)
 
     def stitch(self, image: np.ndarray) -> np.ndarray:
         h, w = image.shape[:2]
         if self._stitcher is None or self._stitcher.input_size != (w, h):
             out = self.output_size or (2 * h, h)
-            self._stitcher = Stitcher(self.profile, (w, h), out, blend=self.blend)
+            self._stitcher = Stitcher(self.profile, (w, h), out, blend=self.blend, seam_offsets_deg=self._seams)
         return self._stitcher(image)
 
     def __iter__(self):
         for f in self.source:
+            try:
+                check_frame(f.image, self.profile)
+            except FrameProblem as exc:
+                if exc.kind == "aspect":
+                    raise
+                self.refused += 1
+                if self.refused == 1 or self.refused % 100 == 0:  # a lens cap would otherwise log every frame
+                    log.warning("frame %d skipped (%d so far): %s", f.index, self.refused, exc)
+                continue
             yield Frame(f.index, f.timestamp, self.stitch(f.image))
+
+
+def render_lens(frame: np.ndarray, profile: Profile, lens: int, output_size: tuple[int, int] | None = None) -> np.ndarray:
+    """Lens ``lens``'s projection alone of a dual-fisheye ``frame`` (H, W, 3) -> (out_h, out_w, 3), black where it does not see."""
+    h, w = frame.shape[:2]
+    return Stitcher(profile, (w, h), output_size or (2 * h, h), lens_only=lens)(frame)
 
 
 def parse_size(text: str) -> tuple[int, int]:
