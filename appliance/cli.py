@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from . import geometry
 from .camera.frames import FrameSource
 from .config import load_config, with_overrides
@@ -187,6 +189,58 @@ def _ego_log(path: str | None):
             )
 
         yield write
+
+
+def cmd_view(args) -> int:
+    """A follow view of one person (the tracker runs offline) or a fixed view, as a video."""
+    import cv2
+
+    from . import draw
+    from .camera.perspective import FollowView, View, ViewRenderer, check_view_parameters
+    from .camera.stitch import parse_size
+    from .pipeline import Pipeline
+
+    w, h = parse_size(args.size)
+    try:
+        check_view_parameters(args.yaw, args.pitch, 0.0, args.fov, w, h)
+    except ValueError as exc:
+        raise ApplianceError(str(exc)) from None
+    cfg = load_config(args.config)
+    src = _open(cfg, args.source, args.max_frames)
+    pipe = Pipeline(cfg, fps=src.fps) if args.track is not None else None
+    renderer, video, follow = ViewRenderer(), _VideoOut(args.output, src.fps), None
+    n, states = 0, {"following": 0, "holding": 0, "lost": 0}
+    try:
+        for frame in src:
+            if args.max_frames and n >= args.max_frames:
+                break
+            H, W = frame.image.shape[:2]
+            view, state = View(args.yaw, args.pitch, 0.0, args.fov, w, h), "fixed"
+            tracks = []
+            if pipe is not None:
+                tracks = pipe.process(frame.image, frame.index, frame.timestamp).tracks
+                follow = follow or FollowView(W, H, view_width=w, view_height=h, hold_s=cfg.views.hold_s)
+                seen = [t.box for t in tracks if t.id == args.track]
+                box = (seen[0][0], seen[0][1], seen[0][2], seen[0][3]) if seen else None
+                view, state = follow.update(box, frame.timestamp)
+                states[state] += 1
+            img = renderer.render(frame.image, view)
+            if state in ("holding", "lost"):
+                cv2.putText(img, f"#{args.track} {state}", (10, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2, cv2.LINE_AA)
+            if args.side_by_side:
+                pano = frame.image.copy()
+                draw.draw_tracks(pano, [t.id for t in tracks], [t.box for t in tracks])
+                pano = cv2.resize(pano, (int(round(W * h / H)), h))
+                img = np.concatenate([pano, img], axis=1)
+            video.write(img)
+            n += 1
+    finally:
+        video.close()
+        if pipe is not None:
+            pipe.close()
+    followed = f", track {args.track}: " + ", ".join(f"{k} {v}" for k, v in states.items()) if pipe is not None else ""
+    print(f"{n} frames, view {w}x{h}{followed} -> {args.output}")
+    return 0
 
 
 def cmd_eval(args) -> int:
@@ -429,6 +483,19 @@ def _add_video_commands(sub) -> None:
     t.add_argument("--ego-out", metavar="EGO.csv", help="write the per-frame camera rotation (estimated or pushed) as CSV")
     t.add_argument("--no-ego", action="store_true", help="do not follow the camera's rotation (the static-camera baseline; ego.enabled)")
     t.set_defaults(func=cmd_track)
+
+    v = sub.add_parser("view", help="render a perspective view of a video: following one person (--track) or fixed (--yaw --pitch --fov)")
+    v.add_argument("--source", required=True, help="video file, image folder, or 'synthetic'")
+    v.add_argument("--output", required=True, help="OUT.mp4")
+    v.add_argument("--track", type=int, help="follow this track ID (as `appliance track` numbers them)")
+    v.add_argument("--yaw", type=float, default=0.0)
+    v.add_argument("--pitch", type=float, default=0.0)
+    v.add_argument("--fov", type=float, default=90.0, help="horizontal field of view, degrees")
+    v.add_argument("--size", default="640x480", metavar="WxH")
+    v.add_argument("--side-by-side", action="store_true", help="put the annotated panorama beside the view")
+    v.add_argument("--config")
+    v.add_argument("--max-frames", type=int, default=None)
+    v.set_defaults(func=cmd_view)
 
 
 def _add_evaluation_commands(sub) -> None:

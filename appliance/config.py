@@ -192,6 +192,19 @@ class ServerConfig(_Section):
     header_timeout_s: float = Field(10.0, gt=0.0, le=300.0)
 
 
+class ViewsConfig(_Section):
+    """Virtual cameras: perspective views of the sphere (/view.jpg, /tracks/{id}/view.jpg) and MJPEG streams."""
+
+    # Streams open at once (more get 503): each costs a render and a JPEG per frame it sends.
+    max_streams: int = Field(4, ge=0, le=64)
+    stream_fps: float = Field(10.0, gt=0.0, le=60.0)
+    max_width: int = Field(1920, ge=16, le=4096)
+    max_height: int = Field(1080, ge=16, le=4096)
+    jpeg_quality: int = Field(80, ge=10, le=100)
+    # A follow view keeps the last bearing this long after its person was lost, and says so.
+    hold_s: float = Field(2.0, ge=0.0, le=60.0)
+
+
 class ApplianceConfig(_Section):
     models_dir: str | None = None
     source: SourceConfig = SourceConfig()
@@ -200,6 +213,7 @@ class ApplianceConfig(_Section):
     ego: EgoConfig = EgoConfig()
     pipeline: PipelineConfig = PipelineConfig()
     server: ServerConfig = ServerConfig()
+    views: ViewsConfig = ViewsConfig()
     detection: DetectionConfig = DetectionConfig()
     detector: DetectorConfig = DetectorConfig()
     tracker: TrackerConfig = TrackerConfig()

@@ -110,7 +110,19 @@ def test_token_protects_every_endpoint():
     with TestClient(create_app(svc, token="s3cret")) as c:
         for path in ("/", "/static/app.js", "/static/style.css"):  # the dashboard's page and files hold no data
             assert c.get(path).status_code == 200, path
-        for path in ("/tracks", "/health", "/stats", "/config", "/snapshot.jpg", "/docs", "/openapi.json"):
+        for path in (
+            "/tracks",
+            "/health",
+            "/stats",
+            "/config",
+            "/snapshot.jpg",
+            "/docs",
+            "/openapi.json",
+            "/view.jpg",
+            "/tracks/1/view.jpg",
+            "/stream.mjpeg",
+            "/tracks/1/stream.mjpeg",
+        ):
             assert c.get(path).status_code == 401, path
             assert c.get(path, headers={"Authorization": "Bearer wrong"}).status_code == 401
         assert c.get("/health", headers={"Authorization": "Bearer s3cret"}).status_code == 200

@@ -112,6 +112,19 @@ def test_dashboard_shows_follows_and_survives_a_restart(browser, tmp_path):
             timeout=5,
         )
         assert browser.execute_script("return document.getElementById('panorama').naturalWidth") > 0
+        # a thumbnail per track, and a follow view of the one clicked
+        assert wait_for(
+            lambda: (
+                browser.execute_script(
+                    "return [...document.querySelectorAll('img.thumb')].filter(i => i.complete && i.naturalWidth === 64).length"
+                )
+                >= 1
+            ),
+            timeout=10,
+        )
+        browser.execute_script("document.querySelector('#tracks tr[data-id]').click()")
+        assert wait_for(lambda: browser.execute_script("return document.getElementById('follow').naturalWidth") == 320, timeout=10)
+        assert not browser.execute_script("return document.getElementById('follow-card').hidden")
         browser.save_screenshot(str(tmp_path / "dashboard.png"))
         out_dir = os.environ.get("APPLIANCE_TEST_ARTIFACTS")
         if out_dir:

@@ -21,7 +21,7 @@ from fastapi.staticfiles import StaticFiles
 from ... import __version__
 from ...resources import static_dir
 from ..loop import Service
-from . import ego, live, status, tracks
+from . import ego, live, status, tracks, views
 from .security import AccessGuard, HeadAsGet, allowed_host_names
 
 ENDPOINTS = ["/tracks", "/tracks/{id}", "/health", "/stats", "/snapshot.jpg", "/config", "/ws/tracks", "/ego", "/docs"]
@@ -61,7 +61,7 @@ def create_app(service: Service, token: str = "", manage_service: bool = True) -
     # the last added runs first: HEAD becomes GET, then the host and the token are checked
     app.add_middleware(AccessGuard, token=token, hosts=allowed_host_names(server.host, server.allowed_hosts))
     app.add_middleware(HeadAsGet)
-    for area in (tracks, status, live, ego):
+    for area in (tracks, status, live, ego, views):
         app.include_router(area.router)
     _mount_dashboard(app)
     return app

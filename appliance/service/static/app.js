@@ -61,13 +61,29 @@ function drawPolar() {
   }
 }
 
+// A thumbnail per track, fetched again once a second (the URL changes only with the second).
+const thumb = (id) => withToken(`/tracks/${id}/view.jpg?w=64&h=48&s=${Math.floor(Date.now() / 1000)}`);
+
 function renderList() {
   $("track-count").textContent = state.tracks.length;
   $("tracks").innerHTML = state.tracks
     .map((t) => `<tr data-id="${t.id}"><td class="id"><span style="background:${colorFor(t.id)}"></span>${t.id}</td>` +
+      `<td><img class="thumb" src="${thumb(t.id)}" width="64" height="48" alt=""></td>` +
       `<td class="bearing">${t.yaw.toFixed(1)}°</td><td>${t.age}</td><td>${t.last_seen}</td></tr>`)
     .join("");
 }
+
+// -- a follow view: click a track to watch that person, click again to stop ----------------------------
+let following = null;
+$("tracks").addEventListener("click", (ev) => {
+  const row = ev.target.closest("tr[data-id]");
+  if (!row) return;
+  const id = Number(row.dataset.id);
+  following = following === id ? null : id;
+  $("follow-card").hidden = following === null;
+  $("follow-id").textContent = following === null ? "" : `#${following}`;
+  $("follow").src = following === null ? "" : withToken(`/tracks/${following}/stream.mjpeg?w=320&h=240`);
+});
 
 function render() { drawOverlay(); drawPolar(); renderList(); }
 

@@ -1,0 +1,193 @@
+"""Virtual cameras: a normal-looking view of any direction or of one person, as a JPEG or an MJPEG stream.
+
+Views are rendered from the latest published panorama in the request's worker
+thread, never on the processing loop. A stream sends the newest frame each time
+it is ready for one, so a slow client gets fewer frames and the pipeline none
+the slower. Streams are bounded (``views.max_streams``; more get 503).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import cv2
+import numpy as np
+from fastapi import APIRouter, Depends, HTTPException, Query, Request
+from fastapi.responses import Response, StreamingResponse
+from starlette.background import BackgroundTask
+
+from ... import draw
+from ...camera.perspective import MAX_FOV_DEG, MIN_FOV_DEG, FollowView, View, ViewRenderer, check_view_parameters, fit_view_to_box
+from ..loop import Published, Service
+from .deps import get_service, latest
+
+router = APIRouter(tags=["views"])
+
+BOUNDARY = "frame"
+
+
+class StreamSlots:
+    """Counts open streams against the limit (a lock: handlers run on worker threads)."""
+
+    def __init__(self, limit: int):
+        self.limit, self.open, self._lock = limit, 0, threading.Lock()
+
+    def take(self) -> bool:
+        with self._lock:
+            if self.open >= self.limit:
+                return False
+            self.open += 1
+            return True
+
+    def give_back(self) -> None:
+        with self._lock:
+            self.open = max(0, self.open - 1)
+
+
+def _slots(request: Request) -> StreamSlots:
+    slots = getattr(request.app.state, "stream_slots", None)
+    if slots is None:
+        slots = request.app.state.stream_slots = StreamSlots(request.app.state.service.cfg.views.max_streams)
+    return slots
+
+
+def _renderer(request: Request) -> ViewRenderer:
+    renderer = getattr(request.app.state, "view_renderer", None)
+    if renderer is None:
+        renderer = request.app.state.view_renderer = ViewRenderer()
+    return renderer
+
+
+def _jpeg(image: np.ndarray, quality: int) -> bytes:
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise HTTPException(500, "JPEG encoding failed")
+    return buf.tobytes()
+
+
+def _size(service: Service, w: int, h: int) -> tuple[int, int]:
+    v = service.cfg.views
+    if w > v.max_width or h > v.max_height:
+        raise HTTPException(422, f"view size {w}x{h} is above the limit {v.max_width}x{v.max_height} (views.max_width/max_height)")
+    return w, h
+
+
+def _track_box(pub: Published, track_id: int) -> tuple[float, float, float, float] | None:
+    for t in pub.result.tracks:
+        if t.id == track_id:
+            x, y, w, h = t.box
+            return x, y, w, h
+    return None
+
+
+@router.get("/view.jpg", summary="A perspective view in any direction of the latest panorama", response_class=Response)
+def get_view(
+    request: Request,
+    yaw: float = Query(0.0, ge=-360.0, le=360.0, description="degrees, 0 = the panorama's centre, positive to the right"),
+    pitch: float = Query(0.0, ge=-90.0, le=90.0, description="degrees, positive up"),
+    fov: float = Query(90.0, gt=MIN_FOV_DEG, lt=MAX_FOV_DEG, description="horizontal field of view, degrees"),
+    w: int = Query(640, ge=16, le=4096),
+    h: int = Query(480, ge=16, le=4096),
+    service: Service = Depends(get_service),
+) -> Response:
+    width, height = _size(service, w, h)
+    try:
+        check_view_parameters(yaw, pitch, 0.0, fov, width, height)
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
+    pub = latest(service)
+    view = View(yaw, pitch, 0.0, fov, width, height)
+    return Response(_jpeg(_renderer(request).render(pub.image, view), service.cfg.views.jpeg_quality), media_type="image/jpeg")
+
+
+@router.get("/tracks/{track_id}/view.jpg", summary="One person, centred, upright, the view fitted to their box", response_class=Response)
+def get_track_view(
+    request: Request,
+    track_id: int,
+    w: int = Query(320, ge=16, le=4096),
+    h: int = Query(240, ge=16, le=4096),
+    service: Service = Depends(get_service),
+) -> Response:
+    width, height = _size(service, w, h)
+    pub = latest(service)
+    box = _track_box(pub, track_id)
+    if box is None:
+        raise HTTPException(404, f"no track {track_id} in frame {pub.result.index}")
+    W, H = pub.result.size
+    fitted = fit_view_to_box(box, W, H, aspect=width / height, view_width=width)
+    view = View(fitted.yaw_deg, fitted.pitch_deg, 0.0, fitted.hfov_deg, width, height)
+    return Response(_jpeg(_renderer(request).render(pub.image, view), service.cfg.views.jpeg_quality), media_type="image/jpeg")
+
+
+def _part(jpeg: bytes, extra: str = "") -> bytes:
+    head = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n{extra}\r\n"
+    return head.encode() + jpeg + b"\r\n"
+
+
+def _frames(service: Service, fps: float) -> Iterator[Published]:
+    """The newest published frame, at most ``fps`` a second, each once; ends when the service stops."""
+    last, period = -1, 1.0 / fps
+    while service.running:
+        pub, seq = service.published, service.updates_published
+        if pub is not None and seq != last:
+            last = seq
+            yield pub
+        time.sleep(period)
+
+
+def _stream(request: Request, service: Service, parts: Iterator[bytes]) -> StreamingResponse:
+    slots = _slots(request)
+    if not slots.take():
+        raise HTTPException(503, f"{slots.limit} streams are open already (views.max_streams)")
+    return StreamingResponse(
+        parts,
+        media_type=f"multipart/x-mixed-replace; boundary={BOUNDARY}",
+        background=BackgroundTask(slots.give_back),
+        headers={"Cache-Control": "no-store"},
+    )
+
+
+@router.get("/stream.mjpeg", summary="The annotated panorama as an MJPEG stream", response_class=StreamingResponse)
+def get_stream(request: Request, service: Service = Depends(get_service)) -> StreamingResponse:
+    quality, fps = service.cfg.views.jpeg_quality, service.cfg.views.stream_fps
+
+    def parts() -> Iterator[bytes]:
+        for pub in _frames(service, fps):
+            img = pub.image.copy()
+            draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
+            yield _part(_jpeg(img, quality))
+
+    return _stream(request, service, parts())
+
+
+@router.get("/tracks/{track_id}/stream.mjpeg", summary="A follow view of one person as an MJPEG stream", response_class=StreamingResponse)
+def get_track_stream(
+    request: Request,
+    track_id: int,
+    w: int = Query(640, ge=16, le=4096),
+    h: int = Query(480, ge=16, le=4096),
+    service: Service = Depends(get_service),
+) -> StreamingResponse:
+    width, height = _size(service, w, h)
+    pub = latest(service)
+    if _track_box(pub, track_id) is None:
+        raise HTTPException(404, f"no track {track_id} in frame {pub.result.index}")
+    W, H = pub.result.size
+    views = service.cfg.views
+    follow = FollowView(W, H, view_width=width, view_height=height, hold_s=views.hold_s)
+    renderer = ViewRenderer(cache_size=2)
+
+    def parts() -> Iterator[bytes]:
+        for frame in _frames(service, views.stream_fps):
+            box = _track_box(frame, track_id)
+            view, state = follow.update(box, time.monotonic())
+            img = renderer.render(frame.image, view)
+            if state != "following":
+                cv2.putText(img, f"#{track_id} {state}", (10, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2, cv2.LINE_AA)
+            yield _part(_jpeg(img, views.jpeg_quality), f"X-Follow-State: {state}\r\n")
+            if state == "lost":
+                return
+
+    return _stream(request, service, parts())
