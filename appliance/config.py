@@ -121,6 +121,12 @@ class StitchConfig(_Section):
     profile: str = ""
     equirect_size: str = Field("", pattern=r"^(\d+x\d+)?$")
     blend: bool = True
+    # Move each seam, within the lenses' overlap, away from the people being tracked.
+    place_seams: bool = True
+    # How often the daemon measures the seams' agreement (seconds; 0: never), and the misalignment at
+    # both seams (degrees) that marks the camera as knocked out of calibration in /health.
+    seam_check_s: float = Field(60.0, ge=0.0, le=86400.0)
+    seam_alarm_deg: float = Field(1.5, gt=0.0, le=45.0)
 
 
 class PipelineConfig(_Section):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -246,6 +247,19 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10 * math.log10(255.0**2 / mse)
 
 
+@runtime_checkable
+class SeamSteerable(Protocol):
+    """A stitched source whose seams the service may move and whose raw frames it may check."""
+
+    profile: Profile
+    last_raw: np.ndarray | None
+
+    @property
+    def seam_offsets_deg(self) -> tuple[float, float]: ...
+
+    def set_seam_offsets(self, offsets_deg: tuple[float, float]) -> None: ...
+
+
 class StitchedSource:
     """Wraps a frame source: dual-fisheye frames out of it come out equirectangular.
 
@@ -266,6 +280,7 @@ class StitchedSource:
         self.refused = 0
         self._stitcher: Stitcher | None = None
         self._seams = (0.0, 0.0)
+        self.last_raw: np.ndarray | None = None
 
     @property
     def skipped(self) -> int:
@@ -275,16 +290,22 @@ class StitchedSource:
         self.source.close()
 
     def set_seam_offsets(self, offsets_deg: tuple[float, float]) -> None:
-        """Where the seams go from the next frame on (``seam.place_seams``)."""
+        """Where the seams go from the next frame on (``seam.place_seams``); safe from another thread:
+        the capture thread applies it before its next stitch."""
         self._seams = (float(offsets_deg[0]), float(offsets_deg[1]))
-        if self._stitcher is not None:
-            self._stitcher.set_seam_offsets(self._seams)
+
+    @property
+    def seam_offsets_deg(self) -> tuple[float, float]:
+        return self._seams
 
     def stitch(self, image: np.ndarray) -> np.ndarray:
         h, w = image.shape[:2]
         if self._stitcher is None or self._stitcher.input_size != (w, h):
             out = self.output_size or (2 * h, h)
             self._stitcher = Stitcher(self.profile, (w, h), out, blend=self.blend, seam_offsets_deg=self._seams)
+        elif self._stitcher.seam_offsets_deg != self._seams:
+            self._stitcher.set_seam_offsets(self._seams)
+        self.last_raw = image  # the dual-fisheye frame, for the seam monitor (a new array per frame: no copy)
         return self._stitcher(image)
 
     def __iter__(self):

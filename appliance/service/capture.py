@@ -145,6 +145,7 @@ class CaptureThread(threading.Thread):
         self.source_fps = 0.0
         self.meter = RateMeter()
         self.frame_size: tuple[int, int] | None = None
+        self.source: FrameSource | None = None  # the one open now (the service steers a stitched one's seams)
 
     def run(self) -> None:
         delay = self.backoff_initial
@@ -152,6 +153,7 @@ class CaptureThread(threading.Thread):
             src = None
             try:
                 src = self.open_source()
+                self.source = src
                 self.connected = True
                 self.source_fps = float(src.fps or 0.0)
                 self.last_error = ""

@@ -36,6 +36,7 @@ from .events import TrackEvents
 from .heading import ExternalHeading
 from .rates import RateMeter
 from .sdnotify import Notifier
+from .seams import SeamKeeper
 
 log = logging.getLogger(__name__)
 
@@ -81,6 +82,7 @@ class Service:
             self.source_factory, self.slot, cfg.source.loop, (cfg.source.reconnect_initial_s, cfg.source.reconnect_max_s), self._stop
         )
         self._thread = threading.Thread(target=self._loop, name="processing", daemon=True)
+        self.seams = SeamKeeper(cfg.stitch, self.capture, self._stop)
         self._listeners: list[Callable[[bytes], None]] = []
         self._listeners_lock = threading.Lock()
         self.published: Published | None = None
@@ -116,6 +118,7 @@ class Service:
         self.started_at = time.monotonic()
         self.capture.start()
         self._thread.start()
+        self.seams.start()
 
     def stop(self, timeout: float = 3.0) -> None:
         self.notifier.stopping()
@@ -123,6 +126,7 @@ class Service:
         self.slot.wake()
         self._thread.join(timeout)
         self.capture.join(timeout)
+        self.seams.join(timeout)
         self.pipeline.close()
         self.notifier.close()
 
@@ -195,6 +199,7 @@ class Service:
         self._since_detect = 0 if detect else self._since_detect + 1
         self._account(result, total_ms, now)
         self._publish(result, frame.image, captured_at, now)
+        self.seams.follow(result, now)
         if not self.ready:
             self.ready = True
             self.notifier.status(f"tracking on {self.source_name}")
@@ -285,6 +290,7 @@ class Service:
             "ws_clients": self.listener_count,
             "rss_mb": _rss_mb(),
             **self._ego_stats(),
+            **self.seams.stats(),
         }
 
     def _ego_stats(self) -> dict:
@@ -306,7 +312,8 @@ class Service:
         stalled = age is None or age > self.cfg.pipeline.stall_s
         det = self.pipeline.detector
         status = "ok"
-        if not self.capture.connected or stalled or det.is_fallback or self.synthetic or not self.running:
+        seams_off = self.seams.misaligned()
+        if not self.capture.connected or stalled or det.is_fallback or self.synthetic or not self.running or seams_off:
             status = "degraded"
         return {
             "status": status,
@@ -321,6 +328,7 @@ class Service:
             "detector": det.description,
             "detector_loaded": not det.is_fallback,
             "reid_loaded": self.pipeline.embedder is not None,
+            "seams": None if seams_off is None else ("misaligned: recalibrate" if seams_off else "ok"),
         }
 
 

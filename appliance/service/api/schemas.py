@@ -57,6 +57,7 @@ class HealthOut(BaseModel):
     detector: str
     detector_loaded: bool
     reid_loaded: bool
+    seams: str | None = Field(None, description="a dual-fisheye camera's seam agreement: ok, misaligned (recalibrate), or not measured yet")
 
 
 class Endpoints(BaseModel):
