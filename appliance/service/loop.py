@@ -34,6 +34,7 @@ from ..pipeline import Pipeline, TrackedFrame
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
 from .events import TrackEvents
 from .heading import ExternalHeading
+from .metrics import ServiceMetrics
 from .rates import RateMeter
 from .sdnotify import Notifier
 from .seams import SeamKeeper
@@ -83,6 +84,7 @@ class Service:
         )
         self._thread = threading.Thread(target=self._loop, name="processing", daemon=True)
         self.seams = SeamKeeper(cfg.stitch, self.capture, self._stop)
+        self.metrics = ServiceMetrics(self)
         self._listeners: list[Callable[[bytes], None]] = []
         self._listeners_lock = threading.Lock()
         self.published: Published | None = None
@@ -245,7 +247,9 @@ class Service:
         events = self._events.update(result.tracks, alive)
         tracks_json = json.dumps(body).encode()
         self.published = Published(result, image, captured_at, tracks_json)
-        self._latencies.append((time.time() - captured_at) * 1e3)
+        latency_s = time.time() - captured_at
+        self._latencies.append(latency_s * 1e3)
+        self.metrics.observe(result.times, result.detected, latency_s)
         self._published_meter.tick(now)
         with self._listeners_lock:
             listeners = list(self._listeners)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request
+from fastapi.responses import Response
+from prometheus_client import CONTENT_TYPE_LATEST
 
 from ..loop import Service
 from .deps import get_service
@@ -19,6 +21,11 @@ async def get_health(service: Service = Depends(get_service)) -> dict:
 @router.get("/stats", summary="Rates, skipped frames, stage times, budget, latency")
 async def get_stats(request: Request, service: Service = Depends(get_service)) -> dict:
     return {**service.stats(), "ws_dropped": request.app.state.ws_dropped, "ws_refused": request.app.state.ws_refused}
+
+
+@router.get("/metrics", summary="Prometheus metrics (text exposition format)", response_class=Response)
+async def get_metrics(service: Service = Depends(get_service)) -> Response:
+    return Response(service.metrics.exposition(), media_type=CONTENT_TYPE_LATEST)
 
 
 @router.get("/config", summary="The effective configuration (the token masked)")

@@ -1,0 +1,81 @@
+"""Prometheus metrics of the service (GET /metrics, the text exposition format).
+
+Rates, counts and states are read from the service when Prometheus scrapes; only the
+per-stage latency histograms are observed on the loop (a microsecond each). Each
+Service has its own registry: no process-wide state.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
+
+from prometheus_client import CollectorRegistry, Histogram, generate_latest
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
+from prometheus_client.registry import Collector
+
+if TYPE_CHECKING:
+    from ..pipeline import FrameTimes
+    from .loop import Service
+
+#: seconds: from a few ms (tracking) to past a frame budget (a slow detector)
+STAGE_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.033, 0.05, 0.075, 0.1, 0.15, 0.25, 0.5, 1.0)
+
+GAUGES = {
+    "camera_fps": "frames per second from the camera",
+    "processed_fps": "frames per second the loop processes",
+    "published_fps": "updates per second published",
+    "tracks": "tracks in the latest update",
+    "ws_clients": "WebSocket clients",
+    "detect_interval": "the loop detects every k-th frame",
+}
+COUNTERS = {
+    "frames_captured": "frames read from the camera",
+    "frames_processed": "frames processed",
+    "frames_skipped": "frames left out (loop busy or over the target rate)",
+    "frames_not_detected": "frames carried on the prediction without detection",
+    "frames_corrupt": "frames that could not be decoded",
+    "reconnects": "times the camera was reopened",
+    "updates_published": "updates published",
+}
+
+
+class ServiceMetrics(Collector):
+    """The service's figures for Prometheus, plus the latency histograms the loop feeds."""
+
+    def __init__(self, service: Service):
+        self.service = service
+        self.registry = CollectorRegistry(auto_describe=True)
+        self.stage = Histogram(
+            "appliance_stage_seconds", "time per frame by stage", ["stage"], buckets=STAGE_BUCKETS, registry=self.registry
+        )
+        self.latency = Histogram(
+            "appliance_capture_to_publish_seconds", "from capture to publication", buckets=STAGE_BUCKETS, registry=self.registry
+        )
+        self.registry.register(self)
+
+    def observe(self, times: FrameTimes, detected: bool, latency_s: float) -> None:
+        if detected:
+            self.stage.labels("detect").observe(times.detect_ms / 1e3)
+            self.stage.labels("reid").observe(times.reid_ms / 1e3)
+        self.stage.labels("track").observe(times.track_ms / 1e3)
+        self.latency.observe(max(0.0, latency_s))
+
+    def describe(self) -> list[Metric]:
+        """Nothing up front: the figures are read at scrape time (and the service may not be built yet)."""
+        return []
+
+    def collect(self) -> Iterator[Metric]:
+        st = self.service.stats()
+        for key, doc in GAUGES.items():
+            yield GaugeMetricFamily(f"appliance_{key}", doc, value=float(st[key] or 0.0))
+        for key, doc in COUNTERS.items():
+            yield CounterMetricFamily(f"appliance_{key}", doc, value=float(st[key] or 0))
+        if st.get("rss_mb") is not None:
+            yield GaugeMetricFamily("appliance_resident_memory_bytes", "resident memory", value=st["rss_mb"] * 2**20)
+        health = self.service.health()
+        yield GaugeMetricFamily("appliance_up", "1 when healthy, 0 when degraded", value=1.0 if health["status"] == "ok" else 0.0)
+        yield GaugeMetricFamily("appliance_camera_connected", "1 while frames come", value=1.0 if health["camera_connected"] else 0.0)
+
+    def exposition(self) -> bytes:
+        return generate_latest(self.registry)

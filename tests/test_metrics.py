@@ -1,0 +1,40 @@
+"""GET /metrics: Prometheus's text format, parsed by Prometheus's own parser; the same token rules."""
+
+from __future__ import annotations
+
+from fastapi.testclient import TestClient
+from prometheus_client.parser import text_string_to_metric_families
+from service_helpers import fast_service, wait_for
+
+from appliance.service.api import create_app
+
+
+def scrape(c, **kw) -> dict:
+    r = c.get("/metrics", **kw)
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
+    return {
+        s.name + "".join(f"{{{k}={v}}}" for k, v in sorted(s.labels.items())): s.value
+        for fam in text_string_to_metric_families(r.text)
+        for s in fam.samples
+    }
+
+
+def test_metrics_in_the_exposition_format():
+    svc = fast_service()
+    with TestClient(create_app(svc)) as c:
+        assert wait_for(lambda: svc.frames_processed > 10, timeout=10)
+        m = scrape(c)
+        assert m["appliance_frames_processed_total"] >= 10
+        assert m["appliance_processed_fps"] > 0 and m["appliance_resident_memory_bytes"] > 10e6
+        assert m["appliance_stage_seconds_count{stage=track}"] >= 10
+        assert m["appliance_capture_to_publish_seconds_count"] >= 10
+        assert m["appliance_up"] == 0.0  # the synthetic scene and the motion fallback: degraded, said
+        later = scrape(c)
+        assert later["appliance_frames_processed_total"] >= m["appliance_frames_processed_total"]
+
+
+def test_metrics_need_the_token():
+    svc = fast_service()
+    with TestClient(create_app(svc, token="s3cret")) as c:
+        assert c.get("/metrics").status_code == 401
+        assert "appliance_up" in scrape(c, headers={"Authorization": "Bearer s3cret"})
