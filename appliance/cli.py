@@ -328,7 +328,7 @@ def cmd_stitch(args) -> int:
         frames = (f.image for f in src)
         fps = src.fps or 30.0
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    stitcher, writer, n = None, None, 0
+    stitcher, video, n = None, _VideoOut(None if to_image else str(out_path), fps), 0
     w = h = 0
     try:
         for image in frames:
@@ -343,16 +343,11 @@ def cmd_stitch(args) -> int:
                 if not cv2.imwrite(str(out_path), pano):
                     raise ApplianceError(f"cannot write {out_path}")
                 break
-            if writer is None:
-                writer = cv2.VideoWriter(str(out_path), cv2.VideoWriter.fourcc(*"mp4v"), fps, (w, h))
-                if not writer.isOpened():
-                    raise ApplianceError(f"cannot write video {out_path}")
-            writer.write(pano)
+            video.write(pano)
             if args.max_frames and n >= args.max_frames:
                 break
     finally:
-        if writer is not None:
-            writer.release()
+        video.close()
     if n == 0:
         raise ApplianceError(f"{args.input}: no frame to stitch")
     what = f"lens {args.lens} alone" if args.lens is not None else "stitched"

@@ -137,6 +137,8 @@ class Pipeline:
     def _follow_camera(self, tracker: Tracker, image: np.ndarray, external: np.ndarray | None) -> EgoMotion:
         """Estimate the camera's rotation since the last frame and carry every track through it (before predict)."""
         h, w = image.shape[:2]
+        if not self.motion.cfg.enabled:
+            return self.motion.update(image, self.frame_interval)
         mean, cov = tracker.states()
         people = None
         if len(mean):  # where the people were: points on them move on their own; a margin for their motion

@@ -20,7 +20,7 @@ import numpy as np
 from ..camera.frames import Frame, FrameSource
 from ..camera.mount import mount_matrix
 from ..camera.profiles import Profile, load_profile
-from ..camera.sources import SYNTHETIC, describe_source, open_source, resolve_uri
+from ..camera.sources import open_source, resolve_uri
 from ..camera.stitch import parse_size
 from ..config import ApplianceConfig
 from ..errors import ApplianceError
@@ -69,14 +69,6 @@ class SourceOpener:
         return open_source(
             self.uri, paced=self.paced, profile=self.profile, equirect_size=self.equirect_size, blend=self.blend, mount=self.mount
         )
-
-    @property
-    def description(self) -> str:
-        return describe_source(self.uri)
-
-    @property
-    def synthetic(self) -> bool:
-        return self.uri == SYNTHETIC
 
 
 class LatestFrame:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..camera.frames import Frame
+from ..camera.sources import SYNTHETIC, describe_source
 from ..config import ApplianceConfig
 from ..pipeline import Pipeline, TrackedFrame
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
@@ -72,8 +73,8 @@ class Service:
         self.cfg = cfg
         self.source_factory: SourceFactory = source_factory if source_factory is not None else SourceOpener.from_config(cfg)
         uri = self.source_factory.uri
-        self.synthetic = uri == "synthetic"
-        self.source_name = "built-in synthetic scene" if self.synthetic else uri
+        self.synthetic = uri == SYNTHETIC
+        self.source_name = describe_source(uri)
         self.pipeline = pipeline or Pipeline(cfg)
         self.notifier = notifier or Notifier()
         self.timer = timer
@@ -107,7 +108,6 @@ class Service:
         self.heading = ExternalHeading(cfg.ego.external_max_age_s)
         self.frames_ego_unreliable = 0
         self._ego_ema_ms = 0.0
-        self._ego_rate = 0.0
         self._since_detect = math.inf
         self._next_due = -math.inf
         if self.synthetic:
@@ -216,7 +216,6 @@ class Service:
         self._ema["track_ms"] += a * (t.track_ms - self._ema["track_ms"])
         ego = result.ego
         self._ego_ema_ms += a * (ego.estimate_ms - self._ego_ema_ms)
-        self._ego_rate = ego.rate_dps
         if ego.source == "none":
             self.frames_ego_unreliable += 1
         if result.detected:
@@ -303,7 +302,7 @@ class Service:
         age = self.heading.age(time.time())
         return {
             "ego_source": source,
-            "camera_rotation_dps": self._ego_rate,
+            "camera_rotation_dps": pub.result.ego.rate_dps if pub else 0.0,
             "ego_estimate_ms": self._ego_ema_ms,
             "frames_ego_unreliable": self.frames_ego_unreliable,
             "external_heading_age_s": age,

@@ -53,8 +53,10 @@ class SeamKeeper:
 
     def follow(self, result: TrackedFrame, now: float) -> None:
         """After each published frame: move the seams away from the people (at most every PLACE_EVERY_S)."""
+        if not self.cfg.place_seams or now - self._placed_at < PLACE_EVERY_S:
+            return
         src = self._source()
-        if src is None or not self.cfg.place_seams or now - self._placed_at < PLACE_EVERY_S:
+        if src is None:
             return
         self._placed_at = now
         boxes = np.array([t.box for t in result.tracks], dtype=np.float64).reshape(-1, 4)

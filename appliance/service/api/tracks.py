@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import time
 
-import cv2
 from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 
 from ... import draw
 from ..loop import Service
-from .deps import get_service, latest
+from .deps import encode_jpeg, get_service, latest
 from .schemas import TrackOut, TracksOut
 
 router = APIRouter(tags=["tracks"])
@@ -58,8 +57,5 @@ def get_snapshot(request: Request, raw: bool = False, service: Service = Depends
     if not raw:
         img = img.copy()
         draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
-    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, service.cfg.server.snapshot_quality])
-    if not ok:
-        raise HTTPException(500, "JPEG encoding failed")
-    request.app.state.snapshot = (key, buf.tobytes())
+    request.app.state.snapshot = (key, encode_jpeg(img, service.cfg.server.snapshot_quality))
     return Response(request.app.state.snapshot[1], media_type="image/jpeg")

@@ -13,7 +13,6 @@ import time
 from collections.abc import Iterator
 
 import cv2
-import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import Response, StreamingResponse
 from starlette.background import BackgroundTask
@@ -21,7 +20,7 @@ from starlette.background import BackgroundTask
 from ... import draw
 from ...camera.perspective import MAX_FOV_DEG, MIN_FOV_DEG, FollowView, View, ViewRenderer, check_view_parameters, fit_view_to_box
 from ..loop import Published, Service
-from .deps import get_service, latest
+from .deps import encode_jpeg, get_service, latest
 
 router = APIRouter(tags=["views"])
 
@@ -60,13 +59,6 @@ def _renderer(request: Request) -> ViewRenderer:
     return renderer
 
 
-def _jpeg(image: np.ndarray, quality: int) -> bytes:
-    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:
-        raise HTTPException(500, "JPEG encoding failed")
-    return buf.tobytes()
-
-
 def _size(service: Service, w: int, h: int) -> tuple[int, int]:
     v = service.cfg.views
     if w > v.max_width or h > v.max_height:
@@ -80,6 +72,15 @@ def _track_box(pub: Published, track_id: int) -> tuple[float, float, float, floa
             x, y, w, h = t.box
             return x, y, w, h
     return None
+
+
+def _latest_with_track(service: Service, track_id: int) -> tuple[Published, tuple[float, float, float, float]]:
+    """The latest frame and that track's box in it, or 404."""
+    pub = latest(service)
+    box = _track_box(pub, track_id)
+    if box is None:
+        raise HTTPException(404, f"no track {track_id} in frame {pub.result.index}")
+    return pub, box
 
 
 @router.get("/view.jpg", summary="A perspective view in any direction of the latest panorama", response_class=Response)
@@ -99,7 +100,7 @@ def get_view(
         raise HTTPException(422, str(exc)) from None
     pub = latest(service)
     view = View(yaw, pitch, 0.0, fov, width, height)
-    return Response(_jpeg(_renderer(request).render(pub.image, view), service.cfg.views.jpeg_quality), media_type="image/jpeg")
+    return Response(encode_jpeg(_renderer(request).render(pub.image, view), service.cfg.views.jpeg_quality), media_type="image/jpeg")
 
 
 @router.get("/tracks/{track_id}/view.jpg", summary="One person, centred, upright, the view fitted to their box", response_class=Response)
@@ -111,14 +112,11 @@ def get_track_view(
     service: Service = Depends(get_service),
 ) -> Response:
     width, height = _size(service, w, h)
-    pub = latest(service)
-    box = _track_box(pub, track_id)
-    if box is None:
-        raise HTTPException(404, f"no track {track_id} in frame {pub.result.index}")
+    pub, box = _latest_with_track(service, track_id)
     W, H = pub.result.size
     fitted = fit_view_to_box(box, W, H, aspect=width / height, view_width=width)
     view = View(fitted.yaw_deg, fitted.pitch_deg, 0.0, fitted.hfov_deg, width, height)
-    return Response(_jpeg(_renderer(request).render(pub.image, view), service.cfg.views.jpeg_quality), media_type="image/jpeg")
+    return Response(encode_jpeg(_renderer(request).render(pub.image, view), service.cfg.views.jpeg_quality), media_type="image/jpeg")
 
 
 def _part(jpeg: bytes, extra: str = "") -> bytes:
@@ -157,7 +155,7 @@ def get_stream(request: Request, service: Service = Depends(get_service)) -> Str
         for pub in _frames(service, fps):
             img = pub.image.copy()
             draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
-            yield _part(_jpeg(img, quality))
+            yield _part(encode_jpeg(img, quality))
 
     return _stream(request, service, parts())
 
@@ -171,9 +169,7 @@ def get_track_stream(
     service: Service = Depends(get_service),
 ) -> StreamingResponse:
     width, height = _size(service, w, h)
-    pub = latest(service)
-    if _track_box(pub, track_id) is None:
-        raise HTTPException(404, f"no track {track_id} in frame {pub.result.index}")
+    pub, _ = _latest_with_track(service, track_id)
     W, H = pub.result.size
     views = service.cfg.views
     follow = FollowView(W, H, view_width=width, view_height=height, hold_s=views.hold_s)
@@ -186,7 +182,7 @@ def get_track_stream(
             img = renderer.render(frame.image, view)
             if state != "following":
                 cv2.putText(img, f"#{track_id} {state}", (10, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2, cv2.LINE_AA)
-            yield _part(_jpeg(img, views.jpeg_quality), f"X-Follow-State: {state}\r\n")
+            yield _part(encode_jpeg(img, views.jpeg_quality), f"X-Follow-State: {state}\r\n")
             if state == "lost":
                 return
 
