@@ -1,4 +1,4 @@
-"""Command line: ``appliance serve | detect | track | eval | eval-suite | bench | stitch | calibrate``.
+"""Command line: ``appliance serve | detect | track | view | eval | eval-suite | bench | stitch | calibrate | cameras | history``.
 
 User errors (bad config, missing model, unreadable video) print one line
 ``error: ...`` and exit with status 2, never a traceback.
@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import json
 import logging
 import os
 import sys
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
@@ -414,6 +416,69 @@ def cmd_serve(args) -> int:
     return 0
 
 
+def cmd_history(args) -> int:
+    """Events or tracks from the daemon's history file, as a table or JSON (what GET /events and /history/tracks serve)."""
+    from .service.history import HistoryStore, parse_when
+
+    path = args.db or load_config(args.config).history.path
+    if not path:
+        raise ApplianceError("no history: set history.path in the configuration, or give --db")
+    try:
+        since = parse_when(args.since) if args.since else None
+        until = parse_when(args.until) if args.until else None
+    except ValueError as exc:
+        raise ApplianceError(str(exc)) from None
+    with HistoryStore(path, readonly=True) as store:
+        rows: list[dict] = []
+        after = None
+        while len(rows) < args.limit:
+            want = min(1000, args.limit - len(rows))
+            if args.what == "events":
+                page = store.events(since=since, until=until, type=args.type, limit=want, after=after)
+            else:
+                page = store.tracks(since=since, until=until, limit=want, after=after)
+            rows += page.items
+            if page.next is None:
+                break
+            after = page.next
+    if args.json:
+        print(json.dumps({args.what: rows}, indent=2))
+    else:
+        print(format_history(args.what, rows))
+    return 0
+
+
+def format_history(what: str, rows: list[dict]) -> str:
+    def when(t: float) -> str:
+        return datetime.fromtimestamp(t, timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
+
+    if what == "events":
+        head = ["seq", "run", "time (UTC)", "type", "id", "yaw"]
+        body = [[r["seq"], r["run"], when(r["time"]), r["type"], r["id"], "" if r["yaw"] is None else f"{r['yaw']:.1f}"] for r in rows]
+    else:
+        head = ["seq", "run", "id", "first seen (UTC)", "last seen (UTC)", "s", "seam", "bearings"]
+        body = [
+            [
+                r["seq"],
+                r["run"],
+                r["id"],
+                when(r["first_seen"]),
+                when(r["last_seen"]),
+                f"{r['duration_s']:.1f}",
+                r["seam_crossings"],
+                _bearing_span(r["bearings"]),
+            ]
+            for r in rows
+        ]
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *body)]
+    lines = ["  ".join(str(x).ljust(w) for x, w in zip(line, widths)).rstrip() for line in [head, *body]]
+    return "\n".join(lines + [f"({len(rows)} {what})"])
+
+
+def _bearing_span(bins: list[int]) -> str:
+    return f"{len(bins) * 10} deg" if bins else "-"
+
+
 def add_bench_parser(sub) -> None:
     from .evaluation.bench import bench_detect, bench_stitch, bench_track
 
@@ -539,6 +604,17 @@ def _add_camera_and_service_commands(sub) -> None:
 
     cm = sub.add_parser("cameras", help="list the spherical cameras attached and their profiles")
     cm.set_defaults(func=cmd_cameras)
+
+    hi = sub.add_parser("history", help="the track history: events or tracks, as a table or --json (as GET /events, /history/tracks)")
+    hi.add_argument("what", nargs="?", choices=["events", "tracks"], default="events")
+    hi.add_argument("--config", help="TOML config whose history.path is read (default: as serve)")
+    hi.add_argument("--db", help="the history file, instead of the config's history.path")
+    hi.add_argument("--since", help="unix seconds, ISO 8601 (UTC unless it says) or an age: 90s, 15m, 2h, 7d")
+    hi.add_argument("--until", help="as --since")
+    hi.add_argument("--type", choices=["new", "lost", "crossed_seam"], help="events of one type")
+    hi.add_argument("--limit", type=int, default=100, help="rows at most (default 100)")
+    hi.add_argument("--json", action="store_true", help="JSON instead of a table")
+    hi.set_defaults(func=cmd_history)
 
     sv = sub.add_parser("serve", help="the daemon: real-time tracking with REST and WebSocket (what `make run` starts)")
     sv.add_argument("--config", help="TOML config (default: $APPLIANCE_CONFIG or config/appliance.toml)")

@@ -211,6 +211,61 @@ class ViewsConfig(_Section):
     hold_s: float = Field(2.0, ge=0.0, le=60.0)
 
 
+class MqttConfig(_Section):
+    """Publishing to an MQTT broker: tracks, events, stats, availability, Home Assistant discovery."""
+
+    enabled: bool = False
+    host: str = Field("127.0.0.1", min_length=1)
+    port: int = Field(1883, ge=1, le=65535)
+    protocol: Literal["5", "3.1.1"] = "5"
+    # "" = "appliance-<device>"
+    client_id: str = ""
+    # Topics are <topic_prefix>/<device>/{tracks,events,stats,available,occupancy}; device "" = the host name.
+    topic_prefix: str = Field("appliance", pattern=r"^[^#+]+$")
+    device: str = Field("", pattern=r"^[A-Za-z0-9_-]*$")
+    # The password is better kept in password_file (or $APPLIANCE_MQTT_PASSWORD) than here.
+    username: str = ""
+    password: str = ""
+    password_file: str = ""
+    tls: bool = False
+    ca_file: str = ""
+    cert_file: str = ""
+    key_file: str = ""
+    tracks_qos: int = Field(0, ge=0, le=2)
+    events_qos: int = Field(1, ge=0, le=2)
+    # Tracks are sent at most this often (0: every update).
+    tracks_max_hz: float = Field(0.0, ge=0.0, le=240.0)
+    stats_s: float = Field(5.0, gt=0.0, le=3600.0)
+    keepalive_s: int = Field(30, ge=5, le=3600)
+    reconnect_min_s: float = Field(1.0, gt=0.0, le=600.0)
+    reconnect_max_s: float = Field(60.0, gt=0.0, le=3600.0)
+    # Events kept while the broker is away (the oldest dropped and counted beyond this).
+    max_pending_events: int = Field(10000, ge=1, le=1_000_000)
+    homeassistant: bool = True
+    discovery_prefix: str = Field("homeassistant", pattern=r"^[^#+]+$")
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ValueError("reconnect_max_s must be at least reconnect_min_s")
+        if (self.cert_file == "") != (self.key_file == ""):
+            raise ValueError("cert_file and key_file go together (a client certificate and its key)")
+        if (self.ca_file or self.cert_file) and not self.tls:
+            raise ValueError("ca_file / cert_file are for TLS: set tls = true")
+        return self
+
+
+class HistoryConfig(_Section):
+    """The track history: one row per track and per event in SQLite, kept across restarts."""
+
+    # The database file; "" = no history.
+    path: str = ""
+    retention_days: float = Field(30.0, gt=0.0, le=3650.0)
+    max_mb: float = Field(512.0, ge=1.0, le=1_000_000.0)
+    # Rows are written in one transaction per batch this often (a SIGKILL loses at most one batch).
+    batch_s: float = Field(1.0, ge=0.01, le=60.0)
+
+
 class ApplianceConfig(_Section):
     models_dir: str | None = None
     source: SourceConfig = SourceConfig()
@@ -220,6 +275,8 @@ class ApplianceConfig(_Section):
     pipeline: PipelineConfig = PipelineConfig()
     server: ServerConfig = ServerConfig()
     views: ViewsConfig = ViewsConfig()
+    mqtt: MqttConfig = MqttConfig()
+    history: HistoryConfig = HistoryConfig()
     detection: DetectionConfig = DetectionConfig()
     detector: DetectorConfig = DetectorConfig()
     tracker: TrackerConfig = TrackerConfig()

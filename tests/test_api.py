@@ -122,6 +122,9 @@ def test_token_protects_every_endpoint():
             "/tracks/1/view.jpg",
             "/stream.mjpeg",
             "/tracks/1/stream.mjpeg",
+            "/metrics",
+            "/events",
+            "/history/tracks",
         ):
             assert c.get(path).status_code == 401, path
             assert c.get(path, headers={"Authorization": "Bearer wrong"}).status_code == 401

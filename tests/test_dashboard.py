@@ -19,7 +19,10 @@ def ensure_browser() -> tuple[str, str]:
     if not (shutil.which("chromium") and shutil.which("chromedriver")):
         r = subprocess.run(["bash", str(ROOT / "tools" / "install_browser.sh")], capture_output=True, text=True, timeout=900)
         if r.returncode != 0:
-            pytest.skip(f"no browser: chromium could not be installed ({r.stderr.strip()[-300:]})")
+            reason = f"no browser: chromium could not be installed ({r.stderr.strip()[-300:]})"
+            if os.environ.get("CI", "").lower() == "true":
+                pytest.fail(f"under CI the browser must be available: {reason}")
+            pytest.skip(reason)
     return shutil.which("chromium"), shutil.which("chromedriver")
 
 

@@ -33,9 +33,12 @@ from ..camera.sources import SYNTHETIC, describe_source
 from ..config import ApplianceConfig
 from ..pipeline import Pipeline, TrackedFrame
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
+from .credentials import resolve_mqtt_password
 from .events import TrackEvents
 from .heading import ExternalHeading
+from .history import HistoryStore, HistoryWriter
 from .metrics import ServiceMetrics
+from .mqtt import MqttPublisher
 from .rates import RateMeter
 from .sdnotify import Notifier
 from .seams import SeamKeeper
@@ -86,6 +89,9 @@ class Service:
         self._thread = threading.Thread(target=self._loop, name="processing", daemon=True)
         self.seams = SeamKeeper(cfg.stitch, self.capture, self._stop)
         self.metrics = ServiceMetrics(self)
+        # outlets beside the API: each only enqueues on the loop, its own thread does the I/O
+        self.mqtt = MqttPublisher(cfg.mqtt, resolve_mqtt_password(cfg.mqtt), self.stats) if cfg.mqtt.enabled else None
+        self.history = _history_writer(cfg) if cfg.history.path else None
         self._listeners: list[Callable[[bytes], None]] = []
         self._listeners_lock = threading.Lock()
         self.published: Published | None = None
@@ -121,6 +127,10 @@ class Service:
         self.capture.start()
         self._thread.start()
         self.seams.start()
+        if self.mqtt is not None:
+            self.mqtt.start()
+        if self.history is not None:
+            self.history.start()
 
     def stop(self, timeout: float = 3.0) -> None:
         self.notifier.stopping()
@@ -129,6 +139,10 @@ class Service:
         self._thread.join(timeout)
         self.capture.join(timeout)
         self.seams.join(timeout)
+        if self.mqtt is not None:
+            self.mqtt.stop(timeout)
+        if self.history is not None:
+            self.history.stop(timeout)
         self.pipeline.close()
         self.notifier.close()
 
@@ -250,6 +264,11 @@ class Service:
         self._latencies.append(latency_s * 1e3)
         self.metrics.observe(result.times, result.detected, latency_s)
         self._published_meter.tick(now)
+        wall = time.time()
+        if self.mqtt is not None:
+            self.mqtt.offer(tracks_json, events, len(result.tracks), wall)
+        if self.history is not None:
+            self.history.offer(result.tracks, events, wall)
         with self._listeners_lock:
             listeners = list(self._listeners)
         if listeners:
@@ -294,6 +313,8 @@ class Service:
             "rss_mb": _rss_mb(),
             **self._ego_stats(),
             **self.seams.stats(),
+            **(self.mqtt.stats() if self.mqtt is not None else {"mqtt_connected": None}),
+            **(self.history.stats() if self.history is not None else {}),
         }
 
     def _ego_stats(self) -> dict:
@@ -333,6 +354,11 @@ class Service:
             "reid_loaded": self.pipeline.embedder is not None,
             "seams": None if seams_off is None else ("misaligned: recalibrate" if seams_off else "ok"),
         }
+
+
+def _history_writer(cfg: ApplianceConfig) -> HistoryWriter:
+    h = cfg.history
+    return HistoryWriter(lambda: HistoryStore(h.path, retention_days=h.retention_days, max_mb=h.max_mb), batch_s=h.batch_s)
 
 
 def _lower_priority(nice: int) -> None:

@@ -39,6 +39,19 @@ COUNTERS = {
     "updates_published": "updates published",
 }
 
+OPTIONAL_GAUGES = {
+    "mqtt_connected": "1 while connected to the MQTT broker",
+    "mqtt_queue": "MQTT events waiting to be sent or acknowledged",
+    "history_queue": "updates waiting for the history writer",
+    "history_bytes": "size of the history database",
+}
+OPTIONAL_COUNTERS = {
+    "mqtt_messages_sent": "MQTT messages sent",
+    "mqtt_events_dropped": "MQTT events dropped while the broker was away (oldest first)",
+    "history_rows_written": "rows written to the history",
+    "history_dropped": "updates the history writer could not take",
+}
+
 
 class ServiceMetrics(Collector):
     """The service's figures for Prometheus, plus the latency histograms the loop feeds."""
@@ -71,6 +84,12 @@ class ServiceMetrics(Collector):
             yield GaugeMetricFamily(f"appliance_{key}", doc, value=float(st[key] or 0.0))
         for key, doc in COUNTERS.items():
             yield CounterMetricFamily(f"appliance_{key}", doc, value=float(st[key] or 0))
+        for key, doc in OPTIONAL_GAUGES.items():  # outlets that are configured
+            if st.get(key) is not None:
+                yield GaugeMetricFamily(f"appliance_{key}", doc, value=float(st[key]))
+        for key, doc in OPTIONAL_COUNTERS.items():
+            if st.get(key) is not None:
+                yield CounterMetricFamily(f"appliance_{key}", doc, value=float(st[key]))
         if st.get("rss_mb") is not None:
             yield GaugeMetricFamily("appliance_resident_memory_bytes", "resident memory", value=st["rss_mb"] * 2**20)
         health = self.service.health()

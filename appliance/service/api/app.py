@@ -1,7 +1,8 @@
 """The API application: routers over the Service, the token middleware, the dashboard.
 
-GET /tracks, /tracks/{id}, /snapshot.jpg (tracks), /health, /stats, /config
-(status), WebSocket /ws/tracks (live), POST /ego (camera motion), /openapi.json
+GET /tracks, /tracks/{id}, /snapshot.jpg (tracks), /health, /stats, /metrics, /config
+(status), WebSocket /ws/tracks (live), POST /ego (camera motion), GET /events and
+/history/tracks (history), the views and streams (views), /openapi.json
 (and the /docs pages when ``server.docs``) and the dashboard at /. With a token
 set, every data endpoint needs ``Authorization: Bearer <token>`` or ``?token=``
 (WebSocket clients in browsers cannot give headers); the dashboard's page and
@@ -21,10 +22,23 @@ from fastapi.staticfiles import StaticFiles
 from ... import __version__
 from ...resources import static_dir
 from ..loop import Service
-from . import ego, live, status, tracks, views
+from . import ego, history, live, status, tracks, views
 from .security import AccessGuard, HeadAsGet, allowed_host_names
 
-ENDPOINTS = ["/tracks", "/tracks/{id}", "/health", "/stats", "/snapshot.jpg", "/config", "/ws/tracks", "/ego", "/docs"]
+ENDPOINTS = [
+    "/tracks",
+    "/tracks/{id}",
+    "/health",
+    "/stats",
+    "/metrics",
+    "/snapshot.jpg",
+    "/config",
+    "/ws/tracks",
+    "/ego",
+    "/events",
+    "/history/tracks",
+    "/docs",
+]
 
 
 def create_app(service: Service, token: str = "", manage_service: bool = True) -> FastAPI:
@@ -61,7 +75,7 @@ def create_app(service: Service, token: str = "", manage_service: bool = True) -
     # the last added runs first: HEAD becomes GET, then the host and the token are checked
     app.add_middleware(AccessGuard, token=token, hosts=allowed_host_names(server.host, server.allowed_hosts))
     app.add_middleware(HeadAsGet)
-    for area in (tracks, status, live, ego, views):
+    for area in (tracks, status, live, ego, views, history):
         app.include_router(area.router)
     _mount_dashboard(app)
     return app

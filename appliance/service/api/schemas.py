@@ -82,3 +82,33 @@ class EgoOut(BaseModel):
     fresh: bool = Field(description="whether it is recent enough to be used (ego.external_max_age_s)")
     age_s: float
     max_age_s: float
+
+
+class EventOut(BaseModel):
+    seq: int = Field(description="the row's number in the history, increasing")
+    run: int = Field(description="the daemon run that wrote it: track ids start again at 1 in each run")
+    time: float = Field(description="wall-clock time, seconds since the epoch")
+    type: str = Field(description="new, lost or crossed_seam")
+    id: int = Field(description="the track id (within its run)")
+    yaw: float | None = Field(description="degrees, for crossed_seam")
+
+
+class EventsPage(BaseModel):
+    events: list[EventOut]
+    next: int | None = Field(description="pass as `after` for the next page; null on the last page")
+
+
+class TrackHistoryOut(BaseModel):
+    seq: int
+    run: int
+    id: int
+    first_seen: float
+    last_seen: float
+    duration_s: float
+    seam_crossings: int
+    bearings: list[int] = Field(description="10-degree bins of world yaw the track covered (their lower edges, degrees)")
+
+
+class TracksHistoryPage(BaseModel):
+    tracks: list[TrackHistoryOut]
+    next: int | None

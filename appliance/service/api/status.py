@@ -28,9 +28,10 @@ async def get_metrics(service: Service = Depends(get_service)) -> Response:
     return Response(service.metrics.exposition(), media_type=CONTENT_TYPE_LATEST)
 
 
-@router.get("/config", summary="The effective configuration (the token masked)")
+@router.get("/config", summary="The effective configuration (the token and the MQTT password masked)")
 async def get_config(service: Service = Depends(get_service)) -> dict:
     data = service.cfg.model_dump()
-    if data["server"]["token"]:
-        data["server"]["token"] = "***"
+    for section, key in (("server", "token"), ("mqtt", "password")):
+        if data[section][key]:
+            data[section][key] = "***"
     return data

@@ -1,0 +1,545 @@
+"""The track history: one row per track and per event in a SQLite file, kept across restarts and a SIGKILL.
+
+The real-time loop only hands each published frame to ``HistoryWriter.offer``
+(a non-blocking put on a bounded queue); a thread of its own folds the frames
+into per-track aggregates and writes the changed tracks and the new events in
+one transaction every ``batch_s``. The file is in WAL mode, so a committed
+batch survives the process being killed and a reader (``HistoryStore`` with
+``readonly=True``, as the command line opens a live daemon's file) never waits
+for the writer. Every row carries the run it was written in: track ids start
+again at 1 after a restart without clashing with the earlier rows.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import queue
+import sqlite3
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+from .. import __version__
+from ..errors import ApplianceError
+from ..pipeline import TrackView
+
+log = logging.getLogger(__name__)
+
+EVENT_TYPES = ("new", "lost", "crossed_seam")
+#: the most rows one page returns
+MAX_LIMIT = 1000
+#: events kept in memory while the database cannot be written; the oldest go first
+MAX_PENDING_EVENTS = 10_000
+#: track aggregates kept in memory at most (only a long failure to write lets them pile up)
+MAX_TRACKS = 10_000
+#: how long a statement waits for a lock another connection holds
+BUSY_TIMEOUT_S = 2.0
+#: the WAL file is truncated back to this after a checkpoint (it is otherwise reused at its largest size)
+WAL_LIMIT_BYTES = 4 * 1024 * 1024
+SCHEMA_VERSION = 1
+_BIN_DEG = 10
+
+_SCHEMA = (
+    "CREATE TABLE IF NOT EXISTS runs (id INTEGER PRIMARY KEY AUTOINCREMENT, started_at REAL NOT NULL, version TEXT NOT NULL)",
+    # bearings: bit b set when world yaw [10 b, 10 b + 10) degrees was covered
+    "CREATE TABLE IF NOT EXISTS tracks (seq INTEGER PRIMARY KEY AUTOINCREMENT, run_id INTEGER NOT NULL, track_id INTEGER NOT NULL,"
+    " first_seen REAL NOT NULL, last_seen REAL NOT NULL, seam_crossings INTEGER NOT NULL, bearings INTEGER NOT NULL,"
+    " UNIQUE (run_id, track_id))",
+    "CREATE INDEX IF NOT EXISTS tracks_last_seen ON tracks (last_seen)",
+    "CREATE INDEX IF NOT EXISTS tracks_first_seen ON tracks (first_seen)",
+    "CREATE TABLE IF NOT EXISTS events (seq INTEGER PRIMARY KEY AUTOINCREMENT, run_id INTEGER NOT NULL, time REAL NOT NULL,"
+    " type TEXT NOT NULL, track_id INTEGER NOT NULL, yaw REAL)",
+    "CREATE INDEX IF NOT EXISTS events_time ON events (time)",
+)
+
+# A second sighting of a track in a later batch widens what the row says rather than replacing it.
+_UPSERT_TRACK = """
+INSERT INTO tracks (run_id, track_id, first_seen, last_seen, seam_crossings, bearings) VALUES (?, ?, ?, ?, ?, ?)
+ON CONFLICT (run_id, track_id) DO UPDATE SET
+    first_seen = min(first_seen, excluded.first_seen),
+    last_seen = max(last_seen, excluded.last_seen),
+    seam_crossings = max(seam_crossings, excluded.seam_crossings),
+    bearings = bearings | excluded.bearings
+"""
+
+
+class HistoryError(ApplianceError):
+    """The history file cannot be opened or used; the message names the path."""
+
+
+@dataclass(frozen=True)
+class EventRow:
+    time: float  # wall time, unix seconds
+    type: str  # one of EVENT_TYPES
+    track_id: int
+    yaw: float | None = None
+
+
+@dataclass(frozen=True)
+class TrackRow:
+    track_id: int
+    first_seen: float  # wall time, unix seconds
+    last_seen: float
+    seam_crossings: int
+    bearings: tuple[int, ...]  # 10-degree bins of world yaw covered, 0..35, sorted
+
+
+@dataclass
+class Page:
+    """One page of rows; ``next`` is the ``after`` of the following page, None on the last."""
+
+    items: list[dict]
+    next: int | None
+
+
+_UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
+
+
+def parse_when(text: str, now: float | None = None) -> float:
+    """A point in time as unix seconds: ``1765650000.5``, an ISO 8601 date or time (UTC unless it says), or an age: ``90s``, ``15m``, ``2h``, ``7d`` ago."""
+    value = text.strip()
+    now = time.time() if now is None else now
+    try:
+        return float(value)
+    except ValueError:
+        pass
+    if len(value) > 1 and value[-1] in _UNITS:
+        try:
+            return now - float(value[:-1]) * _UNITS[value[-1]]
+        except ValueError:
+            pass
+    try:
+        when = datetime.fromisoformat(value)
+    except ValueError:
+        raise ValueError(
+            f"{text!r} is not a time: give unix seconds, an ISO 8601 date (2026-12-13T18:00), or an age (90s, 15m, 2h, 7d)"
+        ) from None
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=timezone.utc)
+    return when.timestamp()
+
+
+def _mask(bins: Sequence[int]) -> int:
+    mask = 0
+    for b in bins:
+        mask |= 1 << (int(b) % 36)
+    return mask
+
+
+def _bins(mask: int) -> list[int]:
+    return [b for b in range(36) if mask >> b & 1]
+
+
+class HistoryStore:
+    """One SQLite database file; a connection per thread is not shared."""
+
+    def __init__(self, path: str | Path, *, retention_days: float = 30.0, max_mb: float = 512.0, readonly: bool = False):
+        self.path = Path(path)
+        self.retention_days = retention_days
+        self.max_bytes = int(max_mb * 1024 * 1024)
+        self.readonly = readonly
+        self.run_id: int | None = None
+        try:
+            if readonly:
+                # mode=ro: reading a live daemon's file must never create it, change its journal mode or write a row.
+                uri = self.path.resolve().as_uri() + "?mode=ro"
+                self._db = sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+            else:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._db = sqlite3.connect(self.path, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+        except (sqlite3.Error, OSError) as e:
+            raise HistoryError(f"{self.path}: cannot open the history database ({e})") from e
+        try:
+            self._prepare()
+        except sqlite3.Error as e:
+            self._db.close()
+            # OperationalError: locked, read-only or full; any other DatabaseError: the file's content
+            what = "cannot open the history database" if isinstance(e, sqlite3.OperationalError) else "not a usable history database"
+            raise HistoryError(f"{self.path}: {what} ({e})") from e
+
+    def _prepare(self) -> None:
+        db = self._db
+        version = db.execute("PRAGMA user_version").fetchone()[0]  # reads the header: a file that is not SQLite fails here
+        if version > SCHEMA_VERSION:
+            raise sqlite3.DatabaseError(f"schema version {version} is newer than this program's {SCHEMA_VERSION}")
+        if self.readonly:
+            names = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            missing = {"runs", "tracks", "events"} - names
+            if missing:
+                raise sqlite3.DatabaseError(f"no {', '.join(sorted(missing))} table")
+            return
+        # auto_vacuum takes effect only before the first table exists; an older file keeps what it has.
+        db.execute("PRAGMA auto_vacuum = INCREMENTAL")
+        if db.execute("PRAGMA journal_mode = WAL").fetchone()[0].lower() != "wal":
+            raise sqlite3.DatabaseError("WAL mode is not available")
+        # NORMAL in WAL mode: a commit survives the process being killed; only a power cut can lose the last ones.
+        db.execute("PRAGMA synchronous = NORMAL")
+        db.execute(f"PRAGMA journal_size_limit = {WAL_LIMIT_BYTES}")
+        with self._transaction():
+            for statement in _SCHEMA:
+                db.execute(statement)
+            db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            self.run_id = db.execute("INSERT INTO runs (started_at, version) VALUES (?, ?)", (time.time(), __version__)).lastrowid
+
+    def __enter__(self) -> HistoryStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        db = self._db
+        # IMMEDIATE: take the write lock now, so a busy file fails here and not halfway through the batch.
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            yield db
+            db.execute("COMMIT")
+        except BaseException:
+            if db.in_transaction:  # a full disk may already have rolled it back
+                db.execute("ROLLBACK")
+            raise
+
+    def _run(self) -> int:
+        if self.run_id is None:
+            raise HistoryError(f"{self.path}: opened read-only")
+        return self.run_id
+
+    def write_batch(self, tracks: Sequence[TrackRow], events: Sequence[EventRow]) -> None:
+        """Writes the rows in one transaction; a track already written in this run is widened, not repeated."""
+        run = self._run()
+        if not tracks and not events:
+            return
+        with self._transaction() as db:
+            db.executemany(
+                _UPSERT_TRACK, [(run, t.track_id, t.first_seen, t.last_seen, t.seam_crossings, _mask(t.bearings)) for t in tracks]
+            )
+            db.executemany(
+                "INSERT INTO events (run_id, time, type, track_id, yaw) VALUES (?, ?, ?, ?, ?)",
+                [(run, e.time, e.type, e.track_id, e.yaw) for e in events],
+            )
+
+    def events(
+        self, *, since: float | None = None, until: float | None = None, type: str | None = None, limit: int = 100, after: int | None = None
+    ) -> Page:
+        """Events in the order written, with ``since <= time <= until``; ``after``: the ``next`` of the previous page."""
+        if type is not None and type not in EVENT_TYPES:
+            raise ValueError(f"unknown event type {type!r}: the types are {', '.join(EVENT_TYPES)}")
+        where: list[str] = []
+        args: list[object] = []
+        for clause, value in (("seq > ?", after), ("time >= ?", since), ("time <= ?", until), ("type = ?", type)):
+            if value is not None:
+                where.append(clause)
+                args.append(value)
+        rows, cursor = self._page("SELECT seq, run_id, time, type, track_id, yaw FROM events", where, args, limit)
+        items = [{"seq": r[0], "run": r[1], "time": r[2], "type": r[3], "id": r[4], "yaw": r[5]} for r in rows]
+        return Page(items, cursor)
+
+    def tracks(self, *, since: float | None = None, until: float | None = None, limit: int = 100, after: int | None = None) -> Page:
+        """Tracks in the order first written that were seen between ``since`` and ``until``."""
+        where: list[str] = []
+        args: list[object] = []
+        for clause, value in (("seq > ?", after), ("last_seen >= ?", since), ("first_seen <= ?", until)):
+            if value is not None:
+                where.append(clause)
+                args.append(value)
+        rows, cursor = self._page(
+            "SELECT seq, run_id, track_id, first_seen, last_seen, seam_crossings, bearings FROM tracks", where, args, limit
+        )
+        items = [
+            {
+                "seq": r[0],
+                "run": r[1],
+                "id": r[2],
+                "first_seen": r[3],
+                "last_seen": r[4],
+                "duration_s": r[4] - r[3],
+                "seam_crossings": r[5],
+                "bearings": [b * _BIN_DEG for b in _bins(r[6])],
+            }
+            for r in rows
+        ]
+        return Page(items, cursor)
+
+    def _page(self, select: str, where: list[str], args: list[object], limit: int) -> tuple[list[tuple], int | None]:
+        n = max(1, min(MAX_LIMIT, int(limit)))
+        sql = select + (" WHERE " + " AND ".join(where) if where else "") + " ORDER BY seq LIMIT ?"
+        # One row more than asked says whether there is a next page without a second query.
+        rows = self._db.execute(sql, (*args, n + 1)).fetchall()
+        if len(rows) > n:
+            return rows[:n], rows[n - 1][0]
+        return rows, None
+
+    def prune(self, now: float | None = None) -> int:
+        """Deletes what is older than ``retention_days``, then the oldest rows while over ``max_mb``; returns the rows removed."""
+        run = self._run()
+        cutoff = (time.time() if now is None else now) - self.retention_days * 86400.0
+        with self._transaction() as db:
+            removed = db.execute("DELETE FROM events WHERE time < ?", (cutoff,)).rowcount
+            removed += db.execute("DELETE FROM tracks WHERE last_seen < ?", (cutoff,)).rowcount
+        for _ in range(100):
+            if self._used_bytes() <= self.max_bytes:
+                break
+            dropped = self._drop_oldest()
+            if dropped == 0:
+                break
+            removed += dropped
+        with self._transaction() as db:
+            removed += db.execute(
+                "DELETE FROM runs WHERE id != ? AND started_at < ?"
+                " AND id NOT IN (SELECT run_id FROM tracks) AND id NOT IN (SELECT run_id FROM events)",
+                (run, cutoff),
+            ).rowcount
+        # Deleting only frees pages inside the file; these give them back to the file system.
+        # executescript: execute() would step the pragma once, and each step frees a single page.
+        self._db.executescript("PRAGMA incremental_vacuum;")
+        self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchall()
+        return removed
+
+    def _used_bytes(self) -> int:
+        pages = self._db.execute("PRAGMA page_count").fetchone()[0] - self._db.execute("PRAGMA freelist_count").fetchone()[0]
+        return int(pages * self._page_size())
+
+    def _drop_oldest(self) -> int:
+        """Deletes the oldest share of each table, about the share by which the file is too large."""
+        used = self._used_bytes()
+        share = min(0.5, max(0.02, (used - self.max_bytes) / max(used, 1)))
+        removed = 0
+        with self._transaction() as db:
+            for table in ("events", "tracks"):
+                lo, hi = db.execute(f"SELECT min(seq), max(seq) FROM {table}").fetchone()
+                if lo is None:
+                    continue
+                # seq grows by one per row, so the span stands for the count without a full scan.
+                removed += db.execute(f"DELETE FROM {table} WHERE seq < ?", (lo + math.ceil((hi - lo + 1) * share),)).rowcount
+        return removed
+
+    def _page_size(self) -> int:
+        return int(self._db.execute("PRAGMA page_size").fetchone()[0])
+
+    def size_bytes(self) -> int:
+        """The database's pages plus its WAL file."""
+        size = int(self._db.execute("PRAGMA page_count").fetchone()[0]) * self._page_size()
+        try:
+            size += os.path.getsize(f"{self.path}-wal")
+        except OSError:  # no WAL file: checkpointed and closed, or never written
+            pass
+        return size
+
+    def counts(self) -> dict[str, int]:
+        return {table: int(self._db.execute(f"SELECT count(*) FROM {table}").fetchone()[0]) for table in ("tracks", "events", "runs")}
+
+    def close(self) -> None:
+        self._db.close()
+
+
+@dataclass
+class _Aggregate:
+    """What the writer knows of one track until its last row is written."""
+
+    first_seen: float
+    last_seen: float
+    seam_crossings: int = 0
+    bearings: int = 0  # bit mask of 10-degree bins, as in the tracks table
+    lost: bool = False
+
+    def row(self, track_id: int) -> TrackRow:
+        return TrackRow(track_id, self.first_seen, self.last_seen, self.seam_crossings, tuple(_bins(self.bearings)))
+
+
+# wall time, (id, world yaw, seam crossings) per published track, the frame's events
+_Update = tuple[float, tuple[tuple[int, float, int], ...], tuple[dict, ...]]
+
+
+class HistoryWriter:
+    """Takes each published frame from the loop without blocking; a thread aggregates and writes every batch_s."""
+
+    def __init__(
+        self,
+        store_factory: Callable[[], HistoryStore],
+        *,
+        batch_s: float = 1.0,
+        queue_size: int = 256,
+        prune_every_s: float = 600.0,
+        max_pending_events: int = MAX_PENDING_EVENTS,
+    ):
+        self.store_factory = store_factory
+        self.batch_s = batch_s
+        self.prune_every_s = prune_every_s
+        self.rows_written = 0
+        self.batches = 0
+        self.dropped_events = 0  # pending events pushed out while the database could not be written
+        self.error: str | None = None
+        self.size_bytes: int | None = None
+        # Two counters for what dropped_updates sums: each is incremented by one thread only, so neither needs a lock.
+        self._refused = 0  # the loop's thread: the queue was full
+        self._discarded = 0  # the writer's thread: no store to fold them into
+        self._queue: queue.Queue[_Update] = queue.Queue(maxsize=queue_size)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="history", daemon=True)
+        self._store: HistoryStore | None = None
+        self._tracks: dict[int, _Aggregate] = {}
+        self._changed: set[int] = set()
+        self._events: deque[EventRow] = deque(maxlen=max_pending_events)
+        self._pruned_at = -math.inf
+        self._logged: str | None = None
+
+    @property
+    def dropped_updates(self) -> int:
+        """Frames offered that never reached the aggregates."""
+        return self._refused + self._discarded
+
+    def offer(self, tracks: Sequence[TrackView], events: Sequence[dict], wall_time: float) -> None:
+        """Queues one published frame and its events; when the queue is full the frame is dropped and counted."""
+        update = (wall_time, tuple((t.id, t.world_yaw, t.seam_crossings) for t in tracks), tuple(events))
+        try:
+            self._queue.put_nowait(update)
+        except queue.Full:
+            self._refused += 1
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 3.0) -> None:
+        """Writes what is pending and closes the store."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+            if self._thread.is_alive():
+                log.warning("the track history did not finish writing within %.1f s", timeout)
+
+    def stats(self) -> dict:
+        return {
+            "history_rows_written": self.rows_written,
+            "history_batches": self.batches,
+            "history_queue": self._queue.qsize(),
+            "history_dropped": self.dropped_updates + self.dropped_events,
+            "history_bytes": self.size_bytes,
+            "history_error": self.error,
+        }
+
+    def _run(self) -> None:
+        try:
+            while True:
+                stopping = self._stop.wait(self.batch_s)
+                try:
+                    self._step()
+                except Exception as e:  # whatever goes wrong, the history must not take the service down
+                    self._fail(e)
+                if stopping:
+                    break
+        finally:
+            if self._store is not None:
+                try:
+                    self._store.close()
+                except Exception as e:
+                    self._fail(e)
+
+    def _step(self) -> None:
+        store = self._open()
+        self._drain(store is not None)
+        if store is None:
+            return
+        self._flush(store)
+        if self.prune_every_s > 0 and time.monotonic() - self._pruned_at >= self.prune_every_s:
+            self._pruned_at = time.monotonic()
+            try:
+                removed = store.prune()
+            except Exception as e:  # as a failed batch: said once, tried again later
+                self._fail(e)
+            else:
+                if removed:
+                    log.info("the track history dropped %d old rows", removed)
+
+    def _open(self) -> HistoryStore | None:
+        if self._store is None:
+            try:
+                self._store = self.store_factory()
+            except Exception as e:  # a corrupt file or a missing disk: said once, tried again next batch
+                self._fail(e)
+                return None
+            self._recovered()
+        return self._store
+
+    def _drain(self, keep: bool) -> None:
+        while True:
+            try:
+                wall, seen, events = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if keep:
+                self._fold(wall, seen, events)
+            else:
+                self._discarded += 1
+        if len(self._tracks) > MAX_TRACKS:
+            # Only a long outage gets here (aggregates go once their "lost" is written): forget the longest unseen.
+            for tid in sorted(self._tracks, key=lambda t: self._tracks[t].last_seen)[: len(self._tracks) - MAX_TRACKS]:
+                del self._tracks[tid]
+                self._changed.discard(tid)
+
+    def _fold(self, wall: float, seen: tuple[tuple[int, float, int], ...], events: tuple[dict, ...]) -> None:
+        for tid, world_yaw, crossings in seen:
+            agg = self._tracks.get(tid)
+            if agg is None:
+                agg = self._tracks[tid] = _Aggregate(wall, wall)
+            agg.first_seen = min(agg.first_seen, wall)
+            agg.last_seen = max(agg.last_seen, wall)
+            agg.seam_crossings = max(agg.seam_crossings, int(crossings))
+            if math.isfinite(world_yaw):
+                # % 36: a yaw a hair below 0 wraps to exactly 360.0 in floating point
+                agg.bearings |= 1 << (int(world_yaw % 360) // _BIN_DEG % 36)
+            self._changed.add(tid)
+        for e in events:
+            kind = e.get("type")
+            if kind not in EVENT_TYPES:
+                continue
+            tid = int(e["id"])
+            yaw = e.get("yaw")
+            if len(self._events) == self._events.maxlen:
+                self.dropped_events += 1
+            self._events.append(EventRow(wall, kind, tid, None if yaw is None else float(yaw)))
+            if kind == "lost" and tid in self._tracks:
+                self._tracks[tid].lost = True
+
+    def _flush(self, store: HistoryStore) -> None:
+        if not self._changed and not self._events:
+            return
+        rows = [self._tracks[t].row(t) for t in sorted(self._changed) if t in self._tracks]
+        events = list(self._events)
+        try:
+            store.write_batch(rows, events)
+        except Exception as e:  # a full disk or a locked file: the rows stay pending for the next batch
+            self._fail(e)
+            return
+        self._changed.clear()
+        self._events.clear()
+        for tid in [t for t, agg in self._tracks.items() if agg.lost]:
+            del self._tracks[tid]
+        self.rows_written += len(rows) + len(events)
+        self.batches += 1
+        try:
+            self.size_bytes = store.size_bytes()
+        except Exception as e:
+            self._fail(e)
+            return
+        self._recovered()
+
+    def _fail(self, e: Exception) -> None:
+        message = f"{type(e).__name__}: {e}"
+        self.error = message
+        if message != self._logged:  # one line per distinct error, not one per batch
+            log.error("the track history cannot be written: %s", message)
+            self._logged = message
+
+    def _recovered(self) -> None:
+        if self.error is not None:
+            log.info("the track history is written again")
+        self.error = None
+        self._logged = None
