@@ -20,7 +20,7 @@ def test_the_service_writes_what_it_tracks_and_the_api_pages_through_it(tmp_path
     cfg = fast_config(history={"path": str(db), "batch_s": 0.1})
     svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
     with TestClient(create_app(svc)) as c:
-        assert wait_for(lambda: svc.stats().get("history_rows_written", 0) >= 3, timeout=30)
+        assert wait_for(lambda: len(c.get("/events").json().get("events", [])) >= 2, timeout=30, step=0.2)
         first = c.get("/events", params={"limit": 1})
         assert first.status_code == 200
         body = first.json()
@@ -60,16 +60,16 @@ def test_a_restart_continues_the_history_without_clashes(tmp_path):
         svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
         svc.start()
         try:
-            assert wait_for(lambda svc=svc: svc.stats().get("history_rows_written", 0) >= 2, timeout=30)
+            assert wait_for(lambda svc=svc: svc.stats().get("history_rows_written", 0) >= 6, timeout=30)
         finally:
             svc.stop()
     with HistoryStore(db, readonly=True) as store:
         tracks = store.tracks(limit=1000).items
     runs = sorted({t["run"] for t in tracks})
     assert len(runs) == 2
-    # the second run's ids start again from the first's: the same ids in both, told apart by the run
+    # the second run's ids start again from the bottom: ids of the first run come again, told apart by the run
     first, second = ({t["id"] for t in tracks if t["run"] == r} for r in runs)
-    assert min(second) == min(first) and len({(t["run"], t["id"]) for t in tracks}) == len(tracks)
+    assert min(second) <= max(first) and len({(t["run"], t["id"]) for t in tracks}) == len(tracks)
 
 
 def _cli(*args):

@@ -132,9 +132,10 @@ def stats(port: int, path: str = "/stats") -> dict:
 
 def run_daemon(cfg: Path, seconds: float, warmup: float, scrape: bool) -> dict:
     port = free_port()
-    exe = ROOT / ".venv" / "bin" / "appliance"
-    cmd = [str(exe), "--log-level", "WARNING", "serve", "--config", str(cfg), "--port", str(port)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    # this checkout's code, whichever venv runs it
+    cmd = [sys.executable, "-m", "appliance.cli", "--log-level", "WARNING", "serve", "--config", str(cfg), "--port", str(port)]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
@@ -357,7 +358,9 @@ def history(args) -> None:
         with HistoryStore(db, readonly=True) as store:
             counts = store.counts()
         wal = Path(f"{db}-wal")
-        print(f"one hour of the meeting clip looped ({reps} loops of {clip_s:.1f} s): {counts['tracks']} tracks, {counts['events']} events")
+        print(
+            f"one hour of the meeting clip looped (its tracks over {clip_s:.1f} s, repeated {reps} times): {counts['tracks']} tracks, {counts['events']} events"
+        )
         print(
             f"history file {db.stat().st_size / 1024:.0f} KiB (+ WAL {wal.stat().st_size / 1024 if wal.exists() else 0:.0f} KiB); rows written {st['history_rows_written']}, dropped {st['history_dropped']}"
         )
