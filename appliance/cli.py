@@ -487,6 +487,13 @@ def add_bench_parser(sub) -> None:
     d = bsub.add_parser("detect", help="sectioned detection: stage times and parallel speed-up")
     d.add_argument("--source", default=None, help="video or image folder (default: the shared meeting clip, else synthetic)")
     d.add_argument("--frames", type=int, default=60, help="frames measured per variant")
+    d.add_argument(
+        "--backend",
+        dest="backends",
+        default=None,
+        metavar="PROVIDERS",
+        help="compare inference providers on the same frames, e.g. cpu,openvino (openvino at fp32 and bf16; openvino:fp16; cuda, tensorrt, auto)",
+    )
     d.add_argument("--config")
     d.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     d.set_defaults(func=bench_detect)

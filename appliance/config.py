@@ -69,6 +69,12 @@ class DetectorConfig(_Section):
     nms_iou: float = Field(0.45, gt=0.0, le=1.0)
     threads: int = Field(0, ge=0, le=256)
     min_box_height: float = Field(8.0, ge=0.0)
+    # Where inference runs: onnxruntime's CPU provider, its OpenVINO execution provider (Intel CPUs and
+    # GPUs; the onnxruntime-ep-openvino plugin), CUDA or TensorRT where installed; "auto" takes the
+    # first available of tensorrt, cuda, openvino, cpu. One that is missing logs one line and uses the CPU.
+    provider: Literal["cpu", "openvino", "cuda", "tensorrt", "auto"] = "cpu"
+    # OpenVINO's inference precision ("auto": the device's default; bf16 where the processor has AMX).
+    precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
 
 
 class TrackerConfig(_Section):
@@ -132,8 +138,16 @@ class StitchConfig(_Section):
 class PipelineConfig(_Section):
     """The real-time loop."""
 
-    target_fps: float = Field(15.0, gt=0.0, le=240.0)
+    # At most this many frames per second; 0: every frame the camera gives.
+    target_fps: float = Field(0.0, ge=0.0, le=240.0)
+    # "async": every frame is tracked (camera rotation, Kalman prediction, publication) and the
+    # detector and re-id run on a worker of their own on the newest frame they can take; each result
+    # is applied to the tracks as they were at its frame and carried forward (a delayed measurement).
+    # "inline": the loop detects itself, every k-th frame when detection does not fit the budget.
+    detection: Literal["async", "inline"] = "async"
     max_detect_interval: int = Field(6, ge=1, le=120)
+    # async: a result more than this many frames late is dropped (and counted) rather than replayed.
+    max_detection_lag: int = Field(90, ge=1, le=10000)
     # A new frame is waited for this long before the loop reports the camera as stalled.
     stall_s: float = Field(2.0, gt=0.0, le=600.0)
     # Niceness of the processing threads: the API answers first, the pipeline takes the rest.

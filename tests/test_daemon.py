@@ -41,7 +41,7 @@ class SlowDetector(MotionDetector):
 
 
 def test_slow_detector_forces_planned_degradation():
-    cfg = fast_config(pipeline={"target_fps": 30.0, "max_detect_interval": 8})
+    cfg = fast_config(pipeline={"detection": "inline", "target_fps": 30.0, "max_detect_interval": 8})
     svc = fast_service(cfg, detector=SlowDetector(cfg.detection, 0.09), factory=synthetic_factory(fps=30.0))
     svc.start()
     try:
@@ -59,7 +59,7 @@ def test_slow_detector_forces_planned_degradation():
 
 
 def test_fast_detector_detects_every_frame():
-    svc = fast_service(factory=synthetic_factory(fps=30.0))
+    svc = fast_service(fast_config(pipeline={"detection": "inline"}), factory=synthetic_factory(fps=30.0))
     svc.start()
     try:
         assert wait_for(lambda: svc.frames_processed > 30)

@@ -74,7 +74,7 @@ def view(tid, seam=0):
 
 def service(detect_ms, target_fps=10.0, script=None):
     clock = FakeClock()
-    cfg = fast_config(pipeline={"target_fps": target_fps, "max_detect_interval": 6})
+    cfg = fast_config(pipeline={"detection": "inline", "target_fps": target_fps, "max_detect_interval": 6})
     pipe = ScriptedPipeline(clock, detect_ms, script)
     return Service(cfg, synthetic_factory(), pipe, timer=clock), pipe
 

@@ -43,6 +43,11 @@ def main() -> int:
     ap.add_argument("--rates", default="30,15", help="30: every frame of the clip; 15: every second frame")
     ap.add_argument("--out", default="out/moving")
     ap.add_argument("--max-frames", type=int, default=None)
+    ap.add_argument(
+        "--detection",
+        default="every",
+        help="every: detect each frame on time; async: as the daemon's worker in real time (results applied as late as they took)",
+    )
     ap.add_argument("--config")
     args = ap.parse_args()
     clip = Path(args.source) if args.source else default_media()
@@ -61,6 +66,7 @@ def main() -> int:
     for rate in (int(r) for r in args.rates.split(",")):
         divisor = 1 if rate >= 30 else 2
         fps = 29.97 / divisor
+        # the reference is always detected on time, in every frame
         static = moving.track(base, moving.clip_frames(clip, divisor, args.max_frames), fps)
         write_rows(out / f"static-{rate}.txt", static.rows)
         counts = {int(i): int((static.rows[:, 1] == i).sum()) for i in np.unique(static.rows[:, 1])}
@@ -70,6 +76,15 @@ def main() -> int:
             f"{'static':<10}{rate:>5}{'on':>6}{'':>9}{'':>9}{'':>8}{'':>8}{'':>7}{'':>7}{'':>6}{static.frames / static.seconds:9.1f}  "
             f"{people_summary(ids, main)}"
         )
+        if args.detection != "every":  # the static clip itself, detected as the daemon does
+            run = moving.track(base, moving.clip_frames(clip, divisor, args.max_frames), fps, detection=args.detection)
+            write_rows(out / f"static-{rate}-{args.detection}.txt", run.rows)
+            s = moving.score(static.rows, run.rows, width, run.frames)
+            print(
+                f"{'static':<10}{rate:>5}{args.detection:>6}{'':>9}{'':>9}{'':>8}{'':>8}{s['MOTA']:7.1f}{s['IDF1']:7.1f}{s['IDSW']:6d}"
+                f"{run.frames / run.seconds:9.1f}  {people_summary(moving.ids_per_person(static.rows, run.rows, width), main)}"
+                f"  ({run.detections} detections in {run.frames} frames)"
+            )
         for profile in args.profiles.split(","):
             inverted = profile == "inverted"
             cfg = with_overrides(base, mount={"orientation": "inverted"}) if inverted else base
@@ -78,7 +93,12 @@ def main() -> int:
             write_rows(out / f"{profile}-{rate}-ref.txt", ref)
             for compensate in (True, False):
                 run = moving.track(
-                    moving.config_with(cfg, compensate), moving.clip_frames(clip, divisor, args.max_frames), fps, profile, inverted
+                    moving.config_with(cfg, compensate),
+                    moving.clip_frames(clip, divisor, args.max_frames),
+                    fps,
+                    profile,
+                    inverted,
+                    detection=args.detection,
                 )
                 tag = "on" if compensate else "off"
                 write_rows(out / f"{profile}-{rate}-{tag}.txt", run.rows)

@@ -30,6 +30,34 @@ def _load_frames(source: str | None, n: int) -> list[np.ndarray]:
     return frames
 
 
+def _time_variants(variants: dict[str, Any], frames: list[np.ndarray]) -> tuple[dict[str, np.ndarray], dict[str, list[int]]]:
+    """Stage times (frames, 4: pre, infer, post, total) and boxes per frame of each variant, taking turns per frame."""
+    for det in variants.values():  # warm-up: session creation, first-run allocations
+        for f in frames[:3]:
+            det.detect(f)
+    times: dict[str, list[tuple[float, float, float, float]]] = {name: [] for name in variants}
+    boxes: dict[str, list[int]] = {name: [] for name in variants}
+    for f in frames:
+        for name, det in variants.items():
+            boxes[name].append(len(det.detect(f)))
+            t = det.timing
+            times[name].append((t.preprocess_ms, t.inference_ms, t.postprocess_ms, t.total_ms))
+    for det in variants.values():
+        det.close()
+    return {name: np.array(rows) for name, rows in times.items()}, boxes
+
+
+def _stage_medians(arr: np.ndarray, boxes: list[int]) -> dict[str, Any]:
+    return {
+        "preprocess_ms": float(np.median(arr[:, 0])),
+        "inference_ms": float(np.median(arr[:, 1])),
+        "postprocess_ms": float(np.median(arr[:, 2])),
+        "total_ms": float(np.median(arr[:, 3])),
+        "p95_total_ms": float(np.percentile(arr[:, 3], 95)),
+        "boxes_per_frame": sum(boxes) / len(boxes),
+    }
+
+
 def bench_detect(args) -> int:
     from ..config import load_config
     from ..errors import ModelError
@@ -42,29 +70,21 @@ def bench_detect(args) -> int:
     cfg = load_config(args.config)
     dc = cfg.detector
     path = require_model(dc.model, cfg.models_dir, "a detector ONNX model (bench needs the real one)")
-    backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou)
+    providers = _parse_providers(getattr(args, "backends", None))
     threads = dc.threads or available_cores()
     frames = _load_frames(args.source, args.frames)
     if not frames:
         raise ModelError("no frames to benchmark")
+    if providers:
+        return _bench_providers(args, cfg, path, frames, threads, providers)
+    backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou, dc.provider, dc.precision)
     variants: dict[str, Detector] = {
         "sequential": SectionedDetector(backend, cfg.detection, dc, "sequential", threads),
         "batch": SectionedDetector(backend, cfg.detection, dc, "batch", threads),
         "threads": SectionedDetector(backend, cfg.detection, dc, "threads", threads),
         "baseline (whole band)": BandDetector(backend, cfg.detection, dc, threads),
     }
-    for det in variants.values():  # warm-up: session creation, first-run allocations
-        for f in frames[:3]:
-            det.detect(f)
-    times: dict[str, list[tuple[float, float, float, float]]] = {name: [] for name in variants}
-    boxes = {name: 0 for name in variants}
-    for f in frames:
-        for name, det in variants.items():
-            boxes[name] += len(det.detect(f))
-            t = det.timing
-            times[name].append((t.preprocess_ms, t.inference_ms, t.postprocess_ms, t.total_ms))
-    for det in variants.values():
-        det.close()
+    times, boxes = _time_variants(variants, frames)
 
     h, w = frames[0].shape[:2]
     result: dict[str, Any] = {
@@ -75,16 +95,11 @@ def bench_detect(args) -> int:
         "input": f"{dc.input_width}x{dc.input_height}",
         "variants": {},
     }
-    for name, rows in times.items():
-        arr = np.array(rows)
-        result["variants"][name] = {
-            "preprocess_ms": float(np.median(arr[:, 0])),
-            "inference_ms": float(np.median(arr[:, 1])),
-            "postprocess_ms": float(np.median(arr[:, 2])),
-            "total_ms": float(np.median(arr[:, 3])),
-            "p95_total_ms": float(np.percentile(arr[:, 3], 95)),
-            "boxes_per_frame": boxes[name] / len(frames),
-        }
+    runs_on = getattr(backend, "provider", "cpu")
+    if runs_on != "cpu":
+        result["provider"] = runs_on
+    for name, arr in times.items():
+        result["variants"][name] = _stage_medians(arr, boxes[name])
     seq = result["variants"]["sequential"]["total_ms"]
     for v in result["variants"].values():
         v["speedup_vs_sequential"] = seq / v["total_ms"] if v["total_ms"] else float("nan")
@@ -96,9 +111,10 @@ def bench_detect(args) -> int:
 
 
 def _print_detect(result: dict[str, Any]) -> None:
+    on = f" on {result['provider']}" if "provider" in result else ""
     print(
         f"detection benchmark: {result['frames']} frames of {result['frame_size']}, {result['sections']} sections at {result['input']}, "
-        f"{result['threads']} threads (medians, ms)"
+        f"{result['threads']} threads{on} (medians, ms)"
     )
     print(f"{'variant':<24}{'pre':>8}{'infer':>8}{'post':>8}{'total':>8}{'p95':>8}{'boxes':>8}{'vs seq':>9}")
     for name, v in result["variants"].items():
@@ -108,6 +124,122 @@ def _print_detect(result: dict[str, Any]) -> None:
         )
     best = min(("batch", "threads"), key=lambda n: result["variants"][n]["total_ms"])
     print(f"fastest parallel variant: {best} ({result['variants'][best]['total_ms']:.1f} ms per frame)")
+
+
+# -- inference providers side by side ----------------------------------------------------------------
+
+#: The precisions ``bench detect --backend openvino`` compares (another is asked for as openvino:fp16).
+BENCH_OPENVINO_PRECISIONS = ("fp32", "bf16")
+BENCH_STRATEGIES = ("batch", "threads")
+
+
+def _parse_providers(spec) -> list[tuple[str, str]]:
+    """``"cpu,openvino,openvino:fp16"`` (or a list of such) -> [(provider, precision)], cpu first; [] for None."""
+    from ..errors import ConfigError
+    from ..vision.sessions import OPENVINO_PRECISION, PROVIDERS
+
+    if not spec:
+        return []
+    items = spec if isinstance(spec, (list, tuple)) else [spec]
+    out: list[tuple[str, str]] = []
+    for token in (t.strip().lower() for item in items for t in str(item).split(",")):
+        if not token:
+            continue
+        provider, _, precision = token.partition(":")
+        if provider not in (*PROVIDERS, "auto"):
+            raise ConfigError(f"--backend {token!r}: expected one of {', '.join(PROVIDERS)}, auto (openvino may take :fp32, :bf16, :fp16)")
+        if precision and (provider != "openvino" or precision not in OPENVINO_PRECISION):
+            raise ConfigError(f"--backend {token!r}: only openvino takes a precision, one of {', '.join(OPENVINO_PRECISION)}")
+        if provider == "openvino" and not precision:
+            entries = [(provider, p) for p in BENCH_OPENVINO_PRECISIONS]
+        else:
+            entries = [(provider, precision or "auto")]
+        out += [e for e in entries if e not in out]
+    if ("cpu", "auto") not in out:
+        out.insert(0, ("cpu", "auto"))  # the baseline of the ratios
+    else:
+        out.insert(0, out.pop(out.index(("cpu", "auto"))))
+    return out
+
+
+def _provider_label(provider: str, precision: str, resolved: str) -> str:
+    name = f"auto ({resolved})" if provider == "auto" else provider
+    return f"{name} {precision}" if precision != "auto" else name
+
+
+def _bench_providers(args, cfg, path, frames: list[np.ndarray], threads: int, providers: list[tuple[str, str]]) -> int:
+    """The sectioned detector on each inference provider (and OpenVINO precision), taking turns on the same frames."""
+    from ..vision.backends import load_backend
+    from ..vision.detect import SectionedDetector
+    from ..vision.sessions import provider_unavailable, resolve_provider
+
+    dc = cfg.detector
+    skipped: dict[str, str] = {}
+    runs: dict[str, tuple[str, str, Any]] = {}  # label -> (provider, precision, backend)
+    for provider, precision in providers:
+        resolved = resolve_provider(provider)
+        label = _provider_label(provider, precision, resolved)
+        why = provider_unavailable(resolved)
+        if why:
+            skipped[label] = why
+            continue
+        if provider == "auto" and resolved == "cpu" and "cpu" in runs:
+            skipped[label] = "the same as cpu here"
+            continue
+        backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou, resolved, precision)
+        runs[label] = (resolved, precision, backend)
+    variants = {
+        f"{strategy} {label}": SectionedDetector(backend, cfg.detection, dc, strategy, threads)
+        for strategy in BENCH_STRATEGIES
+        for label, (_, _, backend) in runs.items()
+    }
+    times, boxes = _time_variants(variants, frames)
+
+    h, w = frames[0].shape[:2]
+    result: dict[str, Any] = {
+        "frame_size": f"{w}x{h}",
+        "frames": len(frames),
+        "threads": threads,
+        "sections": cfg.detection.sections,
+        "input": f"{dc.input_width}x{dc.input_height}",
+        "variants": {},
+        "skipped": skipped,
+    }
+    for strategy in BENCH_STRATEGIES:
+        base = f"{strategy} cpu"
+        for label, (provider, precision, backend) in runs.items():
+            name = f"{strategy} {label}"
+            runs_on = getattr(backend, "provider", "cpu")
+            if runs_on != provider:  # it fell back while its sessions were made (logged above)
+                skipped[label] = f"its sessions run on {runs_on}"
+                continue
+            v = _stage_medians(times[name], boxes[name])
+            v.update(strategy=strategy, provider=provider, precision=precision)
+            base_ms = float(np.median(times[base][:, 3]))
+            v["speedup_vs_cpu"] = base_ms / v["total_ms"] if v["total_ms"] else float("nan")
+            v["frames_with_other_box_count"] = int(sum(a != b for a, b in zip(boxes[name], boxes[base])))
+            result["variants"][name] = v
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    _print_providers(result)
+    return 0
+
+
+def _print_providers(result: dict[str, Any]) -> None:
+    print(
+        f"inference providers: {result['frames']} frames of {result['frame_size']}, {result['sections']} sections at {result['input']}, "
+        f"{result['threads']} threads, taking turns per frame (medians, ms)"
+    )
+    print(f"{'variant':<28}{'pre':>8}{'infer':>8}{'post':>8}{'total':>8}{'p95':>8}{'boxes':>8}{'differ':>8}{'vs cpu':>9}")
+    for name, v in result["variants"].items():
+        print(
+            f"{name:<28}{v['preprocess_ms']:8.2f}{v['inference_ms']:8.2f}{v['postprocess_ms']:8.2f}{v['total_ms']:8.2f}"
+            f"{v['p95_total_ms']:8.2f}{v['boxes_per_frame']:8.2f}{v['frames_with_other_box_count']:8d}{v['speedup_vs_cpu']:8.2f}x"
+        )
+    print("boxes: per frame; differ: frames whose box count is not the CPU provider's (same strategy); vs cpu: speed-up")
+    for label, why in result["skipped"].items():
+        print(f"not measured: {label} - {why}")
 
 
 # -- tracking ----------------------------------------------------------------------------------

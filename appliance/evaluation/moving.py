@@ -20,7 +20,7 @@ from scipy.optimize import linear_sum_assignment
 from .. import geometry
 from ..camera.mount import INVERTED
 from ..config import ApplianceConfig, with_overrides
-from ..pipeline import Pipeline
+from ..pipeline import DetectionResult, Pipeline
 from ..rotation import EquirectRotator, inter_frame_rotation, pixels_to_vectors, rotation_angle_deg, vectors_to_pixels
 from . import metrics
 from .motion_profiles import camera_matrix
@@ -37,6 +37,7 @@ class Run:
     unreliable: int = 0
     estimate_ms: list[float] = field(default_factory=list)
     times: list[float] = field(default_factory=list)  # media time of each frame, seconds
+    detections: int = 0  # detector calls ("async": fewer than frames)
 
 
 def clip_frames(path: Path, divisor: int = 1, max_frames: int | None = None) -> Iterator[tuple[int, float, np.ndarray]]:
@@ -68,12 +69,21 @@ def track(
     fps: float,
     profile: str = "static",
     mounted_inverted: bool = False,
+    detection: str = "every",
 ) -> Run:
-    """Track the clip as the moving camera of ``profile`` delivers it (the static clip for ``static``)."""
+    """Track the clip as the moving camera of ``profile`` delivers it (the static clip for ``static``).
+
+    ``detection``: "every" detects in every frame, on time; "async" as the daemon's
+    detection worker does in real time: a detection starts when the previous one
+    is done, and its result is applied as many frames later as it took (measured,
+    at ``fps``), as a delayed measurement.
+    """
+    import math
     import time
 
     rotator, pipe = EquirectRotator(cache_size=2), Pipeline(cfg, fps=fps)
     rows, k, prev_C = [], 0, None
+    pending: tuple[int, DetectionResult] | None = None  # (the frame it is ready at, the result)
     run = Run(np.zeros((0, 7)), 0)
     start = time.perf_counter()
     try:
@@ -82,7 +92,18 @@ def track(
             image = world if profile == "static" else rotator.apply(world, C.T)  # what the camera sees: v = C^T w
             if mounted_inverted:
                 image = rotator.apply(image, INVERTED)  # the mount correction of camera.mount.MountedSource
-            result = pipe.process(image, k, t)
+            if detection == "every":
+                result = pipe.process(image, k, t)
+            else:
+                if pending is not None and k >= pending[0]:
+                    pipe.apply_detection(pending[1])
+                    pending = None
+                result, job = pipe.track(image, k, t, start_detection=pending is None)
+                if job is not None:
+                    t0 = time.perf_counter()
+                    done = pipe.run_detection(job)
+                    pending = (k + max(1, math.ceil((time.perf_counter() - t0) * fps)), done)
+                    run.detections += 1
             C_eff = C @ INVERTED.T if mounted_inverted else C
             if prev_C is not None and result.ego.source in ("image", "none"):
                 if result.ego.reliable:

@@ -6,7 +6,18 @@ detector, an embedder and a tracker from the config and says what clients see
 of each track; ``ego`` decides the camera's rotation per frame.
 """
 
-from .core import FrameTimes, Pipeline, TrackedFrame, TrackView, build_tracker, config_for_mode
+from .core import DetectionJob, DetectionResult, FrameTimes, Pipeline, TrackedFrame, TrackView, build_tracker, config_for_mode
 from .ego import CameraMotion, EgoMotion
 
-__all__ = ["CameraMotion", "EgoMotion", "FrameTimes", "Pipeline", "TrackView", "TrackedFrame", "build_tracker", "config_for_mode"]
+__all__ = [
+    "CameraMotion",
+    "DetectionJob",
+    "DetectionResult",
+    "EgoMotion",
+    "FrameTimes",
+    "Pipeline",
+    "TrackView",
+    "TrackedFrame",
+    "build_tracker",
+    "config_for_mode",
+]

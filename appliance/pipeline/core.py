@@ -8,6 +8,7 @@ of each track (``TrackView``).
 
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 
@@ -71,6 +72,30 @@ class TrackedFrame:
     ego: EgoMotion = field(default_factory=EgoMotion)
 
 
+@dataclass
+class DetectionJob:
+    """One frame handed to the detection worker, with a copy of the tracks as they were at that frame.
+
+    ``tracker`` was copied after the camera's rotation was applied and before
+    the frame's Kalman prediction: what an on-time update would have started from.
+    """
+
+    index: int
+    timestamp: float
+    image: np.ndarray
+    tracker: Tracker
+
+
+@dataclass
+class DetectionResult:
+    """A job done: the copied tracker, predicted and updated with its frame's detections."""
+
+    index: int
+    tracker: Tracker
+    detections: Detections
+    times: FrameTimes
+
+
 def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
     """``proposed``: sections and the cylinder; ``baseline``: the whole band and plain DeepSORT."""
     if mode is None:
@@ -113,6 +138,10 @@ class Pipeline:
         self._last_timestamp: float | None = None
         self.frame_interval = 1.0 / fps  # seconds between processed frames, from their timestamps
         self._interval_measured = False
+        # Delayed measurements: the camera rotations applied since the frame of the job in flight
+        # (None where there was none), replayed onto that job's result when it comes back.
+        self._replay_from: int | None = None
+        self._replay: list[np.ndarray | None] = []
 
     @property
     def tracker(self) -> Tracker | None:
@@ -122,6 +151,7 @@ class Pipeline:
         if self._tracker is None or self._size != size:
             self._size = size
             self._tracker = build_tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None)
+            self._replay_from = None  # a job for the old frame size has nothing to apply to
         return self._tracker
 
     def _frame_interval(self, timestamp: float) -> float:
@@ -148,9 +178,76 @@ class Pipeline:
             people[:, 2:] *= 1.2
             people[:, 0] = np.mod(people[:, 0], w)
         ego = self.motion.update(image, self.frame_interval, people, external)
-        if len(mean) and ego.source != "off" and not np.allclose(ego.rotation, np.eye(3)):
+        if len(mean) and _turned(ego):
             tracker.set_states(*carry_states_through_rotation(mean, cov, ego.rotation, w, h))
         return ego
+
+    # -- every frame, detection elsewhere (the real-time loop's async mode) --------------------------
+    def track(
+        self, image: np.ndarray, index: int, timestamp: float, external: np.ndarray | None = None, start_detection: bool = False
+    ) -> tuple[TrackedFrame, DetectionJob | None]:
+        """Track one frame on the prediction alone; with ``start_detection``, also a job for the detection worker.
+
+        The job carries a copy of the tracks as they are now (after the
+        camera's rotation, before the prediction). Only one job is in flight:
+        starting one forgets an earlier one whose result has not been applied.
+        """
+        h, w = image.shape[:2]
+        times = FrameTimes()
+        tracker = self._tracker_for((w, h))
+        self._frame_interval(timestamp)
+        t0 = time.perf_counter()
+        ego = self._follow_camera(tracker, image, external)
+        job = None
+        if start_detection:
+            job = DetectionJob(index, timestamp, image, copy.deepcopy(tracker))
+            self._replay_from, self._replay = index, []
+        elif self._replay_from is not None:
+            self._replay.append(ego.rotation if _turned(ego) else None)
+        tracker.predict(detection_follows=False)
+        views = self.views(tracker, w, h)
+        times.track_ms = (time.perf_counter() - t0) * 1e3
+        return TrackedFrame(index, timestamp, (w, h), views, Detections.empty(), times, detected=False, ego=ego), job
+
+    def run_detection(self, job: DetectionJob) -> DetectionResult:
+        """Detect, embed and update on the job's own copy of the tracks (the worker's thread; the live tracks are not touched)."""
+        times = FrameTimes()
+        t0 = time.perf_counter()
+        dets = self.detector.detect(job.image)
+        t1 = time.perf_counter()
+        tracker = job.tracker
+        tracker.predict()
+        features = None
+        if self.embedder is not None and len(dets):
+            need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame)
+            features = np.full((len(dets), self.embedder.dim), np.nan, np.float32)
+            if need.any():
+                features[need] = self.embedder.embed(job.image, dets.boxes[need], cylinder=self.cylinder)
+            times.crops = int(need.sum())
+        t2 = time.perf_counter()
+        tracker.update(dets.boxes, dets.scores, features, frame_index=job.index)
+        times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
+        return DetectionResult(job.index, tracker, dets, times)
+
+    def apply_detection(self, result: DetectionResult) -> int | None:
+        """Make ``result``'s tracks the live ones, carried through the frames since its own; returns how many frames late it was.
+
+        The frames between were tracked on the prediction alone, so replaying
+        their camera rotations and predictions onto the updated copy gives the
+        tracks an on-time update would have given. None: the result is not for
+        the job in flight (superseded, or the frame size changed) and is dropped.
+        """
+        if result.index != self._replay_from or self._size is None:
+            return None
+        tracker = result.tracker
+        w, h = self._size
+        for rotation in self._replay:
+            if rotation is not None and tracker.tracks:
+                tracker.set_states(*carry_states_through_rotation(*tracker.states(), rotation, w, h))
+            tracker.predict(detection_follows=False)
+        lag = len(self._replay)
+        self._tracker, self._replay_from, self._replay = tracker, None, []
+        return lag
 
     def process(
         self, image: np.ndarray, index: int, timestamp: float, detect: bool = True, external: np.ndarray | None = None
@@ -195,6 +292,7 @@ class Pipeline:
         return TrackedFrame(index, timestamp, (w, h), views, dets, times, ego=ego)
 
     def views(self, tracker: Tracker, w: int, h: int) -> list[TrackView]:
+        """What clients see of ``tracker``'s confirmed tracks in a ``w`` x ``h`` panorama."""
         out = []
         per_second = 1.0 / self.frame_interval  # Kalman velocities are per processed frame
         for t in tracker.output_tracks():
@@ -227,3 +325,8 @@ class Pipeline:
         self.detector.close()
         if self.embedder is not None:
             self.embedder.close()
+
+
+def _turned(ego: EgoMotion) -> bool:
+    """Whether the tracks are carried through this frame's camera rotation."""
+    return ego.source != "off" and not np.allclose(ego.rotation, np.eye(3))

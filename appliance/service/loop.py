@@ -1,14 +1,20 @@
-"""The real-time service: a capture thread, a processing loop under a frame-time budget, published state.
+"""The real-time service: a capture thread, a processing loop, a detection worker, published state.
 
-* The processing loop runs at most target_fps (a faster camera's extra frames
-  are left out and counted) and detects, embeds and tracks. When detection
-  would overrun the frame budget (1000 / target_fps ms), it detects only every
-  k-th frame and carries the tracks on their Kalman prediction in between; k
-  follows the measured cost. Frames not detected are counted, never silent.
+* The processing loop takes every camera frame (at most ``target_fps`` when set:
+  a faster camera's extra frames are left out and counted).
+* ``pipeline.detection = "async"`` (default): each frame is tracked at once - the
+  camera's rotation, the Kalman prediction, publication - and detection with
+  re-id runs on the detection worker, on the newest frame it can take. Its
+  result, for a frame a few frames back, is applied to the tracks as they were
+  at that frame and carried forward to the present (a delayed measurement).
+* ``"inline"``: the loop detects itself under a frame-time budget (1000 / fps
+  ms); when detection would overrun it, it detects only every k-th frame and
+  carries the tracks on their Kalman prediction in between; k follows the
+  measured cost. Frames not detected are counted, never silent.
 * Each processed frame is published: a JSON snapshot for GET /tracks and
-  WebSocket listeners (with track events: new, lost, crossed the seam), and the
-  figures of /stats. The loop pings the systemd watchdog and says READY after
-  its first frame.
+  WebSocket listeners (with track events: new, lost, crossed the seam), MQTT and
+  the history, and the figures of /stats. The loop pings the systemd watchdog
+  and says READY after its first frame.
 
 ``Service.step(item, now)`` is one turn of the loop's logic, so the budget,
 coasting and events are tested without wall-clock sleeps.
@@ -31,9 +37,10 @@ import numpy as np
 from ..camera.frames import Frame
 from ..camera.sources import SYNTHETIC, describe_source
 from ..config import ApplianceConfig
-from ..pipeline import Pipeline, TrackedFrame
+from ..pipeline import DetectionResult, Pipeline, TrackedFrame
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
 from .credentials import resolve_mqtt_password
+from .detection import DetectionWorker
 from .events import TrackEvents
 from .heading import ExternalHeading
 from .history import HistoryStore, HistoryWriter
@@ -96,8 +103,16 @@ class Service:
         self._listeners_lock = threading.Lock()
         self.published: Published | None = None
         self.started_at = time.monotonic()
-        self.budget_ms = 1000.0 / cfg.pipeline.target_fps
+        self.async_detection = cfg.pipeline.detection == "async"
+        self.worker = (
+            DetectionWorker(self.pipeline.run_detection, lambda: _lower_priority(cfg.pipeline.nice)) if self.async_detection else None
+        )
         self.detect_interval = 1
+        self.detections_late = 0  # async results dropped: superseded, or over max_detection_lag frames late
+        self._lag_ema = 0.0
+        self._interval_ema = 1.0
+        self._last_detected_frame: int | None = None
+        self._last_detection_at: float | None = None
         self.frames_processed = 0
         self.frames_detected = 0
         self.frames_coasted = 0
@@ -122,8 +137,16 @@ class Service:
             log.warning("detector: %s - only moving people are seen", self.pipeline.detector.description)
 
     # -- lifecycle ---------------------------------------------------------------------------
+    @property
+    def budget_ms(self) -> float:
+        """One frame's time: 1000 / target_fps, or 1000 / the camera's rate with target_fps 0 (30 fps before it is known)."""
+        fps = self.cfg.pipeline.target_fps or self.capture.source_fps or 30.0
+        return 1000.0 / fps
+
     def start(self) -> None:
         self.started_at = time.monotonic()
+        if self.worker is not None:
+            self.worker.start()
         self.capture.start()
         self._thread.start()
         self.seams.start()
@@ -137,6 +160,8 @@ class Service:
         self._stop.set()
         self.slot.wake()
         self._thread.join(timeout)
+        if self.worker is not None:
+            self.worker.stop(timeout)
         self.capture.join(timeout)
         self.seams.join(timeout)
         if self.mqtt is not None:
@@ -188,37 +213,78 @@ class Service:
                 self.step(item, time.monotonic())
 
     def step(self, item: tuple[Frame, float], now: float) -> TrackedFrame | None:
-        """One frame from the slot at monotonic time ``now``: rate cap, detect or coast, account, publish.
+        """One frame from the slot at monotonic time ``now``: rate cap, track (and detect or coast), account, publish.
 
         Returns what was published, or None when the frame was left out (over the
         rate) or failed.
         """
         frame, captured_at = item
-        period = self.budget_ms / 1e3
-        # At most target_fps: a faster camera's extra frames are left out (and counted), so the
-        # CPU the loop does not need stays free for the API. A frame is due once per period
-        # (a quarter period early is fine: camera jitter); after a slow frame one is due at once.
-        if now < self._next_due - 0.25 * period:
+        if self._over_rate(now):
             self.frames_over_rate += 1
             return None
-        self._next_due = max(self._next_due + period, now - period)
-        detect = self._since_detect + 1 >= self.detect_interval
         external = self.heading.fresh(time.time())
         t0 = self.timer()
         try:
-            result = self.pipeline.process(frame.image, frame.index, frame.timestamp, detect=detect, external=external)
+            if self.worker is not None:
+                result = self._track_async(frame, external, now)
+            else:
+                result = self._track_inline(frame, external)
         except Exception:  # one bad frame must not stop the service
             self.frames_failed += 1
             log.exception("processing frame %d failed", frame.index)
             return None
         total_ms = (self.timer() - t0) * 1e3
-        self._since_detect = 0 if detect else self._since_detect + 1
         self._account(result, total_ms, now)
         self._publish(result, frame.image, captured_at, now)
         self.seams.follow(result, now)
         if not self.ready:
             self.ready = True
             self.notifier.status(f"tracking on {self.source_name}")
+        return result
+
+    def _over_rate(self, now: float) -> bool:
+        """At most target_fps: a faster camera's extra frames are left out, so the CPU the loop does not need stays
+        free for the API. A frame is due once per period (a quarter period early is fine: camera jitter); after a
+        slow frame one is due at once. With target_fps 0 every frame is due."""
+        if not self.cfg.pipeline.target_fps:
+            return False
+        period = 1.0 / self.cfg.pipeline.target_fps
+        if now < self._next_due - 0.25 * period:
+            return True
+        self._next_due = max(self._next_due + period, now - period)
+        return False
+
+    def _track_inline(self, frame: Frame, external: np.ndarray | None) -> TrackedFrame:
+        detect = self._since_detect + 1 >= self.detect_interval
+        result = self.pipeline.process(frame.image, frame.index, frame.timestamp, detect=detect, external=external)
+        self._since_detect = 0 if detect else self._since_detect + 1
+        return result
+
+    def _track_async(self, frame: Frame, external: np.ndarray | None, now: float) -> TrackedFrame:
+        """Apply a finished detection (for an earlier frame), track this frame, hand it to the worker if idle."""
+        assert self.worker is not None
+        done = self.worker.take()
+        applied: DetectionResult | None = None
+        if done is not None:
+            lag = self.pipeline.apply_detection(done) if frame.index - done.index <= self.cfg.pipeline.max_detection_lag else None
+            if lag is None:
+                self.detections_late += 1
+            else:
+                applied = done
+                self._lag_ema += 0.2 * (lag + 1 - self._lag_ema)
+                if self._last_detected_frame is not None:
+                    self._interval_ema += 0.2 * (done.index - self._last_detected_frame - self._interval_ema)
+                self._last_detected_frame = done.index
+                self._last_detection_at = time.monotonic()
+        result, job = self.pipeline.track(frame.image, frame.index, frame.timestamp, external, start_detection=self.worker.idle)
+        if job is not None:
+            self.worker.submit(job)
+        if applied is not None:
+            result.detected = True
+            result.detections = applied.detections
+            times = applied.times
+            result.times.detect_ms, result.times.reid_ms, result.times.crops = times.detect_ms, times.reid_ms, times.crops
+            result.times.track_ms += times.track_ms
         return result
 
     def _account(self, result: TrackedFrame, total_ms: float, now: float) -> None:
@@ -237,9 +303,11 @@ class Service:
             self._ema["detect_ms"] += a * (t.detect_ms - self._ema["detect_ms"])
             self._ema["reid_ms"] += a * (t.reid_ms - self._ema["reid_ms"])
             self._ema["full_ms"] += a * (total_ms - self._ema["full_ms"])
-            # Detect every k-th frame, k the smallest that keeps the mean frame time in budget.
-            needed = math.ceil(self._ema["full_ms"] / self.budget_ms)
-            self.detect_interval = int(min(self.cfg.pipeline.max_detect_interval, max(1, needed)))
+            if self.worker is not None:  # async: the worker's own pace, measured
+                self.detect_interval = max(1, round(self._interval_ema))
+            else:  # inline: detect every k-th frame, k the smallest that keeps the mean frame time in budget
+                needed = math.ceil(self._ema["full_ms"] / self.budget_ms)
+                self.detect_interval = int(min(self.cfg.pipeline.max_detect_interval, max(1, needed)))
         else:
             self.frames_coasted += 1
 
@@ -297,6 +365,11 @@ class Service:
             "frames_detected": self.frames_detected,
             "frames_not_detected": self.frames_coasted,
             "detect_interval": self.detect_interval,
+            "detection": self.cfg.pipeline.detection,
+            "detection_lag_frames": self._lag_ema if self.worker is not None else 0.0,
+            "detection_age_s": None if self._last_detection_at is None else time.monotonic() - self._last_detection_at,
+            "detections_late": self.detections_late,
+            "detections_failed": self.worker.failed if self.worker is not None else 0,
             "sections_per_frame": sections,
             "sections_skipped": self.frames_coasted * sections,
             "budget_ms": self.budget_ms,

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..errors import ModelError
 from ..geometry import nms_cylinder
-from .sessions import load_onnx, make_session, tensor_shape
+from .sessions import active_provider, load_onnx, make_session, provider_unavailable, resolve_provider, tensor_shape
 
 YOLOX_EXPECTED = "a YOLOX ONNX model: input float32 [1, 3, H, W] (BGR 0-255), output [1, rows, 5 + classes]"
 ULTRALYTICS_EXPECTED = "an Ultralytics YOLOv8/YOLO11 ONNX model: input float32 [1, 3, H, W] (RGB 0-1), output [1, 4 + classes, N]"
@@ -52,18 +52,26 @@ def _postprocess(boxes_cxcywh: np.ndarray, scores: np.ndarray, score_threshold: 
 
 
 class _SessionCache:
-    """onnxruntime sessions keyed by (batch, width, height, intra threads), built on first use."""
+    """onnxruntime sessions keyed by (batch, width, height, intra threads), built on first use.
 
-    def __init__(self, build):
+    ``provider``: what the sessions run on ("cpu", "openvino", ...): the one the
+    latest session got; before the first one, the one asked for ("auto" resolved)
+    if it is available here, else "cpu".
+    """
+
+    def __init__(self, build, provider: str = "cpu"):
         self._build = build
         self._sessions: dict[tuple, object] = {}
         self._lock = threading.Lock()
+        wanted = resolve_provider(provider)
+        self.provider = wanted if provider_unavailable(wanted) is None else "cpu"
 
     def get(self, key: tuple):
         with self._lock:
             sess = self._sessions.get(key)
             if sess is None:
                 sess = self._sessions[key] = self._build(*key)
+                self.provider = active_provider(sess)
             return sess
 
 
@@ -105,11 +113,14 @@ class YoloxBackend:
     name = "yolox"
     fixed_input_size = None
 
-    def __init__(self, path: Path, person_class: int, score_threshold: float, nms_iou: float):
+    def __init__(
+        self, path: Path, person_class: int, score_threshold: float, nms_iou: float, provider: str = "cpu", precision: str = "auto"
+    ):
         self.path = path
         self.person_class = person_class
         self.score_threshold = score_threshold
         self.nms_iou = nms_iou
+        self.precision = precision
         self._model = load_onnx(path, YOLOX_EXPECTED)
         inp = tensor_shape(self._model.graph.input[0])
         out = tensor_shape(self._model.graph.output[0])
@@ -118,7 +129,8 @@ class YoloxBackend:
         self.num_classes = out[2] - 5
         if person_class >= self.num_classes:
             raise ModelError(f"model {path} has {self.num_classes} classes; person_class {person_class} is out of range")
-        self._sessions = _SessionCache(self._build_session)
+        self._requested = provider
+        self._sessions = _SessionCache(self._build_session, provider)
         self._grids: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def _build_session(self, batch: int, width: int, height: int, intra_threads: int):
@@ -138,7 +150,12 @@ class YoloxBackend:
         del model.graph.value_info[:]
         if batch > 1:
             _free_batch_in_head_reshapes(model, 5 + self.num_classes)
-        return make_session(model.SerializeToString(), intra_threads, self.path, YOLOX_EXPECTED)
+        return make_session(model.SerializeToString(), intra_threads, self.path, YOLOX_EXPECTED, self._requested, self.precision)
+
+    @property
+    def provider(self) -> str:
+        """The inference provider the sessions run on ("cpu" where the one asked for is not available)."""
+        return self._sessions.provider
 
     def infer(self, images: np.ndarray, intra_threads: int) -> list[np.ndarray]:
         b, h, w, _ = images.shape
@@ -165,11 +182,14 @@ class YoloxBackend:
 class UltralyticsBackend:
     name = "ultralytics"
 
-    def __init__(self, path: Path, person_class: int, score_threshold: float, nms_iou: float):
+    def __init__(
+        self, path: Path, person_class: int, score_threshold: float, nms_iou: float, provider: str = "cpu", precision: str = "auto"
+    ):
         self.path = path
         self.person_class = person_class
         self.score_threshold = score_threshold
         self.nms_iou = nms_iou
+        self.precision = precision
         model = load_onnx(path, ULTRALYTICS_EXPECTED)
         inp = tensor_shape(model.graph.input[0])
         out = tensor_shape(model.graph.output[0])
@@ -182,7 +202,14 @@ class UltralyticsBackend:
         self.fixed_input_size: tuple[int, int] | None = (in_w, in_h) if isinstance(in_w, int) and isinstance(in_h, int) else None
         self._fixed_batch = inp[0] if isinstance(inp[0], int) else None
         self._bytes = model.SerializeToString()
-        self._sessions = _SessionCache(lambda intra: make_session(self._bytes, intra, self.path, ULTRALYTICS_EXPECTED))
+        self._sessions = _SessionCache(
+            lambda intra: make_session(self._bytes, intra, self.path, ULTRALYTICS_EXPECTED, provider, precision), provider
+        )
+
+    @property
+    def provider(self) -> str:
+        """The inference provider the sessions run on ("cpu" where the one asked for is not available)."""
+        return self._sessions.provider
 
     def infer(self, images: np.ndarray, intra_threads: int) -> list[np.ndarray]:
         sess = self._sessions.get((intra_threads,))
@@ -211,9 +238,12 @@ def sniff_backend(path: Path) -> str:
     raise ModelError(f"model {path} has output {out}; expected {YOLOX_EXPECTED}, or {ULTRALYTICS_EXPECTED}")
 
 
-def load_backend(kind: str, path: Path, person_class: int, score_threshold: float, nms_iou: float) -> DetectorBackend:
+def load_backend(
+    kind: str, path: Path, person_class: int, score_threshold: float, nms_iou: float, provider: str = "cpu", precision: str = "auto"
+) -> DetectorBackend:
+    """``provider``, ``precision``: where inference runs (``DetectorConfig``; see vision.sessions)."""
     if kind == "auto":
         kind = sniff_backend(path)
     if kind == "yolox":
-        return YoloxBackend(path, person_class, score_threshold, nms_iou)
-    return UltralyticsBackend(path, person_class, score_threshold, nms_iou)
+        return YoloxBackend(path, person_class, score_threshold, nms_iou, provider, precision)
+    return UltralyticsBackend(path, person_class, score_threshold, nms_iou, provider, precision)

@@ -72,7 +72,7 @@ class SectionedDetector:
 
     @property
     def description(self) -> str:
-        return f"{self.backend.name} {self.mode}"
+        return f"{self.backend.name} {self.mode}{_runs_on(self.backend)}"
 
     def close(self) -> None:
         if self._pool:
@@ -221,10 +221,19 @@ class BandDetector:
 
     @property
     def description(self) -> str:
-        return f"{self.backend.name} {self.mode}"
+        return f"{self.backend.name} {self.mode}{_runs_on(self.backend)}"
 
     def close(self) -> None:
         pass
+
+
+def _runs_on(backend: DetectorBackend) -> str:
+    """' on openvino (bf16)' and the like where inference is not on the CPU provider; '' where it is."""
+    provider = getattr(backend, "provider", "cpu")  # stand-in backends of the tests have none
+    if provider == "cpu":
+        return ""
+    precision = getattr(backend, "precision", "auto")
+    return f" on {provider}" + (f" ({precision})" if provider == "openvino" and precision != "auto" else "")
 
 
 def resolve_strategy(parallel: str) -> str:
@@ -246,7 +255,7 @@ def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
     )
     if path is None:
         return MotionDetector(cfg.detection)
-    backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou)
+    backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou, dc.provider, dc.precision)
     if mode == "baseline":
         return BandDetector(backend, cfg.detection, dc, threads)
     return SectionedDetector(backend, cfg.detection, dc, resolve_strategy(cfg.detection.parallel), threads)

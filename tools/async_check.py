@@ -1,0 +1,221 @@
+#!/usr/bin/env python3
+"""Every camera frame: the daemon with detection inline (the former default) against async, in the same run.
+
+    python tools/async_check.py daemon --seconds 60    # the meeting clip paced at 29.97 fps: fps, fresh detections, latency
+    python tools/async_check.py appear --trials 6      # a walker appearing in an empty part of the panorama: time to first detection
+
+"inline" is the former default (target_fps 15, the loop detects every k-th frame itself);
+"async" the new one (every frame, detection on its worker). The modes take turns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from appliance.resources import shared_dir  # noqa: E402
+
+MODES = {
+    "inline": '[pipeline]\ndetection = "inline"\ntarget_fps = 15.0\n',
+    "async": '[pipeline]\ndetection = "async"\n',
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def get_json(port: int, path: str) -> dict:
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
+        s.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n".encode())
+        data = b""
+        while chunk := s.recv(65536):
+            data += chunk
+    return json.loads(data.partition(b"\r\n\r\n")[2])
+
+
+def pct(values, q) -> float:
+    return float(np.percentile(values, q)) if len(values) else float("nan")
+
+
+def ws_latencies(port: int, seconds: float, out: list[float]) -> None:
+    from websockets.sync.client import connect
+
+    end = time.monotonic() + seconds
+    with connect(f"ws://127.0.0.1:{port}/ws/tracks", open_timeout=10) as ws:
+        while time.monotonic() < end:
+            msg = json.loads(ws.recv(timeout=5))
+            out.append((time.time() - msg["timestamp"]) * 1e3)
+
+
+def run_daemon(mode: str, seconds: float, warmup: float, folder: Path) -> dict:
+    clip = shared_dir() / "media" / "app360_meeting.mp4"
+    cfg = folder / f"{mode}.toml"
+    cfg.write_text(f'[source]\nuri = "{clip}"\npaced = true\nloop = true\n' + MODES[mode])
+    port = free_port()
+    cmd = [sys.executable, "-m", "appliance.cli", "--log-level", "WARNING", "serve", "--config", str(cfg), "--port", str(port)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            try:
+                if get_json(port, "/health").get("ready"):
+                    break
+            except OSError:
+                time.sleep(0.5)
+        time.sleep(warmup)
+        s0, t0 = get_json(port, "/stats"), time.monotonic()
+        lat: list[float] = []
+        ws_latencies(port, seconds, lat)
+        s1, t1 = get_json(port, "/stats"), time.monotonic()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(15)
+    d = {k: s1[k] - s0[k] for k in ("frames_processed", "frames_captured", "frames_detected")}
+    return {
+        "camera_fps": d["frames_captured"] / (t1 - t0),
+        "processed_fps": d["frames_processed"] / (t1 - t0),
+        "processed_ratio": d["frames_processed"] / max(1, d["frames_captured"]),
+        "detections_per_s": d["frames_detected"] / (t1 - t0),
+        "fresh_fraction": d["frames_detected"] / max(1, d["frames_processed"]),
+        "lag_frames": s1.get("detection_lag_frames", 0.0),
+        "detect_ms": s1["detect_ms"],
+        "ws_p50": pct(lat[len(lat) // 10 :], 50),
+        "ws_p95": pct(lat[len(lat) // 10 :], 95),
+    }
+
+
+def daemon(args) -> None:
+    results: dict[str, list[dict]] = {m: [] for m in MODES}
+    with tempfile.TemporaryDirectory() as tmp:
+        for turn in range(args.turns):
+            for mode in MODES:
+                r = run_daemon(mode, args.seconds, args.warmup, Path(tmp))
+                results[mode].append(r)
+                print(f"turn {turn} {mode:6s} " + "  ".join(f"{k} {v:.3g}" for k, v in r.items()), flush=True)
+    print(f"\nthe meeting clip paced at 29.97 fps, {args.turns} turns of {args.seconds:.0f} s per mode")
+    keys = list(results["async"][0])
+    print(f"{'':24s}" + "".join(f"{m:>10s}" for m in MODES))
+    for k in keys:
+        print(f"{k:24s}" + "".join(f"{statistics.mean(r[k] for r in results[m]):10.3g}" for m in MODES))
+
+
+# -- a walker appearing --------------------------------------------------------------------------------
+
+
+def appear(args) -> None:
+    from appliance.camera.synthetic import SyntheticSource
+    from appliance.config import ApplianceConfig, with_overrides
+    from appliance.pipeline import Pipeline
+    from appliance.service.loop import Service
+    from appliance.vision.motion import MotionDetector
+
+    class Appearing(SyntheticSource):
+        """The synthetic scene with its third walker hidden until ``appear_at`` seconds."""
+
+        appear_at = 1e9
+
+        def render(self, t: float) -> np.ndarray:
+            hidden = t < self.appear_at
+            saved = self.walkers
+            if hidden:
+                self.walkers = [w for i, w in enumerate(saved) if i != 2]
+            try:
+                return super().render(t)
+            finally:
+                self.walkers = saved
+
+    class SlowMotion(MotionDetector):
+        """The motion detector at a real detector's cost (the shared YOLOX-Nano's six sections on these cores)."""
+
+        delay = args.detect_ms / 1e3
+
+        def detect(self, frame):
+            time.sleep(self.delay)
+            return super().detect(frame)
+
+    rng = np.random.default_rng(0)
+    delays: dict[str, list[float]] = {m: [] for m in MODES}
+    for trial in range(args.trials):
+        appear_at = float(rng.uniform(2.5, 3.5))
+        for mode in MODES:
+            over = {"inline": {"detection": "inline", "target_fps": 15.0}, "async": {"detection": "async"}}[mode]
+            cfg = with_overrides(
+                ApplianceConfig(),
+                source={"uri": "synthetic", "paced": True},
+                reid={"enabled": False},
+                detector={"backend": "motion"},
+                pipeline=over,
+            )
+            src = Appearing(width=1280, height=640, fps=30.0, paced=True)
+            src.appear_at = appear_at
+            factory = lambda src=src: src  # noqa: E731
+            factory.uri = "synthetic"  # type: ignore[attr-defined]
+            svc = Service(cfg, factory, Pipeline(cfg, detector=SlowMotion(cfg.detection), embedder=None))
+            walker = src.walkers[2]
+            seen_track: list[float] = []
+
+            def listener(message: bytes, walker=walker, seen_track=seen_track, appear_at=appear_at) -> None:
+                body = json.loads(message)
+                t = body["frame"] / 30.0
+                if t < appear_at:
+                    return
+                yaw = (walker.yaw0 + walker.yaw_speed * t + 180.0) % 360.0 - 180.0
+                if not seen_track and any(abs((tr["yaw"] - yaw + 180) % 360 - 180) < 6 for tr in body["tracks"]):
+                    seen_track.append(t - appear_at)
+
+            svc.add_listener(listener)
+            svc.start()
+            try:
+                end = time.monotonic() + appear_at + 4.0
+                while time.monotonic() < end and not seen_track:
+                    time.sleep(0.02)
+            finally:
+                svc.stop()
+            delays[mode].append(seen_track[0] if seen_track else float("nan"))
+            print(
+                f"trial {trial} {mode:6s}: appears at {appear_at:.2f} s, published as a track after {delays[mode][-1] * 1e3:.0f} ms",
+                flush=True,
+            )
+    print(f"\na walker appearing in an empty part of the scene ({args.trials} trials, detector {args.detect_ms:.0f} ms per call, n_init 3)")
+    for mode in MODES:
+        d = np.array(delays[mode]) * 1e3
+        print(
+            f"{mode:6s}: first published track after median {np.nanmedian(d):.0f} ms, max {np.nanmax(d):.0f} ms, missed {int(np.isnan(d).sum())}"
+        )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="part", required=True)
+    d = sub.add_parser("daemon")
+    d.add_argument("--seconds", type=float, default=60.0)
+    d.add_argument("--warmup", type=float, default=10.0)
+    d.add_argument("--turns", type=int, default=1)
+    d.set_defaults(func=daemon)
+    a = sub.add_parser("appear")
+    a.add_argument("--trials", type=int, default=6)
+    a.add_argument("--detect-ms", type=float, default=60.0)
+    a.set_defaults(func=appear)
+    args = p.parse_args()
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()
