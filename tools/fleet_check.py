@@ -159,6 +159,7 @@ def run_daemon(cfg: Path, seconds: float, warmup: float, scrape: bool) -> dict:
     frames = s1["frames_processed"] - s0["frames_processed"]
     return {
         "processed_fps": frames / (t1 - t0),
+        "detections_per_s": (s1["frames_detected"] - s0["frames_detected"]) / (t1 - t0),
         "camera_fps": (s1["frames_captured"] - s0["frames_captured"]) / (t1 - t0),
         "ws_p95": s1["latency_ms_p95"],
         "mqtt_connected": s1.get("mqtt_connected"),
@@ -201,6 +202,9 @@ def overhead(args) -> None:
     off = statistics.mean(r["processed_fps"] for r in results["off"])
     on = statistics.mean(r["processed_fps"] for r in results["on"])
     print(f"\nprocessed fps: outlets off {off:.2f}, on {on:.2f} (ratio {on / off:.3f}; {args.turns} turns of {args.seconds:.0f} s each)")
+    d_off = statistics.mean(r["detections_per_s"] for r in results["off"])
+    d_on = statistics.mean(r["detections_per_s"] for r in results["on"])
+    print(f"detections per second: outlets off {d_off:.2f}, on {d_on:.2f} (ratio {d_on / d_off:.3f})")
     print(
         f"capture -> MQTT subscriber latency: p50 {pct(latencies, 50):.1f} ms, p95 {pct(latencies, 95):.1f} ms ({len(latencies)} messages)"
     )
