@@ -252,6 +252,15 @@ def test_mqtt_config_is_validated():
         MqttConfig(device="robot/1")
 
 
+def test_a_missing_ca_file_is_a_clear_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="mqtt: cannot set up TLS"):
+        MqttPublisher(mqtt_cfg(1883, tls=True, ca_file=str(tmp_path / "no-such-ca.pem")))
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[source]\nuri = "synthetic"\n[mqtt]\nenabled = true\ntls = true\nca_file = "{tmp_path / "no-such-ca.pem"}"\n')
+    r = subprocess.run([sys.executable, "-m", "appliance.cli", "serve", "--config", str(cfg)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "cannot set up TLS" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_the_password_comes_from_a_file_the_environment_or_the_config(tmp_path):
     f = tmp_path / "pw"
     f.write_text("s3cret\n")

@@ -24,6 +24,7 @@ import collections
 import json
 import logging
 import socket
+import ssl
 import threading
 import time
 import uuid
@@ -36,6 +37,7 @@ from paho.mqtt.reasoncodes import ReasonCode
 
 from .. import __version__
 from ..config import MqttConfig
+from ..errors import ConfigError
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +141,10 @@ class MqttPublisher:
         if cfg.username:
             client.username_pw_set(cfg.username, password or None)
         if cfg.tls:
-            client.tls_set(ca_certs=cfg.ca_file or None, certfile=cfg.cert_file or None, keyfile=cfg.key_file or None)
+            try:
+                client.tls_set(ca_certs=cfg.ca_file or None, certfile=cfg.cert_file or None, keyfile=cfg.key_file or None)
+            except (OSError, ValueError, ssl.SSLError) as exc:  # a missing or unreadable CA, certificate or key
+                raise ConfigError(f"mqtt: cannot set up TLS with ca_file / cert_file / key_file: {exc}") from None
         client.will_set(f"{self.base}/available", "offline", qos=1, retain=True)
         client.reconnect_delay_set(max(1, round(cfg.reconnect_min_s)), max(1, round(cfg.reconnect_max_s)))
         client.max_inflight_messages_set(INFLIGHT + 16)
