@@ -12,11 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import signal
-import socket
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -27,31 +23,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from fleet_check import pct  # noqa: E402
+from service_check import free_port, http_get_json, start_server, stop_server  # noqa: E402
+
 from appliance.resources import shared_dir  # noqa: E402
 
 MODES = {
     "inline": '[pipeline]\ndetection = "inline"\ntarget_fps = 15.0\n',
     "async": '[pipeline]\ndetection = "async"\n',
 }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def get_json(port: int, path: str) -> dict:
-    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
-        s.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n".encode())
-        data = b""
-        while chunk := s.recv(65536):
-            data += chunk
-    return json.loads(data.partition(b"\r\n\r\n")[2])
-
-
-def pct(values, q) -> float:
-    return float(np.percentile(values, q)) if len(values) else float("nan")
 
 
 def ws_latencies(port: int, seconds: float, out: list[float]) -> None:
@@ -69,24 +49,15 @@ def run_daemon(mode: str, seconds: float, warmup: float, folder: Path) -> dict:
     cfg = folder / f"{mode}.toml"
     cfg.write_text(f'[source]\nuri = "{clip}"\npaced = true\nloop = true\n' + MODES[mode])
     port = free_port()
-    cmd = [sys.executable, "-m", "appliance.cli", "--log-level", "WARNING", "serve", "--config", str(cfg), "--port", str(port)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=ROOT)
+    proc = start_server(None, port, config=cfg)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            try:
-                if get_json(port, "/health").get("ready"):
-                    break
-            except OSError:
-                time.sleep(0.5)
         time.sleep(warmup)
-        s0, t0 = get_json(port, "/stats"), time.monotonic()
+        s0, t0 = http_get_json(port, "/stats"), time.monotonic()
         lat: list[float] = []
         ws_latencies(port, seconds, lat)
-        s1, t1 = get_json(port, "/stats"), time.monotonic()
+        s1, t1 = http_get_json(port, "/stats"), time.monotonic()
     finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(15)
+        stop_server(proc)
     d = {k: s1[k] - s0[k] for k in ("frames_processed", "frames_captured", "frames_detected")}
     return {
         "camera_fps": d["frames_captured"] / (t1 - t0),

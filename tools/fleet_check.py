@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+import urllib.request
 from pathlib import Path
 
 import numpy as np
@@ -32,15 +33,11 @@ from paho.mqtt.enums import CallbackAPIVersion, MQTTProtocolVersion
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from service_check import free_port, http_get_json, start_server, stop_server  # noqa: E402
+
 from appliance.config import MqttConfig  # noqa: E402
 from appliance.resources import shared_dir  # noqa: E402
 from appliance.service.mqtt import MqttPublisher  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def pct(values, q) -> float:
@@ -120,42 +117,21 @@ def write_config(folder: Path, clip: str, outlets: bool, broker_port: int, name:
     return path
 
 
-def stats(port: int, path: str = "/stats") -> dict:
-    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
-        s.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n".encode())
-        data = b""
-        while chunk := s.recv(65536):
-            data += chunk
-    body = data.partition(b"\r\n\r\n")[2]
-    return json.loads(body) if path != "/metrics" else {"bytes": len(body)}
-
-
 def run_daemon(cfg: Path, seconds: float, warmup: float, scrape: bool) -> dict:
     port = free_port()
-    # this checkout's code, whichever venv runs it
-    cmd = [sys.executable, "-m", "appliance.cli", "--log-level", "WARNING", "serve", "--config", str(cfg), "--port", str(port)]
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+    proc = start_server(None, port, config=cfg)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            try:
-                if stats(port, "/health").get("ready"):
-                    break
-            except OSError:
-                time.sleep(0.5)
         time.sleep(warmup)
-        s0, t0 = stats(port), time.monotonic()
+        s0, t0 = http_get_json(port, "/stats"), time.monotonic()
         next_scrape = t0
         while time.monotonic() - t0 < seconds:
             if scrape and time.monotonic() >= next_scrape:
-                stats(port, "/metrics")  # as Prometheus would, every 5 s
+                urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read()  # as Prometheus would, every 5 s
                 next_scrape += 5.0
             time.sleep(0.2)
-        s1, t1 = stats(port), time.monotonic()
+        s1, t1 = http_get_json(port, "/stats"), time.monotonic()
     finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(15)
+        stop_server(proc)
     frames = s1["frames_processed"] - s0["frames_processed"]
     return {
         "processed_fps": frames / (t1 - t0),

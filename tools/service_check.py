@@ -32,7 +32,8 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(source: str, port: int, extra_env: dict | None = None) -> subprocess.Popen:
+def start_server(source: str | None, port: int, extra_env: dict | None = None, config: Path | None = None) -> subprocess.Popen:
+    """`appliance serve` of this checkout (PYTHONPATH: whichever venv runs it) on ``port``, once /health says ready."""
     exe = ROOT / ".venv" / "bin" / "appliance"
     cmd = [
         str(exe) if exe.exists() else sys.executable,
@@ -40,12 +41,13 @@ def start_server(source: str, port: int, extra_env: dict | None = None) -> subpr
         "--log-level",
         "WARNING",
         "serve",
-        "--source",
-        source,
+        *(["--source", source] if source else []),
+        *(["--config", str(config)] if config else []),
         "--port",
         str(port),
     ]
-    proc = subprocess.Popen(cmd, env={**os.environ, **(extra_env or {})}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    env = {**os.environ, "PYTHONPATH": str(ROOT), **(extra_env or {})}
+    proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         try:

@@ -58,6 +58,20 @@ def _stage_medians(arr: np.ndarray, boxes: list[int]) -> dict[str, Any]:
     }
 
 
+def _detect_header(frames: list[np.ndarray], threads: int, cfg) -> dict[str, Any]:
+    """What every detection benchmark reports first: the frames, threads and layout measured."""
+    h, w = frames[0].shape[:2]
+    dc = cfg.detector
+    return {
+        "frame_size": f"{w}x{h}",
+        "frames": len(frames),
+        "threads": threads,
+        "sections": cfg.detection.sections,
+        "input": f"{dc.input_width}x{dc.input_height}",
+        "variants": {},
+    }
+
+
 def bench_detect(args) -> int:
     from ..config import load_config
     from ..errors import ModelError
@@ -86,15 +100,7 @@ def bench_detect(args) -> int:
     }
     times, boxes = _time_variants(variants, frames)
 
-    h, w = frames[0].shape[:2]
-    result: dict[str, Any] = {
-        "frame_size": f"{w}x{h}",
-        "frames": len(frames),
-        "threads": threads,
-        "sections": cfg.detection.sections,
-        "input": f"{dc.input_width}x{dc.input_height}",
-        "variants": {},
-    }
+    result = _detect_header(frames, threads, cfg)
     runs_on = getattr(backend, "provider", "cpu")
     if runs_on != "cpu":
         result["provider"] = runs_on
@@ -195,16 +201,7 @@ def _bench_providers(args, cfg, path, frames: list[np.ndarray], threads: int, pr
     }
     times, boxes = _time_variants(variants, frames)
 
-    h, w = frames[0].shape[:2]
-    result: dict[str, Any] = {
-        "frame_size": f"{w}x{h}",
-        "frames": len(frames),
-        "threads": threads,
-        "sections": cfg.detection.sections,
-        "input": f"{dc.input_width}x{dc.input_height}",
-        "variants": {},
-        "skipped": skipped,
-    }
+    result = {**_detect_header(frames, threads, cfg), "skipped": skipped}
     for strategy in BENCH_STRATEGIES:
         base = f"{strategy} cpu"
         for label, (provider, precision, backend) in runs.items():

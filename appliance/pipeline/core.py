@@ -211,23 +211,27 @@ class Pipeline:
 
     def run_detection(self, job: DetectionJob) -> DetectionResult:
         """Detect, embed and update on the job's own copy of the tracks (the worker's thread; the live tracks are not touched)."""
+        dets, times = self._detect_and_update(job.tracker, job.image, job.index)
+        return DetectionResult(job.index, job.tracker, dets, times)
+
+    def _detect_and_update(self, tracker: Tracker, image: np.ndarray, index: int) -> tuple[Detections, FrameTimes]:
+        """One frame's detection, the prediction, re-id where needed and the update of ``tracker``; the stages' times."""
         times = FrameTimes()
         t0 = time.perf_counter()
-        dets = self.detector.detect(job.image)
+        dets = self.detector.detect(image)
         t1 = time.perf_counter()
-        tracker = job.tracker
         tracker.predict()
         features = None
         if self.embedder is not None and len(dets):
             need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame)
             features = np.full((len(dets), self.embedder.dim), np.nan, np.float32)
             if need.any():
-                features[need] = self.embedder.embed(job.image, dets.boxes[need], cylinder=self.cylinder)
+                features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder)
             times.crops = int(need.sum())
         t2 = time.perf_counter()
-        tracker.update(dets.boxes, dets.scores, features, frame_index=job.index)
+        tracker.update(dets.boxes, dets.scores, features, frame_index=index)
         times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
-        return DetectionResult(job.index, tracker, dets, times)
+        return dets, times
 
     def apply_detection(self, result: DetectionResult) -> int | None:
         """Make ``result``'s tracks the live ones, carried through the frames since its own; returns how many frames late it was.
@@ -260,35 +264,18 @@ class Pipeline:
         detector and carries the tracks on their Kalman prediction (the
         real-time loop's way to stay within its budget).
         """
+        if not detect:
+            return self.track(image, index, timestamp, external)[0]
         h, w = image.shape[:2]
-        times = FrameTimes()
         tracker = self._tracker_for((w, h))
         self._frame_interval(timestamp)
         t_ego = time.perf_counter()
         ego = self._follow_camera(tracker, image, external)
         ego_ms = (time.perf_counter() - t_ego) * 1e3
-        if not detect:
-            t0 = time.perf_counter()
-            tracker.predict(detection_follows=False)
-            views = self.views(tracker, w, h)
-            times.track_ms = (time.perf_counter() - t0) * 1e3 + ego_ms
-            return TrackedFrame(index, timestamp, (w, h), views, Detections.empty(), times, detected=False, ego=ego)
+        dets, times = self._detect_and_update(tracker, image, index)
         t0 = time.perf_counter()
-        dets = self.detector.detect(image)
-        t1 = time.perf_counter()
-        tracker.predict()
-        features = None
-        if self.embedder is not None and len(dets):
-            need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame)
-            features = np.full((len(dets), self.embedder.dim), np.nan, np.float32)
-            if need.any():
-                features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder)
-            times.crops = int(need.sum())
-        t2 = time.perf_counter()
-        tracker.update(dets.boxes, dets.scores, features, frame_index=index)
         views = self.views(tracker, w, h)
-        t3 = time.perf_counter()
-        times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3 + ego_ms
+        times.track_ms += (time.perf_counter() - t0) * 1e3 + ego_ms
         return TrackedFrame(index, timestamp, (w, h), views, dets, times, ego=ego)
 
     def views(self, tracker: Tracker, w: int, h: int) -> list[TrackView]:

@@ -103,10 +103,8 @@ class Service:
         self._listeners_lock = threading.Lock()
         self.published: Published | None = None
         self.started_at = time.monotonic()
-        self.async_detection = cfg.pipeline.detection == "async"
-        self.worker = (
-            DetectionWorker(self.pipeline.run_detection, lambda: _lower_priority(cfg.pipeline.nice)) if self.async_detection else None
-        )
+        async_detection = cfg.pipeline.detection == "async"
+        self.worker = DetectionWorker(self.pipeline.run_detection, lambda: _lower_priority(cfg.pipeline.nice)) if async_detection else None
         self.detect_interval = 1
         self.detections_late = 0  # async results dropped: superseded, or over max_detection_lag frames late
         self._lag_ema = 0.0
