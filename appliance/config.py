@@ -37,9 +37,17 @@ class DetectionConfig(_Section):
     keep_fraction: float = Field(0.5, gt=0.0, le=1.0)
     merge_iou: float = Field(0.5, gt=0.0, le=1.0)
     parallel: Literal["auto", "batch", "threads", "sequential"] = "auto"
+    # Sections one detector call takes (0: all). Fewer: the detector's time goes first to the sections
+    # with people (vision.schedule), and every section is still detected at least every scan_period_s
+    # (sooner when the calls are fast enough), those with tracks every track_period_s where they fit.
+    sections_per_call: int = Field(0, ge=0, le=64)
+    scan_period_s: float = Field(0.5, gt=0.0, le=60.0)
+    track_period_s: float = Field(0.2, gt=0.0, le=60.0)
 
     @model_validator(mode="after")
     def _check_layout(self):
+        if self.sections_per_call > self.sections:
+            raise ValueError(f"sections_per_call ({self.sections_per_call}) must not exceed sections ({self.sections})")
         if self.band_pitch_top <= self.band_pitch_bottom:
             raise ValueError("band_pitch_top must be greater than band_pitch_bottom")
         if self.section_width > self.resize_width:

@@ -1,40 +1,12 @@
-import cv2
 import numpy as np
 import pytest
+from blob_detector import RedBlobBackend, frame_with_red
 
 from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig
 from appliance.vision.detect import BandDetector, SectionedDetector, build_detector
+from appliance.vision.detections import SectionSelecting
 from appliance.vision.motion import MotionDetector
-
-
-class RedBlobBackend:
-    """A stand-in detector that finds pure red rectangles in each section image."""
-
-    name = "red"
-    fixed_input_size = None
-
-    def __init__(self):
-        self.calls = 0
-
-    def infer(self, images, intra_threads):
-        self.calls += 1
-        out = []
-        for img in images:
-            mask = ((img[..., 2] > 200) & (img[..., 1] < 50) & (img[..., 0] < 50)).astype(np.uint8)
-            n, _, stats, _ = cv2.connectedComponentsWithStats(mask)
-            out.append(np.array([[*stats[i, :4], 0.9] for i in range(1, n)], float).reshape(-1, 5))
-        return out
-
-
-def frame_with_red(boxes, w=1280, h=720):
-    img = np.full((h, w, 3), 90, np.uint8)
-    for x, y, bw, bh in boxes:
-        for shift in (-w, 0):  # the part beyond the seam continues at x = 0
-            x0, x1 = max(0, int(x + shift)), min(w, int(x + shift + bw))
-            if x1 > x0:
-                img[y : y + bh, x0:x1] = (0, 0, 255)
-    return img
 
 
 @pytest.fixture
@@ -62,6 +34,33 @@ def test_only_middle_parts_are_kept(cfg):
     dets = det.detect(frame_with_red([(600, 320, 40, 120)]))
     # center x = 620 lies in the middle part of section 2 (keep 533..746 in input px)
     assert dets.sections.tolist() == [2]
+
+
+@pytest.mark.parametrize("strategy", ["batch", "threads", "sequential"])
+def test_a_call_on_some_sections_runs_the_model_on_those_only(cfg, strategy):
+    """Keep middles at 1280 px: section k keeps 213.3k + 106.7 .. 213.3k + 320 (section 5 wraps the seam)."""
+    backend = RedBlobBackend()
+    det = SectionedDetector(backend, cfg.detection, cfg.detector, strategy, 2)
+    people = [(600, 320, 40, 120), (1000, 320, 40, 120), (530, 300, 40, 120), (1250, 300, 50, 150)]
+    frame = frame_with_red(people)
+    everyone = det.detect(frame)
+    assert len(everyone) == 4 and backend.images == 6
+    backend.images = 0
+    dets = det.detect(frame, sections=[4, 2])
+    assert backend.images == 2
+    # 620 (section 2's), 1020 (4's), 550 (2's; section 1 is skipped but 2 has it); the seam person is 5's and 0's
+    np.testing.assert_allclose(np.sort(dets.boxes[:, 0]), [530, 600, 1000], atol=4)
+    assert sorted(dets.sections.tolist()) == [2, 2, 4]
+    # section 1 alone looks after 266.7..586.7 (its own middle and the near parts of 0 and 2): 550, not 620
+    dets = det.detect(frame, sections=[1])
+    np.testing.assert_allclose(dets.boxes[:, 0], [530], atol=4)
+    assert dets.sections.tolist() == [1]
+    with pytest.raises(ValueError, match="among the 6 sections"):
+        det.detect(frame, sections=[6])
+    with pytest.raises(ValueError, match="among the 6 sections"):
+        det.detect(frame, sections=[])
+    assert isinstance(det, SectionSelecting) and not isinstance(BandDetector(backend, cfg.detection, cfg.detector, 1), SectionSelecting)
+    det.close()
 
 
 def test_person_on_section_border_not_duplicated(cfg):

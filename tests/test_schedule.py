@@ -7,7 +7,14 @@ import pytest
 from appliance import geometry
 from appliance.config import ApplianceConfig
 from appliance.vision.detect import SectionedDetector
-from appliance.vision.schedule import SectionPlan, SectionScheduler, section_in_layout, section_of
+from appliance.vision.schedule import (
+    SectionPlan,
+    SectionScheduler,
+    covered_by_subset,
+    kept_by_subset,
+    section_in_layout,
+    section_of,
+)
 
 N = 6  # the default layout
 
@@ -309,3 +316,61 @@ def test_overlapping_middles_pick_the_nearest_centre():
         assert abs(geometry.circular_dx(x, centre, 2880)) <= 240.0 + 1e-9
     assert section_in_layout(700.0, lay, 2880) == 0 and section_in_layout(740.0, lay, 2880) == 1
     assert section_in_layout(720.0, lay, 2880) == 0  # equidistant: the lower index
+
+
+# -- what a call on some of the sections keeps -------------------------------------------------------
+
+
+def default_layout(w=1280, h=720):
+    c = ApplianceConfig().detection
+    return geometry.section_layout(
+        w, h, c.band_pitch_top, c.band_pitch_bottom, c.resize_width, c.sections, c.section_width, c.section_stride, c.keep_fraction
+    )
+
+
+def owner(x, layout, w):
+    return [s.index for s in layout if geometry.in_keep_zone(np.array([x % w]), s, w)[0]][0]
+
+
+def test_a_call_on_all_sections_keeps_each_box_in_its_own_section_only():
+    layout, w = default_layout(), 1280.0
+    xs = np.linspace(0, w, 97, endpoint=False)
+    for k in range(N):
+        kept = kept_by_subset(xs, np.full(len(xs), k), layout, range(N), w)
+        np.testing.assert_array_equal(kept, geometry.in_keep_zone(xs, layout[k], w))
+
+
+def test_a_section_looks_after_the_near_part_of_a_skipped_neighbour():
+    """Keep middles of 1280 px: section 1 keeps 320..533; its extended middle reaches 266.7..586.7."""
+    layout, w = default_layout(), 1280.0
+    xs = np.array([300.0, 400.0, 560.0, 600.0, 900.0])
+    # only section 1: its own middle, and 560 (section 2's, skipped) but not 600 (too near its picture's edge)
+    assert kept_by_subset(xs, np.full(5, 1), layout, [1], w).tolist() == [True, True, True, False, False]
+    # sections 1 and 2: 560 belongs to section 2, which the call takes: section 1 leaves it
+    assert kept_by_subset(xs, np.full(5, 1), layout, [1, 2], w).tolist() == [True, True, False, False, False]
+    assert kept_by_subset(xs, np.full(5, 2), layout, [1, 2], w).tolist() == [False, False, True, True, False]
+    # a box reported by a section the call does not take is never kept
+    assert not kept_by_subset(xs, np.full(5, 3), layout, [1, 2], w).any()
+
+
+def test_no_box_is_kept_twice_and_every_kept_point_is_covered():
+    layout, w = default_layout(), 1280.0
+    xs = np.linspace(0, w, 640, endpoint=False)
+    rng = random.Random(3)
+    for _ in range(40):
+        subset = rng.sample(range(N), rng.randint(1, N))
+        per_section = np.stack([kept_by_subset(xs, np.full(len(xs), k), layout, subset, w) for k in range(N)])
+        assert per_section.sum(axis=0).max() <= 1  # at most one section keeps a box at any x
+        seen, kept = covered_by_subset(xs, layout, subset, w)
+        np.testing.assert_array_equal(kept, per_section.any(axis=0))
+        assert not (kept & ~seen).any()
+        for x in xs[kept]:  # a kept point lies in the own middle of a chosen section or of a skipped neighbour
+            assert owner(x, layout, w) in subset or any(abs((owner(x, layout, w) - k + 3) % N - 3) == 1 for k in subset)
+
+
+def test_coverage_wraps_around_the_seam():
+    layout, w = default_layout(), 1280.0
+    # section 5 covers 1066.7..1493.3 (wrapping to 213.3), keeps 1173.3..1386.7 (wrapping to 106.7)
+    seen, kept = covered_by_subset(np.array([20.0, 150.0, 200.0, 600.0, 1100.0]), layout, [5], w)
+    assert seen.tolist() == [True, True, True, False, True]
+    assert kept.tolist() == [True, True, False, False, False]

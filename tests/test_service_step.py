@@ -38,7 +38,7 @@ class ScriptedPipeline:
 
     def __init__(self, clock, detect_ms, script=None):
         self.clock, self.detect_ms = clock, detect_ms
-        self.detector, self.embedder, self.tracker = FakeDetector(), None, None
+        self.detector, self.embedder, self.tracker, self.scheduler = FakeDetector(), None, None, None
         self.script = script or (lambda n: [])
         self.calls = []
 

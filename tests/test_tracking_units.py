@@ -111,3 +111,77 @@ def test_kalman_equals_the_textbook_equations():
     m3, c3 = kf.update(m2, c2, z)
     np.testing.assert_allclose(m3, want_m, rtol=1e-9)
     np.testing.assert_allclose(c3, want_c, rtol=1e-7, atol=1e-7)
+
+
+# -- detections that looked at part of the panorama --------------------------------------------------
+
+
+def confirmed_tracker(boxes, frames=4):
+    from appliance.tracking import Tracker
+
+    tr = Tracker(640.0, n_init=2, max_age=3)
+    for _ in range(frames):
+        tr.step(np.array(boxes, float), np.full(len(boxes), 0.9))
+    assert all(t.is_confirmed() for t in tr.tracks)
+    return tr
+
+
+def test_a_track_the_detection_did_not_look_at_is_neither_matched_nor_missed():
+    from appliance.tracking import Coverage
+
+    tr = confirmed_tracker([[100, 100, 20, 50], [400, 100, 20, 50]])
+    ids = [t.track_id for t in tr.tracks]
+    only_first = Coverage(np.array([True, False]), np.array([True, False]))
+    for _ in range(10):  # far beyond max_age: the second track must survive, unmissed
+        tr.predict(coverage=only_first)
+        tr.update(np.array([[100, 100, 20, 50.0]]), np.array([0.9]), coverage=only_first)
+    assert [t.track_id for t in tr.tracks] == ids
+    assert [t.time_since_update for t in tr.tracks] == [0, 0]
+    # the same frames with a full detection that finds only the first person: the second one dies
+    tr.predict()
+    tr.update(np.array([[100, 100, 20, 50.0]]), np.array([0.9]))
+    assert tr.tracks[1].time_since_update == 1
+    for _ in range(4):
+        tr.step(np.array([[100, 100, 20, 50.0]]), np.array([0.9]))
+    assert [t.track_id for t in tr.tracks] == ids[:1]
+
+
+def test_a_seen_track_may_match_a_detection_and_a_box_outside_never_takes_an_unseen_track():
+    from appliance.tracking import Coverage
+
+    tr = confirmed_tracker([[100, 100, 20, 50], [400, 100, 20, 50]])
+    ids = [t.track_id for t in tr.tracks]
+    # both seen (in the picture), the second not expected: it matches the box that is there, or is left alone
+    seen_only = Coverage(np.array([True, True]), np.array([True, False]))
+    tr.predict(coverage=seen_only)
+    tr.update(np.array([[100, 100, 20, 50.0], [402, 100, 20, 50.0]]), np.array([0.9, 0.9]), coverage=seen_only)
+    assert [t.track_id for t in tr.tracks] == ids and tr.tracks[1].mean[0] > 410.5
+    tr.predict(coverage=seen_only)
+    tr.update(np.array([[100, 100, 20, 50.0]]), np.array([0.9]), coverage=seen_only)
+    assert tr.tracks[1].time_since_update == 0  # not expected: no miss
+    # not seen: a box right on it starts a new track instead of updating the unseen one
+    unseen = Coverage(np.array([True, False]), np.array([True, False]))
+    tr.predict(coverage=unseen)
+    tr.update(np.array([[100, 100, 20, 50.0], [402, 100, 20, 50.0]]), np.array([0.9, 0.9]), coverage=unseen)
+    assert len(tr.tracks) == 3 and tr.tracks[2].hits == 1
+
+
+def test_a_tentative_track_outside_the_detection_survives():
+    from appliance.tracking import Coverage, Tracker
+
+    tr = Tracker(640.0, n_init=3)
+    tr.step(np.array([[100, 100, 20, 50.0], [400, 100, 20, 50.0]]), np.array([0.9, 0.9]))
+    cov = Coverage(np.array([True, False]), np.array([True, False]))
+    tr.predict(coverage=cov)
+    tr.update(np.zeros((0, 4)), np.zeros(0), coverage=cov)
+    assert len(tr.tracks) == 1 and tr.tracks[0].mean[0] > 300  # the first died at its miss, the second waits
+
+
+def test_coverage_must_fit_the_tracks():
+    from appliance.tracking import Coverage
+
+    with pytest.raises(ValueError, match="subset"):
+        Coverage(np.array([False]), np.array([True]))
+    tr = confirmed_tracker([[100, 100, 20, 50]])
+    with pytest.raises(ValueError, match="coverage of 2 tracks for 1"):
+        tr.predict(coverage=Coverage(np.ones(2, bool), np.ones(2, bool)))

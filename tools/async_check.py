@@ -5,7 +5,9 @@
     python tools/async_check.py appear --trials 6      # a walker appearing in an empty part of the panorama: time to first detection
 
 "inline" is the former default (target_fps 15, the loop detects every k-th frame itself);
-"async" the new one (every frame, detection on its worker). The modes take turns.
+"async" the new one (every frame, detection on its worker, all six sections per call);
+"scheduled" async with ``detection.sections_per_call`` sections per call (``--per-call``, default 3),
+chosen where the people are (vision.schedule). The modes take turns.
 """
 
 from __future__ import annotations
@@ -28,10 +30,23 @@ from service_check import free_port, http_get_json, start_server, stop_server  #
 
 from appliance.resources import shared_dir  # noqa: E402
 
-MODES = {
-    "inline": '[pipeline]\ndetection = "inline"\ntarget_fps = 15.0\n',
-    "async": '[pipeline]\ndetection = "async"\n',
-}
+MODES = ("inline", "async", "scheduled")
+
+
+def mode_toml(mode: str, per_call: int) -> str:
+    return {
+        "inline": '[pipeline]\ndetection = "inline"\ntarget_fps = 15.0\n',
+        "async": '[pipeline]\ndetection = "async"\n',
+        "scheduled": f'[pipeline]\ndetection = "async"\n[detection]\nsections_per_call = {per_call}\n',
+    }[mode]
+
+
+def mode_overrides(mode: str, per_call: int) -> dict:
+    return {
+        "inline": {"pipeline": {"detection": "inline", "target_fps": 15.0}},
+        "async": {"pipeline": {"detection": "async"}},
+        "scheduled": {"pipeline": {"detection": "async"}, "detection": {"sections_per_call": per_call}},
+    }[mode]
 
 
 def ws_latencies(port: int, seconds: float, out: list[float]) -> None:
@@ -44,10 +59,10 @@ def ws_latencies(port: int, seconds: float, out: list[float]) -> None:
             out.append((time.time() - msg["timestamp"]) * 1e3)
 
 
-def run_daemon(mode: str, seconds: float, warmup: float, folder: Path) -> dict:
+def run_daemon(mode: str, seconds: float, warmup: float, folder: Path, per_call: int) -> dict:
     clip = shared_dir() / "media" / "app360_meeting.mp4"
     cfg = folder / f"{mode}.toml"
-    cfg.write_text(f'[source]\nuri = "{clip}"\npaced = true\nloop = true\n' + MODES[mode])
+    cfg.write_text(f'[source]\nuri = "{clip}"\npaced = true\nloop = true\n' + mode_toml(mode, per_call))
     port = free_port()
     proc = start_server(None, port, config=cfg)
     try:
@@ -59,12 +74,17 @@ def run_daemon(mode: str, seconds: float, warmup: float, folder: Path) -> dict:
     finally:
         stop_server(proc)
     d = {k: s1[k] - s0[k] for k in ("frames_processed", "frames_captured", "frames_detected")}
+    per_section = [(b - a) / max(1, d["frames_processed"]) for a, b in zip(s0["section_detections"], s1["section_detections"])]
     return {
         "camera_fps": d["frames_captured"] / (t1 - t0),
         "processed_fps": d["frames_processed"] / (t1 - t0),
         "processed_ratio": d["frames_processed"] / max(1, d["frames_captured"]),
         "detections_per_s": d["frames_detected"] / (t1 - t0),
         "fresh_fraction": d["frames_detected"] / max(1, d["frames_processed"]),
+        # per section: the fraction of processed frames after which that section had a fresh detection
+        "section_fresh_min": min(per_section) if per_section else float("nan"),
+        "section_fresh_max": max(per_section) if per_section else float("nan"),
+        "section_age_max_s": max((a for a in s1["section_age_s"] if a is not None), default=float("nan")),
         "lag_frames": s1.get("detection_lag_frames", 0.0),
         "detect_ms": s1["detect_ms"],
         "ws_p50": pct(lat[len(lat) // 10 :], 50),
@@ -77,7 +97,7 @@ def daemon(args) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for turn in range(args.turns):
             for mode in MODES:
-                r = run_daemon(mode, args.seconds, args.warmup, Path(tmp))
+                r = run_daemon(mode, args.seconds, args.warmup, Path(tmp), args.per_call)
                 results[mode].append(r)
                 print(f"turn {turn} {mode:6s} " + "  ".join(f"{k} {v:.3g}" for k, v in r.items()), flush=True)
     print(f"\nthe meeting clip paced at 29.97 fps, {args.turns} turns of {args.seconds:.0f} s per mode")
@@ -91,11 +111,14 @@ def daemon(args) -> None:
 
 
 def appear(args) -> None:
+    from appliance import geometry
     from appliance.camera.synthetic import SyntheticSource
     from appliance.config import ApplianceConfig, with_overrides
     from appliance.pipeline import Pipeline
     from appliance.service.loop import Service
+    from appliance.vision.detections import Detections
     from appliance.vision.motion import MotionDetector
+    from appliance.vision.schedule import covered_by_subset
 
     class Appearing(SyntheticSource):
         """The synthetic scene with its third walker hidden until ``appear_at`` seconds."""
@@ -113,26 +136,48 @@ def appear(args) -> None:
                 self.walkers = saved
 
     class SlowMotion(MotionDetector):
-        """The motion detector at a real detector's cost (the shared YOLOX-Nano's six sections on these cores)."""
+        """The motion detector at a real detector's cost (the shared YOLOX-Nano's six sections on these cores),
+        that can look at some sections only, at that share of the cost (as the sectioned detector)."""
 
         delay = args.detect_ms / 1e3
 
-        def detect(self, frame):
-            time.sleep(self.delay)
-            return super().detect(frame)
+        def sections_for(self, width: int, height: int):
+            c = self.cfg
+            return geometry.section_layout(
+                width,
+                height,
+                c.band_pitch_top,
+                c.band_pitch_bottom,
+                c.resize_width,
+                c.sections,
+                c.section_width,
+                c.section_stride,
+                c.keep_fraction,
+            )
+
+        def detect(self, frame, sections=None):
+            n = self.cfg.sections
+            time.sleep(self.delay * (n if sections is None else len(sections)) / n)
+            dets = super().detect(frame)
+            if sections is None or not len(dets):
+                return dets
+            h, w = frame.shape[:2]
+            _, kept = covered_by_subset(np.mod(dets.boxes[:, 0] + dets.boxes[:, 2] / 2, w), self.sections_for(w, h), sections, w)
+            return Detections(dets.boxes[kept], dets.scores[kept], dets.sections[kept])
 
     rng = np.random.default_rng(0)
     delays: dict[str, list[float]] = {m: [] for m in MODES}
     for trial in range(args.trials):
         appear_at = float(rng.uniform(2.5, 3.5))
         for mode in MODES:
-            over = {"inline": {"detection": "inline", "target_fps": 15.0}, "async": {"detection": "async"}}[mode]
+            over = mode_overrides(mode, args.per_call)
             cfg = with_overrides(
                 ApplianceConfig(),
                 source={"uri": "synthetic", "paced": True},
                 reid={"enabled": False},
                 detector={"backend": "motion"},
-                pipeline=over,
+                pipeline=over["pipeline"],
+                detection=over.get("detection", {}),
             )
             src = Appearing(width=1280, height=640, fps=30.0, paced=True)
             src.appear_at = appear_at
@@ -179,10 +224,12 @@ def main() -> None:
     d.add_argument("--seconds", type=float, default=60.0)
     d.add_argument("--warmup", type=float, default=10.0)
     d.add_argument("--turns", type=int, default=1)
+    d.add_argument("--per-call", type=int, default=3, help="sections per detector call in the scheduled mode")
     d.set_defaults(func=daemon)
     a = sub.add_parser("appear")
     a.add_argument("--trials", type=int, default=6)
     a.add_argument("--detect-ms", type=float, default=60.0)
+    a.add_argument("--per-call", type=int, default=3, help="sections per detector call in the scheduled mode")
     a.set_defaults(func=appear)
     args = p.parse_args()
     args.func(args)

@@ -17,11 +17,12 @@ import numpy as np
 from .. import geometry
 from ..config import ApplianceConfig, TrackerConfig, with_overrides
 from ..rotation import carry_states_through_rotation
-from ..tracking import KalmanFilter, Tracker
+from ..tracking import Coverage, KalmanFilter, Tracker
 from ..tracking.track import xyah_to_boxes
 from ..vision.detect import build_detector
-from ..vision.detections import Detections, Detector
+from ..vision.detections import Detections, Detector, SectionSelecting
 from ..vision.reid import ReidEmbedder, build_embedder
+from ..vision.schedule import SectionScheduler, covered_by_subset, section_in_layout
 from .ego import CameraMotion, EgoMotion
 
 
@@ -84,6 +85,8 @@ class DetectionJob:
     timestamp: float
     image: np.ndarray
     tracker: Tracker
+    #: the sections to detect (the scheduler's plan); None: all, no scheduler
+    sections: tuple[int, ...] | None = None
 
 
 @dataclass
@@ -94,6 +97,7 @@ class DetectionResult:
     tracker: Tracker
     detections: Detections
     times: FrameTimes
+    sections: tuple[int, ...] | None = None
 
 
 def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
@@ -137,11 +141,16 @@ class Pipeline:
         self._size: tuple[int, int] | None = None
         self._last_timestamp: float | None = None
         self.frame_interval = 1.0 / fps  # seconds between processed frames, from their timestamps
+        # Seconds of frame time since the first frame, never going back (a looping file, a clock step): the scheduler's clock.
+        self.clock = 0.0
         self._interval_measured = False
         # Delayed measurements: the camera rotations applied since the frame of the job in flight
         # (None where there was none), replayed onto that job's result when it comes back.
         self._replay_from: int | None = None
         self._replay: list[np.ndarray | None] = []
+        # Which sections each detection takes (a sectioned detector only); built with the tracker.
+        self.scheduler: SectionScheduler | None = None
+        self._sections: tuple[geometry.Section, ...] = ()
 
     @property
     def tracker(self) -> Tracker | None:
@@ -152,7 +161,35 @@ class Pipeline:
             self._size = size
             self._tracker = build_tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None)
             self._replay_from = None  # a job for the old frame size has nothing to apply to
+            self.scheduler = self._build_scheduler(size)
         return self._tracker
+
+    def _build_scheduler(self, size: tuple[int, int]) -> SectionScheduler | None:
+        if not isinstance(self.detector, SectionSelecting) or not self.cylinder:
+            return None
+        self._sections = tuple(self.detector.sections_for(*size))
+        n, dc = len(self._sections), self.cfg.detection
+        per_call = min(dc.sections_per_call, n) if dc.sections_per_call else n
+        return SectionScheduler(n, per_call=per_call, scan_period_s=dc.scan_period_s, track_period_s=dc.track_period_s)
+
+    def _plan(self, tracker: Tracker) -> tuple[int, ...] | None:
+        """The sections the detection of this frame takes (None: no scheduler, all of them)."""
+        if self.scheduler is None or self._size is None:
+            return None
+        w = float(self._size[0])
+        occupied: dict[int, float] = {}
+        # a section's claim: its tracks, each counted more the less sure its position (std of x over the box width)
+        for t, x in zip(tracker.tracks, tracker.centers()):
+            k = section_in_layout(float(x), self._sections, w)
+            box_w = max(float(t.mean[2] * t.mean[3]), 1.0)
+            occupied[k] = occupied.get(k, 0.0) + 1.0 + float(np.sqrt(max(t.cov[0, 0], 0.0))) / box_w
+        return self.scheduler.plan(self.clock, occupied).sections
+
+    def section_ages(self) -> list[float | None]:
+        """Seconds (frame time) since each section was last detected; [] without a sectioned detector."""
+        if self.scheduler is None:
+            return []
+        return self.scheduler.ages(self.clock)
 
     def _frame_interval(self, timestamp: float) -> float:
         """Seconds since the previous processed frame, smoothed: what turns per-step velocities into rates."""
@@ -161,6 +198,9 @@ class Pipeline:
             if 0.0 < dt < 10.0:  # a file that starts over, or a clock step, says nothing about the rate
                 self.frame_interval = dt if not self._interval_measured else self.frame_interval + 0.2 * (dt - self.frame_interval)
                 self._interval_measured = True
+                self.clock += dt
+            else:
+                self.clock += self.frame_interval
         self._last_timestamp = timestamp
         return self.frame_interval
 
@@ -200,7 +240,7 @@ class Pipeline:
         ego = self._follow_camera(tracker, image, external)
         job = None
         if start_detection:
-            job = DetectionJob(index, timestamp, image, copy.deepcopy(tracker))
+            job = DetectionJob(index, timestamp, image, copy.deepcopy(tracker), self._plan(tracker))
             self._replay_from, self._replay = index, []
         elif self._replay_from is not None:
             self._replay.append(ego.rotation if _turned(ego) else None)
@@ -211,16 +251,25 @@ class Pipeline:
 
     def run_detection(self, job: DetectionJob) -> DetectionResult:
         """Detect, embed and update on the job's own copy of the tracks (the worker's thread; the live tracks are not touched)."""
-        dets, times = self._detect_and_update(job.tracker, job.image, job.index)
-        return DetectionResult(job.index, job.tracker, dets, times)
+        dets, times = self._detect_and_update(job.tracker, job.image, job.index, job.sections)
+        return DetectionResult(job.index, job.tracker, dets, times, job.sections)
 
-    def _detect_and_update(self, tracker: Tracker, image: np.ndarray, index: int) -> tuple[Detections, FrameTimes]:
-        """One frame's detection, the prediction, re-id where needed and the update of ``tracker``; the stages' times."""
+    def _detect_and_update(
+        self, tracker: Tracker, image: np.ndarray, index: int, sections: tuple[int, ...] | None = None
+    ) -> tuple[Detections, FrameTimes]:
+        """One frame's detection (of ``sections`` only, where given), the prediction, re-id where needed and the
+        update of ``tracker``; the stages' times."""
         times = FrameTimes()
         t0 = time.perf_counter()
-        dets = self.detector.detect(image)
+        coverage = None
+        if sections is not None and len(sections) < len(self._sections) and isinstance(self.detector, SectionSelecting):
+            dets = self.detector.detect(image, sections)
+            seen, kept = covered_by_subset(tracker.centers(), self._sections, sections, float(image.shape[1]))
+            coverage = Coverage(seen, kept)
+        else:
+            dets = self.detector.detect(image)
         t1 = time.perf_counter()
-        tracker.predict()
+        tracker.predict(coverage=coverage)
         features = None
         if self.embedder is not None and len(dets):
             need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame)
@@ -229,7 +278,7 @@ class Pipeline:
                 features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder)
             times.crops = int(need.sum())
         t2 = time.perf_counter()
-        tracker.update(dets.boxes, dets.scores, features, frame_index=index)
+        tracker.update(dets.boxes, dets.scores, features, frame_index=index, coverage=coverage)
         times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
         return dets, times
 
@@ -251,6 +300,8 @@ class Pipeline:
             tracker.predict(detection_follows=False)
         lag = len(self._replay)
         self._tracker, self._replay_from, self._replay = tracker, None, []
+        if self.scheduler is not None and result.sections is not None:
+            self.scheduler.done(result.sections, self.clock)  # in use from now: that is its age's start
         return lag
 
     def process(
@@ -272,7 +323,10 @@ class Pipeline:
         t_ego = time.perf_counter()
         ego = self._follow_camera(tracker, image, external)
         ego_ms = (time.perf_counter() - t_ego) * 1e3
-        dets, times = self._detect_and_update(tracker, image, index)
+        sections = self._plan(tracker)
+        dets, times = self._detect_and_update(tracker, image, index, sections)
+        if self.scheduler is not None and sections is not None:
+            self.scheduler.done(sections, self.clock)
         t0 = time.perf_counter()
         views = self.views(tracker, w, h)
         times.track_ms += (time.perf_counter() - t0) * 1e3 + ego_ms

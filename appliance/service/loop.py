@@ -370,6 +370,7 @@ class Service:
             "detections_failed": self.worker.failed if self.worker is not None else 0,
             "sections_per_frame": sections,
             "sections_skipped": self.frames_coasted * sections,
+            **self._section_stats(),
             "budget_ms": self.budget_ms,
             "frame_ms": self._ema["total_ms"],
             "detect_ms": self._ema["detect_ms"],
@@ -386,6 +387,18 @@ class Service:
             **self.seams.stats(),
             **(self.mqtt.stats() if self.mqtt is not None else {"mqtt_connected": None}),
             **(self.history.stats() if self.history is not None else {}),
+        }
+
+    def _section_stats(self) -> dict:
+        """Per section (sectioned detector): seconds since its last detection (frame time) and how many detections took it."""
+        scheduler = self.pipeline.scheduler
+        if scheduler is None:
+            return {"sections_per_call": None, "section_age_s": [], "section_detections": []}
+        ages = self.pipeline.section_ages()
+        return {
+            "sections_per_call": scheduler.per_call,
+            "section_age_s": [None if a is None else round(a, 3) for a in ages],
+            "section_detections": list(scheduler.counts),
         }
 
     def _ego_stats(self) -> dict:

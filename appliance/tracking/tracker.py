@@ -12,6 +12,10 @@ Per frame: ``predict()`` every track with the Kalman filter, then
    track dies at its first miss, a confirmed one after ``max_age`` misses),
    unmatched detections start tentative tracks, confirmed after ``n_init`` hits.
 
+A detection that looked at part of the panorama only (some of its sections)
+passes a ``Coverage``: tracks outside what it saw are neither matched nor
+missed, and their miss count does not grow.
+
 On the cylinder (``width`` set) the Kalman innovation, the gate and IoU all take
 the short way round the seam, so nothing special happens at x = 0 = W.
 
@@ -26,6 +30,8 @@ anyway every ``reid_refresh_frames``.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .. import geometry
@@ -37,6 +43,24 @@ from .track import Track, TrackState, boxes_to_xyah, xyah_to_boxes
 def box_area(boxes: np.ndarray) -> np.ndarray:
     """Box area: among equally ambiguous detections the larger (nearer) person is embedded first."""
     return boxes[:, 2] * boxes[:, 3]
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """What one detection looked at, per track (``Tracker.tracks`` order), each (N,) bool.
+
+    ``seen``: the track lay in the part of the picture the detector looked at, so a
+    detection may be matched to it. ``expected``: the detector would have kept a box
+    where the track lies (a subset of ``seen``): finding none is a miss. A track
+    outside ``seen`` coasts, as on a frame without detection.
+    """
+
+    seen: np.ndarray
+    expected: np.ndarray
+
+    def __post_init__(self):
+        if self.seen.shape != self.expected.shape or bool((self.expected & ~self.seen).any()):
+            raise ValueError("coverage: expected must be a subset of seen, one flag per track")
 
 
 class Tracker:
@@ -85,12 +109,13 @@ class Tracker:
         self._ctx_cache: dict | None = None
 
     # -- per frame --------------------------------------------------------------------------
-    def predict(self, detection_follows: bool = True) -> None:
+    def predict(self, detection_follows: bool = True, coverage: Coverage | None = None) -> None:
         """Advance every track one frame.
 
         ``detection_follows=False`` coasts: a frame the loop does not detect in
         (to keep within its time budget) moves the tracks on their prediction
-        without counting as a miss.
+        without counting as a miss. ``coverage``: a detection follows that looks
+        at part of the panorama; only the tracks it ``expected`` count a miss.
         """
         self.frame += 1
         if not self.tracks:
@@ -98,11 +123,26 @@ class Tracker:
         mean = np.stack([t.mean for t in self.tracks])
         cov = np.stack([t.cov for t in self.tracks])
         mean, cov = self.kf.predict(mean, cov)
-        step = 1 if detection_follows else 0
-        for t, m, c in zip(self.tracks, mean, cov):
+        if coverage is not None:
+            self._check_coverage(coverage)
+            steps = coverage.expected.astype(int) if detection_follows else np.zeros(len(self.tracks), int)
+        else:
+            steps = np.full(len(self.tracks), 1 if detection_follows else 0)
+        for t, m, c, step in zip(self.tracks, mean, cov, steps):
             t.mean, t.cov = m, c
             t.age += 1
-            t.time_since_update += step
+            t.time_since_update += int(step)
+
+    def _check_coverage(self, coverage: Coverage) -> None:
+        if len(coverage.seen) != len(self.tracks):
+            raise ValueError(f"coverage of {len(coverage.seen)} tracks for {len(self.tracks)} tracks")
+
+    def centers(self) -> np.ndarray:
+        """(N,) x of every track's box centre at the next frame (its constant-velocity prediction), wrapped on a cylinder."""
+        if not self.tracks:
+            return np.zeros(0)
+        x = np.array([t.mean[0] + t.mean[4] for t in self.tracks])
+        return np.mod(x, self.width) if self.width else x
 
     def states(self) -> tuple[np.ndarray, np.ndarray]:
         """All tracks' Kalman means (N, 8) and covariances (N, 8, 8), in ``self.tracks`` order."""
@@ -136,7 +176,7 @@ class Tracker:
             return need if not limit else need & (np.arange(len(boxes)) < limit)
         ctx = self._context(boxes)
         if self.reid_skip_unambiguous:
-            for ti, di in self._unambiguous_pairs(ctx):
+            for ti, di in self._unambiguous_pairs(ctx, self.tracks):
                 if self.frame - self.tracks[ti].last_feature_frame < self.reid_refresh_frames:
                     need[di] = False
         if limit and need.sum() > limit:
@@ -147,12 +187,22 @@ class Tracker:
             need[chosen] = True
         return need
 
-    def update(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None, frame_index: int | None = None) -> None:
+    def update(
+        self,
+        boxes: np.ndarray,
+        scores: np.ndarray,
+        features: np.ndarray | None = None,
+        frame_index: int | None = None,
+        coverage: Coverage | None = None,
+    ) -> None:
         """Associate this frame's detections (M, 4) with the tracks, with features (M, D) or NaN rows where absent.
 
         ``frame_index``: the caller's number for this frame (a source frame index), kept as each
-        updated track's ``last_seen``; default the tracker's own frame count.
+        updated track's ``last_seen``; default the tracker's own frame count. ``coverage``: the
+        one passed to ``predict`` (a detection on part of the panorama).
         """
+        if coverage is not None:
+            self._check_coverage(coverage)
         seen = self.frame if frame_index is None else int(frame_index)
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
@@ -162,11 +212,16 @@ class Tracker:
         meas = boxes_to_xyah(boxes, self.width)
 
         matches: list[tuple[int, int]] = []
-        unmatched_t = list(range(len(self.tracks)))
+        candidates = np.arange(len(self.tracks)) if coverage is None else np.flatnonzero(coverage.seen)
+        unmatched_t = [int(i) for i in candidates]
         unmatched_d = list(range(m))
-        if self.tracks and m:
+        if len(candidates) and m:
             ctx = self._context(boxes)
-            matches, unmatched_t, unmatched_d = self._associate(ctx, feats, has_feat)
+            sub_m, sub_t, unmatched_d = self._associate(_rows(ctx, candidates), feats, has_feat, [self.tracks[i] for i in candidates])
+            matches = [(int(candidates[t]), d) for t, d in sub_m]
+            unmatched_t = [int(candidates[t]) for t in sub_t]
+        if coverage is not None:
+            unmatched_t = [i for i in unmatched_t if coverage.expected[i]]
 
         if matches:
             ti = np.array([t for t, _ in matches])
@@ -216,27 +271,30 @@ class Tracker:
         self._ctx_cache = ctx
         return ctx
 
-    def _associate(self, ctx: dict, feats: np.ndarray, has_feat: np.ndarray) -> tuple[list[tuple[int, int]], list[int], list[int]]:
-        """DeepSORT's association of all tracks with all detections: (matches, unmatched tracks, unmatched detections)."""
+    def _associate(
+        self, ctx: dict, feats: np.ndarray, has_feat: np.ndarray, tracks: list[Track]
+    ) -> tuple[list[tuple[int, int]], list[int], list[int]]:
+        """DeepSORT's association of ``tracks`` (the rows of ``ctx``) with all detections:
+        (matches, unmatched tracks, unmatched detections), tracks as indices into ``tracks``."""
         # Pairs whose match is certain and that were not embedded: matched directly.
-        direct = [(t, d) for t, d in self._unambiguous_pairs(ctx) if not has_feat[d]]
+        direct = [(t, d) for t, d in self._unambiguous_pairs(ctx, tracks) if not has_feat[d]]
         taken_t = {t for t, _ in direct}
         taken_d = {d for _, d in direct}
         unmatched_d = [d for d in range(len(has_feat)) if d not in taken_d]
-        confirmed = [i for i, t in enumerate(self.tracks) if t.is_confirmed() and i not in taken_t]
-        unconfirmed = [i for i, t in enumerate(self.tracks) if not t.is_confirmed()]
+        confirmed = [i for i, t in enumerate(tracks) if t.is_confirmed() and i not in taken_t]
+        unconfirmed = [i for i, t in enumerate(tracks) if not t.is_confirmed()]
 
-        gated = self._gated_appearance(ctx, feats, has_feat)
+        gated = self._gated_appearance(ctx, feats, has_feat, tracks)
         m_a, um_a, unmatched_d = matching.matching_cascade(
             lambda ti, di: gated[np.ix_(ti, di)],
             self.max_cosine_distance,
-            [self.tracks[i].time_since_update for i in confirmed],
+            [tracks[i].time_since_update for i in confirmed],
             confirmed,
             unmatched_d,
         )
         # DeepSORT gives the IoU stage only tracks missed for one frame; a track with no
         # appearance evidence (re-id off or missing) could never come back otherwise.
-        second = [i for i in um_a if self.tracks[i].time_since_update == 1 or self.tracks[i].gallery_size == 0]
+        second = [i for i in um_a if tracks[i].time_since_update == 1 or tracks[i].gallery_size == 0]
         um_a = [i for i in um_a if i not in set(second)]
         iou = ctx["iou_cost"]
         m_b, um_b, unmatched_d = matching.min_cost_matching(
@@ -247,22 +305,22 @@ class Tracker:
         )
         return direct + m_a + m_b, um_a + um_b, unmatched_d
 
-    def _gated_appearance(self, ctx: dict, feats: np.ndarray | None, has_feat: np.ndarray) -> np.ndarray:
+    def _gated_appearance(self, ctx: dict, feats: np.ndarray | None, has_feat: np.ndarray, tracks: list[Track]) -> np.ndarray:
         """Appearance cost of confirmed tracks, computed only inside the gate; INFTY elsewhere."""
         n, m = ctx["gating"].shape
         if feats is None or not has_feat.any():
             return np.full((n, m), matching.INFTY_COST)
         allowed = (ctx["gating"] <= self.gating_threshold) & has_feat[None, :]
-        galleries = [t.gallery if t.is_confirmed() else t.gallery[:0] for t in self.tracks]
+        galleries = [t.gallery if t.is_confirmed() else t.gallery[:0] for t in tracks]
         return distances.nearest_cosine_cost(galleries, feats, allowed, fill=matching.INFTY_COST)
 
-    def _unambiguous_pairs(self, ctx) -> list[tuple[int, int]]:
-        """(track, detection) pairs that DeepSORT would match whatever their appearance."""
+    def _unambiguous_pairs(self, ctx: dict, tracks: list[Track]) -> list[tuple[int, int]]:
+        """(track, detection) pairs, indices into ``tracks`` (the rows of ``ctx``), that DeepSORT would match whatever their appearance."""
         near = (ctx["gating"] <= self.gating_threshold) | (ctx["iou_cost"] < 1.0)  # (N, M)
         per_track = near.sum(axis=1)
         per_det = near.sum(axis=0)
         pairs = []
-        for ti, t in enumerate(self.tracks):
+        for ti, t in enumerate(tracks):
             if not t.is_confirmed() or t.time_since_update != 1 or per_track[ti] != 1:
                 continue
             di = int(np.argmax(near[ti]))
@@ -290,3 +348,11 @@ class Tracker:
     def _mark_missed(self, t: Track) -> None:
         if t.state == TrackState.TENTATIVE or t.time_since_update > self.max_age:
             t.state = TrackState.DELETED
+
+
+def _rows(ctx: dict, rows: np.ndarray) -> dict:
+    """The per-frame context of some tracks only (``rows`` into ``Tracker.tracks``)."""
+    if len(rows) == len(ctx["mean"]):
+        return ctx
+    per_track = ("mean", "cov", "S_inv", "gating", "iou_cost")
+    return {**ctx, **{k: ctx[k][rows] for k in per_track}}

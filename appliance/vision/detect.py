@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -28,6 +29,7 @@ from ..resources import optional_model
 from .backends import ULTRALYTICS_EXPECTED, YOLOX_EXPECTED, DetectorBackend, load_backend
 from .detections import Detections, Detector, StageTimes, finish_boxes
 from .motion import MotionDetector
+from .schedule import kept_by_subset
 from .sessions import available_cores
 
 PAD_VALUE = 114  # YOLOX's letterbox fill
@@ -125,6 +127,10 @@ class SectionedDetector:
             batch[k, :sec_h, :sec_w] = band[:, x : x + sec_w]
         return batch
 
+    def sections_for(self, width: int, height: int) -> tuple[geometry.Section, ...]:
+        """The sections of a ``width`` x ``height`` frame, in input-frame pixels (what ``detect``'s ``sections`` index)."""
+        return self.layout_for(width, height).sections
+
     def _infer(self, batch: np.ndarray) -> list[np.ndarray]:
         if self.strategy == "batch":
             return self.backend.infer(batch, self.threads)
@@ -134,15 +140,21 @@ class SectionedDetector:
         futures = [self._pool.submit(self.backend.infer, batch[k : k + 1], 1) for k in range(len(batch))]
         return [f.result()[0] for f in futures]
 
-    def postprocess(self, per_section: list[np.ndarray]) -> Detections:
-        """Boxes (K, 5) per section in model-input pixels -> kept boxes in input-frame pixels, merged."""
+    def postprocess(self, per_section: list[np.ndarray], subset: Sequence[int] | None = None) -> Detections:
+        """Boxes (K, 5) per section in model-input pixels -> kept boxes in input-frame pixels, merged.
+
+        ``subset``: the sections ``per_section`` holds, in that order (default: all); a call on some
+        of them keeps what ``schedule.kept_by_subset`` says.
+        """
         lay = self._layout
         assert lay is not None, "postprocess follows preprocess"
         w, h = lay.frame_size
         ax = lay.band_size[0] / w
         ay = lay.band_size[1] / (lay.y1 - lay.y0)
+        partial = subset is not None and len(subset) < len(lay.sections)
+        order = list(range(len(per_section))) if subset is None else list(subset)
         boxes, scores, secs = [], [], []
-        for k, det in enumerate(per_section):
+        for k, det in zip(order, per_section):
             if len(det) == 0:
                 continue
             b = np.empty((len(det), 4))
@@ -150,7 +162,11 @@ class SectionedDetector:
             b[:, 1] = det[:, 1] / ay + lay.y0
             b[:, 2] = det[:, 2] / ax
             b[:, 3] = det[:, 3] / ay
-            keep = geometry.in_keep_zone(np.mod(b[:, 0] + b[:, 2] / 2, w), lay.sections[k], w)
+            centers = np.mod(b[:, 0] + b[:, 2] / 2, w)
+            if partial:
+                keep = kept_by_subset(centers, np.full(len(b), k), lay.sections, order, w)
+            else:
+                keep = geometry.in_keep_zone(centers, lay.sections[k], w)
             if not keep.any():
                 continue
             boxes.append(b[keep])
@@ -162,13 +178,19 @@ class SectionedDetector:
             np.concatenate(boxes), np.concatenate(scores), np.concatenate(secs), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height
         )
 
-    def detect(self, frame: np.ndarray) -> Detections:
+    def detect(self, frame: np.ndarray, sections: Sequence[int] | None = None) -> Detections:
+        """Persons in ``frame``; ``sections``: only those sections (indices into ``sections_for``), default all."""
         t0 = time.perf_counter()
         batch = self.preprocess(frame)
+        if sections is not None:
+            sections = sorted(set(int(k) for k in sections))
+            if not sections or not all(0 <= k < len(batch) for k in sections):
+                raise ValueError(f"sections {sections}: indices must be among the {len(batch)} sections")
+            batch = batch[sections] if len(sections) < len(batch) else batch
         t1 = time.perf_counter()
         raw = self._infer(batch)
         t2 = time.perf_counter()
-        dets = self.postprocess(raw)
+        dets = self.postprocess(raw, sections)
         t3 = time.perf_counter()
         self.timing = StageTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3)
         return dets

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -63,6 +64,16 @@ class Detector(Protocol):
     def detect(self, frame: np.ndarray) -> Detections: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class SectionSelecting(Protocol):
+    """A detector that can look at some of its sections only (the sectioned detector)."""
+
+    def sections_for(self, width: int, height: int) -> Sequence[geometry.Section]:
+        """The sections of a ``width`` x ``height`` frame, in input-frame pixels."""
+
+    def detect(self, frame: np.ndarray, sections: Sequence[int] | None = None) -> Detections: ...
 
 
 def finish_boxes(

@@ -51,6 +51,9 @@ from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+from .. import geometry
 from ..geometry import Section
 
 # The recent calls the due test looks back on: the longest of them is taken, so a
@@ -86,6 +89,8 @@ class SectionScheduler:
         self._pending_since: float | None = None  # the plan whose call has not reported done yet
         self._intervals: deque[float] = deque(maxlen=_RECENT_CALLS)
         self._durations: deque[float] = deque(maxlen=_RECENT_CALLS)
+        #: detector calls that took each section so far
+        self.counts = [0] * n_sections
 
     def horizon_s(self) -> float:
         """How much older a section skipped now will be when the next call finishes: recent interval + duration."""
@@ -133,6 +138,7 @@ class SectionScheduler:
             self._durations.append(max(0.0, now - self._pending_since))
             self._pending_since = None
         for i in picked:
+            self.counts[i] += 1
             last = self._last[i]
             self._last[i] = now if last is None else max(last, now)  # a late report never makes a section look older
 
@@ -219,3 +225,69 @@ def section_of(x: float, width: float, n: int, stride: float, *, section_width: 
     margin = (1.0 - keep_fraction) / 2.0 * sw  # as geometry.section_layout computes it
     layout = [Section(k, k * stride, sw, 0, 0, k * stride + margin, k * stride + sw - margin) for k in range(n)]
     return section_in_layout(x, layout, width)
+
+
+# -- what a call on some of the sections covers ---------------------------------------------------------
+#
+# A call on a subset keeps, from each section it takes, the boxes centred in that
+# section's kept middle (as a full call does) and also those centred a little
+# beyond it, in the kept middle of a neighbour the call skips: a person standing
+# on the line between an occupied section and an empty one is then found by the
+# occupied one. "A little": half of the section's margin, so that such boxes
+# still lie well inside the section's picture.
+
+
+def _extended_keep(s: Section) -> tuple[float, float]:
+    margin = s.keep_x0 - s.x0
+    return s.x0 + margin / 2.0, s.x0 + s.width - margin / 2.0
+
+
+def _in_span(x: np.ndarray, start: float, end: float, width: float) -> np.ndarray:
+    return np.mod(x - start, width) < (end - start)
+
+
+def kept_by_subset(
+    center_x: np.ndarray, from_section: np.ndarray, sections: Sequence[Section], subset: Iterable[int], width: float
+) -> np.ndarray:
+    """(N,) bool: which boxes a call on ``subset`` keeps, given each box's centre x (N,) and the section it came from (N,).
+
+    A box is kept where its section's kept middle holds its centre, or where its
+    centre lies in the section's extended middle and in the kept middle of no
+    section of the subset (the part of a skipped neighbour this section looks after).
+    """
+    x = np.mod(np.asarray(center_x, dtype=np.float64), width)
+    src = np.asarray(from_section, dtype=np.int64)
+    chosen = sorted(set(subset))
+    owned = np.zeros(len(x), dtype=bool)  # centre in the kept middle of a section the call takes
+    for k in chosen:
+        owned |= geometry.in_keep_zone(x, sections[k], width)
+    keep = np.zeros(len(x), dtype=bool)
+    for k in chosen:
+        mine = src == k
+        if not mine.any():
+            continue
+        s = sections[k]
+        own = geometry.in_keep_zone(x, s, width)
+        extended = _in_span(x, *_extended_keep(s), width) & ~owned
+        keep |= mine & (own | extended)
+    return keep
+
+
+def covered_by_subset(
+    center_x: np.ndarray, sections: Sequence[Section], subset: Iterable[int], width: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """For points (N,) of the panorama: (seen, kept), each (N,) bool, for a call on ``subset``.
+
+    ``kept``: a box centred there would be kept (``kept_by_subset``): a track there that
+    finds no detection has been missed. ``seen``: the point lies in the picture of a
+    section the call takes: a track there may match a kept box (its person may have
+    moved into the kept part), and is otherwise left alone.
+    """
+    x = np.mod(np.asarray(center_x, dtype=np.float64), width)
+    seen = np.zeros(len(x), dtype=bool)
+    kept = np.zeros(len(x), dtype=bool)
+    for k in set(subset):
+        s = sections[k]
+        seen |= _in_span(x, s.x0, s.x0 + s.width, width)
+        kept |= _in_span(x, *_extended_keep(s), width)
+    return seen, kept

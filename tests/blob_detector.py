@@ -1,0 +1,37 @@
+"""A stand-in model that finds pure red rectangles, and frames with red people in them."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+class RedBlobBackend:
+    """A stand-in detector that finds pure red rectangles in each section image."""
+
+    name = "red"
+    fixed_input_size = None
+
+    def __init__(self):
+        self.calls = 0
+        self.images = 0
+
+    def infer(self, images, intra_threads):
+        self.calls += 1
+        self.images += len(images)
+        out = []
+        for img in images:
+            mask = ((img[..., 2] > 200) & (img[..., 1] < 50) & (img[..., 0] < 50)).astype(np.uint8)
+            n, _, stats, _ = cv2.connectedComponentsWithStats(mask)
+            out.append(np.array([[*stats[i, :4], 0.9] for i in range(1, n)], float).reshape(-1, 5))
+        return out
+
+
+def frame_with_red(boxes, w=1280, h=720):
+    img = np.full((h, w, 3), 90, np.uint8)
+    for x, y, bw, bh in boxes:
+        for shift in (-w, 0):  # the part beyond the seam continues at x = 0
+            x0, x1 = max(0, int(x + shift)), min(w, int(x + shift + bw))
+            if x1 > x0:
+                img[y : y + bh, x0:x1] = (0, 0, 255)
+    return img
