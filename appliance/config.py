@@ -141,6 +141,13 @@ class StitchConfig(_Section):
     # both seams (degrees) that marks the camera as knocked out of calibration in /health.
     seam_check_s: float = Field(60.0, ge=0.0, le=86400.0)
     seam_alarm_deg: float = Field(1.5, gt=0.0, le=45.0)
+    # When both seams are misaligned, recalibrate in the background from recalibrate_frames live frames
+    # (a second apart; as `appliance calibrate` does, on the seams' low-priority thread) and stitch with the
+    # result when its seams agree within the alarm; it is also written to calibrated_profile (a .toml path)
+    # when one is given, so that a restart can start from it. A fit that does not help waits 10 checks.
+    recalibrate: bool = False
+    recalibrate_frames: int = Field(3, ge=1, le=30)
+    calibrated_profile: str = Field("", pattern=r"^$|\.toml$")
 
 
 class PipelineConfig(_Section):

@@ -64,6 +64,23 @@ def test_calibration_recovers_known_parameters():
     assert got[1].roll_deg == pytest.approx(-1.0, abs=0.2)
 
 
+def test_calibration_recovers_a_theta_s_with_lenses_on_their_side():
+    """The shipped theta-s profile (lenses rolled -90 / +90) as the start; the camera 1.5 deg and 3% of focal away."""
+    start = load_profile("theta-s")
+    lenses = [{**lens.model_dump(), "fov_deg": 198.0} for lens in start.lenses]
+    lenses[1].update(yaw_deg=179.2, pitch_deg=0.7, roll_deg=90.9)
+    truth = Profile(**{**start.model_dump(), "lenses": lenses})
+    frames = [rendered(truth, 5, size=(1280, 720)), rendered(truth, 6, size=(1280, 720))]
+    result = calibrate(start, frames, refine=False)
+    assert result.improved and max(result.before_deg) > 1.0
+    assert max(seam_agreement(frames[1], result.profile)) < 0.3
+    got = result.profile.lenses
+    assert got[0].fov_deg == pytest.approx(198.0, abs=0.8) and got[0].roll_deg == -90.0
+    assert got[1].yaw_deg == pytest.approx(179.2, abs=0.2)
+    assert got[1].pitch_deg == pytest.approx(0.7, abs=0.2)
+    assert got[1].roll_deg == pytest.approx(90.9, abs=0.2)
+
+
 def test_calibration_never_returns_a_worse_profile():
     truth = truth_profile()
     frame = rendered(truth, 3)

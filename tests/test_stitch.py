@@ -14,7 +14,7 @@ BAND = slice(200, 520)  # pitch +40..-40 of a 720-row frame
 
 def test_shipped_profiles_load():
     names = {p.name for p in list_profiles()}
-    assert {"generic-dfe", "theta-s", "theta-v", "gear360"} <= names
+    assert {"generic-dfe", "theta-s", "theta-v", "gear360", "gear360-2017"} <= names
     assert load_profile("theta-v").layout == "equirect"
     assert "05ca:2711" in load_profile("theta-s").usb_ids
 
@@ -83,6 +83,38 @@ def test_round_trip_on_a_texture(blend):
     dfe = render_dual_fisheye(eq, prof, (1440, 720))
     back = Stitcher(prof, (1440, 720), (1280, 720), blend=blend)(dfe)
     assert psnr(back[BAND], eq[BAND]) > 35  # smooth texture: little is lost by resampling twice
+
+
+@pytest.mark.parametrize("name", ["gear360", "gear360-2017", "theta-s"])
+def test_shipped_profiles_stitch_their_own_camera_upright(name):
+    """Each shipped dual-fisheye profile stitches back what its camera would see (a check of the model, rolls of
+    90 degrees included: a lens turned the wrong way loses some 10 dB), at the frame size of its layout."""
+    eq = texture()
+    shipped = load_profile(name)  # its exposure gains are for its real camera, whose picture render_dual_fisheye does not darken
+    neutral = [lens.model_copy(update={"gain_bgr": (1.0, 1.0, 1.0), "seam_gains": (1.0, 1.0)}).model_dump() for lens in shipped.lenses]
+    prof = Profile(**{**shipped.model_dump(), "lenses": neutral})
+    size = (int(round(prof.aspect * 720)), 720)
+    dfe = render_dual_fisheye(eq, prof, size)
+    back = Stitcher(prof, size, (1280, 720))(dfe)
+    assert psnr(back[BAND], eq[BAND]) > 33
+    # the same frame read with no roll, where the profile has one: far worse
+    if any(lens.roll_deg for lens in prof.lenses):
+        unrolled = [lens.model_copy(update={"roll_deg": 0.0}).model_dump() for lens in prof.lenses]
+        plain = Profile(**{**prof.model_dump(), "lenses": unrolled})
+        assert psnr(Stitcher(plain, size, (1280, 720))(dfe)[BAND], eq[BAND]) < psnr(back[BAND], eq[BAND]) - 8
+
+
+def test_theta_s_lenses_lie_on_their_side():
+    """Theta S: world up is the image's left in lens 0 (roll -90) and its right in lens 1 (roll +90); centres at 0.448 H."""
+    prof = load_profile("theta-s")
+    h = 1080
+    l0, l1 = prof.lenses
+    up_front = np.array([0.0, math.sin(math.radians(30)), math.cos(math.radians(30))])
+    up_back = np.array([0.0, math.sin(math.radians(30)), -math.cos(math.radians(30))])
+    x, y, _ = fisheye_project(up_front, l0, h)
+    assert y == pytest.approx(0.448 * h) and x < 0.4444 * h - 100
+    x, y, _ = fisheye_project(up_back, l1, h)
+    assert y == pytest.approx(0.448 * h) and x > 1.3333 * h + 100
 
 
 def test_round_trip_catches_a_wrong_profile():

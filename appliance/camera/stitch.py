@@ -259,6 +259,8 @@ class SeamSteerable(Protocol):
 
     def set_seam_offsets(self, offsets_deg: tuple[float, float]) -> None: ...
 
+    def set_profile(self, profile: Profile) -> None: ...
+
 
 class StitchedSource:
     """Wraps a frame source: dual-fisheye frames out of it come out equirectangular.
@@ -280,6 +282,7 @@ class StitchedSource:
         self.refused = 0
         self._stitcher: Stitcher | None = None
         self._seams = (0.0, 0.0)
+        self._new_profile: Profile | None = None
         self.last_raw: np.ndarray | None = None
 
     @property
@@ -294,12 +297,20 @@ class StitchedSource:
         the capture thread applies it before its next stitch."""
         self._seams = (float(offsets_deg[0]), float(offsets_deg[1]))
 
+    def set_profile(self, profile: Profile) -> None:
+        """Stitch with ``profile`` from the next frame on (a recalibration); safe from another thread, as set_seam_offsets."""
+        if profile.layout != "dual_fisheye" or abs(profile.aspect - self.profile.aspect) > 1e-3:
+            raise ConfigError(f"profile {profile.name} does not describe this camera's frames (layout or aspect)")
+        self._new_profile = profile
+
     @property
     def seam_offsets_deg(self) -> tuple[float, float]:
         return self._seams
 
     def stitch(self, image: np.ndarray) -> np.ndarray:
         h, w = image.shape[:2]
+        if self._new_profile is not None:
+            self.profile, self._new_profile, self._stitcher = self._new_profile, None, None
         if self._stitcher is None or self._stitcher.input_size != (w, h):
             out = self.output_size or (2 * h, h)
             self._stitcher = Stitcher(self.profile, (w, h), out, blend=self.blend, seam_offsets_deg=self._seams)
