@@ -108,6 +108,9 @@ class ReidConfig(_Section):
     model: str = "person-reidentification-retail-0288.onnx"
     sessions: int = Field(0, ge=0, le=64)
     max_crops_per_frame: int = Field(8, ge=0, le=1000)
+    # Where the embedder runs: "detector" (wherever detector.provider puts the detector, at its precision)
+    # or a provider of its own, as detector.provider; one that is missing logs one line and uses the CPU.
+    provider: Literal["detector", "cpu", "openvino", "cuda", "tensorrt", "auto"] = "detector"
 
 
 class SourceConfig(_Section):

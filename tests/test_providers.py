@@ -256,3 +256,22 @@ def test_bench_skips_a_provider_that_falls_back(capsys, yolox_path, meeting_clip
     assert bench.bench_detect(args) == 0
     r = json.loads(capsys.readouterr().out)
     assert list(r["variants"]) == ["batch cpu", "threads cpu"] and r["skipped"] == {"tensorrt": "its sessions run on cpu"}
+
+
+def test_the_embedder_runs_where_the_detector_does_or_where_it_is_told(meeting_frames):
+    """reid.provider "detector" follows detector.provider; a missing one is the CPU, with the CPU's features."""
+    from conftest import need_shared
+
+    from appliance.config import ApplianceConfig, with_overrides
+    from appliance.vision.reid import build_embedder
+
+    models = need_shared("models/person-reidentification-retail-0288.onnx").parent
+    name = missing_provider()
+    boxes = np.array([[600.0, 250.0, 60.0, 160.0], [1250.0, 260.0, 60.0, 150.0]])  # the second across the seam
+    plain = build_embedder(with_overrides(ApplianceConfig(), models_dir=str(models), reid={"sessions": 1}))
+    follows = build_embedder(with_overrides(ApplianceConfig(), models_dir=str(models), detector={"provider": name}, reid={"sessions": 1}))
+    own = build_embedder(with_overrides(ApplianceConfig(), models_dir=str(models), detector={"provider": name}, reid={"provider": "cpu"}))
+    assert plain.provider == follows.provider == own.provider == "cpu"
+    np.testing.assert_allclose(follows.embed(meeting_frames[0], boxes), plain.embed(meeting_frames[0], boxes), atol=1e-5)
+    for e in (plain, follows, own):
+        e.close()

@@ -436,8 +436,15 @@ class Service:
             "detector": det.description,
             "detector_loaded": not det.is_fallback,
             "reid_loaded": self.pipeline.embedder is not None,
-            "seams": None if seams_off is None else ("misaligned: recalibrate" if seams_off else "ok"),
+            "reid_provider": getattr(self.pipeline.embedder, "provider", None),
+            "seams": None if seams_off is None else (self._misaligned_note() if seams_off else "ok"),
         }
+
+    def _misaligned_note(self) -> str:
+        if not self.cfg.stitch.recalibrate:
+            return "misaligned: recalibrate"
+        err = self.seams.recalibration_error
+        return "misaligned: recalibrating" if err is None else f"misaligned: {err}"
 
 
 def _history_writer(cfg: ApplianceConfig) -> HistoryWriter:

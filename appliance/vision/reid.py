@@ -18,7 +18,7 @@ import numpy as np
 from ..config import ApplianceConfig
 from ..errors import ModelError
 from ..resources import optional_model
-from .sessions import available_cores, load_onnx, make_session, tensor_shape
+from .sessions import active_provider, available_cores, load_onnx, make_session, tensor_shape
 
 REID_EXPECTED = "a re-id ONNX model: input float32 [1, 256, 128, 3] (NHWC, BGR 0-255), output [1, D]"
 CROP_SIZE = (128, 256)  # width, height
@@ -48,7 +48,8 @@ def crop_wrapped(frame: np.ndarray, box, width: int | None = None) -> np.ndarray
 class ReidEmbedder:
     """Unit-length appearance features (N, D) for boxes (N, 4) of one frame."""
 
-    def __init__(self, path: Path, sessions: int):
+    def __init__(self, path: Path, sessions: int, provider: str = "cpu", precision: str = "auto"):
+        """``sessions`` single-threaded sessions of the model at ``path``, on ``provider`` where it is available."""
         self.path = path
         model = load_onnx(path, REID_EXPECTED)
         inp = tensor_shape(model.graph.input[0])
@@ -58,7 +59,8 @@ class ReidEmbedder:
         self.dim = out[1]
         self.sessions_count = max(1, sessions)
         data = model.SerializeToString()
-        self._sessions = [make_session(data, 1, path, REID_EXPECTED) for _ in range(self.sessions_count)]
+        self._sessions = [make_session(data, 1, path, REID_EXPECTED, provider, precision) for _ in range(self.sessions_count)]
+        self.provider = active_provider(self._sessions[0])
         self._input = self._sessions[0].get_inputs()[0].name
         self._local = threading.local()
         self._pool = ThreadPoolExecutor(self.sessions_count, thread_name_prefix="reid") if self.sessions_count > 1 else None
@@ -106,4 +108,5 @@ def build_embedder(cfg: ApplianceConfig) -> ReidEmbedder | None:
     path = optional_model(cfg.reid.model, cfg.models_dir, "re-id model", "TRACKING WITHOUT APPEARANCE (motion and IoU only)")
     if path is None:
         return None
-    return ReidEmbedder(path, cfg.reid.sessions or available_cores())
+    provider = cfg.detector.provider if cfg.reid.provider == "detector" else cfg.reid.provider
+    return ReidEmbedder(path, cfg.reid.sessions or available_cores(), provider, cfg.detector.precision)
