@@ -59,6 +59,71 @@ def test_exposure_gains_remove_the_step():
     assert abs(pano[300:420, 1040:1075].mean() - pano[300:420, 1085:1120].mean()) < 6
 
 
+def vignetted(scene, prof, edge, gains=(1.0, 1.0)):
+    """What ``prof``'s camera sees of ``scene`` through lenses whose brightness falls to ``edge`` at the field of view's
+    edge (lens.falloff's model), each lens with its own exposure gain."""
+    from appliance.camera.lens import falloff, unproject
+
+    h, w = 720, 1440
+    frame = render_dual_fisheye(scene, prof, (w, h)).astype(np.float64)
+    ys, xs = np.mgrid[0:h, 0:w] + 0.5
+    for k, lens in enumerate(prof.lenses):
+        half = slice(k * w // 2, (k + 1) * w // 2)
+        _, theta = unproject(xs[:, half], ys[:, half], lens, h)
+        dark = lens.model_copy(update={"edge_brightness": edge})
+        frame[:, half] *= (gains[k] * falloff(theta, dark))[..., None]
+    return np.clip(frame, 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("edge", [0.6, 0.8, 1.0])
+def test_the_lenses_fall_off_is_recovered_from_the_overlap(edge):
+    from appliance.camera.seam import fit_falloff
+
+    prof = load_profile("generic-dfe")  # 195 degrees: 7.5 degrees of overlap either side of each seam
+    frames = [vignetted(blocks(seed=s), prof, edge, gains=(1.0, 0.85)) for s in (1, 2)]
+    assert fit_falloff(frames, prof) == pytest.approx(edge, abs=0.05)
+
+
+def test_seams_that_disagree_about_the_fall_off_tell_nothing():
+    """East of the camera the lenses fall off to 0.6, west of it not at all (the light, not the lenses): no answer."""
+    from appliance.camera.lens import unproject
+    from appliance.camera.seam import fit_falloff
+
+    prof = load_profile("generic-dfe")
+    scene = blocks(seed=4)
+    dark, plain = vignetted(scene, prof, 0.6), vignetted(scene, prof, 1.0)
+    ys, xs = np.mgrid[0:720, 0:1440] + 0.5
+    east = np.zeros((720, 1440), bool)
+    for k, lens in enumerate(prof.lenses):
+        half = slice(k * 720, (k + 1) * 720)
+        d, _ = unproject(xs[:, half], ys[:, half], lens, 720)
+        east[:, half] = d[..., 0] > 0
+    mixed = np.where(east[..., None], dark, plain)
+    assert fit_falloff([dark], prof) == pytest.approx(0.6, abs=0.05)
+    assert fit_falloff([mixed], prof) is None
+
+
+def test_a_compensated_fall_off_leaves_no_brightness_ramp_across_the_seam():
+    """Stitched across the overlap, an uncompensated fall-off dims the band the blend spans; compensated, it is the scene's."""
+    from appliance.camera.calibrate import _with_falloff
+
+    prof = load_profile("generic-dfe")
+    scene = np.full((720, 1440, 3), 150, np.uint8)
+    frames = [vignetted(blocks(seed=3), prof, 0.6)]
+    notes: list[str] = []
+    fitted = _with_falloff(frames, prof, notes)
+    assert fitted.compensate_falloff and fitted.lenses[0].edge_brightness == pytest.approx(0.6, abs=0.05) and "fall-off" in notes[0]
+    flat = vignetted(scene, prof, 0.6)
+    band = slice(300, 420)  # rows about the horizon
+    east = slice(1060, 1100)  # the columns of the east seam's overlap in a 1440-wide panorama (yaw 82-98)
+    plain = Stitcher(prof, (1440, 720), (1440, 720))(flat)[band, east].astype(float)
+    fixed = Stitcher(fitted, (1440, 720), (1440, 720))(flat)[band, east].astype(float)
+    assert abs(plain.mean() - 150) > 40 and abs(fixed.mean() - 150) < 6
+    # a frame whose overlap shows nothing (too dark to read) leaves the profile as it was, and says so
+    notes = []
+    assert _with_falloff([np.full((720, 1440, 3), 8, np.uint8)], prof, notes) == prof and "left as it was" in notes[0]
+
+
 def test_seam_placement_keeps_a_person_whole():
     """Lens 1 sees a near person 1.5 deg off (parallax): a seam through her doubles her; a placed seam does not."""
     prof = Profile(**{**load_profile("generic-dfe").model_dump(), "blend_deg": 2.0})

@@ -10,7 +10,8 @@
    (free, the two drift apart), lens 1's yaw, pitch and roll. Lens 0 fixes the world frame. Matches
    below the horizon (the floor, the holder: near, so with parallax) weigh less; k1 and k2 stay as the
    profile has them (the overlap alone cannot fix them).
-4. An exposure gain per lens and channel from the overlap (``seam.exposure_gains``).
+4. The lenses' fall-off where the overlap shows one (``seam.fit_falloff``), then an exposure gain per
+   lens and channel from the overlap (``seam.exposure_gains``).
 
 The result is judged by an independent measure, the gradient alignment at each seam
 (``seam.seam_misalignment``); a fit that is not better than the start is not kept.
@@ -30,7 +31,17 @@ from ..errors import SourceError
 from .checks import check_frame
 from .lens import focal_px, fov_for_focal, project, unproject
 from .profiles import Profile
-from .seam import exposure_gains, lens_view, overlap_half_deg, patch_directions, seam_correlation, seam_misalignment, seam_yaws_deg
+from .seam import (
+    FALLOFF_MIN,
+    exposure_gains,
+    fit_falloff,
+    lens_view,
+    overlap_half_deg,
+    patch_directions,
+    seam_correlation,
+    seam_misalignment,
+    seam_yaws_deg,
+)
 
 #: fewest matches (all seams, all frames) a fit is made from: fewer means a blank or featureless overlap
 MIN_MATCHES = 20
@@ -340,6 +351,7 @@ def calibrate(
             notes.append("the gradient refinement did not improve the feature fit: left out")
     err_after = float(np.median(ray_angles_deg(matches, fitted, h)[inliers]))
     if exposure:
+        fitted = _with_falloff(frames, fitted, notes)
         gains = exposure_gains(frames, fitted)
         fitted = Profile(**{**fitted.model_dump(), "lenses": [{**ln.model_dump(), **_rounded(g)} for ln, g in zip(fitted.lenses, gains)]})
     after = measure(frames, fitted)
@@ -351,6 +363,20 @@ def calibrate(
     return CalibrationResult(
         best, start, before, after, improved, len(matches), int(inliers.sum()), err_before, err_after, time.perf_counter() - t0, notes
     )
+
+
+def _with_falloff(frames: list[np.ndarray], profile: Profile, notes: list[str]) -> Profile:
+    """``profile`` with the lenses' vignetting the overlap shows (``seam.fit_falloff``) compensated, or none where it shows none."""
+    edge = fit_falloff(frames, profile)
+    if edge is None:
+        notes.append("the overlap is too narrow or too dark to tell the lenses' fall-off: left as it was")
+        return profile
+    if edge > 1.0 - FALLOFF_MIN:
+        lenses = [{**ln.model_dump(), "edge_brightness": 1.0} for ln in profile.lenses]
+        return Profile(**{**profile.model_dump(), "lenses": lenses, "compensate_falloff": False})
+    notes.append(f"fall-off: the lenses' edges are {edge:.2f} as bright as their centres; compensated")
+    lenses = [{**ln.model_dump(), "edge_brightness": round(edge, 4)} for ln in profile.lenses]
+    return Profile(**{**profile.model_dump(), "lenses": lenses, "compensate_falloff": True})
 
 
 def _rounded(gains: dict) -> dict:

@@ -78,6 +78,14 @@ def unproject(x: np.ndarray, y: np.ndarray, lens: Lens, frame_h: float) -> tuple
     return d @ lens_rotation(lens).T, theta
 
 
+def falloff(theta: np.ndarray, lens: Lens) -> np.ndarray:
+    """Relative brightness (...) the lens gives a direction ``theta`` radians off its axis: vignetting modelled as
+    1 - (1 - edge_brightness) * (theta / theta_max)^2, theta_max the field of view's edge (1 on the axis)."""
+    half = math.radians(lens.fov_deg / 2)
+    t = np.minimum(np.asarray(theta, dtype=np.float64), half) / half
+    return 1.0 - (1.0 - lens.edge_brightness) * t * t
+
+
 def seam_axes(lenses: list[Lens]) -> tuple[np.ndarray, np.ndarray]:
     """Unit vectors (3,) toward the east and the west seam: the sides of lens 0's axis where the lenses meet.
 

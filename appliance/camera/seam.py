@@ -7,7 +7,8 @@ Pure functions of a dual-fisheye frame and its profile (``camera.profiles``):
 * ``seam_misalignment`` / ``seam_agreement``: the shift (degrees) that best aligns the two lenses'
   gradients in the overlap, at the east seam (90 deg right of lens 0's axis) and the west seam;
 * ``exposure_gains`` / ``exposure_step``: a gain per lens and channel from the overlap, and the
-  brightness step that is left across each seam;
+  brightness step that is left across each seam; ``fit_falloff``: the lenses' vignetting, from how
+  the two lenses' brightness ratio changes across the overlap;
 * ``place_seams``: how far to move each seam within the overlap so that it runs clear of people's boxes.
 
 Seam patches are small equirect grids around a seam: columns are yaw, rows pitch, ``res_deg`` apart.
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .lens import project, seam_axes
+from .lens import falloff, project, seam_axes
 from .profiles import Profile
 
 #: a pixel darker than this (0-255 grey) is outside the image circle or a dead area: it never counts
@@ -188,8 +189,10 @@ def seam_agreement(frame: np.ndarray, profile: Profile) -> list[float]:
 # -- exposure -----------------------------------------------------------------------------------------
 
 
-def _overlap_pairs(frame: np.ndarray, profile: Profile, res_deg: float = 0.25, pitch_half_deg: float = 60.0):
-    """Per seam: both lenses' colour (N, C) where both see the same direction, clipped pixels left out."""
+def _overlap_pairs(frame: np.ndarray, profile: Profile, res_deg: float = 0.25, pitch_half_deg: float = 60.0, with_theta: bool = False):
+    """Per seam: both lenses' colour (N, C) where both see the same direction, clipped pixels left out; with
+    the profile's ``compensate_falloff``, as the stitcher sees them (vignetting undone). ``with_theta``:
+    also each pixel's angle (radians) from either lens's axis, (N,) each."""
     half = overlap_half_deg(profile)
     pairs = []
     for yaw in seam_yaws_deg(profile):
@@ -200,8 +203,74 @@ def _overlap_pairs(frame: np.ndarray, profile: Profile, res_deg: float = 0.25, p
         b = cv2.GaussianBlur(b, (0, 0), 1.5)
         a, b = a.reshape(len(ma.ravel()), -1), b.reshape(len(mb.ravel()), -1)
         ok = ma.ravel() & mb.ravel() & (a.max(axis=1) < SATURATED) & (b.max(axis=1) < SATURATED)
-        pairs.append((a[ok], b[ok]))
+        thetas = [project(dirs, lens, frame.shape[0])[2].ravel()[ok] for lens in profile.lenses]
+        a, b = a[ok], b[ok]
+        if profile.compensate_falloff:
+            a = a / np.maximum(falloff(thetas[0], profile.lenses[0]), 0.1)[:, None]
+            b = b / np.maximum(falloff(thetas[1], profile.lenses[1]), 0.1)[:, None]
+        pairs.append((a, b, *thetas) if with_theta else (a, b))
     return pairs
+
+
+#: the smallest vignetting worth correcting: edge brightness above this is left alone
+FALLOFF_MIN = 0.03
+
+
+def fit_falloff(frames: list[np.ndarray], profile: Profile) -> float | None:
+    """The edge brightness (brightness at the field of view's edge over the axis's, ``lens.falloff``'s model, one
+    for both lenses) that best explains the overlap of ``frames``; None where the overlap cannot tell.
+
+    Across the overlap a direction moves toward one lens's edge and away from the other's, so the ratio of
+    the two lenses' brightness there changes with their fall-off; a constant ratio is exposure (a gain per
+    seam, fitted with it). Robust least squares on the log ratio of grey levels. Each seam is fitted alone
+    too: where both can be read and they disagree by more than FALLOFF_AGREE, it is the scene (flare,
+    a near object, light that differs) and not the lenses that the ratio shows, and the answer is None.
+    """
+    raw = profile.model_copy(update={"compensate_falloff": False})
+    halves = [math.radians(lens.fov_deg / 2) for lens in profile.lenses]
+    per_seam: list[list[np.ndarray]] = [[], []]  # rows of (log ratio, t0, t1) per seam
+    for f in frames:
+        for s, (a, b, th0, th1) in enumerate(_overlap_pairs(f, raw, with_theta=True)):
+            ga, gb = a.mean(axis=1), b.mean(axis=1)
+            ok = (ga > 2 * BLACK_LEVEL) & (gb > 2 * BLACK_LEVEL)
+            per_seam[s].append(np.stack([np.log(ga[ok] / gb[ok]), (th0[ok] / halves[0]) ** 2, (th1[ok] / halves[1]) ** 2], axis=1))
+    data = [np.concatenate(rows) if rows else np.zeros((0, 3)) for rows in per_seam]
+    readable = [d for d in data if _tells_falloff(d)]
+    if not readable:
+        return None
+    if len(readable) == 2:
+        alone = [_fit_falloff([d]) for d in readable]
+        if abs(alone[0] - alone[1]) > FALLOFF_AGREE:
+            return None
+    return _fit_falloff(readable)
+
+
+#: the most two seams' fall-off fits may differ by (in edge brightness) and still be the lenses'
+FALLOFF_AGREE = 0.15
+
+
+def _tells_falloff(d: np.ndarray) -> bool:
+    """Enough pixels, spread far enough across the overlap (t0 - t1), for a fall-off to show."""
+    if len(d) < 500:
+        return False
+    spread = d[:, 1] - d[:, 2]
+    return float(np.percentile(spread, 95) - np.percentile(spread, 5)) >= 0.02
+
+
+def _fit_falloff(seams: list[np.ndarray]) -> float:
+    """Edge brightness from rows (log ratio, t0, t1), one exposure offset per seam."""
+    from scipy.optimize import least_squares
+
+    d = np.concatenate(seams)
+    which = np.concatenate([np.full(len(x), i) for i, x in enumerate(seams)])
+    r, t0, t1 = d[:, 0], d[:, 1], d[:, 2]
+
+    def residuals(x):
+        return x[1:][which] + np.log(1.0 - x[0] * t0) - np.log(1.0 - x[0] * t1) - r
+
+    lower, upper = [0.0] + [-2.0] * len(seams), [0.8] + [2.0] * len(seams)
+    fit = least_squares(residuals, np.array([0.1] + [0.0] * len(seams)), bounds=(lower, upper), loss="soft_l1", f_scale=0.05)
+    return float(1.0 - fit.x[0])
 
 
 def side_gain(east_coord: np.ndarray, seam_gains: tuple[float, float]) -> np.ndarray:

@@ -24,7 +24,7 @@ from ..errors import ConfigError
 from ..rotation import ypr_to_matrix
 from .checks import FrameProblem, check_frame
 from .frames import Frame, FrameSource
-from .lens import project, seam_axes, unproject
+from .lens import falloff, project, seam_axes, unproject
 from .profiles import Lens, Profile
 from .seam import side_gain
 
@@ -177,9 +177,7 @@ class Stitcher:
 
     @staticmethod
     def _gain(lens: Lens, theta: np.ndarray, half: float) -> np.ndarray:
-        # vignetting modelled as brightness falling with (theta / theta_max)^2 to edge_brightness at the edge
-        k = 1.0 - lens.edge_brightness
-        return 1.0 / np.maximum(1.0 - k * (np.minimum(theta, half) / half) ** 2, 0.1)
+        return 1.0 / np.maximum(falloff(theta, lens), 0.1)  # undoes the lens's vignetting (lens.falloff)
 
     @staticmethod
     def _cover(mask: np.ndarray, proj, w0, w1, bands: int) -> list[_BlendRect]:
