@@ -198,8 +198,8 @@ def cmd_view(args) -> int:
     import cv2
 
     from . import draw
-    from .camera.perspective import FollowView, View, ViewRenderer, check_view_parameters
     from .camera.stitch import parse_size
+    from .perspective import FollowView, View, ViewRenderer, check_view_parameters
     from .pipeline import Pipeline
 
     w, h = parse_size(args.size)

@@ -43,9 +43,21 @@ class DetectionConfig(_Section):
     sections_per_call: int = Field(0, ge=0, le=64)
     scan_period_s: float = Field(0.5, gt=0.0, le=60.0)
     track_period_s: float = Field(0.2, gt=0.0, le=60.0)
+    # Where people are looked for: "band" (the sections above), "below" (also a ring of perspective
+    # views looking down and one of the nadir: drones, masts, ceilings), "sphere" (also the mirror ring
+    # looking up and the zenith). The rings: `views` views at view_pitch_deg (below; its negative above),
+    # view_fov_deg wide, view_size pixels square; the poles' views pole_fov_deg wide.
+    coverage: Literal["band", "below", "sphere"] = "band"
+    views: int = Field(8, ge=3, le=32)
+    view_pitch_deg: float = Field(-40.0, ge=-80.0, le=-10.0)
+    view_fov_deg: float = Field(70.0, ge=20.0, le=120.0)
+    pole_fov_deg: float = Field(90.0, ge=20.0, le=150.0)
+    view_size: int = Field(416, ge=64, le=1280, multiple_of=32)
 
     @model_validator(mode="after")
     def _check_layout(self):
+        if self.coverage != "band" and self.sections_per_call:
+            raise ValueError(f"sections_per_call schedules the band's sections only: with coverage {self.coverage!r} set it to 0")
         if self.sections_per_call > self.sections:
             raise ValueError(f"sections_per_call ({self.sections_per_call}) must not exceed sections ({self.sections})")
         if self.band_pitch_top <= self.band_pitch_bottom:

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from appliance import geometry
-from appliance.camera import perspective as P
+from appliance import perspective as P
 from appliance.rotation import pixels_to_vectors, vectors_to_pixels
 
 W, H = 1280, 720

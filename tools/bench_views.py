@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Cost of rendering virtual-camera views (appliance.camera.perspective), against the stitcher's own remap.
+"""Cost of rendering virtual-camera views (appliance.perspective), against the stitcher's own remap.
 
     python tools/bench_views.py [--input CLIP] [--repeat 200] [--rebuild-repeat 10]
 
@@ -27,9 +27,9 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.camera.perspective import View, ViewRenderer  # noqa: E402
 from appliance.camera.profiles import load_profile  # noqa: E402
 from appliance.camera.stitch import Stitcher, render_dual_fisheye  # noqa: E402
+from appliance.perspective import View, ViewRenderer  # noqa: E402
 from appliance.resources import shared_dir  # noqa: E402
 
 PANO = (1280, 720)

@@ -280,4 +280,9 @@ def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
     backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou, dc.provider, dc.precision)
     if mode == "baseline":
         return BandDetector(backend, cfg.detection, dc, threads)
-    return SectionedDetector(backend, cfg.detection, dc, resolve_strategy(cfg.detection.parallel), threads)
+    band = SectionedDetector(backend, cfg.detection, dc, resolve_strategy(cfg.detection.parallel), threads)
+    if cfg.detection.coverage == "band":
+        return band
+    from .coverage import CoverageDetector  # it builds on this module's SectionedDetector
+
+    return CoverageDetector(band, backend, cfg.detection, threads)

@@ -26,8 +26,8 @@ from typing import Literal, NamedTuple
 import cv2
 import numpy as np
 
-from ..geometry import circular_dx, wrap_yaw
-from ..rotation import pixels_to_vectors, vectors_to_pixels, ypr_to_matrix
+from .geometry import circular_dx, wrap_yaw
+from .rotation import pixels_to_vectors, vectors_to_pixels, ypr_to_matrix
 
 MIN_FOV_DEG = 1.0  # exclusive bounds of a view's horizontal (and vertical) field of view
 MAX_FOV_DEG = 170.0

@@ -1,0 +1,214 @@
+"""Detection beyond the band: perspective views of the sphere below (and above) the paper's crop.
+
+``detection.coverage``:
+
+* ``"band"``: the band's sections only (the paper; ``detect.SectionedDetector``);
+* ``"below"``: the band, a ring of ``views`` perspective views looking down at ``view_pitch_deg`` (evenly
+  spaced in yaw, ``view_fov_deg`` wide, ``view_size`` pixels square) and a view of the nadir;
+* ``"sphere"``: also the mirror ring looking up and a view of the zenith.
+
+Views are gnomonic (``appliance.perspective``), rendered with cached maps, and upright (roll 0): a
+person below the camera stands up in a ring view as in a photograph taken looking down. Every box
+found in a view is carried to the sphere (``perspective.box_to_panorama``: its hull in the panorama,
+wrapping the seam, its centre's direction and its angular size). Duplicates are settled on the
+sphere, not by pixel IoU in the distorted panorama: boxes are taken best placed first (their centre
+nearest the centre of the source that saw them, the band or a view, relative to its half-size, so a
+person is taken from where they are seen whole), and a box whose centre lies within half a box width
+of one taken already is the same person; then a box mostly inside a larger one (a part of a person,
+from a view's edge) is dropped, and NMS on the cylinder merges what is left.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import geometry
+from ..config import DetectionConfig
+from ..perspective import View, ViewRenderer, box_to_panorama
+from .backends import DetectorBackend
+from .detect import SectionedDetector
+from .detections import Detections, StageTimes, finish_boxes
+
+#: a box this much inside a larger one (intersection over its own area) is a part of that one
+CONTAINED = 0.7
+
+
+def coverage_views(dc: DetectionConfig) -> list[View]:
+    """The perspective views the coverage setting adds to the band (none for "band"), lowest first."""
+    if dc.coverage == "band":
+        return []
+    size, fov = dc.view_size, dc.view_fov_deg
+    pitches = [dc.view_pitch_deg] if dc.coverage == "below" else [dc.view_pitch_deg, -dc.view_pitch_deg]
+    views = [View(0.0, -90.0, 0.0, dc.pole_fov_deg, size, size)]
+    for pitch in pitches:
+        for k in range(dc.views):
+            yaw = float(geometry.wrap_yaw(360.0 * k / dc.views))
+            views.append(View(yaw, pitch, 0.0, fov, size, size))
+    if dc.coverage == "sphere":
+        views.append(View(0.0, 90.0, 0.0, dc.pole_fov_deg, size, size))
+    return views
+
+
+def _unit(yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    y, p = math.radians(yaw_deg), math.radians(pitch_deg)
+    return np.array([math.cos(p) * math.sin(y), math.sin(p), math.cos(p) * math.cos(y)])
+
+
+def _directions(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
+    y, p = np.radians(yaw_deg), np.radians(pitch_deg)
+    return np.stack([np.cos(p) * np.sin(y), np.sin(p), np.cos(p) * np.cos(y)], axis=-1)
+
+
+@dataclass(frozen=True)
+class _Sources:
+    """Where each source looks: view axes (V, 3) and half-sizes (V,) in degrees; the band's middle pitch and half-height."""
+
+    axes: np.ndarray
+    half_deg: np.ndarray
+    band_mid: float
+    band_half: float
+
+    def off_centre(self, yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
+        """(N, 1 + V): how far each direction lies from the band's middle and from each view's axis, in half-sizes."""
+        d = _directions(yaw_deg, pitch_deg)
+        angles = np.degrees(np.arccos(np.clip(d @ self.axes.T, -1.0, 1.0)))
+        band = np.abs(pitch_deg - self.band_mid) / self.band_half
+        return np.concatenate([band[:, None], angles / self.half_deg[None, :]], axis=1)
+
+
+def merge_on_sphere(centres: np.ndarray, widths_deg: np.ndarray, placement: np.ndarray) -> np.ndarray:
+    """(N,) bool keep-mask: the best-placed box (lowest ``placement``) of each person.
+
+    ``centres`` (N, 3) unit directions of the boxes' centres, ``widths_deg`` (N,) their angular widths;
+    a box whose centre is within half the larger width of a box kept already is a duplicate.
+    """
+    keep = np.zeros(len(centres), dtype=bool)
+    taken: list[int] = []
+    for i in np.argsort(placement, kind="stable"):
+        near = False
+        for j in taken:
+            angle = math.degrees(math.acos(max(-1.0, min(1.0, float(centres[i] @ centres[j])))))
+            if angle < 0.5 * max(widths_deg[i], widths_deg[j]):
+                near = True
+                break
+        if not near:
+            keep[i] = True
+            taken.append(int(i))
+    return keep
+
+
+def drop_contained(boxes: np.ndarray, width: float, fraction: float = CONTAINED) -> np.ndarray:
+    """(N,) bool keep-mask: False for a box whose area lies more than ``fraction`` inside a larger box (on the cylinder)."""
+    n = len(boxes)
+    keep = np.ones(n, dtype=bool)
+    if n < 2:
+        return keep
+    area = boxes[:, 2] * boxes[:, 3]
+    for i in range(n):
+        for j in range(n):
+            if i == j or area[j] <= area[i]:
+                continue
+            dx = float(geometry.circular_dx(boxes[j, 0], boxes[i, 0], width))  # j's left edge relative to i's
+            ix = max(0.0, min(boxes[i, 2], dx + boxes[j, 2]) - max(0.0, dx))
+            iy = max(0.0, min(boxes[i, 1] + boxes[i, 3], boxes[j, 1] + boxes[j, 3]) - max(boxes[i, 1], boxes[j, 1]))
+            if ix * iy > fraction * area[i]:
+                keep[i] = False
+                break
+    return keep
+
+
+class CoverageDetector:
+    """The band's sections and perspective views of the rest of the sphere (module docstring), in one detection."""
+
+    mode = "proposed"
+    is_fallback = False
+
+    def __init__(self, band: SectionedDetector, backend: DetectorBackend, dc: DetectionConfig, threads: int):
+        self.band = band
+        self.backend = backend
+        self.cfg = dc
+        self.views = coverage_views(dc)
+        self.threads = max(1, threads)
+        self.timing = StageTimes()
+        self.renderer = ViewRenderer(cache_size=max(8, len(self.views)))
+        top, bottom = dc.band_pitch_top, dc.band_pitch_bottom
+        self._sources = _Sources(
+            np.array([_unit(v.yaw_deg, v.pitch_deg) for v in self.views]).reshape(-1, 3),
+            np.array([v.hfov_deg / 2.0 for v in self.views]),
+            (top + bottom) / 2.0,
+            (top - bottom) / 2.0,
+        )
+        self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="views") if self.threads > 1 else None
+
+    @property
+    def sections_per_frame(self) -> int:
+        return self.band.sections_per_frame + len(self.views)
+
+    @property
+    def description(self) -> str:
+        return f"{self.band.description} + {len(self.views)} views ({self.cfg.coverage})"
+
+    def close(self) -> None:
+        self.band.close()
+        if self._pool:
+            self._pool.shutdown(wait=False)
+
+    def render_views(self, frame: np.ndarray) -> np.ndarray:
+        """(V, size, size, 3) uint8: every view of the panorama."""
+        return np.stack([self.renderer.render(frame, v) for v in self.views])
+
+    def _infer(self, batch: np.ndarray) -> list[np.ndarray]:
+        if self._pool is None:
+            return [self.backend.infer(batch[k : k + 1], 1)[0] for k in range(len(batch))]
+        futures = [self._pool.submit(self.backend.infer, batch[k : k + 1], 1) for k in range(len(batch))]
+        return [f.result()[0] for f in futures]
+
+    def views_to_sphere(self, per_view: list[np.ndarray], width: int, height: int) -> tuple[np.ndarray, ...]:
+        """Boxes (K, 5) per view in view pixels -> panorama hulls (N, 4), scores (N,), view index (N,), centre yaw/pitch
+        (N, 2) and angular width (N,) in degrees."""
+        boxes, scores, index, centres, widths = [], [], [], [], []
+        for k, (view, det) in enumerate(zip(self.views, per_view)):
+            for x, y, w, h, score in det:
+                if w <= 0 or h <= 0:
+                    continue
+                pb = box_to_panorama((x, y, w, h), view, width, height, samples_per_edge=8)
+                boxes.append(pb.box)
+                scores.append(score)
+                index.append(k)
+                centres.append((pb.yaw_deg, pb.pitch_deg))
+                widths.append(pb.width_deg)
+        if not boxes:
+            return np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)
+        return np.array(boxes, float), np.array(scores, float), np.array(index, np.int64), np.array(centres, float), np.array(widths, float)
+
+    def detect(self, frame: np.ndarray) -> Detections:
+        h, w = frame.shape[:2]
+        band = self.band.detect(frame)
+        t1 = time.perf_counter()
+        batch = self.render_views(frame)
+        t2 = time.perf_counter()
+        raw = self._infer(batch)
+        t3 = time.perf_counter()
+        vb, vs, vi, vc, vw = self.views_to_sphere(raw, w, h)
+        # band boxes: their centre's direction and width; sources: 0 for the band, 1 + k for view k
+        bx = np.mod(band.boxes[:, 0] + band.boxes[:, 2] / 2, w)
+        byaw, bpitch = geometry.pixel_to_angles(bx, band.boxes[:, 1] + band.boxes[:, 3] / 2, w, h)
+        bw = geometry.box_angular_size(band.boxes, w, h)[:, 0] * np.cos(np.radians(bpitch)) if len(band) else np.zeros(0)
+        yaw, pitch = np.concatenate([byaw, vc[:, 0]]), np.concatenate([bpitch, vc[:, 1]])
+        source = np.concatenate([np.zeros(len(band), np.int64), 1 + vi])
+        placement = self._sources.off_centre(yaw, pitch)[np.arange(len(source)), source]
+        keep = merge_on_sphere(_directions(yaw, pitch), np.concatenate([bw, vw]), placement)
+        boxes = np.concatenate([band.boxes, vb])[keep]
+        scores = np.concatenate([band.scores, vs])[keep]
+        secs = np.concatenate([band.sections, self.band.sections_per_frame + vi])[keep]
+        inside = drop_contained(geometry.clip_boxes(boxes, w, h), w)
+        dets = finish_boxes(boxes[inside], scores[inside], secs[inside], w, h, self.cfg.merge_iou, 0.0)
+        t4 = time.perf_counter()
+        bt = self.band.timing
+        self.timing = StageTimes(bt.preprocess_ms + (t2 - t1) * 1e3, bt.inference_ms + (t3 - t2) * 1e3, bt.postprocess_ms + (t4 - t3) * 1e3)
+        return dets

@@ -1,0 +1,137 @@
+"""Detection beyond the band: perspective views below and above it, boxes carried to the sphere, merged there."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from blob_detector import RedBlobBackend
+
+from appliance import geometry
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.errors import ConfigError
+from appliance.perspective import View, view_vectors_to_pixels
+from appliance.vision.coverage import CoverageDetector, coverage_views, drop_contained, merge_on_sphere
+from appliance.vision.detect import SectionedDetector
+
+W, H = 1280, 640
+
+
+def red_person(img: np.ndarray, yaw: float, pitch: float, width_deg: float = 8.0, height_deg: float = 20.0) -> None:
+    """Paint the directions of an upright person (a patch of yaw x pitch seen from the camera) red."""
+    h, w = img.shape[:2]
+    ys, xs = np.mgrid[0:h, 0:w] + 0.5
+    p_yaw, p_pitch = geometry.pixel_to_angles(xs, ys, w, h)
+    # a person standing below the camera: a patch of the ground-facing sphere, in a view looking at them upright
+    view = View(yaw, pitch, 0.0, 90.0, 400, 400)
+    d = np.stack(
+        [
+            np.cos(np.radians(p_pitch)) * np.sin(np.radians(p_yaw)),
+            np.sin(np.radians(p_pitch)),
+            np.cos(np.radians(p_pitch)) * np.cos(np.radians(p_yaw)),
+        ],
+        axis=-1,
+    )
+    vx, vy, front = view_vectors_to_pixels(d.reshape(-1, 3), view)
+    f = view.focal_px
+    half_w, half_h = f * math.tan(math.radians(width_deg / 2)), f * math.tan(math.radians(height_deg / 2))
+    inside = front & (np.abs(vx - 200) < half_w) & (np.abs(vy - 200) < half_h)
+    img[inside.reshape(h, w)] = (0, 0, 255)
+
+
+def detector(coverage: str, **detection) -> CoverageDetector | SectionedDetector:
+    cfg = with_overrides(ApplianceConfig(), detection={"coverage": coverage, **detection})
+    backend = RedBlobBackend()
+    band = SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1)
+    return band if coverage == "band" else CoverageDetector(band, backend, cfg.detection, 1)
+
+
+def centres(dets, w=W, h=H):
+    yaw, pitch = geometry.pixel_to_angles(np.mod(dets.boxes[:, 0] + dets.boxes[:, 2] / 2, w), dets.boxes[:, 1] + dets.boxes[:, 3] / 2, w, h)
+    return np.stack([yaw, pitch], axis=1)
+
+
+def contains(boxes, yaw, pitch, w=W, h=H) -> bool:
+    x, y = geometry.angles_to_pixel(yaw, pitch, w, h)
+    return any(float(np.mod(x - b[0], w)) <= b[2] and b[1] <= y <= b[1] + b[3] for b in boxes)
+
+
+def test_the_layouts():
+    dc = ApplianceConfig().detection
+    assert coverage_views(dc) == []
+    below = coverage_views(dc.model_copy(update={"coverage": "below"}))
+    assert len(below) == 9 and below[0].pitch_deg == -90.0 and {v.pitch_deg for v in below[1:]} == {-40.0}
+    assert sorted(round(v.yaw_deg) for v in below[1:]) == [-180, -135, -90, -45, 0, 45, 90, 135]
+    sphere = coverage_views(dc.model_copy(update={"coverage": "sphere"}))
+    assert len(sphere) == 18 and sphere[-1].pitch_deg == 90.0 and sum(v.pitch_deg == 40.0 for v in sphere) == 8
+    with pytest.raises(ConfigError, match="coverage"):
+        with_overrides(ApplianceConfig(), detection={"coverage": "everywhere"})
+    with pytest.raises(ConfigError, match="sections_per_call schedules the band"):
+        with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 3})
+    with pytest.raises(ConfigError, match="view_size"):
+        with_overrides(ApplianceConfig(), detection={"view_size": 400})
+
+
+def test_a_person_below_the_band_is_found_by_the_views_once():
+    img = np.full((H, W, 3), 90, np.uint8)
+    red_person(img, 30.0, -60.0)
+    red_person(img, -100.0, 0.0)  # one in the band as well
+    assert len(detector("band").detect(img)) == 1
+    dets = detector("below").detect(img)
+    assert len(dets) == 2, dets.boxes
+    got = sorted(centres(dets).tolist())
+    assert got[0] == pytest.approx([-100.0, 0.0], abs=1.5)
+    # below the band the hull is the view box's outline in the panorama (wider at its foot): it holds the person
+    assert contains(dets.boxes, 30.0, -60.0) and got[1][1] == pytest.approx(-60.0, abs=2.5)
+
+
+def test_a_person_below_on_the_seam_is_one_box_across_it():
+    img = np.full((H, W, 3), 90, np.uint8)
+    red_person(img, 180.0, -55.0)
+    dets = detector("below").detect(img)
+    assert len(dets) == 1
+    x, _, w, _ = dets.boxes[0]
+    assert x + w > W  # written across the seam, as the band writes such boxes
+    ((yaw, pitch),) = centres(dets)
+    assert abs(geometry.wrap_yaw(yaw - 180.0)) < 2.0 and pitch == pytest.approx(-55.0, abs=2.0)
+
+
+def test_a_person_above_is_seen_with_the_sphere_only():
+    img = np.full((H, W, 3), 90, np.uint8)
+    red_person(img, -60.0, 55.0)
+    assert len(detector("below").detect(img)) == 0
+    dets = detector("sphere").detect(img)
+    assert len(dets) == 1 and contains(dets.boxes, -60.0, 55.0)
+
+
+def test_duplicates_merge_on_the_sphere_and_parts_go():
+    from appliance.vision.coverage import _directions
+
+    # one person seen by three sources (centres 1-2 degrees apart), a neighbour 8 degrees away (16 of yaw at -60)
+    yaw, pitch = np.array([30.0, 31.5, 29.0, 47.5]), np.array([-60.0, -59.0, -61.0, -60.0])
+    widths = np.array([8.0, 7.5, 8.5, 8.0])
+    placement = np.array([0.8, 0.5, 0.9, 0.6])  # the second is the best placed of the three
+    keep = merge_on_sphere(_directions(yaw, pitch), widths, placement)
+    assert keep.tolist() == [False, True, False, True]
+    boxes = np.array([[100.0, 100.0, 50.0, 100.0], [110.0, 120.0, 20.0, 40.0], [1270.0, 100.0, 30.0, 60.0], [1275.0, 120.0, 10.0, 20.0]])
+    # the second lies inside the first; the fourth inside the third, across the seam
+    assert drop_contained(boxes, 1280.0).tolist() == [True, False, True, False]
+
+
+def test_a_real_person_turned_below_the_band_is_found_by_the_real_model(yolox_path, meeting_frames):
+    """The meeting clip's first frame with the sphere turned 55 degrees: the man at yaw 48 sits at pitch -53."""
+    from appliance.rotation import EquirectRotator, ypr_to_matrix
+    from appliance.vision.detect import build_detector
+
+    turned = EquirectRotator().apply(meeting_frames[0], ypr_to_matrix(0.0, -55.0, 0.0))
+    h, w = turned.shape[:2]
+    base = with_overrides(ApplianceConfig(), models_dir=str(yolox_path.parent))
+    band, below = (build_detector(with_overrides(base, detection={"coverage": c})) for c in ("band", "below"))
+    try:
+        assert isinstance(below, CoverageDetector) and "9 views (below)" in below.description
+        assert not contains(band.detect(turned).boxes, 48.0, -53.0, w, h)
+        assert contains(below.detect(turned).boxes, 48.0, -53.0, w, h)
+    finally:
+        band.close()
+        below.close()
