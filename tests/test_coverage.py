@@ -117,6 +117,8 @@ def test_duplicates_merge_on_the_sphere_and_parts_go():
     boxes = np.array([[100.0, 100.0, 50.0, 100.0], [110.0, 120.0, 20.0, 40.0], [1270.0, 100.0, 30.0, 60.0], [1275.0, 120.0, 10.0, 20.0]])
     # the second lies inside the first; the fourth inside the third, across the seam
     assert drop_contained(boxes, 1280.0).tolist() == [True, False, True, False]
+    # settled boxes (the band's) stay whatever holds them, and a box that holds one goes
+    assert drop_contained(boxes, 1280.0, settled=np.array([False, True, False, True])).tolist() == [False, True, False, True]
 
 
 def test_a_real_person_turned_below_the_band_is_found_by_the_real_model(yolox_path, meeting_frames):

@@ -11,7 +11,9 @@ Views are gnomonic (``appliance.perspective``), rendered with cached maps, and u
 person below the camera stands up in a ring view as in a photograph taken looking down. Every box
 found in a view is carried to the sphere (``perspective.box_to_panorama``: its hull in the panorama,
 wrapping the seam, its centre's direction and its angular size). Duplicates are settled on the
-sphere, not by pixel IoU in the distorted panorama: boxes are taken best placed first (their centre
+sphere, not by pixel IoU in the distorted panorama. A person centred in the inner three quarters of
+the band is the band's alone (views there see parts of people, and the band is the paper's
+detection, so a scene within the band is tracked as with "band"). Elsewhere boxes are taken best placed first (their centre
 nearest the centre of the source that saw them, the band or a view, relative to its half-size, so a
 person is taken from where they are seen whole), and a box whose centre lies within half a box width
 of one taken already is the same person; then a box mostly inside a larger one (a part of a person,
@@ -36,6 +38,9 @@ from .detections import Detections, StageTimes, finish_boxes
 
 #: a box this much inside a larger one (intersection over its own area) is a part of that one
 CONTAINED = 0.7
+#: the band's own part, as a fraction of its half-height about its middle: a person centred there is the
+#: band's (the paper's detection, as with coverage "band"); views only add the people beyond it
+BAND_INNER = 0.75
 
 
 def coverage_views(dc: DetectionConfig) -> list[View]:
@@ -102,21 +107,30 @@ def merge_on_sphere(centres: np.ndarray, widths_deg: np.ndarray, placement: np.n
     return keep
 
 
-def drop_contained(boxes: np.ndarray, width: float, fraction: float = CONTAINED) -> np.ndarray:
-    """(N,) bool keep-mask: False for a box whose area lies more than ``fraction`` inside a larger box (on the cylinder)."""
+def _intersection(a: np.ndarray, b: np.ndarray, width: float) -> float:
+    """Area shared by boxes a and b (x, y, w, h) on a cylinder of circumference ``width``."""
+    dx = float(geometry.circular_dx(b[0], a[0], width))  # b's left edge relative to a's
+    ix = max(0.0, min(a[2], dx + b[2]) - max(0.0, dx))
+    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    return ix * iy
+
+
+def drop_contained(boxes: np.ndarray, width: float, fraction: float = CONTAINED, settled: np.ndarray | None = None) -> np.ndarray:
+    """(N,) bool keep-mask over boxes (N, 4) on the cylinder: False for a box lying more than ``fraction`` inside a
+    larger box (a part of a person), and for a box holding that much of a ``settled`` one (N,) bool, which is
+    kept whatever holds it (the same person, seen bigger)."""
     n = len(boxes)
+    settled = np.zeros(n, dtype=bool) if settled is None else np.asarray(settled, dtype=bool)
     keep = np.ones(n, dtype=bool)
-    if n < 2:
-        return keep
     area = boxes[:, 2] * boxes[:, 3]
     for i in range(n):
+        if settled[i]:
+            continue
         for j in range(n):
-            if i == j or area[j] <= area[i]:
+            if i == j:
                 continue
-            dx = float(geometry.circular_dx(boxes[j, 0], boxes[i, 0], width))  # j's left edge relative to i's
-            ix = max(0.0, min(boxes[i, 2], dx + boxes[j, 2]) - max(0.0, dx))
-            iy = max(0.0, min(boxes[i, 1] + boxes[i, 3], boxes[j, 1] + boxes[j, 3]) - max(boxes[i, 1], boxes[j, 1]))
-            if ix * iy > fraction * area[i]:
+            shared = _intersection(boxes[i], boxes[j], width)
+            if (area[j] > area[i] and shared > fraction * area[i]) or (settled[j] and shared > fraction * area[j]):
                 keep[i] = False
                 break
     return keep
@@ -202,11 +216,15 @@ class CoverageDetector:
         yaw, pitch = np.concatenate([byaw, vc[:, 0]]), np.concatenate([bpitch, vc[:, 1]])
         source = np.concatenate([np.zeros(len(band), np.int64), 1 + vi])
         placement = self._sources.off_centre(yaw, pitch)[np.arange(len(source)), source]
-        keep = merge_on_sphere(_directions(yaw, pitch), np.concatenate([bw, vw]), placement)
+        band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
+        keep = (source == 0) | ~band_own  # the band's own part is the band's alone
+        idx = np.flatnonzero(keep)
+        keep[idx] = merge_on_sphere(_directions(yaw[idx], pitch[idx]), np.concatenate([bw, vw])[idx], placement[idx])
         boxes = np.concatenate([band.boxes, vb])[keep]
         scores = np.concatenate([band.scores, vs])[keep]
         secs = np.concatenate([band.sections, self.band.sections_per_frame + vi])[keep]
-        inside = drop_contained(geometry.clip_boxes(boxes, w, h), w)
+        # a view's box mostly inside a larger box is a part of a person, one around a band's box is that person
+        inside = drop_contained(geometry.clip_boxes(boxes, w, h), w, settled=source[keep] == 0)
         dets = finish_boxes(boxes[inside], scores[inside], secs[inside], w, h, self.cfg.merge_iou, 0.0)
         t4 = time.perf_counter()
         bt = self.band.timing
