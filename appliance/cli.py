@@ -315,7 +315,7 @@ def cmd_stitch(args) -> int:
     from .camera.stitch import Stitcher, parse_size
 
     profile = load_profile(args.profile)
-    if profile.layout != "dual_fisheye":
+    if profile.layout == "equirect":
         raise ApplianceError(f"profile {profile.name} is {profile.layout}: nothing to stitch")
     size = parse_size(args.equirect_size) if args.equirect_size else None
     out_path = Path(args.output)
@@ -493,6 +493,12 @@ def add_bench_parser(sub) -> None:
         default=None,
         metavar="PROVIDERS",
         help="compare inference providers on the same frames, e.g. cpu,openvino (openvino at fp32 and bf16; openvino:fp16; cuda, tensorrt, auto)",
+    )
+    d.add_argument(
+        "--coverage",
+        default=None,
+        metavar="LIST",
+        help="compare detection.coverage settings on the same frames, e.g. band,below,sphere (the band's threads strategy)",
     )
     d.add_argument("--config")
     d.add_argument("--json", action="store_true", help="print one JSON object instead of a table")

@@ -19,6 +19,15 @@ def test_bench_detect(capsys, yolox_path, meeting_clip):
     assert r["variants"]["sequential"]["speedup_vs_sequential"] == 1.0
 
 
+def test_bench_detect_compares_coverages(capsys, yolox_path, meeting_clip):
+    r = run_json(capsys, ["bench", "detect", "--frames", "3", "--coverage", "below", "--json"])
+    assert list(r["variants"]) == ["band", "below"]  # the band is always the baseline
+    band, below = r["variants"]["band"], r["variants"]["below"]
+    assert band["inputs"] == 6 and below["inputs"] == 15 and band["cost_vs_band"] == 1.0 and below["cost_vs_band"] > 1.0
+    assert main(["bench", "detect", "--coverage", "everywhere"]) == 2
+    assert "choose from band, below, sphere" in capsys.readouterr().err
+
+
 def test_bench_track(capsys):
     r = run_json(capsys, ["bench", "track", "--people", "5", "--frames", "40", "--reid-repeats", "1", "--json"])
     t = r["tracker"]["5"]

@@ -137,3 +137,18 @@ def test_a_real_person_turned_below_the_band_is_found_by_the_real_model(yolox_pa
     finally:
         band.close()
         below.close()
+
+
+def test_a_ceiling_camera_sees_a_person_below_through_the_same_pipeline():
+    """One fisheye looking down (ceiling-fisheye): stitched to the lower hemisphere, where the views find the person."""
+    from appliance.camera.profiles import load_profile
+    from appliance.camera.stitch import Stitcher, render_dual_fisheye
+
+    scene = np.full((H, W, 3), 90, np.uint8)
+    red_person(scene, -120.0, -55.0)
+    prof = load_profile("ceiling-fisheye")
+    frame = render_dual_fisheye(scene, prof, (720, 720))
+    pano = Stitcher(prof, (720, 720), (W, H))(frame)
+    assert len(detector("band").detect(pano)) == 0
+    dets = detector("below").detect(pano)
+    assert len(dets) == 1 and contains(dets.boxes, -120.0, -55.0)

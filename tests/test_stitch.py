@@ -289,3 +289,23 @@ def test_check_frame_on_a_decoded_cut_jpeg(tmp_path):
     with pytest.raises(SourceError, match="truncated"):
         check_frame(img, prof)
     check_frame(render_dual_fisheye(texture(), prof, (1440, 720)), prof)  # a good frame passes
+
+
+def test_one_fisheye_from_the_ceiling_fills_the_lower_hemisphere():
+    """ceiling-fisheye: one 185-degree lens looking down, stitched to the panorama's lower half, black above."""
+    prof = load_profile("ceiling-fisheye")
+    assert prof.layout == "fisheye" and len(prof.lenses) == 1
+    eq = texture(1280, 640)
+    frame = render_dual_fisheye(eq, prof, (640, 640))
+    back = Stitcher(prof, (640, 640), (1280, 640))(frame)
+    below = slice(340, 620)  # pitch -5.6 to -84
+    assert psnr(back[below], eq[below]) > 35
+    assert back[:300].max() == 0  # above pitch +5: beyond the lens, black
+    # the same lens looking up fills the upper half instead
+    up = Profile(**{**prof.model_dump(), "lenses": [{**prof.lenses[0].model_dump(), "pitch_deg": 90.0}]})
+    back_up = Stitcher(up, (640, 640), (1280, 640))(render_dual_fisheye(eq, up, (640, 640)))
+    assert psnr(back_up[20:300], eq[20:300]) > 35 and back_up[340:].max() == 0
+    with pytest.raises(ValueError, match="exactly one lens"):
+        Profile(name="x", layout="fisheye", lenses=[prof.lenses[0].model_dump()] * 2)
+    with pytest.raises(ConfigError, match="lenses 0 to 0"):
+        Stitcher(prof, (640, 640), (1280, 640), lens_only=1)

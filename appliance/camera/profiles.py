@@ -1,7 +1,8 @@
 """Camera profiles: how a camera's frame is laid out, as package data (``camera/profiles/NAME.toml``).
 
-``equirect`` needs nothing done; ``dual_fisheye`` is two fisheye lenses side by
-side, each with its image circle's center and radius (as fractions of the frame
+``equirect`` needs nothing done; ``fisheye`` is one lens (a ceiling or drone camera
+looking down, or one looking up), stitched to its hemisphere of the panorama;
+``dual_fisheye`` is two fisheye lenses side by side, each with its image circle's center and radius (as fractions of the frame
 height), field of view, radial polynomial (r = f * theta * (1 + k1 theta^2 + k2 theta^4),
 equidistant when k1 = k2 = 0; f is what puts the field of view's edge on the
 circle), orientation (yaw, pitch, roll at any angle) and exposure gain. Fields
@@ -60,7 +61,7 @@ class Profile(BaseModel):
 
     name: str
     description: str = ""
-    layout: Literal["equirect", "dual_fisheye"]
+    layout: Literal["equirect", "dual_fisheye", "fisheye"]
     #: width / height of the frames this profile is for (2 for side-by-side square lenses)
     aspect: float = Field(2.0, gt=0.2, le=8.0)
     lenses: list[Lens] = []
@@ -75,6 +76,8 @@ class Profile(BaseModel):
     def _check(self):
         if self.layout == "dual_fisheye" and len(self.lenses) != 2:
             raise ValueError("a dual_fisheye profile needs exactly two lenses")
+        if self.layout == "fisheye" and len(self.lenses) != 1:
+            raise ValueError("a fisheye profile has exactly one lens")
         if self.layout == "equirect" and self.lenses:
             raise ValueError("an equirect profile has no lenses")
         return self

@@ -92,10 +92,12 @@ class Stitcher:
         seam_offsets_deg: tuple[float, float] = (0.0, 0.0),
         lens_only: int | None = None,
     ):
-        if profile.layout != "dual_fisheye":
+        if profile.layout == "equirect":
             raise ValueError(f"profile {profile.name} is {profile.layout}: nothing to stitch")
-        if lens_only not in (None, 0, 1):
-            raise ConfigError(f"lens {lens_only}: a dual-fisheye profile has lenses 0 and 1")
+        if lens_only is not None and not 0 <= lens_only < len(profile.lenses):
+            raise ConfigError(f"lens {lens_only}: profile {profile.name} has lenses 0 to {len(profile.lenses) - 1}")
+        if len(profile.lenses) == 1:
+            lens_only = 0  # one lens: its projection, black where it does not see
         self.profile = profile
         self.input_size = input_size
         self.output_size = output_size
@@ -107,7 +109,7 @@ class Stitcher:
         dirs = equirect_directions(out_w, out_h)
         self._proj = []
         margins = []
-        half_w = in_w / 2
+        half_w = in_w / len(profile.lenses)  # each lens sees its own part of the frame only
         for k, lens in enumerate(profile.lenses):
             x, y, th = project(dirs, lens, in_h)
             m = math.radians(lens.fov_deg / 2) - th  # how far (radians) inside the lens's field of view
@@ -117,7 +119,8 @@ class Stitcher:
             self._proj.append(((x - 0.5).astype(np.float32), (y - 0.5).astype(np.float32)))
             margins.append(m)
         self._margins = margins
-        self._east = dirs @ seam_axes(profile.lenses)[0]  # +1 at the east seam, -1 at the west
+        # +1 at the east seam, -1 at the west (one lens: no seam, and its side gains are 1)
+        self._east = dirs @ seam_axes(profile.lenses)[0] if len(profile.lenses) == 2 else dirs[..., 0]
         thetas = [math.radians(lens.fov_deg / 2) - m for lens, m in zip(profile.lenses, margins)]
         self._gains = self._lens_gains(profile, thetas, self._east)
         self.seam_offsets_deg = (0.0, 0.0)
@@ -146,7 +149,6 @@ class Stitcher:
 
     def _build(self, offsets_deg: tuple[float, float]) -> None:
         self.seam_offsets_deg = (float(offsets_deg[0]), float(offsets_deg[1]))
-        m0, m1 = self._margins
         if self.lens_only is not None:
             k = self.lens_only
             sees = self._margins[k] > 0
@@ -156,6 +158,7 @@ class Stitcher:
             self._gain_full = None if self._gains is None else self._gains[k]
             self.rects = []
             return
+        m0, m1 = self._margins
         east, west = (math.radians(v) for v in self.seam_offsets_deg)
         # the offset at a direction: east's on the east side, west's on the west, mixed over the poles
         offset = (east + west) / 2 + (east - west) / 2 * np.clip(self._east / 0.35, -1.0, 1.0)
@@ -297,7 +300,7 @@ class StitchedSource:
 
     def set_profile(self, profile: Profile) -> None:
         """Stitch with ``profile`` from the next frame on (a recalibration); safe from another thread, as set_seam_offsets."""
-        if profile.layout != "dual_fisheye" or abs(profile.aspect - self.profile.aspect) > 1e-3:
+        if profile.layout != self.profile.layout or abs(profile.aspect - self.profile.aspect) > 1e-3:
             raise ConfigError(f"profile {profile.name} does not describe this camera's frames (layout or aspect)")
         self._new_profile = profile
 

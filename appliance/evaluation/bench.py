@@ -91,6 +91,8 @@ def bench_detect(args) -> int:
         raise ModelError("no frames to benchmark")
     if providers:
         return _bench_providers(args, cfg, path, frames, threads, providers)
+    if getattr(args, "coverage", None):
+        return _bench_coverage(args, cfg, frames, threads)
     backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou, dc.provider, dc.precision)
     variants: dict[str, Detector] = {
         "sequential": SectionedDetector(backend, cfg.detection, dc, "sequential", threads),
@@ -130,6 +132,43 @@ def _print_detect(result: dict[str, Any]) -> None:
         )
     best = min(("batch", "threads"), key=lambda n: result["variants"][n]["total_ms"])
     print(f"fastest parallel variant: {best} ({result['variants'][best]['total_ms']:.1f} ms per frame)")
+
+
+def _bench_coverage(args, cfg, frames: list[np.ndarray], threads: int) -> int:
+    """Each detection.coverage on the same frames, taking turns: stage medians and cost against the band's."""
+    from ..config import with_overrides
+    from ..errors import ConfigError
+    from ..vision.detect import build_detector
+
+    names = [c.strip() for c in str(args.coverage).split(",") if c.strip()]
+    unknown = [c for c in names if c not in ("band", "below", "sphere")]
+    if unknown or not names:
+        raise ConfigError(f"--coverage: {', '.join(unknown) or 'nothing'}: choose from band, below, sphere")
+    if "band" not in names:
+        names.insert(0, "band")
+    variants = {c: build_detector(with_overrides(cfg, detection={"coverage": c})) for c in names}
+    views = {c: getattr(d, "sections_per_frame", 0) for c, d in variants.items()}
+    times, boxes = _time_variants(variants, frames)
+    result = _detect_header(frames, threads, cfg)
+    for name, arr in times.items():
+        result["variants"][name] = {**_stage_medians(arr, boxes[name]), "inputs": views[name]}
+    band = result["variants"]["band"]["total_ms"]
+    for v in result["variants"].values():
+        v["cost_vs_band"] = v["total_ms"] / band if band else float("nan")
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(
+        f"detection coverage: {result['frames']} frames of {result['frame_size']}, {threads} threads, taking turns per frame (medians, ms)"
+    )
+    print(f"{'coverage':<10}{'inputs':>8}{'pre':>8}{'infer':>8}{'post':>8}{'total':>8}{'p95':>8}{'boxes':>8}{'vs band':>9}")
+    for name, v in result["variants"].items():
+        print(
+            f"{name:<10}{v['inputs']:8d}{v['preprocess_ms']:8.2f}{v['inference_ms']:8.2f}{v['postprocess_ms']:8.2f}{v['total_ms']:8.2f}"
+            f"{v['p95_total_ms']:8.2f}{v['boxes_per_frame']:8.2f}{v['cost_vs_band']:8.2f}x"
+        )
+    print("inputs: model inputs per frame (the band's sections and the views)")
+    return 0
 
 
 # -- inference providers side by side ----------------------------------------------------------------
