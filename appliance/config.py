@@ -123,6 +123,9 @@ class ReidConfig(_Section):
     # Where the embedder runs: "detector" (wherever detector.provider puts the detector, at its precision)
     # or a provider of its own, as detector.provider; one that is missing logs one line and uses the CPU.
     provider: Literal["detector", "cpu", "openvino", "cuda", "tensorrt", "auto"] = "detector"
+    # A box centred beyond this pitch (degrees, up or down) is cropped from a perspective view fitted to
+    # it rather than from the panorama, which stretches people sideways there (90: never).
+    perspective_beyond_deg: float = Field(45.0, ge=0.0, le=90.0)
 
 
 class SourceConfig(_Section):

@@ -152,3 +152,27 @@ def test_a_ceiling_camera_sees_a_person_below_through_the_same_pipeline():
     assert len(detector("band").detect(pano)) == 0
     dets = detector("below").detect(pano)
     assert len(dets) == 1 and contains(dets.boxes, -120.0, -55.0)
+
+
+def test_re_id_crops_below_the_band_come_from_a_perspective_view():
+    """A person at pitch -60: the panorama stretches them sideways; the crop the model gets shows them upright."""
+    from appliance.perspective import box_to_panorama
+    from appliance.vision.reid import CROP_SIZE, crop_for_embedding, crop_wrapped
+
+    img = np.full((H, W, 3), 90, np.uint8)
+    red_person(img, 20.0, -60.0, width_deg=8.0, height_deg=24.0)
+    view = View(20.0, -60.0, 0.0, 90.0, 400, 400)
+    f = view.focal_px
+    hw, hh = f * math.tan(math.radians(4.0)), f * math.tan(math.radians(12.0))
+    box = box_to_panorama((200 - hw, 200 - hh, 2 * hw, 2 * hh), view, W, H).box
+    flat = crop_wrapped(img, box, W)
+    upright = crop_for_embedding(img, box, W, beyond_deg=45.0)
+    assert upright.shape[:2] == (CROP_SIZE[1], CROP_SIZE[0])
+
+    def red_aspect(c):  # height / width of the red region
+        ys, xs = np.nonzero((c[..., 2] > 200) & (c[..., 1] < 60))
+        return (ys.max() - ys.min() + 1) / (xs.max() - xs.min() + 1)
+
+    assert red_aspect(flat) < 1.5 < 2.3 < red_aspect(upright)  # 24 x 8 degrees: about 3 to 1 when upright
+    # in the band, or with the limit at 90, it is the panorama's crop as before
+    np.testing.assert_array_equal(crop_for_embedding(img, box, W, beyond_deg=90.0), flat)

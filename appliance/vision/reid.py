@@ -1,7 +1,9 @@
 """Person re-identification embeddings from ONNX models (OpenVINO person-reidentification-retail-028x).
 
 Crops come from the input frame and are wrap-aware: a box across the seam is
-stitched from the right and the left edge. The models take one crop at a time
+stitched from the right and the left edge. A box centred beyond ``reid.perspective_beyond_deg`` of
+pitch (below or above the band, where the panorama stretches people sideways) is cropped from a
+perspective view fitted to it instead, so the model sees the person as a camera would. The models take one crop at a time
 (batch fixed at 1 inside the graph), so crops run on several single-threaded
 sessions in parallel threads.
 """
@@ -17,6 +19,7 @@ import numpy as np
 
 from ..config import ApplianceConfig
 from ..errors import ModelError
+from ..perspective import ViewRenderer, fit_view_to_box
 from ..resources import optional_model
 from .sessions import active_provider, available_cores, load_onnx, make_session, tensor_shape
 
@@ -45,12 +48,30 @@ def crop_wrapped(frame: np.ndarray, box, width: int | None = None) -> np.ndarray
     return rows[:, x0:x1]
 
 
+def crop_for_embedding(
+    frame: np.ndarray, box, width: int | None, beyond_deg: float = 90.0, renderer: ViewRenderer | None = None
+) -> np.ndarray:
+    """The picture of box (x, y, w, h) for the re-id model: the panorama's pixels (``crop_wrapped``), or, for a box
+    centred more than ``beyond_deg`` of pitch from the horizon on a cylinder (``width``), a CROP_SIZE perspective
+    view fitted to it (upright, as a camera looking at the person would show them)."""
+    if width and beyond_deg < 90.0:
+        h = frame.shape[0]
+        pitch = 90.0 - (float(box[1]) + float(box[3]) / 2.0) / h * 180.0
+        if abs(pitch) > beyond_deg:
+            bx, by, bw, bh = (float(v) for v in box)
+            view = fit_view_to_box((bx, by, bw, bh), width, h, margin=0.1, aspect=CROP_SIZE[0] / CROP_SIZE[1], view_width=CROP_SIZE[0])
+            return (renderer or ViewRenderer(cache_size=1)).render(frame, view)
+    return crop_wrapped(frame, box, width)
+
+
 class ReidEmbedder:
     """Unit-length appearance features (N, D) for boxes (N, 4) of one frame."""
 
-    def __init__(self, path: Path, sessions: int, provider: str = "cpu", precision: str = "auto"):
-        """``sessions`` single-threaded sessions of the model at ``path``, on ``provider`` where it is available."""
+    def __init__(self, path: Path, sessions: int, provider: str = "cpu", precision: str = "auto", perspective_beyond_deg: float = 90.0):
+        """``sessions`` single-threaded sessions of the model at ``path``, on ``provider`` where it is available;
+        boxes centred beyond ``perspective_beyond_deg`` of pitch are cropped from a perspective view (90: never)."""
         self.path = path
+        self.perspective_beyond_deg = perspective_beyond_deg
         model = load_onnx(path, REID_EXPECTED)
         inp = tensor_shape(model.graph.input[0])
         out = tensor_shape(model.graph.output[0])
@@ -66,6 +87,7 @@ class ReidEmbedder:
         self._pool = ThreadPoolExecutor(self.sessions_count, thread_name_prefix="reid") if self.sessions_count > 1 else None
         self._slot = iter(range(10**12))
         self._slot_lock = threading.Lock()
+        self._views = ViewRenderer(cache_size=1, tolerance_px=0.0)  # each box its own view: nothing to reuse
 
     def _session(self):
         sess = getattr(self._local, "session", None)
@@ -86,12 +108,16 @@ class ReidEmbedder:
         if len(boxes) == 0:
             return np.zeros((0, self.dim), np.float32)
         width = frame.shape[1] if cylinder else None
-        crops = [crop_wrapped(frame, b, width) for b in boxes]
+        crops = [self.crop(frame, b, width) for b in boxes]
         if self._pool is None or len(crops) == 1:
             feats = [self._embed_one(c) for c in crops]
         else:
             feats = list(self._pool.map(self._embed_one, crops))
         return np.stack(feats).astype(np.float32)
+
+    def crop(self, frame: np.ndarray, box, width: int | None) -> np.ndarray:
+        """The picture of one box for the model (``crop_for_embedding``)."""
+        return crop_for_embedding(frame, box, width, self.perspective_beyond_deg, self._views)
 
     def close(self) -> None:
         if self._pool:
@@ -109,4 +135,4 @@ def build_embedder(cfg: ApplianceConfig) -> ReidEmbedder | None:
     if path is None:
         return None
     provider = cfg.detector.provider if cfg.reid.provider == "detector" else cfg.reid.provider
-    return ReidEmbedder(path, cfg.reid.sessions or available_cores(), provider, cfg.detector.precision)
+    return ReidEmbedder(path, cfg.reid.sessions or available_cores(), provider, cfg.detector.precision, cfg.reid.perspective_beyond_deg)
