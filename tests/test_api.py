@@ -55,6 +55,7 @@ def test_health_stats_config_snapshot_docs(client):
     h = h.json()
     assert h["serving"] and h["camera_connected"] and h["embedded_default_source"] and h["detector_loaded"] is False
     assert h["status"] == "degraded"  # synthetic scene and motion fallback: said, not hidden
+    assert h["reid_loaded"] is False and h["reid_provider"] is None  # re-id is off in the test config
     st = client.get("/stats").json()
     for key in (
         "camera_fps",

@@ -57,7 +57,11 @@ class HealthOut(BaseModel):
     detector: str
     detector_loaded: bool
     reid_loaded: bool
-    seams: str | None = Field(None, description="a dual-fisheye camera's seam agreement: ok, misaligned (recalibrate), or not measured yet")
+    reid_provider: str | None = Field(None, description="where the re-id embedder runs (cpu, openvino, ...); null without one")
+    seams: str | None = Field(
+        None,
+        description="a dual-fisheye camera's seam agreement: ok, misaligned (recalibrate / recalibrating / why a fit was refused), or not measured yet",
+    )
 
 
 class Endpoints(BaseModel):
