@@ -109,9 +109,9 @@ def _draw_detection_frame(cfg, detector, image, dets, out_file) -> None:
     img = image.copy()
     c = cfg.detection
     if detector.mode == "proposed":
-        sections = geometry.section_layout(
-            w, h, c.band_pitch_top, c.band_pitch_bottom, c.resize_width, c.sections, c.section_width, c.section_stride, c.keep_fraction
-        )
+        from .vision.detect import band_sections
+
+        sections = band_sections(c, w, h)
     else:
         y0, y1 = geometry.band_rows(c.band_pitch_top, c.band_pitch_bottom, h)
         sections = [geometry.Section(0, 0.0, float(w), y0, y1 - y0, 0.0, float(w))]

@@ -6,7 +6,7 @@ import time
 
 from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig, with_overrides
-from appliance.pipeline import Pipeline
+from appliance.pipeline import Pipeline, TrackView
 from appliance.service.loop import Service
 from appliance.vision.motion import MotionDetector
 
@@ -57,3 +57,23 @@ def wait_for(predicate, timeout=10.0, step=0.02):
             return True
         time.sleep(step)
     return False
+
+
+def track_view(tid: int, **fields) -> TrackView:
+    """A TrackView of track ``tid`` with plain values, ``fields`` overriding them."""
+    base = dict(
+        box=[1.0, 2.0, 3.0, 4.0],
+        yaw=0.0,
+        pitch=0.0,
+        world_yaw=0.0,
+        world_pitch=0.0,
+        width_deg=1.0,
+        height_deg=1.0,
+        yaw_rate=0.0,
+        pitch_rate=0.0,
+        age=1,
+        last_seen=0,
+        confidence=0.9,
+        seam_crossings=0,
+    )
+    return TrackView(id=tid, **{**base, **fields})

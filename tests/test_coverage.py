@@ -12,6 +12,7 @@ from appliance import geometry
 from appliance.config import ApplianceConfig, with_overrides
 from appliance.errors import ConfigError
 from appliance.perspective import View, view_vectors_to_pixels
+from appliance.rotation import pixels_to_vectors
 from appliance.vision.coverage import CoverageDetector, coverage_views, drop_contained, merge_on_sphere
 from appliance.vision.detect import SectionedDetector
 
@@ -22,18 +23,9 @@ def red_person(img: np.ndarray, yaw: float, pitch: float, width_deg: float = 8.0
     """Paint the directions of an upright person (a patch of yaw x pitch seen from the camera) red."""
     h, w = img.shape[:2]
     ys, xs = np.mgrid[0:h, 0:w] + 0.5
-    p_yaw, p_pitch = geometry.pixel_to_angles(xs, ys, w, h)
     # a person standing below the camera: a patch of the ground-facing sphere, in a view looking at them upright
     view = View(yaw, pitch, 0.0, 90.0, 400, 400)
-    d = np.stack(
-        [
-            np.cos(np.radians(p_pitch)) * np.sin(np.radians(p_yaw)),
-            np.sin(np.radians(p_pitch)),
-            np.cos(np.radians(p_pitch)) * np.cos(np.radians(p_yaw)),
-        ],
-        axis=-1,
-    )
-    vx, vy, front = view_vectors_to_pixels(d.reshape(-1, 3), view)
+    vx, vy, front = view_vectors_to_pixels(pixels_to_vectors(xs, ys, w, h).reshape(-1, 3), view)
     f = view.focal_px
     half_w, half_h = f * math.tan(math.radians(width_deg / 2)), f * math.tan(math.radians(height_deg / 2))
     inside = front & (np.abs(vx - 200) < half_w) & (np.abs(vy - 200) < half_h)

@@ -15,6 +15,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from service_helpers import track_view
 
 from appliance.errors import ApplianceError
 from appliance.pipeline import TrackView
@@ -26,22 +27,7 @@ DAY = 86400.0
 
 
 def view(tid: int, world_yaw: float = 0.0, seam: int = 0) -> TrackView:
-    return TrackView(
-        id=tid,
-        box=[1.0, 2.0, 3.0, 4.0],
-        yaw=world_yaw,
-        pitch=0.0,
-        world_yaw=world_yaw,
-        world_pitch=0.0,
-        width_deg=10.0,
-        height_deg=30.0,
-        yaw_rate=0.0,
-        pitch_rate=0.0,
-        age=1,
-        last_seen=0,
-        confidence=0.9,
-        seam_crossings=seam,
-    )
+    return track_view(tid, yaw=world_yaw, world_yaw=world_yaw, width_deg=10.0, height_deg=30.0, seam_crossings=seam)
 
 
 def wait_for(condition: Callable[[], bool], timeout: float = 5.0) -> None:

@@ -6,7 +6,7 @@ import pytest
 
 from appliance import geometry
 from appliance.config import ApplianceConfig
-from appliance.vision.detect import SectionedDetector
+from appliance.vision.detect import SectionedDetector, band_sections
 from appliance.vision.schedule import (
     SectionPlan,
     SectionScheduler,
@@ -322,10 +322,7 @@ def test_overlapping_middles_pick_the_nearest_centre():
 
 
 def default_layout(w=1280, h=720):
-    c = ApplianceConfig().detection
-    return geometry.section_layout(
-        w, h, c.band_pitch_top, c.band_pitch_bottom, c.resize_width, c.sections, c.section_width, c.section_stride, c.keep_fraction
-    )
+    return band_sections(ApplianceConfig().detection, w, h)
 
 
 def owner(x, layout, w):

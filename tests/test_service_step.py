@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from service_helpers import fast_config, synthetic_factory
+from service_helpers import fast_config, synthetic_factory, track_view
 
 from appliance.camera.frames import Frame
-from appliance.pipeline import FrameTimes, TrackedFrame, TrackView
+from appliance.pipeline import FrameTimes, TrackedFrame
 from appliance.service.loop import Service
 from appliance.vision.detections import Detections, StageTimes
 
@@ -54,22 +54,7 @@ class ScriptedPipeline:
 
 
 def view(tid, seam=0):
-    return TrackView(
-        id=tid,
-        box=[1.0, 2.0, 3.0, 4.0],
-        yaw=0.0,
-        pitch=0.0,
-        world_yaw=0.0,
-        world_pitch=0.0,
-        width_deg=1.0,
-        height_deg=1.0,
-        yaw_rate=0.0,
-        pitch_rate=0.0,
-        age=1,
-        last_seen=0,
-        confidence=0.9,
-        seam_crossings=seam,
-    )
+    return track_view(tid, seam_crossings=seam)
 
 
 def service(detect_ms, target_fps=10.0, script=None):

@@ -111,11 +111,11 @@ def daemon(args) -> None:
 
 
 def appear(args) -> None:
-    from appliance import geometry
     from appliance.camera.synthetic import SyntheticSource
     from appliance.config import ApplianceConfig, with_overrides
     from appliance.pipeline import Pipeline
     from appliance.service.loop import Service
+    from appliance.vision.detect import band_sections
     from appliance.vision.detections import Detections
     from appliance.vision.motion import MotionDetector
     from appliance.vision.schedule import covered_by_subset
@@ -142,18 +142,7 @@ def appear(args) -> None:
         delay = args.detect_ms / 1e3
 
         def sections_for(self, width: int, height: int):
-            c = self.cfg
-            return geometry.section_layout(
-                width,
-                height,
-                c.band_pitch_top,
-                c.band_pitch_bottom,
-                c.resize_width,
-                c.sections,
-                c.section_width,
-                c.section_stride,
-                c.keep_fraction,
-            )
+            return band_sections(self.cfg, width, height)
 
         def detect(self, frame, sections=None):
             n = self.cfg.sections

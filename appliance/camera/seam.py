@@ -203,8 +203,11 @@ def _overlap_pairs(frame: np.ndarray, profile: Profile, res_deg: float = 0.25, p
         b = cv2.GaussianBlur(b, (0, 0), 1.5)
         a, b = a.reshape(len(ma.ravel()), -1), b.reshape(len(mb.ravel()), -1)
         ok = ma.ravel() & mb.ravel() & (a.max(axis=1) < SATURATED) & (b.max(axis=1) < SATURATED)
-        thetas = [project(dirs, lens, frame.shape[0])[2].ravel()[ok] for lens in profile.lenses]
         a, b = a[ok], b[ok]
+        if not (with_theta or profile.compensate_falloff):
+            pairs.append((a, b))
+            continue
+        thetas = [project(dirs, lens, frame.shape[0])[2].ravel()[ok] for lens in profile.lenses]
         if profile.compensate_falloff:
             a = a / np.maximum(falloff(thetas[0], profile.lenses[0]), 0.1)[:, None]
             b = b / np.maximum(falloff(thetas[1], profile.lenses[1]), 0.1)[:, None]

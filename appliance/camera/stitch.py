@@ -136,8 +136,8 @@ class Stitcher:
             return None
         gains = []
         for lens, th, g in zip(profile.lenses, thetas, exposure):
-            half = math.radians(lens.fov_deg / 2)
-            radial_gain = Stitcher._gain(lens, th, half) if profile.compensate_falloff else np.ones(th.shape)
+            # undoes the lens's vignetting (lens.falloff)
+            radial_gain = 1.0 / np.maximum(falloff(th, lens), 0.1) if profile.compensate_falloff else np.ones(th.shape)
             radial_gain = radial_gain * side_gain(east, lens.seam_gains)
             gains.append((radial_gain.astype(np.float32)[..., None] * g[None, None, :]).astype(np.float32))
         return gains
@@ -177,10 +177,6 @@ class Stitcher:
             w0 = w0[..., None] * self._gains[0]
             w1 = w1[..., None] * self._gains[1]
         self.rects = self._cover(both, self._proj, w0, w1, self.bands)
-
-    @staticmethod
-    def _gain(lens: Lens, theta: np.ndarray, half: float) -> np.ndarray:
-        return 1.0 / np.maximum(falloff(theta, lens), 0.1)  # undoes the lens's vignetting (lens.falloff)
 
     @staticmethod
     def _cover(mask: np.ndarray, proj, w0, w1, bands: int) -> list[_BlendRect]:

@@ -158,8 +158,14 @@ def _bench_coverage(args, cfg, frames: list[np.ndarray], threads: int) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
+    _print_coverage(result)
+    return 0
+
+
+def _print_coverage(result: dict[str, Any]) -> None:
     print(
-        f"detection coverage: {result['frames']} frames of {result['frame_size']}, {threads} threads, taking turns per frame (medians, ms)"
+        f"detection coverage: {result['frames']} frames of {result['frame_size']}, {result['threads']} threads, "
+        "taking turns per frame (medians, ms)"
     )
     print(f"{'coverage':<10}{'inputs':>8}{'pre':>8}{'infer':>8}{'post':>8}{'total':>8}{'p95':>8}{'boxes':>8}{'vs band':>9}")
     for name, v in result["variants"].items():
@@ -168,7 +174,6 @@ def _bench_coverage(args, cfg, frames: list[np.ndarray], threads: int) -> int:
             f"{v['p95_total_ms']:8.2f}{v['boxes_per_frame']:8.2f}{v['cost_vs_band']:8.2f}x"
         )
     print("inputs: model inputs per frame (the band's sections and the views)")
-    return 0
 
 
 # -- inference providers side by side ----------------------------------------------------------------

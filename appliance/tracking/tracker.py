@@ -138,10 +138,10 @@ class Tracker:
             raise ValueError(f"coverage of {len(coverage.seen)} tracks for {len(self.tracks)} tracks")
 
     def centers(self) -> np.ndarray:
-        """(N,) x of every track's box centre at the next frame (its constant-velocity prediction), wrapped on a cylinder."""
+        """(N,) x of every track's box centre at the next frame (the motion model's prediction), wrapped on a cylinder."""
         if not self.tracks:
             return np.zeros(0)
-        x = np.array([t.mean[0] + t.mean[4] for t in self.tracks])
+        x = self.kf.predict(*self.states())[0][:, 0]
         return np.mod(x, self.width) if self.width else x
 
     def states(self) -> tuple[np.ndarray, np.ndarray]:

@@ -59,11 +59,6 @@ def coverage_views(dc: DetectionConfig) -> list[View]:
     return views
 
 
-def _unit(yaw_deg: float, pitch_deg: float) -> np.ndarray:
-    y, p = math.radians(yaw_deg), math.radians(pitch_deg)
-    return np.array([math.cos(p) * math.sin(y), math.sin(p), math.cos(p) * math.cos(y)])
-
-
 def _directions(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
     y, p = np.radians(yaw_deg), np.radians(pitch_deg)
     return np.stack([np.cos(p) * np.sin(y), np.sin(p), np.cos(p) * np.cos(y)], axis=-1)
@@ -152,7 +147,7 @@ class CoverageDetector:
         self.renderer = ViewRenderer(cache_size=max(8, len(self.views)))
         top, bottom = dc.band_pitch_top, dc.band_pitch_bottom
         self._sources = _Sources(
-            np.array([_unit(v.yaw_deg, v.pitch_deg) for v in self.views]).reshape(-1, 3),
+            np.array([v.matrix[:, 2] for v in self.views]).reshape(-1, 3),  # each view's optical axis
             np.array([v.hfov_deg / 2.0 for v in self.views]),
             (top + bottom) / 2.0,
             (top - bottom) / 2.0,

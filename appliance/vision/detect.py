@@ -49,6 +49,21 @@ class _Letterbox:
     sections: tuple[geometry.Section, ...]  # in input-frame pixels: their middle parts decide which boxes are kept
 
 
+def band_sections(dc: DetectionConfig, width: int, height: int) -> list[geometry.Section]:
+    """The configured sections of a ``width`` x ``height`` frame (``geometry.section_layout``), in input-frame pixels."""
+    return geometry.section_layout(
+        width,
+        height,
+        dc.band_pitch_top,
+        dc.band_pitch_bottom,
+        dc.resize_width,
+        dc.sections,
+        dc.section_width,
+        dc.section_stride,
+        dc.keep_fraction,
+    )
+
+
 class SectionedDetector:
     """The proposed multi-section detector."""
 
@@ -83,17 +98,7 @@ class SectionedDetector:
     def layout_for(self, width: int, height: int) -> _Letterbox:
         """The sections of geometry.section_layout (what --draw shows), in model-input pixels."""
         c = self.cfg
-        sections = geometry.section_layout(
-            width,
-            height,
-            c.band_pitch_top,
-            c.band_pitch_bottom,
-            c.resize_width,
-            c.sections,
-            c.section_width,
-            c.section_stride,
-            c.keep_fraction,
-        )
+        sections = band_sections(c, width, height)
         if self.backend.fixed_input_size:
             in_w, in_h = self.backend.fixed_input_size
         else:
