@@ -102,10 +102,13 @@ def test_duplicates_merge_on_the_sphere_and_parts_go():
 
     # one person seen by three sources (centres 1-2 degrees apart), a neighbour 8 degrees away (16 of yaw at -60)
     yaw, pitch = np.array([30.0, 31.5, 29.0, 47.5]), np.array([-60.0, -59.0, -61.0, -60.0])
-    widths = np.array([8.0, 7.5, 8.5, 8.0])
+    sizes = np.array([[8.0, 20.0], [7.5, 19.0], [8.5, 21.0], [8.0, 20.0]])
     placement = np.array([0.8, 0.5, 0.9, 0.6])  # the second is the best placed of the three
-    keep = merge_on_sphere(_directions(yaw, pitch), widths, placement)
+    keep = merge_on_sphere(_directions(yaw, pitch), sizes, placement)
     assert keep.tolist() == [False, True, False, True]
+    # a part of a person (its centre 7 degrees up the person, 20 tall) merges into the person; a neighbour beside does not
+    part = merge_on_sphere(_directions(np.array([30.0, 30.0, 41.0]), np.array([-60.0, -53.0, -60.0])), sizes[:3], np.array([0.1, 0.5, 0.2]))
+    assert part.tolist() == [True, False, True]
     boxes = np.array([[100.0, 100.0, 50.0, 100.0], [110.0, 120.0, 20.0, 40.0], [1270.0, 100.0, 30.0, 60.0], [1275.0, 120.0, 10.0, 20.0]])
     # the second lies inside the first; the fourth inside the third, across the seam
     assert drop_contained(boxes, 1280.0).tolist() == [True, False, True, False]

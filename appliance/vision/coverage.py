@@ -15,8 +15,9 @@ sphere, not by pixel IoU in the distorted panorama. A person centred in the inne
 the band is the band's alone (views there see parts of people, and the band is the paper's
 detection, so a scene within the band is tracked as with "band"). Elsewhere boxes are taken best placed first (their centre
 nearest the centre of the source that saw them, the band or a view, relative to its half-size, so a
-person is taken from where they are seen whole), and a box whose centre lies within half a box width
-of one taken already is the same person; then a box mostly inside a larger one (a part of a person,
+person is taken from where they are seen whole), and a box whose centre lies inside one taken already
+(on the sphere, within the larger half-width and half-height of the two) is the same person, or a part
+of them that a view's edge cut off; then a box mostly inside a larger one (a part of a person,
 from a view's edge) is dropped, and NMS on the cylinder merges what is left.
 """
 
@@ -30,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import geometry
+from ..charts import SphereBoxes
 from ..config import DetectionConfig
 from ..perspective import View, ViewRenderer, box_to_panorama
 from .backends import DetectorBackend
@@ -81,19 +83,33 @@ class _Sources:
         return np.concatenate([band[:, None], angles / self.half_deg[None, :]], axis=1)
 
 
-def merge_on_sphere(centres: np.ndarray, widths_deg: np.ndarray, placement: np.ndarray) -> np.ndarray:
+def _local_offsets(origin: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 2) degrees east and north of ``origin`` (3,) at which ``points`` (N, 3) lie (its tangent plane, gnomonic)."""
+    yaw = math.atan2(origin[0], origin[2])
+    sp, cp = origin[1], math.hypot(origin[0], origin[2])
+    east = np.array([math.cos(yaw), 0.0, -math.sin(yaw)])
+    north = np.array([-sp * math.sin(yaw), cp, -sp * math.cos(yaw)])
+    depth = np.maximum(points @ origin, 1e-6)
+    return np.degrees(np.arctan(np.stack([points @ east, points @ north], axis=1) / depth[:, None]))
+
+
+def merge_on_sphere(centres: np.ndarray, sizes_deg: np.ndarray, placement: np.ndarray) -> np.ndarray:
     """(N,) bool keep-mask: the best-placed box (lowest ``placement``) of each person.
 
-    ``centres`` (N, 3) unit directions of the boxes' centres, ``widths_deg`` (N,) their angular widths;
-    a box whose centre is within half the larger width of a box kept already is a duplicate.
+    ``centres`` (N, 3) unit directions of the boxes' centres, ``sizes_deg`` (N, 2) their angular widths and
+    heights. A box whose centre lies inside a box kept already (an ellipse of the two boxes' larger width and
+    height, in that box's tangent plane) is a duplicate: a part of a person seen by a view's edge has its
+    centre within the person, and two people side by side are more than half a width apart.
     """
     keep = np.zeros(len(centres), dtype=bool)
     taken: list[int] = []
     for i in np.argsort(placement, kind="stable"):
         near = False
         for j in taken:
-            angle = math.degrees(math.acos(max(-1.0, min(1.0, float(centres[i] @ centres[j])))))
-            if angle < 0.5 * max(widths_deg[i], widths_deg[j]):
+            dx, dy = _local_offsets(centres[j], centres[i : i + 1])[0]
+            half_w = 0.5 * max(sizes_deg[i, 0], sizes_deg[j, 0])
+            half_h = 0.5 * max(sizes_deg[i, 1], sizes_deg[j, 1])
+            if (dx / max(half_w, 1e-6)) ** 2 + (dy / max(half_h, 1e-6)) ** 2 < 1.0:
                 near = True
                 break
         if not near:
@@ -179,8 +195,8 @@ class CoverageDetector:
 
     def views_to_sphere(self, per_view: list[np.ndarray], width: int, height: int) -> tuple[np.ndarray, ...]:
         """Boxes (K, 5) per view in view pixels -> panorama hulls (N, 4), scores (N,), view index (N,), centre yaw/pitch
-        (N, 2) and angular width (N,) in degrees."""
-        boxes, scores, index, centres, widths = [], [], [], [], []
+        (N, 2) and angular width and height (N, 2) in degrees."""
+        boxes, scores, index, centres, sizes = [], [], [], [], []
         for k, (view, det) in enumerate(zip(self.views, per_view)):
             for x, y, w, h, score in det:
                 if w <= 0 or h <= 0:
@@ -190,10 +206,10 @@ class CoverageDetector:
                 scores.append(score)
                 index.append(k)
                 centres.append((pb.yaw_deg, pb.pitch_deg))
-                widths.append(pb.width_deg)
+                sizes.append((pb.width_deg, pb.height_deg))
         if not boxes:
-            return np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros(0)
-        return np.array(boxes, float), np.array(scores, float), np.array(index, np.int64), np.array(centres, float), np.array(widths, float)
+            return np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2))
+        return np.array(boxes, float), np.array(scores, float), np.array(index, np.int64), np.array(centres, float), np.array(sizes, float)
 
     def detect(self, frame: np.ndarray) -> Detections:
         h, w = frame.shape[:2]
@@ -203,24 +219,26 @@ class CoverageDetector:
         t2 = time.perf_counter()
         raw = self._infer(batch)
         t3 = time.perf_counter()
-        vb, vs, vi, vc, vw = self.views_to_sphere(raw, w, h)
+        vb, vs, vi, vc, vsize = self.views_to_sphere(raw, w, h)
         # band boxes: their centre's direction and width; sources: 0 for the band, 1 + k for view k
         bx = np.mod(band.boxes[:, 0] + band.boxes[:, 2] / 2, w)
         byaw, bpitch = geometry.pixel_to_angles(bx, band.boxes[:, 1] + band.boxes[:, 3] / 2, w, h)
-        bw = geometry.box_angular_size(band.boxes, w, h)[:, 0] * np.cos(np.radians(bpitch)) if len(band) else np.zeros(0)
+        band_sphere = SphereBoxes.from_panorama(band.boxes, w, h)
         yaw, pitch = np.concatenate([byaw, vc[:, 0]]), np.concatenate([bpitch, vc[:, 1]])
         source = np.concatenate([np.zeros(len(band), np.int64), 1 + vi])
         placement = self._sources.off_centre(yaw, pitch)[np.arange(len(source)), source]
         band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
         keep = (source == 0) | ~band_own  # the band's own part is the band's alone
         idx = np.flatnonzero(keep)
-        keep[idx] = merge_on_sphere(_directions(yaw[idx], pitch[idx]), np.concatenate([bw, vw])[idx], placement[idx])
+        sizes = np.concatenate([band_sphere.sizes_deg, vsize])
+        keep[idx] = merge_on_sphere(_directions(yaw[idx], pitch[idx]), sizes[idx], placement[idx])
         boxes = np.concatenate([band.boxes, vb])[keep]
         scores = np.concatenate([band.scores, vs])[keep]
+        sphere = SphereBoxes.concatenate([band_sphere, SphereBoxes(_directions(vc[:, 0], vc[:, 1]).reshape(-1, 3), vsize)]).take(keep)
         secs = np.concatenate([band.sections, self.band.sections_per_frame + vi])[keep]
         # a view's box mostly inside a larger box is a part of a person, one around a band's box is that person
         inside = drop_contained(geometry.clip_boxes(boxes, w, h), w, settled=source[keep] == 0)
-        dets = finish_boxes(boxes[inside], scores[inside], secs[inside], w, h, self.cfg.merge_iou, 0.0)
+        dets = finish_boxes(boxes[inside], scores[inside], secs[inside], w, h, self.cfg.merge_iou, 0.0, sphere=sphere.take(inside))
         t4 = time.perf_counter()
         bt = self.band.timing
         self.timing = StageTimes(bt.preprocess_ms + (t2 - t1) * 1e3, bt.inference_ms + (t3 - t2) * 1e3, bt.postprocess_ms + (t4 - t3) * 1e3)
