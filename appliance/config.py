@@ -111,6 +111,9 @@ class TrackerConfig(_Section):
     std_weight_velocity: float = Field(1.0 / 160, gt=0.0, le=10.0)
     reid_skip_unambiguous: bool = True
     reid_refresh_frames: int = Field(10, ge=1, le=10000)
+    # Beyond this pitch (degrees, up or down) a track keeps its state in a chart of its own, the sphere turned
+    # to put it at the centre, instead of in panorama pixels that stretch without bound toward a pole (90: never).
+    chart_beyond_deg: float = Field(50.0, ge=10.0, le=90.0)
 
 
 class ReidConfig(_Section):

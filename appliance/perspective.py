@@ -159,7 +159,7 @@ class PanoramaBox:
     pole: int
 
 
-def _outline(x: float, y: float, w: float, h: float, samples: int) -> tuple[np.ndarray, np.ndarray]:
+def box_outline(x: float, y: float, w: float, h: float, samples: int) -> tuple[np.ndarray, np.ndarray]:
     """Points (4 * samples,) along a box's edges as one closed loop (clockwise, corners included)."""
     s = np.arange(samples) / samples
     xs = np.concatenate([x + w * s, np.full(samples, x + w), x + w * (1.0 - s), np.full(samples, x)])
@@ -179,6 +179,26 @@ def _check_box(box: Box, what: str) -> tuple[float, float, float, float]:
     return x, y, w, h
 
 
+def outline_hull(px: np.ndarray, py: np.ndarray, width: int, height: int, nadir_inside: bool) -> tuple[Box, int]:
+    """The panorama hull (x, y, w, h) of a closed outline given as panorama points (K,) in order, and the pole it
+    encloses (-1 nadir, +1 zenith, 0 none).
+
+    The outline is followed around in x, unwrapped step by step: one that winds once around the vertical axis
+    encloses a pole (the nadir where ``nadir_inside``, else the zenith: a loop winding around the axis
+    separates the two) and its hull spans the whole width down to the bottom (or up to the top); otherwise its
+    unwrapped x range is the hull, wrapping the seam where needed.
+    """
+    steps = circular_dx(np.roll(px, -1), px, width)  # step i: from point i to point i + 1 (closing the loop)
+    if abs(float(steps.sum())) > width / 2.0:
+        pole = -1 if nadir_inside else 1
+        y0, y1 = (float(py.min()), float(height)) if pole < 0 else (0.0, float(py.max()))
+        return (0.0, y0, float(width), y1 - y0), pole
+    ux = px[0] + np.concatenate([[0.0], np.cumsum(steps[:-1])])
+    x0, x1 = float(ux.min()), float(ux.max())
+    hx = float(np.mod(x0, width))
+    return (0.0 if hx >= width else hx, float(py.min()), x1 - x0, float(py.max() - py.min())), 0  # mod can round up to W
+
+
 def box_to_panorama(box_in_view: Box, view: View, width: int, height: int, samples_per_edge: int = 32) -> PanoramaBox:
     """A box (x, y, w, h) in view pixels -> its hull in the panorama, centre and angular size (``PanoramaBox``).
 
@@ -190,24 +210,11 @@ def box_to_panorama(box_in_view: Box, view: View, width: int, height: int, sampl
     x, y, w, h = _check_box(box_in_view, "box_in_view")
     if width <= 0 or height <= 0:
         raise ValueError(f"panorama size must be positive, got {width}x{height}")
-    xs, ys = _outline(x, y, w, h, max(2, int(samples_per_edge)))
+    xs, ys = box_outline(x, y, w, h, max(2, int(samples_per_edge)))
     px, py = view_to_panorama(xs, ys, view, width, height)
-    steps = circular_dx(np.roll(px, -1), px, width)  # step i: from point i to point i + 1 (closing the loop)
-    winding = float(steps.sum())
-    pole = 0
-    if abs(winding) > width / 2.0:
-        # The loop encloses a pole: the one whose image lies inside the box (a loop winding around the axis
-        # separates the two poles, so exactly one does).
-        nx, ny, front = view_vectors_to_pixels(np.array([0.0, -1.0, 0.0]), view)
-        inside = bool(front) and x <= float(nx) <= x + w and y <= float(ny) <= y + h
-        pole = -1 if inside else 1
-        y0, y1 = (float(py.min()), float(height)) if pole < 0 else (0.0, float(py.max()))
-        hull: Box = (0.0, y0, float(width), y1 - y0)
-    else:
-        ux = px[0] + np.concatenate([[0.0], np.cumsum(steps[:-1])])
-        x0, x1 = float(ux.min()), float(ux.max())
-        hx = float(np.mod(x0, width))
-        hull = (0.0 if hx >= width else hx, float(py.min()), x1 - x0, float(py.max() - py.min()))  # mod can round up to W
+    nx, ny, front = view_vectors_to_pixels(np.array([0.0, -1.0, 0.0]), view)
+    nadir_inside = bool(front) and x <= float(nx) <= x + w and y <= float(ny) <= y + h
+    hull, pole = outline_hull(px, py, width, height, nadir_inside)
     cx, cy = x + w / 2.0, y + h / 2.0
     pts = view_pixels_to_vectors(np.array([cx, x, x + w, cx, cx]), np.array([cy, cy, cy, y, y + h]), view)
     c = pts[0]
@@ -250,7 +257,7 @@ def fit_view_to_box(
     if w >= width:  # all the way round: a box about a pole
         pitch = -90.0 if cy > height / 2.0 else 90.0
     C = ypr_to_matrix(yaw, pitch, 0.0)
-    xs, ys = _outline(x, y, min(w, float(width)), h, 16)
+    xs, ys = box_outline(x, y, min(w, float(width)), h, 16)
     d = pixels_to_vectors(np.mod(xs, width), np.clip(ys, 0.0, height), width, height) @ C  # camera frame
     if (d[:, 2] <= _FRONT_EPS).any():
         hfov = max_fov

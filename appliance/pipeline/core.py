@@ -15,10 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import geometry
+from ..charts import chart_centres, chart_velocity_to_panorama, direction_angles
 from ..config import ApplianceConfig, TrackerConfig, with_overrides
-from ..rotation import carry_states_through_rotation
 from ..tracking import Coverage, KalmanFilter, Tracker
-from ..tracking.track import xyah_to_boxes
 from ..vision.detect import build_detector
 from ..vision.detections import Detections, Detector, SectionSelecting
 from ..vision.reid import ReidEmbedder, build_embedder
@@ -107,8 +106,9 @@ def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
     return with_overrides(cfg, detection={"mode": mode}, tracker={"cylinder": mode == "proposed"})
 
 
-def build_tracker(tc: TrackerConfig, width: float | None) -> Tracker:
-    """A DeepSORT tracker with the config's parameters, on a cylinder of circumference ``width`` (None: a plain image)."""
+def build_tracker(tc: TrackerConfig, width: float | None, height: float | None = None) -> Tracker:
+    """A DeepSORT tracker with the config's parameters, on a cylinder of circumference ``width`` (None: a plain image);
+    with the panorama's ``height``, tracks near the poles keep their state in charts (``tracker.chart_beyond_deg``)."""
     kalman = KalmanFilter(width, tc.std_weight_position, tc.std_weight_velocity)
     return Tracker(
         width,
@@ -121,6 +121,8 @@ def build_tracker(tc: TrackerConfig, width: float | None) -> Tracker:
         reid_skip_unambiguous=tc.reid_skip_unambiguous,
         reid_refresh_frames=tc.reid_refresh_frames,
         kalman=kalman,
+        height=height if width else None,
+        chart_beyond_deg=tc.chart_beyond_deg,
     )
 
 
@@ -159,7 +161,7 @@ class Pipeline:
     def _tracker_for(self, size: tuple[int, int]) -> Tracker:
         if self._tracker is None or self._size != size:
             self._size = size
-            self._tracker = build_tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None)
+            self._tracker = build_tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None, float(size[1]))
             self._replay_from = None  # a job for the old frame size has nothing to apply to
             self.scheduler = self._build_scheduler(size)
         return self._tracker
@@ -209,17 +211,16 @@ class Pipeline:
         h, w = image.shape[:2]
         if not self.motion.cfg.enabled:
             return self.motion.update(image, self.frame_interval)
-        mean, cov = tracker.states()
         people = None
-        if len(mean):  # where the people were: points on them move on their own; a margin for their motion
-            people = xyah_to_boxes(mean[:, :4], w)
+        if tracker.tracks:  # where the people were: points on them move on their own; a margin for their motion
+            people = tracker.panorama_boxes()
             people[:, 0] -= 0.1 * people[:, 2]
             people[:, 1] -= 0.1 * people[:, 3]
             people[:, 2:] *= 1.2
             people[:, 0] = np.mod(people[:, 0], w)
         ego = self.motion.update(image, self.frame_interval, people, external)
-        if len(mean) and _turned(ego):
-            tracker.set_states(*carry_states_through_rotation(mean, cov, ego.rotation, w, h))
+        if tracker.tracks and _turned(ego):
+            tracker.rotate(ego.rotation)
         return ego
 
     # -- every frame, detection elsewhere (the real-time loop's async mode) --------------------------
@@ -272,13 +273,14 @@ class Pipeline:
         tracker.predict(coverage=coverage)
         features = None
         if self.embedder is not None and len(dets):
-            need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame)
+            need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame, dets.sphere)
             features = np.full((len(dets), self.embedder.dim), np.nan, np.float32)
             if need.any():
-                features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder)
+                sphere = None if dets.sphere is None else dets.sphere.take(need)
+                features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder, sphere=sphere)
             times.crops = int(need.sum())
         t2 = time.perf_counter()
-        tracker.update(dets.boxes, dets.scores, features, frame_index=index, coverage=coverage)
+        tracker.update(dets.boxes, dets.scores, features, frame_index=index, coverage=coverage, sphere=dets.sphere)
         times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
         return dets, times
 
@@ -293,10 +295,9 @@ class Pipeline:
         if result.index != self._replay_from or self._size is None:
             return None
         tracker = result.tracker
-        w, h = self._size
         for rotation in self._replay:
             if rotation is not None and tracker.tracks:
-                tracker.set_states(*carry_states_through_rotation(*tracker.states(), rotation, w, h))
+                tracker.rotate(rotation)
             tracker.predict(detection_follows=False)
         lag = len(self._replay)
         self._tracker, self._replay_from, self._replay = tracker, None, []
@@ -337,11 +338,16 @@ class Pipeline:
         out = []
         per_second = 1.0 / self.frame_interval  # Kalman velocities are per processed frame
         for t in tracker.output_tracks():
-            box = geometry.clip_boxes(t.box(tracker.width)[None], w, h, cylinder=bool(tracker.width))[0]
-            ((yaw, pitch),) = geometry.box_center_angles(box[None], w, h)
-            ((wd, hd),) = geometry.box_angular_size(box[None], w, h)
+            box = geometry.clip_boxes(tracker.panorama_box(t)[None], w, h, cylinder=bool(tracker.width))[0]
+            if t.chart is None:
+                ((yaw, pitch),) = geometry.box_center_angles(box[None], w, h)
+                ((wd, hd),) = geometry.box_angular_size(box[None], w, h)
+                vx, vy = t.velocity()
+            else:  # in a chart: its centre's direction, its size in arc, its motion as the panorama sees it
+                yaw, pitch = direction_angles(chart_centres(t.mean[None, :2], t.chart[None], w, h)[0])
+                wd, hd = float(t.mean[2] * t.mean[3]) * 360.0 / w, float(t.mean[3]) * 180.0 / h
+                vx, vy = chart_velocity_to_panorama(t.mean, t.chart, w, h)
             world_yaw, world_pitch = self.motion.world_bearings(yaw, pitch)
-            vx, vy = t.velocity()
             out.append(
                 TrackView(
                     id=t.track_id,

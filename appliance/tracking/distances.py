@@ -14,6 +14,19 @@ def iou_cost(track_boxes: np.ndarray, det_boxes: np.ndarray, width: float | None
     return 1.0 - geometry.box_iou(track_boxes, det_boxes)
 
 
+def offset_iou_cost(track_xyah: np.ndarray, centres: np.ndarray, width: float | None) -> np.ndarray:
+    """(M,) 1 - IoU of one track's box (cx, cy, aspect, h) with the same box moved to each detection centre (M, 2):
+    an overlap that depends on where the detections are, not on their shape (x the short way on a cylinder)."""
+    cx, cy, a, h = (float(v) for v in track_xyah[:4])
+    w = a * h
+    dx = np.asarray(centres[:, 0], dtype=np.float64) - cx
+    if width:
+        dx = np.mod(dx + width / 2.0, width) - width / 2.0
+    dy = np.asarray(centres[:, 1], dtype=np.float64) - cy
+    inter = np.maximum(w - np.abs(dx), 0.0) * np.maximum(h - np.abs(dy), 0.0)
+    return 1.0 - inter / np.maximum(2.0 * w * h - inter, 1e-12)
+
+
 def normalize(features: np.ndarray) -> np.ndarray:
     """Rows scaled to unit length (zero rows stay zero)."""
     f = np.asarray(features, dtype=np.float32)

@@ -119,8 +119,12 @@ class KalmanFilter:
         only_position: bool = False,
         projected: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> np.ndarray:
-        """Squared Mahalanobis distance (N tracks, M measurements) in measurement space."""
+        """Squared Mahalanobis distance (N tracks, M measurements) in measurement space.
+
+        ``measurements``: (M, 4), the same for every track, or (N, M, 4), each track's own (a track in a chart
+        measures the detections in it)."""
         proj, S_inv = projected or self.innovation_inverse(mean, cov, only_position)
-        z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)[:, : proj.shape[1]]
-        d = self.innovation(z[None, :, :], proj[:, None, :])  # (N, M, k)
+        z = np.asarray(measurements, dtype=np.float64)
+        z = z[..., : proj.shape[1]] if z.ndim == 3 else z.reshape(-1, 4)[None, :, : proj.shape[1]]
+        d = self.innovation(z, proj[:, None, :])  # (N, M, k)
         return np.einsum("nmi,nij,nmj->nm", d, S_inv, d)

@@ -54,6 +54,8 @@ class Track:
         self.last_feature_frame = -(10**9)
         self.seam_crossings = 0
         self.last_cx = float(mean[0])
+        #: (3, 3) the chart its state lives in near a pole (``appliance.charts``), chart-to-camera; None: the panorama
+        self.chart: np.ndarray | None = None
         self._budget = budget
         self._gallery: np.ndarray | None = None
         self._gallery_len = 0
@@ -82,8 +84,9 @@ class Track:
         return self.state == TrackState.CONFIRMED
 
     def box(self, width: float | None) -> np.ndarray:
+        """Its box (x, y, w, h) in the pixels its state lives in: the panorama's, or its chart's (``Tracker.panorama_box``)."""
         return xyah_to_boxes(self.mean[:4], width)[0]
 
     def velocity(self) -> np.ndarray:
-        """(vx, vy) of the box center in pixels per frame."""
+        """(vx, vy) of the box center in pixels per frame (of its chart, for a track in one)."""
         return self.mean[4:6].copy()

@@ -19,6 +19,17 @@ missed, and their miss count does not grow.
 On the cylinder (``width`` set) the Kalman innovation, the gate and IoU all take
 the short way round the seam, so nothing special happens at x = 0 = W.
 
+Near the poles (with the panorama's ``height`` set, beyond ``chart_beyond_deg`` of
+pitch) a track keeps its state in a chart of its own (``appliance.charts``): the
+sphere turned so that the track sits at the chart's centre, where pixels are square.
+There the detections are measured by their centre's direction and angular size, so
+a person who walks under the camera moves smoothly through their chart instead of
+crossing every yaw. Seen from above, a person has no steady box shape (a view of
+the nadir shows them lying at any angle), so in a chart the gate takes the centre
+alone and the overlap is that of the track's box moved onto the detection's centre. A track is moved to a new chart when it drifts ``RECENTRE_DEG``
+from its chart's centre, and back to the panorama ``CHART_HYSTERESIS_DEG`` inside
+the limit.
+
 Re-id cost is bounded by not embedding a detection whose match is unambiguous
 (``needs_embedding``): a confirmed track seen last frame whose gate and overlap
 hold exactly one detection, which no other track's gate or overlap holds, and
@@ -34,10 +45,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import charts as sphere_charts
 from .. import geometry
+from ..charts import SphereBoxes
+from ..rotation import carry_states_through_rotation, pixels_to_vectors, vectors_to_pixels
 from . import distances, matching
 from .kalman import CHI2INV95, KalmanFilter
 from .track import Track, TrackState, boxes_to_xyah, xyah_to_boxes
+
+#: a track in a chart returns to the panorama this far (degrees) inside ``chart_beyond_deg``
+CHART_HYSTERESIS_DEG = 5.0
 
 
 def box_area(boxes: np.ndarray) -> np.ndarray:
@@ -73,7 +90,8 @@ class Tracker:
     per track, ``gate_position_only`` gates on the center alone. Re-id cost:
     ``reid_skip_unambiguous`` leaves certain matches unembedded, refreshed every
     ``reid_refresh_frames``. ``kalman`` is the motion model (default: a
-    KalmanFilter on the same cylinder).
+    KalmanFilter on the same cylinder). ``height``: the panorama's, which
+    turns on charts for tracks beyond ``chart_beyond_deg`` of pitch (90: never).
     """
 
     def __init__(
@@ -89,8 +107,14 @@ class Tracker:
         reid_skip_unambiguous: bool = True,
         reid_refresh_frames: int = 10,
         kalman: KalmanFilter | None = None,
+        height: float | None = None,
+        chart_beyond_deg: float = 90.0,
     ):
         self.width = width
+        self.height = height
+        self.chart_beyond_deg = chart_beyond_deg
+        self.charts_on = bool(width and height and chart_beyond_deg < 90.0)
+        self._panorama: tuple[float, float] = (float(width or 0.0), float(height or 0.0))
         self.max_age = max_age
         self.n_init = n_init
         self.max_iou_distance = max_iou_distance
@@ -141,7 +165,14 @@ class Tracker:
         """(N,) x of every track's box centre at the next frame (the motion model's prediction), wrapped on a cylinder."""
         if not self.tracks:
             return np.zeros(0)
-        x = self.kf.predict(*self.states())[0][:, 0]
+        mean = self.kf.predict(*self.states())[0]
+        x = mean[:, 0]
+        charted = self._charted()
+        if charted:
+            W, H = self._panorama
+            x = x.copy()
+            d = sphere_charts.chart_centres(mean[charted, :2], self._charts(charted), W, H)
+            x[charted] = vectors_to_pixels(d, W, H)[0]
         return np.mod(x, self.width) if self.width else x
 
     def states(self) -> tuple[np.ndarray, np.ndarray]:
@@ -158,23 +189,44 @@ class Tracker:
             t.mean, t.cov = np.asarray(m, dtype=np.float64), np.asarray(c, dtype=np.float64)
         self._ctx_cache = None
 
+    def rotate(self, R: np.ndarray) -> None:
+        """The camera turned by R (``v_cur = R @ v_prev``, ``appliance.rotation``): tracks in the panorama are carried
+        through it (``carry_states_through_rotation``), a track in a chart keeps its state and its chart turns with it."""
+        if not self.tracks:
+            return
+        if self.height is None or not self.width:
+            raise ValueError("carrying tracks through a rotation needs the panorama's width and height")
+        plain = [i for i, t in enumerate(self.tracks) if t.chart is None]
+        if plain:
+            mean = np.stack([self.tracks[i].mean for i in plain])
+            cov = np.stack([self.tracks[i].cov for i in plain])
+            mean, cov = carry_states_through_rotation(mean, cov, R, *self._panorama)
+            for i, m, c in zip(plain, mean, cov):
+                self.tracks[i].mean, self.tracks[i].cov = m, c  # last_cx stays: a turn that carries a person over the seam counts
+        for t in self.tracks:
+            if t.chart is not None:
+                t.chart = np.asarray(R, dtype=np.float64) @ t.chart
+        self._settle_charts()
+        self._ctx_cache = None
+
     def step(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None, frame_index: int | None = None) -> None:
         """One frame with detections: predict, then update."""
         self.predict()
         self.update(boxes, scores, features, frame_index)
 
-    def needs_embedding(self, boxes: np.ndarray, limit: int = 0) -> np.ndarray:
+    def needs_embedding(self, boxes: np.ndarray, limit: int = 0, sphere: SphereBoxes | None = None) -> np.ndarray:
         """(M,) bool: which detections of this frame need an appearance feature (call after predict).
 
         ``limit`` > 0 caps how many: the most ambiguous first (near the most
         tracks), so re-id cost stays bounded however many people there are.
         A detection left out is matched on motion and IoU alone this frame.
+        ``sphere``: the boxes on the sphere, as for ``update``.
         """
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         need = np.ones(len(boxes), dtype=bool)
         if not self.tracks or not len(boxes):
             return need if not limit else need & (np.arange(len(boxes)) < limit)
-        ctx = self._context(boxes)
+        ctx = self._context(boxes, sphere)
         if self.reid_skip_unambiguous:
             for ti, di in self._unambiguous_pairs(ctx, self.tracks):
                 if self.frame - self.tracks[ti].last_feature_frame < self.reid_refresh_frames:
@@ -194,12 +246,15 @@ class Tracker:
         features: np.ndarray | None = None,
         frame_index: int | None = None,
         coverage: Coverage | None = None,
+        sphere: SphereBoxes | None = None,
     ) -> None:
         """Associate this frame's detections (M, 4) with the tracks, with features (M, D) or NaN rows where absent.
 
         ``frame_index``: the caller's number for this frame (a source frame index), kept as each
         updated track's ``last_seen``; default the tracker's own frame count. ``coverage``: the
-        one passed to ``predict`` (a detection on part of the panorama).
+        one passed to ``predict`` (a detection on part of the panorama). ``sphere``: the same
+        boxes on the sphere (where a detector found them in a view, its centre and angular size
+        there); default from the panorama boxes. Only tracks in charts use it.
         """
         if coverage is not None:
             self._check_coverage(coverage)
@@ -210,13 +265,14 @@ class Tracker:
         has_feat = np.zeros(m, dtype=bool) if features is None else ~np.isnan(features).any(axis=1)
         feats = np.zeros((m, 0), np.float32) if features is None else distances.normalize(np.where(has_feat[:, None], features, 0.0))
         meas = boxes_to_xyah(boxes, self.width)
+        sphere = self._sphere(boxes, sphere)
 
         matches: list[tuple[int, int]] = []
         candidates = np.arange(len(self.tracks)) if coverage is None else np.flatnonzero(coverage.seen)
         unmatched_t = [int(i) for i in candidates]
         unmatched_d = list(range(m))
         if len(candidates) and m:
-            ctx = self._context(boxes)
+            ctx = self._context(boxes, sphere)
             sub_m, sub_t, unmatched_d = self._associate(_rows(ctx, candidates), feats, has_feat, [self.tracks[i] for i in candidates])
             matches = [(int(candidates[t]), d) for t, d in sub_m]
             unmatched_t = [int(candidates[t]) for t in sub_t]
@@ -226,20 +282,92 @@ class Tracker:
         if matches:
             ti = np.array([t for t, _ in matches])
             di = np.array([d for _, d in matches])
-            new_mean, new_cov = self.kf.update(ctx["mean"][ti], ctx["cov"][ti], meas[di], ctx["S_inv"][ti])
+            z = ctx["meas"][ti, di] if ctx["meas"].ndim == 3 else meas[di]
+            new_mean, new_cov = self.kf.update(ctx["mean"][ti], ctx["cov"][ti], z, ctx["S_inv"][ti])
             for k, (i, d) in enumerate(zip(ti, di)):
                 self._mark_hit(self.tracks[i], new_mean[k], new_cov[k], scores[d], feats[d] if has_feat[d] else None, seen)
         for i in unmatched_t:
             self._mark_missed(self.tracks[i])
         if unmatched_d:
-            new_mean, new_cov = self.kf.initiate(meas[unmatched_d])
+            starts = meas[unmatched_d].copy()
+            start_charts: list[np.ndarray | None] = [None] * len(unmatched_d)
+            if sphere is not None:  # a track that starts beyond the limit starts in a chart centred on its box
+                beyond = np.abs(sphere.pitch_deg()[unmatched_d]) > self.chart_beyond_deg
+                for k in map(int, np.flatnonzero(beyond)):
+                    chart = sphere_charts.chart_at(sphere.centres[unmatched_d[k]])
+                    start_charts[k] = chart
+                    starts[k] = sphere_charts.measure_in_charts(chart, sphere.take([unmatched_d[k]]), *self._panorama)[0][0, 0]
+            new_mean, new_cov = self.kf.initiate(starts)
             for k, d in enumerate(unmatched_d):
                 t = Track(self._next_id, new_mean[k], new_cov[k], float(scores[d]), seen, self.n_init, self.nn_budget)
+                t.chart = start_charts[k]
                 self._next_id += 1
                 if has_feat[d]:
                     t.add_feature(feats[d], self.frame)
                 self.tracks.append(t)
         self.tracks = [t for t in self.tracks if t.state != TrackState.DELETED]
+        self._settle_charts()
+
+    # -- charts ----------------------------------------------------------------------------
+    def _sphere(self, boxes: np.ndarray, sphere: SphereBoxes | None) -> SphereBoxes | None:
+        """The boxes on the sphere where charts need them (a track in one, or a box beyond the limit); else None."""
+        if not self.charts_on or not len(boxes):
+            return None
+        if sphere is not None:
+            if len(sphere) != len(boxes):
+                raise ValueError(f"{len(sphere)} sphere boxes for {len(boxes)} boxes")
+            return sphere
+        sphere = SphereBoxes.from_panorama(boxes, *self._panorama)
+        if any(t.chart is not None for t in self.tracks) or (np.abs(sphere.pitch_deg()) > self.chart_beyond_deg).any():
+            return sphere
+        return None
+
+    def _settle_charts(self) -> None:
+        """Tracks beyond the limit into charts, back into the panorama once well inside it, and a chart re-centred
+        on its track once it drifted ``RECENTRE_DEG``; each state carried through the change of pixels."""
+        if not self.charts_on or not self.tracks:
+            return
+        W, H = self._panorama
+        for t in self.tracks:
+            if t.chart is None:
+                pitch = 90.0 - t.mean[1] / H * 180.0
+                if abs(pitch) <= self.chart_beyond_deg:
+                    continue
+                chart = sphere_charts.chart_at(pixels_to_vectors(t.mean[0], t.mean[1], W, H).reshape(3))
+                # panorama -> chart: c = C^T d; widths shrink by cos(pitch) to their arc, as a chart measures them
+                m, c = carry_states_through_rotation(t.mean[None], t.cov[None], chart.T, W, H)
+                t.mean, t.cov, t.chart = m[0], c[0], chart
+                continue
+            d = sphere_charts.chart_centres(t.mean[None, :2], t.chart[None], W, H)[0]
+            if abs(float(sphere_charts.pitch_of(d)[0])) < self.chart_beyond_deg - CHART_HYSTERESIS_DEG:
+                m, c = carry_states_through_rotation(t.mean[None], t.cov[None], t.chart, W, H)
+                t.mean, t.cov, t.chart = m[0], c[0], None
+                t.last_cx = float(t.mean[0])
+            elif float(t.chart[:, 2] @ d) < np.cos(np.radians(sphere_charts.RECENTRE_DEG)):
+                chart = sphere_charts.chart_at(d)
+                m, c = carry_states_through_rotation(t.mean[None], t.cov[None], chart.T @ t.chart, W, H, scale_aspect=False)
+                t.mean, t.cov, t.chart = m[0], c[0], chart
+        self._ctx_cache = None
+
+    def panorama_box(self, t: Track) -> np.ndarray:
+        """(4,) a track's box in the panorama: its own for a track there; for one in a chart, the hull of its chart
+        box carried to the panorama (the whole width, down to the bottom, around the nadir)."""
+        if t.chart is None:
+            return t.box(self.width)
+        hull, _ = sphere_charts.chart_box_to_panorama(t.mean[:4], t.chart, int(self._panorama[0]), int(self._panorama[1]))
+        return np.array(hull, dtype=np.float64)
+
+    def _charted(self) -> list[int]:
+        """Indices of the tracks in charts."""
+        return [i for i, t in enumerate(self.tracks) if t.chart is not None]
+
+    def _charts(self, rows: list[int]) -> np.ndarray:
+        """(len(rows), 3, 3) the charts of those tracks (all in charts)."""
+        return np.stack([c for c in (self.tracks[i].chart for i in rows) if c is not None])
+
+    def panorama_boxes(self) -> np.ndarray:
+        """(N, 4) every track's ``panorama_box``, in ``self.tracks`` order."""
+        return np.array([self.panorama_box(t) for t in self.tracks], dtype=np.float64).reshape(-1, 4)
 
     # -- output -----------------------------------------------------------------------------
     def output_tracks(self) -> list[Track]:
@@ -247,26 +375,49 @@ class Tracker:
         return [t for t in self.tracks if t.is_confirmed() and t.time_since_update <= 1]
 
     # -- internals ----------------------------------------------------------------------------
-    def _context(self, boxes: np.ndarray) -> dict:
-        """Gate and IoU of all tracks x detections, computed once per frame (needs_embedding and update share it)."""
+    def _context(self, boxes: np.ndarray, sphere: SphereBoxes | None = None) -> dict:
+        """Gate and IoU of all tracks x detections, computed once per frame (needs_embedding and update share it).
+
+        ``meas``: the detections in each track's pixels, (M, 4) where all tracks are in the panorama, else
+        (N, M, 4), a chart's rows measured in that chart (``appliance.charts``)."""
         cached = self._ctx_cache
         if cached is not None and cached["frame"] == self.frame and np.array_equal(cached["boxes"], boxes):
             return cached
         mean = np.stack([t.mean for t in self.tracks])
         cov = np.stack([t.cov for t in self.tracks])
         meas = boxes_to_xyah(boxes, self.width)
+        track_boxes = xyah_to_boxes(mean[:, :4], self.width)
+        iou_cost = distances.iou_cost(track_boxes, boxes, self.width)
+        charted = self._charted()
+        far = None
+        if charted:
+            sphere = self._sphere(boxes, sphere) or SphereBoxes.from_panorama(boxes, *self._panorama)
+            in_chart, near = sphere_charts.measure_in_charts(self._charts(charted), sphere, *self._panorama)
+            meas = np.broadcast_to(meas, (len(self.tracks),) + meas.shape).copy()
+            meas[charted] = in_chart
+            far = np.zeros((len(self.tracks), len(boxes)), dtype=bool)
+            far[charted] = ~near
+            for k, i in enumerate(charted):  # overlap in the track's own chart, of its box moved to each detection
+                iou_cost[i] = distances.offset_iou_cost(mean[i, :4], in_chart[k, :, :2], self.width)
+            iou_cost[far] = 1.0
         full = self.kf.innovation_inverse(mean, cov)
         gate_proj = self.kf.innovation_inverse(mean, cov, True) if self.gate_position_only else full
         gating = self.kf.gating_distance(mean, cov, meas, self.gate_position_only, projected=gate_proj)
-        track_boxes = xyah_to_boxes(mean[:, :4], self.width)
+        if far is not None:
+            if not self.gate_position_only:  # a chart's rows gate on the centre alone, scaled to the same threshold
+                rows = np.array(charted)
+                pos = self.kf.gating_distance(mean[rows], cov[rows], meas[rows], True)
+                gating[rows] = pos * (CHI2INV95[4] / CHI2INV95[2])
+            gating[far] = np.inf
         ctx = {
             "frame": self.frame,
             "boxes": boxes.copy(),
             "mean": mean,
             "cov": cov,
             "S_inv": full[1],
+            "meas": meas,
             "gating": gating,
-            "iou_cost": distances.iou_cost(track_boxes, boxes, self.width),
+            "iou_cost": iou_cost,
         }
         self._ctx_cache = ctx
         return ctx
@@ -329,7 +480,7 @@ class Tracker:
         return pairs
 
     def _mark_hit(self, t: Track, mean, cov, score, feature, seen: int) -> None:
-        if self.width:
+        if self.width and t.chart is None:
             # the short way from the last corrected center to this one leaves [0, W): it crossed the seam
             moved = t.last_cx + geometry.circular_dx(mean[0], t.last_cx, self.width)
             if moved < 0 or moved >= self.width:
@@ -354,5 +505,5 @@ def _rows(ctx: dict, rows: np.ndarray) -> dict:
     """The per-frame context of some tracks only (``rows`` into ``Tracker.tracks``)."""
     if len(rows) == len(ctx["mean"]):
         return ctx
-    per_track = ("mean", "cov", "S_inv", "gating", "iou_cost")
+    per_track = ["mean", "cov", "S_inv", "gating", "iou_cost"] + (["meas"] if ctx["meas"].ndim == 3 else [])
     return {**ctx, **{k: ctx[k][rows] for k in per_track}}

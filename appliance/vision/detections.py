@@ -9,6 +9,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from .. import geometry
+from ..charts import SphereBoxes
 
 
 @dataclass
@@ -19,6 +20,9 @@ class Detections:
     scores: np.ndarray
     #: index of the section each box came from (-1 for whole-band detectors), (N,)
     sections: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    #: the same boxes on the sphere, where the detector saw them in perspective views (their centre and
+    #: angular size there); None: read them off the panorama boxes (``SphereBoxes.from_panorama``)
+    sphere: SphereBoxes | None = None
 
     @classmethod
     def empty(cls) -> Detections:
@@ -85,10 +89,13 @@ def finish_boxes(
     merge_iou: float,
     min_height: float,
     cylinder: bool = True,
+    sphere: SphereBoxes | None = None,
 ) -> Detections:
-    """Boxes (N, 4) in frame pixels -> Detections: clipped to the frame, tiny ones dropped, duplicates merged by NMS."""
+    """Boxes (N, 4) in frame pixels -> Detections: clipped to the frame, tiny ones dropped, duplicates merged by NMS
+    (``sphere``, the same boxes on the sphere, follows them)."""
     boxes = geometry.clip_boxes(boxes, width, height, cylinder)
     ok = (boxes[:, 3] >= min_height) & (boxes[:, 2] > 0)
     boxes, scores, sections = boxes[ok], scores[ok], sections[ok]
     keep = geometry.nms_cylinder(boxes, scores, merge_iou, width if cylinder else None)
-    return Detections(boxes[keep], scores[keep], sections[keep])
+    kept_sphere = None if sphere is None else sphere.take(np.flatnonzero(ok)[keep])
+    return Detections(boxes[keep], scores[keep], sections[keep], kept_sphere)

@@ -17,9 +17,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..charts import SphereBoxes, direction_angles
 from ..config import ApplianceConfig
 from ..errors import ModelError
-from ..perspective import ViewRenderer, fit_view_to_box
+from ..perspective import MAX_FOV_DEG, View, ViewRenderer, fit_view_to_box
 from ..resources import optional_model
 from .sessions import active_provider, available_cores, load_onnx, make_session, tensor_shape
 
@@ -48,16 +49,39 @@ def crop_wrapped(frame: np.ndarray, box, width: int | None = None) -> np.ndarray
     return rows[:, x0:x1]
 
 
+def view_on_sphere_box(centre: np.ndarray, size_deg: np.ndarray, margin: float = 0.1) -> View:
+    """A CROP_SIZE upright view (roll 0) looking at a box on the sphere (centre direction (3,), angular width and
+    height (2,)) that holds it whole with ``margin`` (a fraction of its half size) on each side."""
+    yaw, pitch = direction_angles(centre)
+    tx = np.tan(np.radians(min(float(size_deg[0]), 170.0)) / 2.0)
+    ty = np.tan(np.radians(min(float(size_deg[1]), 170.0)) / 2.0)
+    need = (1.0 + margin) * max(tx, ty * CROP_SIZE[0] / CROP_SIZE[1])
+    hfov = float(np.clip(2.0 * np.degrees(np.arctan(need)), 5.0, min(120.0, MAX_FOV_DEG - 1.0)))
+    return View(yaw, float(np.clip(pitch, -90.0, 90.0)), 0.0, hfov, *CROP_SIZE)
+
+
 def crop_for_embedding(
-    frame: np.ndarray, box, width: int | None, beyond_deg: float = 90.0, renderer: ViewRenderer | None = None
+    frame: np.ndarray,
+    box,
+    width: int | None,
+    beyond_deg: float = 90.0,
+    renderer: ViewRenderer | None = None,
+    on_sphere: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The picture of box (x, y, w, h) for the re-id model: the panorama's pixels (``crop_wrapped``), or, for a box
     centred more than ``beyond_deg`` of pitch from the horizon on a cylinder (``width``), a CROP_SIZE perspective
-    view fitted to it (upright, as a camera looking at the person would show them)."""
+    view fitted to it (upright, as a camera looking at the person would show them). ``on_sphere``: the box's centre
+    direction (3,) and angular size (2,) where a detector found it in a view; the crop's view is fitted to those
+    (near a pole the panorama box is a hull around it that says little of where the person is)."""
     if width and beyond_deg < 90.0:
         h = frame.shape[0]
         pitch = 90.0 - (float(box[1]) + float(box[3]) / 2.0) / h * 180.0
-        if abs(pitch) > beyond_deg:
+        if on_sphere is not None:
+            centre, size = on_sphere
+            pitch = float(np.degrees(np.arctan2(centre[1], np.hypot(centre[0], centre[2]))))
+            if abs(pitch) > beyond_deg:
+                return (renderer or ViewRenderer(cache_size=1)).render(frame, view_on_sphere_box(centre, size))
+        elif abs(pitch) > beyond_deg:
             bx, by, bw, bh = (float(v) for v in box)
             view = fit_view_to_box((bx, by, bw, bh), width, h, margin=0.1, aspect=CROP_SIZE[0] / CROP_SIZE[1], view_width=CROP_SIZE[0])
             return (renderer or ViewRenderer(cache_size=1)).render(frame, view)
@@ -103,21 +127,23 @@ class ReidEmbedder:
         n = np.linalg.norm(out)
         return out / n if n > 0 else out
 
-    def embed(self, frame: np.ndarray, boxes: np.ndarray, cylinder: bool = True) -> np.ndarray:
+    def embed(self, frame: np.ndarray, boxes: np.ndarray, cylinder: bool = True, sphere: SphereBoxes | None = None) -> np.ndarray:
+        """Features (N, D) of boxes (N, 4); ``sphere``: the same boxes on the sphere, where a detector found them in views."""
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         if len(boxes) == 0:
             return np.zeros((0, self.dim), np.float32)
         width = frame.shape[1] if cylinder else None
-        crops = [self.crop(frame, b, width) for b in boxes]
+        places = [None] * len(boxes) if sphere is None else list(zip(sphere.centres, sphere.sizes_deg))
+        crops = [self.crop(frame, b, width, p) for b, p in zip(boxes, places)]
         if self._pool is None or len(crops) == 1:
             feats = [self._embed_one(c) for c in crops]
         else:
             feats = list(self._pool.map(self._embed_one, crops))
         return np.stack(feats).astype(np.float32)
 
-    def crop(self, frame: np.ndarray, box, width: int | None) -> np.ndarray:
+    def crop(self, frame: np.ndarray, box, width: int | None, on_sphere: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
         """The picture of one box for the model (``crop_for_embedding``)."""
-        return crop_for_embedding(frame, box, width, self.perspective_beyond_deg, self._views)
+        return crop_for_embedding(frame, box, width, self.perspective_beyond_deg, self._views, on_sphere)
 
     def close(self) -> None:
         if self._pool:
