@@ -37,9 +37,10 @@ class DetectionConfig(_Section):
     keep_fraction: float = Field(0.5, gt=0.0, le=1.0)
     merge_iou: float = Field(0.5, gt=0.0, le=1.0)
     parallel: Literal["auto", "batch", "threads", "sequential"] = "auto"
-    # Sections one detector call takes (0: all). Fewer: the detector's time goes first to the sections
-    # with people (vision.schedule), and every section is still detected at least every scan_period_s
-    # (sooner when the calls are fast enough), those with tracks every track_period_s where they fit.
+    # Sections one detector call takes (0: all), counting coverage's views as sections. Fewer: the
+    # detector's time goes first to the sections with people (vision.schedule), and every section is still
+    # detected at least every scan_period_s (sooner when the calls are fast enough), those with tracks
+    # every track_period_s where they fit.
     sections_per_call: int = Field(0, ge=0, le=64)
     scan_period_s: float = Field(0.5, gt=0.0, le=60.0)
     track_period_s: float = Field(0.2, gt=0.0, le=60.0)
@@ -54,12 +55,18 @@ class DetectionConfig(_Section):
     pole_fov_deg: float = Field(90.0, ge=20.0, le=150.0)
     view_size: int = Field(416, ge=64, le=1280, multiple_of=32)
 
+    @property
+    def view_count(self) -> int:
+        """The perspective views the coverage adds to the band: a ring and the nadir (below), both rings and poles (sphere)."""
+        return {"band": 0, "below": self.views + 1, "sphere": 2 * self.views + 2}[self.coverage]
+
     @model_validator(mode="after")
     def _check_layout(self):
-        if self.coverage != "band" and self.sections_per_call:
-            raise ValueError(f"sections_per_call schedules the band's sections only: with coverage {self.coverage!r} set it to 0")
-        if self.sections_per_call > self.sections:
-            raise ValueError(f"sections_per_call ({self.sections_per_call}) must not exceed sections ({self.sections})")
+        if self.sections_per_call > self.sections + self.view_count:
+            raise ValueError(
+                f"sections_per_call ({self.sections_per_call}) must not exceed the sections ({self.sections}) "
+                f"and views ({self.view_count}) that coverage {self.coverage!r} has"
+            )
         if self.band_pitch_top <= self.band_pitch_bottom:
             raise ValueError("band_pitch_top must be greater than band_pitch_bottom")
         if self.section_width > self.resize_width:

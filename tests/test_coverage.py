@@ -59,8 +59,10 @@ def test_the_layouts():
     assert len(sphere) == 18 and sphere[-1].pitch_deg == 90.0 and sum(v.pitch_deg == 40.0 for v in sphere) == 8
     with pytest.raises(ConfigError, match="coverage"):
         with_overrides(ApplianceConfig(), detection={"coverage": "everywhere"})
-    with pytest.raises(ConfigError, match="sections_per_call schedules the band"):
-        with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 3})
+    # views count as sections for the scheduler: 6 sections and 9 views below
+    assert with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 15}).detection.view_count == 9
+    with pytest.raises(ConfigError, match="must not exceed the sections"):
+        with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 16})
     with pytest.raises(ConfigError, match="view_size"):
         with_overrides(ApplianceConfig(), detection={"view_size": 400})
 

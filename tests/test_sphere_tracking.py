@@ -155,10 +155,10 @@ def test_the_chart_limit_is_validated():
         with_overrides(ApplianceConfig(), tracker={"chart_beyond_deg": 5.0})
 
 
-def overhead_pipeline(coverage: str, chart_beyond_deg: float = 50.0) -> Pipeline:
+def overhead_pipeline(coverage: str, chart_beyond_deg: float = 50.0, per_call: int = 0) -> Pipeline:
     cfg = with_overrides(
         ApplianceConfig(),
-        detection={"coverage": coverage},
+        detection={"coverage": coverage, "sections_per_call": per_call},
         tracker={"chart_beyond_deg": chart_beyond_deg},
         ego={"enabled": False},
         reid={"enabled": False},
@@ -209,3 +209,23 @@ def test_the_overhead_scene_renders_a_person_right_under_the_camera():
     assert pitch == pytest.approx(-90.0)
     with pytest.raises(ValueError, match="camera_height_m"):
         OverheadScene(camera_height_m=0.0)
+
+
+def test_the_scheduler_spends_detector_calls_on_views_as_on_sections():
+    """Five of the 15 sources (6 sections, the nadir and a ring of 8) per call: the views of the walker are taken
+    more often than the empty ones, and everyone keeps one id."""
+    p = overhead_pipeline("below", per_call=5)
+    backend = p.detector.backend  # type: ignore[attr-defined]
+    scene = OverheadScene(W, H, camera_height_m=4.0, frames=150)
+    ids, seen = ids_of_people(p, scene)
+    assert backend.images == 5 * 150  # five model inputs per call, views included
+    assert all(len(v) == 1 for v in ids.values()) and min(seen.values()) >= 140, (ids, seen)
+    counts = p.scheduler.counts
+    assert len(counts) == 15 and counts[6] > 2 * min(counts)  # the nadir view, which the walker passes through
+    # the tracks tell the scheduler where they are: the walker's direction under the camera is the nadir view's
+    d = direction(10.0, -88.0)[None]
+    assert p.detector.sources_of(d, W, H).tolist() == [6]  # type: ignore[attr-defined]
+    seen_d, kept_d = p.detector.coverage_of(d, [6], W, H)  # type: ignore[attr-defined]
+    assert seen_d.tolist() == [True] and kept_d.tolist() == [True]
+    seen_b, kept_b = p.detector.coverage_of(d, [0, 1, 2, 3, 4, 5], W, H)  # type: ignore[attr-defined]
+    assert seen_b.tolist() == [False] and kept_b.tolist() == [False]

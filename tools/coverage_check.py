@@ -99,7 +99,8 @@ def main() -> int:
             t = time.perf_counter()
             d = detectors[c].detect(turned)
             ms[c].append((time.perf_counter() - t) * 1e3)
-            det_dirs, _ = centres_and_widths(d.boxes, w, h)
+            # where a view found the box, its centre on the sphere (near a pole the panorama box is a hull around it)
+            det_dirs = d.sphere.centres if d.sphere is not None else centres_and_widths(d.boxes, w, h)[0]
             det_place = [place(v) for v in np.degrees(np.arcsin(np.clip(det_dirs[:, 1], -1, 1)))]
             got_r, got_d = match(ref_dirs, ref_w, det_dirs)
             for j, p in enumerate(ref_place):

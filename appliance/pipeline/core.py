@@ -21,7 +21,7 @@ from ..tracking import Coverage, KalmanFilter, Tracker
 from ..vision.detect import build_detector
 from ..vision.detections import Detections, Detector, SectionSelecting
 from ..vision.reid import ReidEmbedder, build_embedder
-from ..vision.schedule import SectionScheduler, covered_by_subset, section_in_layout
+from ..vision.schedule import SectionScheduler
 from .ego import CameraMotion, EgoMotion
 
 
@@ -152,7 +152,7 @@ class Pipeline:
         self._replay: list[np.ndarray | None] = []
         # Which sections each detection takes (a sectioned detector only); built with the tracker.
         self.scheduler: SectionScheduler | None = None
-        self._sections: tuple[geometry.Section, ...] = ()
+        self._sources = 0  # how many the detector has (band sections, then views)
 
     @property
     def tracker(self) -> Tracker | None:
@@ -169,8 +169,8 @@ class Pipeline:
     def _build_scheduler(self, size: tuple[int, int]) -> SectionScheduler | None:
         if not isinstance(self.detector, SectionSelecting) or not self.cylinder:
             return None
-        self._sections = tuple(self.detector.sections_for(*size))
-        n, dc = len(self._sections), self.cfg.detection
+        n, dc = self.detector.source_count(*size), self.cfg.detection
+        self._sources = n
         per_call = min(dc.sections_per_call, n) if dc.sections_per_call else n
         return SectionScheduler(n, per_call=per_call, scan_period_s=dc.scan_period_s, track_period_s=dc.track_period_s)
 
@@ -178,13 +178,13 @@ class Pipeline:
         """The sections the detection of this frame takes (None: no scheduler, all of them)."""
         if self.scheduler is None or self._size is None:
             return None
-        w = float(self._size[0])
         occupied: dict[int, float] = {}
-        # a section's claim: its tracks, each counted more the less sure its position (std of x over the box width)
-        for t, x in zip(tracker.tracks, tracker.centers()):
-            k = section_in_layout(float(x), self._sections, w)
-            box_w = max(float(t.mean[2] * t.mean[3]), 1.0)
-            occupied[k] = occupied.get(k, 0.0) + 1.0 + float(np.sqrt(max(t.cov[0, 0], 0.0))) / box_w
+        if tracker.tracks and isinstance(self.detector, SectionSelecting):
+            owners = self.detector.sources_of(tracker.directions(), *self._size)
+            # a source's claim: its tracks, each counted more the less sure its position (std of x over the box width)
+            for t, k in zip(tracker.tracks, owners):
+                box_w = max(float(t.mean[2] * t.mean[3]), 1.0)
+                occupied[int(k)] = occupied.get(int(k), 0.0) + 1.0 + float(np.sqrt(max(t.cov[0, 0], 0.0))) / box_w
         return self.scheduler.plan(self.clock, occupied).sections
 
     def section_ages(self) -> list[float | None]:
@@ -263,9 +263,10 @@ class Pipeline:
         times = FrameTimes()
         t0 = time.perf_counter()
         coverage = None
-        if sections is not None and len(sections) < len(self._sections) and isinstance(self.detector, SectionSelecting):
+        if sections is not None and len(sections) < self._sources and isinstance(self.detector, SectionSelecting):
             dets = self.detector.detect(image, sections)
-            seen, kept = covered_by_subset(tracker.centers(), self._sections, sections, float(image.shape[1]))
+            h, w = image.shape[:2]
+            seen, kept = self.detector.coverage_of(tracker.directions(), sections, w, h) if tracker.tracks else (np.zeros(0, bool),) * 2
             coverage = Coverage(seen, kept)
         else:
             dets = self.detector.detect(image)

@@ -175,6 +175,20 @@ class Tracker:
             x[charted] = vectors_to_pixels(d, W, H)[0]
         return np.mod(x, self.width) if self.width else x
 
+    def directions(self) -> np.ndarray:
+        """(N, 3) unit directions of every track's centre at the next frame (the motion model's prediction), in the
+        panorama's frame, for tracks in the panorama or in charts alike (needs the panorama's width and height)."""
+        if not self.tracks:
+            return np.zeros((0, 3))
+        if not self.height or not self.width:
+            raise ValueError("directions need the panorama's width and height")
+        mean = self.kf.predict(*self.states())[0]
+        out = pixels_to_vectors(mean[:, 0], mean[:, 1], *self._panorama).reshape(-1, 3)
+        charted = self._charted()
+        if charted:
+            out[charted] = sphere_charts.chart_centres(mean[charted, :2], self._charts(charted), *self._panorama)
+        return out
+
     def states(self) -> tuple[np.ndarray, np.ndarray]:
         """All tracks' Kalman means (N, 8) and covariances (N, 8, 8), in ``self.tracks`` order."""
         if not self.tracks:

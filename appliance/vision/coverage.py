@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -59,6 +60,11 @@ def coverage_views(dc: DetectionConfig) -> list[View]:
     if dc.coverage == "sphere":
         views.append(View(0.0, 90.0, 0.0, dc.pole_fov_deg, size, size))
     return views
+
+
+def _angles(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Yaw and pitch (degrees) of directions (N, 3)."""
+    return np.degrees(np.arctan2(d[:, 0], d[:, 2])), np.degrees(np.arctan2(d[:, 1], np.hypot(d[:, 0], d[:, 2])))
 
 
 def _directions(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
@@ -183,9 +189,10 @@ class CoverageDetector:
         if self._pool:
             self._pool.shutdown(wait=False)
 
-    def render_views(self, frame: np.ndarray) -> np.ndarray:
-        """(V, size, size, 3) uint8: every view of the panorama."""
-        return np.stack([self.renderer.render(frame, v) for v in self.views])
+    def render_views(self, frame: np.ndarray, which: Sequence[int] | None = None) -> np.ndarray:
+        """(V, size, size, 3) uint8: the views ``which`` (indices into ``views``; default all) of the panorama."""
+        chosen = range(len(self.views)) if which is None else which
+        return np.stack([self.renderer.render(frame, self.views[k]) for k in chosen])
 
     def _infer(self, batch: np.ndarray) -> list[np.ndarray]:
         if self._pool is None:
@@ -193,11 +200,14 @@ class CoverageDetector:
         futures = [self._pool.submit(self.backend.infer, batch[k : k + 1], 1) for k in range(len(batch))]
         return [f.result()[0] for f in futures]
 
-    def views_to_sphere(self, per_view: list[np.ndarray], width: int, height: int) -> tuple[np.ndarray, ...]:
-        """Boxes (K, 5) per view in view pixels -> panorama hulls (N, 4), scores (N,), view index (N,), centre yaw/pitch
-        (N, 2) and angular width and height (N, 2) in degrees."""
+    def views_to_sphere(
+        self, per_view: list[np.ndarray], width: int, height: int, which: Sequence[int] | None = None
+    ) -> tuple[np.ndarray, ...]:
+        """Boxes (K, 5) per view in view pixels (of the views ``which``, default all) -> panorama hulls (N, 4), scores
+        (N,), view index (N,), centre yaw/pitch (N, 2) and angular width and height (N, 2) in degrees."""
         boxes, scores, index, centres, sizes = [], [], [], [], []
-        for k, (view, det) in enumerate(zip(self.views, per_view)):
+        for k, det in zip(range(len(self.views)) if which is None else which, per_view):
+            view = self.views[k]
             for x, y, w, h, score in det:
                 if w <= 0 or h <= 0:
                     continue
@@ -211,15 +221,69 @@ class CoverageDetector:
             return np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2))
         return np.array(boxes, float), np.array(scores, float), np.array(index, np.int64), np.array(centres, float), np.array(sizes, float)
 
-    def detect(self, frame: np.ndarray) -> Detections:
+    # -- SectionSelecting: the band's sections, then the views --------------------------------------
+    def source_count(self, width: int, height: int) -> int:
+        return self.band.source_count(width, height) + len(self.views)
+
+    def sources_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
+        """The band's section for a direction in the band's own part or best placed in the band, else the view that
+        places it best (the merge's rule: the source that sees a person there whole)."""
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        yaw, pitch = _angles(d)
+        off = self._sources.off_centre(yaw, pitch)
+        out = np.asarray(self.band.sources_of(d, width, height), dtype=np.int64).copy()
+        band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
+        to_view = ~band_own & (np.argmin(off, axis=1) > 0)
+        out[to_view] = self.band.source_count(width, height) + np.argmin(off[to_view, 1:], axis=1)
+        return out
+
+    def coverage_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        """Seen: in the picture of a chosen band section (within the band's rows) or of a chosen view. Kept: the band
+        keeps it (``band.coverage_of``, in the band's part) or its source (``sources_of``) is chosen."""
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        nb = self.band.source_count(width, height)
+        chosen = sorted(set(int(k) for k in chosen))
+        band_chosen = [k for k in chosen if k < nb]
+        _, pitch = _angles(d)
+        in_band = (pitch <= self.cfg.band_pitch_top) & (pitch >= self.cfg.band_pitch_bottom)
+        seen = np.zeros(len(d), dtype=bool)
+        kept = np.zeros(len(d), dtype=bool)
+        if band_chosen:
+            seen_b, kept_b = self.band.coverage_of(d, band_chosen, width, height)
+            seen |= seen_b & in_band
+            kept |= kept_b & in_band
+        for k in (k - nb for k in chosen if k >= nb):
+            local = d @ self.views[k].matrix  # in the view's camera frame: x right, y up, z forward
+            half = np.tan(np.radians(self.views[k].hfov_deg / 2.0))  # views are square
+            depth = np.maximum(local[:, 2], 1e-9)
+            seen |= (local[:, 2] > 0) & (np.abs(local[:, 0]) < half * depth) & (np.abs(local[:, 1]) < half * depth)
+        owner = self.sources_of(d, width, height)
+        kept |= np.isin(owner, [k for k in chosen if k >= nb])
+        return seen, kept & seen
+
+    def detect(self, frame: np.ndarray, sections: Sequence[int] | None = None) -> Detections:
+        """Persons in ``frame``; ``sections``: only those sources (the band's sections, then the views), default all."""
         h, w = frame.shape[:2]
-        band = self.band.detect(frame)
+        nb = self.band.source_count(w, h)
+        which: list[int] | None = None
+        band_part: list[int] | None = None
+        if sections is not None:
+            chosen = sorted(set(int(k) for k in sections))
+            if not chosen or not all(0 <= k < nb + len(self.views) for k in chosen):
+                raise ValueError(f"sections {chosen}: indices must be among the {nb} sections and {len(self.views)} views")
+            band_part = [k for k in chosen if k < nb]
+            which = [k - nb for k in chosen if k >= nb]
+        band = self.band.detect(frame, band_part) if band_part is None or band_part else Detections.empty()
+        bt = self.band.timing if band_part is None or band_part else StageTimes()
         t1 = time.perf_counter()
-        batch = self.render_views(frame)
-        t2 = time.perf_counter()
-        raw = self._infer(batch)
-        t3 = time.perf_counter()
-        vb, vs, vi, vc, vsize = self.views_to_sphere(raw, w, h)
+        vb, vs, vi, vc, vsize = np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2))
+        t2 = t3 = t1
+        if which is None or which:
+            batch = self.render_views(frame, which)
+            t2 = time.perf_counter()
+            raw = self._infer(batch)
+            t3 = time.perf_counter()
+            vb, vs, vi, vc, vsize = self.views_to_sphere(raw, w, h, which)
         # band boxes: their centre's direction and width; sources: 0 for the band, 1 + k for view k
         bx = np.mod(band.boxes[:, 0] + band.boxes[:, 2] / 2, w)
         byaw, bpitch = geometry.pixel_to_angles(bx, band.boxes[:, 1] + band.boxes[:, 3] / 2, w, h)
@@ -240,6 +304,5 @@ class CoverageDetector:
         inside = drop_contained(geometry.clip_boxes(boxes, w, h), w, settled=source[keep] == 0)
         dets = finish_boxes(boxes[inside], scores[inside], secs[inside], w, h, self.cfg.merge_iou, 0.0, sphere=sphere.take(inside))
         t4 = time.perf_counter()
-        bt = self.band.timing
         self.timing = StageTimes(bt.preprocess_ms + (t2 - t1) * 1e3, bt.inference_ms + (t3 - t2) * 1e3, bt.postprocess_ms + (t4 - t3) * 1e3)
         return dets

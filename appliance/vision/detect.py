@@ -26,10 +26,11 @@ import numpy as np
 from .. import geometry
 from ..config import ApplianceConfig, DetectionConfig, DetectorConfig
 from ..resources import optional_model
+from ..rotation import vectors_to_pixels
 from .backends import ULTRALYTICS_EXPECTED, YOLOX_EXPECTED, DetectorBackend, load_backend
 from .detections import Detections, Detector, StageTimes, finish_boxes
 from .motion import MotionDetector
-from .schedule import kept_by_subset
+from .schedule import covered_by_subset, kept_by_subset, section_in_layout
 from .sessions import available_cores
 
 PAD_VALUE = 114  # YOLOX's letterbox fill
@@ -135,6 +136,19 @@ class SectionedDetector:
     def sections_for(self, width: int, height: int) -> tuple[geometry.Section, ...]:
         """The sections of a ``width`` x ``height`` frame, in input-frame pixels (what ``detect``'s ``sections`` index)."""
         return self.layout_for(width, height).sections
+
+    # -- SectionSelecting: the sources are the sections ----------------------------------------------
+    def source_count(self, width: int, height: int) -> int:
+        return len(self.sections_for(width, height))
+
+    def sources_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
+        x = vectors_to_pixels(np.asarray(directions, dtype=np.float64).reshape(-1, 3), width, height)[0]
+        sections = self.sections_for(width, height)
+        return np.array([section_in_layout(float(v), sections, width) for v in x], dtype=np.int64)
+
+    def coverage_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        x = vectors_to_pixels(np.asarray(directions, dtype=np.float64).reshape(-1, 3), width, height)[0]
+        return covered_by_subset(x, self.sections_for(width, height), chosen, float(width))
 
     def _infer(self, batch: np.ndarray) -> list[np.ndarray]:
         if self.strategy == "batch":

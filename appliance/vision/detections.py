@@ -72,10 +72,18 @@ class Detector(Protocol):
 
 @runtime_checkable
 class SectionSelecting(Protocol):
-    """A detector that can look at some of its sections only (the sectioned detector)."""
+    """A detector that can look at some of its sources only per call: the band's sections (the sectioned detector),
+    then its perspective views (the coverage detector), numbered as ``Detections.sections`` numbers them."""
 
-    def sections_for(self, width: int, height: int) -> Sequence[geometry.Section]:
-        """The sections of a ``width`` x ``height`` frame, in input-frame pixels."""
+    def source_count(self, width: int, height: int) -> int:
+        """How many sources a ``width`` x ``height`` frame has."""
+
+    def sources_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
+        """(N,) int: the source that keeps a box centred at each direction (N, 3) (the one to detect for a track there)."""
+
+    def coverage_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        """What a call on ``chosen`` covers, per direction (N, 3): (seen, kept), each (N,) bool, ``kept`` within ``seen``
+        (``tracking.Coverage``: a track seen may be matched, one kept and not found is missed)."""
 
     def detect(self, frame: np.ndarray, sections: Sequence[int] | None = None) -> Detections: ...
 
