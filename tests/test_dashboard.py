@@ -208,3 +208,40 @@ def test_a_page_of_another_origin_cannot_read_the_tracks(browser):
     finally:
         other.stop()
         srv.stop()
+
+
+def test_dashboard_draws_a_box_around_the_nadir_and_one_across_the_seam(browser):
+    """A person under the camera has a hull spanning every yaw: a dashed strip with their centre marked; a person on
+    the seam is drawn on both edges. Drawn from tracks set in the page (the same code the WebSocket feeds)."""
+    port = free_port()
+    srv = ServerThread(port).start()
+    try:
+        browser.get(f"http://127.0.0.1:{port}/")
+        assert wait_for(lambda: browser.find_element("id", "connection").text == "live", timeout=15)
+        alpha = browser.execute_script(
+            """
+            state.size = [1280, 640];
+            state.tracks = [
+              {id: 1, box: [0, 560, 1280, 80], yaw: 90, pitch: -85, height_deg: 10, age: 1, last_seen: 0},
+              {id: 2, box: [1250, 300, 60, 100], yaw: 179, pitch: -10, height_deg: 20, age: 1, last_seen: 0},
+            ];
+            drawOverlay();
+            const c = document.getElementById('overlay'), ctx = c.getContext('2d');
+            const sx = c.width / 1280, sy = c.height / 640;
+            const at = (x, y) => ctx.getImageData(Math.round(x * sx), Math.round(y * sy), 1, 1).data[3];
+            const strip = []; for (let x = 0; x < 1280; x += 2) strip.push(at(x, 560) > 0 ? 1 : 0);
+            return {
+              centre: at((90 + 180) / 360 * 1280, (90 + 85) / 180 * 640),
+              dashed: strip.filter((v, i) => i > 0 && v !== strip[i - 1]).length,
+              // outlines: the copy on the left edge ends at x = 30, the one on the right starts at 1250
+              left_edge: Math.max(...[28, 29, 30, 31, 32].map((x) => at(x, 350))),
+              right_edge: Math.max(...[1248, 1249, 1250, 1251, 1252].map((x) => at(x, 350))),
+              middle: at(640, 350),
+            };
+            """
+        )
+        assert alpha["centre"] > 0  # the marker at the person's yaw and pitch
+        assert alpha["dashed"] > 20  # the strip's top edge runs dashed across the whole width
+        assert alpha["left_edge"] > 0 and alpha["right_edge"] > 0 and alpha["middle"] == 0
+    finally:
+        srv.stop()

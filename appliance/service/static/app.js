@@ -32,9 +32,20 @@ function drawOverlay() {
   ctx.lineWidth = 2; ctx.font = "12px system-ui";
   for (const t of state.tracks) {
     const [x, y, w, h] = t.box;
+    ctx.strokeStyle = ctx.fillStyle = colorFor(t.id);
+    if (w >= W - 0.5) {
+      // Around a pole the box is a hull that spans every yaw: drawn dashed, with the person's centre marked
+      // where their yaw and pitch put it.
+      ctx.setLineDash([6, 4]);
+      ctx.strokeRect(0, y * sy, canvas.width, h * sy);
+      ctx.setLineDash([]);
+      const cx = ((t.yaw + 180) / 360) * W * sx, cy = ((90 - t.pitch) / 180) * H * sy;
+      ctx.beginPath(); ctx.arc(cx, cy, 5, 0, 2 * Math.PI); ctx.fill();
+      ctx.fillText(`#${t.id}`, cx + 7, Math.max(12, cy - 3));
+      continue;
+    }
     // A box across the seam (x + w > W) is drawn on both edges.
     for (const shift of (x + w > W ? [0, -W] : [0])) {
-      ctx.strokeStyle = ctx.fillStyle = colorFor(t.id);
       ctx.strokeRect((x + shift) * sx, y * sy, w * sx, h * sy);
       ctx.fillText(`#${t.id}`, (x + shift) * sx + 2, Math.max(12, y * sy - 3));
     }
