@@ -47,18 +47,23 @@ class DetectionConfig(_Section):
     # Where people are looked for: "band" (the sections above), "below" (also a ring of perspective
     # views looking down and one of the nadir: drones, masts, ceilings), "sphere" (also the mirror ring
     # looking up and the zenith). The rings: `views` views at view_pitch_deg (below; its negative above),
-    # view_fov_deg wide, view_size pixels square; the poles' views pole_fov_deg wide.
+    # view_fov_deg wide, view_size pixels square; the poles' views pole_fov_deg wide. Seen from above people
+    # lie radially around the nadir, and the model finds them only within about 25 degrees of upright
+    # (tools/pole_rotation_check.py), so each pole is looked at in pole_rotations views turned in equal
+    # steps, each keeping the people who stand upright in it (1: one view, for cameras nobody passes under).
     coverage: Literal["band", "below", "sphere"] = "band"
     views: int = Field(8, ge=3, le=32)
     view_pitch_deg: float = Field(-40.0, ge=-80.0, le=-10.0)
     view_fov_deg: float = Field(70.0, ge=20.0, le=120.0)
     pole_fov_deg: float = Field(90.0, ge=20.0, le=150.0)
+    pole_rotations: int = Field(6, ge=1, le=12)
     view_size: int = Field(416, ge=64, le=1280, multiple_of=32)
 
     @property
     def view_count(self) -> int:
         """The perspective views the coverage adds to the band: a ring and the nadir (below), both rings and poles (sphere)."""
-        return {"band": 0, "below": self.views + 1, "sphere": 2 * self.views + 2}[self.coverage]
+        k = self.pole_rotations
+        return {"band": 0, "below": self.views + k, "sphere": 2 * self.views + 2 * k}[self.coverage]
 
     @model_validator(mode="after")
     def _check_layout(self):

@@ -23,7 +23,7 @@ def test_bench_detect_compares_coverages(capsys, yolox_path, meeting_clip):
     r = run_json(capsys, ["bench", "detect", "--frames", "3", "--coverage", "below", "--json"])
     assert list(r["variants"]) == ["band", "below"]  # the band is always the baseline
     band, below = r["variants"]["band"], r["variants"]["below"]
-    assert band["inputs"] == 6 and below["inputs"] == 15 and band["cost_vs_band"] == 1.0 and below["cost_vs_band"] > 1.0
+    assert band["inputs"] == 6 and below["inputs"] == 20 and band["cost_vs_band"] == 1.0 and below["cost_vs_band"] > 1.0
     assert main(["bench", "detect", "--coverage", "everywhere"]) == 2
     assert "choose from band, below, sphere" in capsys.readouterr().err
 

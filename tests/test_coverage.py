@@ -52,17 +52,23 @@ def contains(boxes, yaw, pitch, w=W, h=H) -> bool:
 def test_the_layouts():
     dc = ApplianceConfig().detection
     assert coverage_views(dc) == []
-    below = coverage_views(dc.model_copy(update={"coverage": "below"}))
+    below = coverage_views(dc.model_copy(update={"coverage": "below", "pole_rotations": 1}))
     assert len(below) == 9 and below[0].pitch_deg == -90.0 and {v.pitch_deg for v in below[1:]} == {-40.0}
     assert sorted(round(v.yaw_deg) for v in below[1:]) == [-180, -135, -90, -45, 0, 45, 90, 135]
-    sphere = coverage_views(dc.model_copy(update={"coverage": "sphere"}))
+    sphere = coverage_views(dc.model_copy(update={"coverage": "sphere", "pole_rotations": 1}))
     assert len(sphere) == 18 and sphere[-1].pitch_deg == 90.0 and sum(v.pitch_deg == 40.0 for v in sphere) == 8
+    # by default each pole in six views turned in 60-degree steps
+    below = coverage_views(dc.model_copy(update={"coverage": "below"}))
+    assert len(below) == 14 and [v.roll_deg for v in below if v.pitch_deg == -90.0] == [0.0, 60.0, 120.0, 180.0, 240.0, 300.0]
+    assert len(coverage_views(dc.model_copy(update={"coverage": "sphere"}))) == 28
     with pytest.raises(ConfigError, match="coverage"):
         with_overrides(ApplianceConfig(), detection={"coverage": "everywhere"})
-    # views count as sections for the scheduler: 6 sections and 9 views below
-    assert with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 15}).detection.view_count == 9
+    # views count as sections for the scheduler: 6 sections and 14 views below
+    assert with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 20}).detection.view_count == 14
     with pytest.raises(ConfigError, match="must not exceed the sections"):
-        with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 16})
+        with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 21})
+    with pytest.raises(ConfigError, match="pole_rotations"):
+        with_overrides(ApplianceConfig(), detection={"pole_rotations": 0})
     with pytest.raises(ConfigError, match="view_size"):
         with_overrides(ApplianceConfig(), detection={"view_size": 400})
 
@@ -128,7 +134,7 @@ def test_a_real_person_turned_below_the_band_is_found_by_the_real_model(yolox_pa
     base = with_overrides(ApplianceConfig(), models_dir=str(yolox_path.parent))
     band, below = (build_detector(with_overrides(base, detection={"coverage": c})) for c in ("band", "below"))
     try:
-        assert isinstance(below, CoverageDetector) and "9 views (below)" in below.description
+        assert isinstance(below, CoverageDetector) and "14 views (below)" in below.description
         assert not contains(band.detect(turned).boxes, 48.0, -53.0, w, h)
         assert contains(below.detect(turned).boxes, 48.0, -53.0, w, h)
     finally:

@@ -212,19 +212,32 @@ def test_the_overhead_scene_renders_a_person_right_under_the_camera():
 
 
 def test_the_scheduler_spends_detector_calls_on_views_as_on_sections():
-    """Five of the 15 sources (6 sections, the nadir and a ring of 8) per call: the views of the walker are taken
-    more often than the empty ones, and everyone keeps one id."""
-    p = overhead_pipeline("below", per_call=5)
+    """Six of the 20 sources (6 sections, the nadir in 6 turned views and a ring of 8) per call: the views of the
+    walker are taken more often than the empty ones, and everyone keeps one id."""
+    p = overhead_pipeline("below", per_call=6)
     backend = p.detector.backend  # type: ignore[attr-defined]
     scene = OverheadScene(W, H, camera_height_m=4.0, frames=150)
     ids, seen = ids_of_people(p, scene)
-    assert backend.images == 5 * 150  # five model inputs per call, views included
+    assert backend.images == 6 * 150  # six model inputs per call, views included
     assert all(len(v) == 1 for v in ids.values()) and min(seen.values()) >= 140, (ids, seen)
     counts = p.scheduler.counts
-    assert len(counts) == 15 and counts[6] > 2 * min(counts)  # the nadir view, which the walker passes through
-    # the tracks tell the scheduler where they are: the walker's direction under the camera is the nadir view's
-    d = direction(10.0, -88.0)[None]
-    assert p.detector.sources_of(d, W, H).tolist() == [6]  # type: ignore[attr-defined]
+    # the source that keeps the person standing 7 m away is taken every call, the empty ones at their scan's pace
+    (standing,) = p.detector.sources_of(direction(*scene.truth(0.0)[2][:2])[None], W, H)  # type: ignore[attr-defined]
+    assert len(counts) == 20 and counts[standing] >= 140 > 2 * min(counts), counts
+    # the tracks tell the scheduler where they are: under the camera, the nadir's view in which they stand upright,
+    # the one whose box the detection keeps
+    from test_coverage import red_person
+
+    owners = []
+    for yaw in (0.0, 120.0, -120.0):
+        img = np.full((H, W, 3), 90, np.uint8)
+        red_person(img, yaw, -80.0, width_deg=6.0, height_deg=12.0)
+        dets = p.detector.detect(img)
+        (owner,) = p.detector.sources_of(direction(yaw, -80.0)[None], W, H).tolist()  # type: ignore[attr-defined]
+        assert len(dets) == 1 and dets.sections.tolist() == [owner], (yaw, dets.sections, owner)
+        owners.append(owner)
+    assert len(set(owners)) == 3 and all(6 <= k < 12 for k in owners)
+    d = direction(0.0, -80.0)[None]
     seen_d, kept_d = p.detector.coverage_of(d, [6], W, H)  # type: ignore[attr-defined]
     assert seen_d.tolist() == [True] and kept_d.tolist() == [True]
     seen_b, kept_b = p.detector.coverage_of(d, [0, 1, 2, 3, 4, 5], W, H)  # type: ignore[attr-defined]

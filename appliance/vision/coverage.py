@@ -41,6 +41,10 @@ from .detections import Detections, StageTimes, finish_boxes
 
 #: a box this much inside a larger one (intersection over its own area) is a part of that one
 CONTAINED = 0.7
+#: a box this much inside a larger one on the sphere (the share of its angular area) is a part of that one
+CONTAINED_ON_SPHERE = 0.5
+#: the pole views' sectors overlap by this much (degrees) each side, so that a person on a sector's edge is kept
+POLE_SECTOR_MARGIN_DEG = 10.0
 #: the band's own part, as a fraction of its half-height about its middle: a person centred there is the
 #: band's (the paper's detection, as with coverage "band"); views only add the people beyond it
 BAND_INNER = 0.75
@@ -52,13 +56,14 @@ def coverage_views(dc: DetectionConfig) -> list[View]:
         return []
     size, fov = dc.view_size, dc.view_fov_deg
     pitches = [dc.view_pitch_deg] if dc.coverage == "below" else [dc.view_pitch_deg, -dc.view_pitch_deg]
-    views = [View(0.0, -90.0, 0.0, dc.pole_fov_deg, size, size)]
+    rolls = [360.0 * r / dc.pole_rotations for r in range(dc.pole_rotations)]
+    views = [View(0.0, -90.0, roll, dc.pole_fov_deg, size, size) for roll in rolls]
     for pitch in pitches:
         for k in range(dc.views):
             yaw = float(geometry.wrap_yaw(360.0 * k / dc.views))
             views.append(View(yaw, pitch, 0.0, fov, size, size))
     if dc.coverage == "sphere":
-        views.append(View(0.0, 90.0, 0.0, dc.pole_fov_deg, size, size))
+        views.extend(View(0.0, 90.0, roll, dc.pole_fov_deg, size, size) for roll in rolls)
     return views
 
 
@@ -104,8 +109,9 @@ def merge_on_sphere(centres: np.ndarray, sizes_deg: np.ndarray, placement: np.nd
 
     ``centres`` (N, 3) unit directions of the boxes' centres, ``sizes_deg`` (N, 2) their angular widths and
     heights. A box whose centre lies inside a box kept already (an ellipse of the two boxes' larger width and
-    height, in that box's tangent plane) is a duplicate: a part of a person seen by a view's edge has its
-    centre within the person, and two people side by side are more than half a width apart.
+    height, in that box's tangent plane) is a duplicate, and so is a smaller box lying more than
+    ``CONTAINED_ON_SPHERE`` inside a kept one there: a part of a person that a view's edge cut off. Two people
+    side by side are about a width apart, so neither rule joins them.
     """
     keep = np.zeros(len(centres), dtype=bool)
     taken: list[int] = []
@@ -118,6 +124,14 @@ def merge_on_sphere(centres: np.ndarray, sizes_deg: np.ndarray, placement: np.nd
             if (dx / max(half_w, 1e-6)) ** 2 + (dy / max(half_h, 1e-6)) ** 2 < 1.0:
                 near = True
                 break
+            wi, hi = sizes_deg[i]
+            wj, hj = sizes_deg[j]
+            if wi * hi < wj * hj:  # the share of box i inside box j, in j's tangent plane
+                ox = max(0.0, min(dx + wi / 2, wj / 2) - max(dx - wi / 2, -wj / 2))
+                oy = max(0.0, min(dy + hi / 2, hj / 2) - max(dy - hi / 2, -hj / 2))
+                if ox * oy > CONTAINED_ON_SPHERE * wi * hi:
+                    near = True
+                    break
         if not near:
             keep[i] = True
             taken.append(int(i))
@@ -204,12 +218,13 @@ class CoverageDetector:
         self, per_view: list[np.ndarray], width: int, height: int, which: Sequence[int] | None = None
     ) -> tuple[np.ndarray, ...]:
         """Boxes (K, 5) per view in view pixels (of the views ``which``, default all) -> panorama hulls (N, 4), scores
-        (N,), view index (N,), centre yaw/pitch (N, 2) and angular width and height (N, 2) in degrees."""
-        boxes, scores, index, centres, sizes = [], [], [], [], []
+        (N,), view index (N,), centre yaw/pitch (N, 2), angular width and height (N, 2) in degrees, and how far
+        (degrees) each person lies off upright in a pole's view (N,; 0 elsewhere)."""
+        boxes, scores, index, centres, sizes, tilts = [], [], [], [], [], []
         for k, det in zip(range(len(self.views)) if which is None else which, per_view):
             view = self.views[k]
             for x, y, w, h, score in det:
-                if w <= 0 or h <= 0:
+                if w <= 0 or h <= 0 or not self._upright_here(k, x + w / 2, y + h / 2):
                     continue
                 pb = box_to_panorama((x, y, w, h), view, width, height, samples_per_edge=8)
                 boxes.append(pb.box)
@@ -217,9 +232,26 @@ class CoverageDetector:
                 index.append(k)
                 centres.append((pb.yaw_deg, pb.pitch_deg))
                 sizes.append((pb.width_deg, pb.height_deg))
+                pole = abs(view.pitch_deg) == 90.0
+                tilts.append(float(self._off_upright_deg(k, np.array(x + w / 2), np.array(y + h / 2))) if pole else 0.0)
         if not boxes:
-            return np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2))
-        return np.array(boxes, float), np.array(scores, float), np.array(index, np.int64), np.array(centres, float), np.array(sizes, float)
+            return np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
+        arrays = (np.array(boxes, float), np.array(scores, float), np.array(index, np.int64), np.array(centres, float))
+        return (*arrays, np.array(sizes, float), np.array(tilts, float))
+
+    def _off_upright_deg(self, k: int, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+        """Degrees by which a person centred at view pixels (cx, cy) of pole view ``k`` lies off upright: seen from
+        above they lie radially, head away from the nadir (up in the image above its centre); from below, head toward the zenith."""
+        v = self.views[k]
+        dx, dy = np.asarray(cx, dtype=np.float64) - v.width / 2.0, np.asarray(cy, dtype=np.float64) - v.height / 2.0
+        return np.abs(np.degrees(np.arctan2(dx, -dy if v.pitch_deg < 0 else dy)))
+
+    def _upright_here(self, k: int, cx: float, cy: float) -> bool:
+        """A box of pole view ``k`` counts where people stand upright in it, within half a rotation step and a margin
+        (``detection.pole_rotations`` views of each pole, turned in steps, share the people around it); other views: always."""
+        if self.cfg.pole_rotations == 1 or abs(self.views[k].pitch_deg) < 90.0:
+            return True
+        return bool(self._off_upright_deg(k, np.array(cx), np.array(cy)) <= 180.0 / self.cfg.pole_rotations + POLE_SECTOR_MARGIN_DEG)
 
     # -- SectionSelecting: the band's sections, then the views --------------------------------------
     def source_count(self, width: int, height: int) -> int:
@@ -234,7 +266,15 @@ class CoverageDetector:
         out = np.asarray(self.band.sources_of(d, width, height), dtype=np.int64).copy()
         band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
         to_view = ~band_own & (np.argmin(off, axis=1) > 0)
-        out[to_view] = self.band.source_count(width, height) + np.argmin(off[to_view, 1:], axis=1)
+        view = np.argmin(off[:, 1:], axis=1)
+        if self.cfg.pole_rotations > 1:  # a pole's turned views share its axis: the one where the person stands upright
+            for i in np.flatnonzero(to_view & (np.abs([self.views[k].pitch_deg for k in view]) == 90.0)):
+                same = [k for k, v in enumerate(self.views) if v.pitch_deg == self.views[view[i]].pitch_deg]
+                local = [d[i] @ self.views[k].matrix for k in same]  # x right, y up, z forward in each view
+                half = [(self.views[k].width / 2.0, self.views[k].height / 2.0) for k in same]
+                off_up = [self._off_upright_deg(k, np.array(w2 + c[0]), np.array(h2 - c[1])) for k, c, (w2, h2) in zip(same, local, half)]
+                view[i] = same[int(np.argmin(off_up))]
+        out[to_view] = self.band.source_count(width, height) + view[to_view]
         return out
 
     def coverage_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -276,14 +316,14 @@ class CoverageDetector:
         band = self.band.detect(frame, band_part) if band_part is None or band_part else Detections.empty()
         bt = self.band.timing if band_part is None or band_part else StageTimes()
         t1 = time.perf_counter()
-        vb, vs, vi, vc, vsize = np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2))
+        vb, vs, vi, vc, vsize, vtilt = np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
         t2 = t3 = t1
         if which is None or which:
             batch = self.render_views(frame, which)
             t2 = time.perf_counter()
             raw = self._infer(batch)
             t3 = time.perf_counter()
-            vb, vs, vi, vc, vsize = self.views_to_sphere(raw, w, h, which)
+            vb, vs, vi, vc, vsize, vtilt = self.views_to_sphere(raw, w, h, which)
         # band boxes: their centre's direction and width; sources: 0 for the band, 1 + k for view k
         bx = np.mod(band.boxes[:, 0] + band.boxes[:, 2] / 2, w)
         byaw, bpitch = geometry.pixel_to_angles(bx, band.boxes[:, 1] + band.boxes[:, 3] / 2, w, h)
@@ -291,6 +331,8 @@ class CoverageDetector:
         yaw, pitch = np.concatenate([byaw, vc[:, 0]]), np.concatenate([bpitch, vc[:, 1]])
         source = np.concatenate([np.zeros(len(band), np.int64), 1 + vi])
         placement = self._sources.off_centre(yaw, pitch)[np.arange(len(source)), source]
+        # a pole's turned views share its axis: among them the one where the person stands most upright
+        placement = placement + 1e-3 * np.concatenate([np.zeros(len(band)), vtilt])
         band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
         keep = (source == 0) | ~band_own  # the band's own part is the band's alone
         idx = np.flatnonzero(keep)
