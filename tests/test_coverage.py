@@ -117,6 +117,10 @@ def test_duplicates_merge_on_the_sphere_and_parts_go():
     # a part of a person (its centre 7 degrees up the person, 20 tall) merges into the person; a neighbour beside does not
     part = merge_on_sphere(_directions(np.array([30.0, 30.0, 41.0]), np.array([-60.0, -53.0, -60.0])), sizes[:3], np.array([0.1, 0.5, 0.2]))
     assert part.tolist() == [True, False, True]
+    # the band's own boxes were settled by its NMS: a person half behind another stays two
+    behind = _directions(np.array([30.0, 32.0]), np.array([-10.0, -12.0]))
+    assert merge_on_sphere(behind, sizes[:2], np.array([0.1, 0.2])).tolist() == [True, False]
+    assert merge_on_sphere(behind, sizes[:2], np.array([0.1, 0.2]), settled=np.array([True, True])).tolist() == [True, True]
     boxes = np.array([[100.0, 100.0, 50.0, 100.0], [110.0, 120.0, 20.0, 40.0], [1270.0, 100.0, 30.0, 60.0], [1275.0, 120.0, 10.0, 20.0]])
     # the second lies inside the first; the fourth inside the third, across the seam
     assert drop_contained(boxes, 1280.0).tolist() == [True, False, True, False]

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """People below (and above) the band: recall, precision and cost of each detection.coverage on real footage.
 
-    python tools/coverage_check.py [--frames 45] [--tilt 55] [--pole-rotations 1]
+    python tools/coverage_check.py [--frames 45] [--tilt 55] [--pole-rotations K]
 
 Footage: frames of the shared meeting clip with the sphere turned so that part of the room sits
 ``--tilt`` degrees below the horizon (and the opposite part as far above): frame i is turned about
@@ -65,7 +65,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=45)
     ap.add_argument("--tilt", type=float, default=55.0)
-    ap.add_argument("--pole-rotations", type=int, default=1, help="detection.pole_rotations for below and sphere")
+    ap.add_argument(
+        "--pole-rotations", type=int, default=None, help="detection.pole_rotations for below and sphere (default: the config's)"
+    )
     args = ap.parse_args()
     clip = default_media()
     if clip is None:
@@ -74,7 +76,9 @@ def main() -> int:
     models = shared_dir() / "models"
     base = with_overrides(ApplianceConfig(), models_dir=str(models))
     detectors = {
-        c: build_detector(with_overrides(base, detection={"coverage": c, "pole_rotations": args.pole_rotations if c != "band" else 1}))
+        c: build_detector(
+            with_overrides(base, detection={"coverage": c, **({"pole_rotations": args.pole_rotations} if args.pole_rotations else {})})
+        )
         for c in COVERAGES
     }
     cap = cv2.VideoCapture(str(clip))

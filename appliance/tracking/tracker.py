@@ -48,7 +48,7 @@ import numpy as np
 from .. import charts as sphere_charts
 from .. import geometry
 from ..charts import SphereBoxes
-from ..rotation import carry_states_through_rotation, pixels_to_vectors, vectors_to_pixels
+from ..rotation import carry_states_through_rotation, pixels_to_vectors
 from . import distances, matching
 from .kalman import CHI2INV95, KalmanFilter
 from .track import Track, TrackState, boxes_to_xyah, xyah_to_boxes
@@ -160,20 +160,6 @@ class Tracker:
     def _check_coverage(self, coverage: Coverage) -> None:
         if len(coverage.seen) != len(self.tracks):
             raise ValueError(f"coverage of {len(coverage.seen)} tracks for {len(self.tracks)} tracks")
-
-    def centers(self) -> np.ndarray:
-        """(N,) x of every track's box centre at the next frame (the motion model's prediction), wrapped on a cylinder."""
-        if not self.tracks:
-            return np.zeros(0)
-        mean = self.kf.predict(*self.states())[0]
-        x = mean[:, 0]
-        charted = self._charted()
-        if charted:
-            W, H = self._panorama
-            x = x.copy()
-            d = sphere_charts.chart_centres(mean[charted, :2], self._charts(charted), W, H)
-            x[charted] = vectors_to_pixels(d, W, H)[0]
-        return np.mod(x, self.width) if self.width else x
 
     def directions(self) -> np.ndarray:
         """(N, 3) unit directions of every track's centre at the next frame (the motion model's prediction), in the

@@ -4,11 +4,13 @@
 
 * ``"band"``: the band's sections only (the paper; ``detect.SectionedDetector``);
 * ``"below"``: the band, a ring of ``views`` perspective views looking down at ``view_pitch_deg`` (evenly
-  spaced in yaw, ``view_fov_deg`` wide, ``view_size`` pixels square) and a view of the nadir;
-* ``"sphere"``: also the mirror ring looking up and a view of the zenith.
+  spaced in yaw, ``view_fov_deg`` wide, ``view_size`` pixels square) and ``pole_rotations`` views of the nadir;
+* ``"sphere"``: also the mirror ring looking up and the zenith's views.
 
-Views are gnomonic (``appliance.perspective``), rendered with cached maps, and upright (roll 0): a
-person below the camera stands up in a ring view as in a photograph taken looking down. Every box
+Views are gnomonic (``appliance.perspective``), rendered with cached maps. The rings are upright (roll
+0): a person below the camera stands up in a ring view as in a photograph taken looking down. Around a
+pole people lie radially, so its views are turned in equal steps, and each keeps the boxes of the
+people who stand upright in it (within half a step and ``POLE_SECTOR_MARGIN_DEG``). Every box
 found in a view is carried to the sphere (``perspective.box_to_panorama``: its hull in the panorama,
 wrapping the seam, its centre's direction and its angular size). Duplicates are settled on the
 sphere, not by pixel IoU in the distorted panorama. A person centred in the inner three quarters of
@@ -104,20 +106,24 @@ def _local_offsets(origin: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.degrees(np.arctan(np.stack([points @ east, points @ north], axis=1) / depth[:, None]))
 
 
-def merge_on_sphere(centres: np.ndarray, sizes_deg: np.ndarray, placement: np.ndarray) -> np.ndarray:
+def merge_on_sphere(centres: np.ndarray, sizes_deg: np.ndarray, placement: np.ndarray, settled: np.ndarray | None = None) -> np.ndarray:
     """(N,) bool keep-mask: the best-placed box (lowest ``placement``) of each person.
 
     ``centres`` (N, 3) unit directions of the boxes' centres, ``sizes_deg`` (N, 2) their angular widths and
     heights. A box whose centre lies inside a box kept already (an ellipse of the two boxes' larger width and
     height, in that box's tangent plane) is a duplicate, and so is a smaller box lying more than
     ``CONTAINED_ON_SPHERE`` inside a kept one there: a part of a person that a view's edge cut off. Two people
-    side by side are about a width apart, so neither rule joins them.
+    side by side are about a width apart, so neither rule joins them. Two ``settled`` boxes (N,) bool (the
+    band's, which its own NMS settled: one person half behind another is two) are never merged.
     """
+    settled = np.zeros(len(centres), dtype=bool) if settled is None else np.asarray(settled, dtype=bool)
     keep = np.zeros(len(centres), dtype=bool)
     taken: list[int] = []
     for i in np.argsort(placement, kind="stable"):
         near = False
         for j in taken:
+            if settled[i] and settled[j]:
+                continue
             dx, dy = _local_offsets(centres[j], centres[i : i + 1])[0]
             half_w = 0.5 * max(sizes_deg[i, 0], sizes_deg[j, 0])
             half_h = 0.5 * max(sizes_deg[i, 1], sizes_deg[j, 1])
@@ -337,7 +343,7 @@ class CoverageDetector:
         keep = (source == 0) | ~band_own  # the band's own part is the band's alone
         idx = np.flatnonzero(keep)
         sizes = np.concatenate([band_sphere.sizes_deg, vsize])
-        keep[idx] = merge_on_sphere(_directions(yaw[idx], pitch[idx]), sizes[idx], placement[idx])
+        keep[idx] = merge_on_sphere(_directions(yaw[idx], pitch[idx]), sizes[idx], placement[idx], source[idx] == 0)
         boxes = np.concatenate([band.boxes, vb])[keep]
         scores = np.concatenate([band.scores, vs])[keep]
         sphere = SphereBoxes.concatenate([band_sphere, SphereBoxes(_directions(vc[:, 0], vc[:, 1]).reshape(-1, 3), vsize)]).take(keep)
