@@ -82,7 +82,8 @@ def test_topics_schema_retained_availability_and_discovery(broker, protocol):
     people = config["homeassistant/sensor/robot1/people/config"]
     assert people["state_topic"] == "appliance/robot1/occupancy" and people["availability_topic"] == "appliance/robot1/available"
     assert config["homeassistant/binary_sensor/robot1/occupancy/config"]["device_class"] == "occupancy"
-    assert late.on("/available")[-1][1] == b"offline"  # said on the clean stop
+    # said on the clean stop (the broker passes it on to the subscriber a moment later)
+    assert late.wait_for("/available", lambda m: m[-1][1] == b"offline")[-1][1] == b"offline"
     late.close()
 
 

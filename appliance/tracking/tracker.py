@@ -26,9 +26,9 @@ There the detections are measured by their centre's direction and angular size, 
 a person who walks under the camera moves smoothly through their chart instead of
 crossing every yaw. Seen from above, a person has no steady box shape (a view of
 the nadir shows them lying at any angle), so in a chart the gate takes the centre
-alone and the overlap is that of the track's box moved onto the detection's centre. A track is moved to a new chart when it drifts ``RECENTRE_DEG``
-from its chart's centre, and back to the panorama ``CHART_HYSTERESIS_DEG`` inside
-the limit.
+alone and the overlap is that of the track's box moved onto the detection's centre.
+A track is moved to a new chart when it drifts ``RECENTRE_DEG`` from its chart's
+centre, and back to the panorama ``CHART_HYSTERESIS_DEG`` inside the limit.
 
 Re-id cost is bounded by not embedding a detection whose match is unambiguous
 (``needs_embedding``): a confirmed track seen last frame whose gate and overlap
