@@ -69,20 +69,26 @@ class SphereBoxes:
 
     def pitch_deg(self) -> np.ndarray:
         """(N,) pitch of each centre, degrees."""
-        return np.degrees(np.arctan2(self.centres[:, 1], np.hypot(self.centres[:, 0], self.centres[:, 2])))
+        return directions_to_angles(self.centres)[1]
 
 
-def pitch_of(directions: np.ndarray) -> np.ndarray:
-    """(N,) pitch in degrees of directions (N, 3)."""
+def angles_to_directions(yaw_deg, pitch_deg) -> np.ndarray:
+    """Unit directions (..., 3) at yaw and pitch (degrees, any matching shapes; scalars give (3,))."""
+    y, p = np.radians(np.asarray(yaw_deg, dtype=np.float64)), np.radians(np.asarray(pitch_deg, dtype=np.float64))
+    return np.stack([np.cos(p) * np.sin(y), np.sin(p), np.cos(p) * np.cos(y)], axis=-1)
+
+
+def directions_to_angles(directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(yaw in [-180, 180), pitch) in degrees, each (N,), of directions (N, 3) (need not be unit)."""
     d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
-    return np.degrees(np.arctan2(d[:, 1], np.hypot(d[:, 0], d[:, 2])))
+    yaw = np.degrees(np.arctan2(d[:, 0], d[:, 2]))
+    return np.mod(yaw + 180.0, 360.0) - 180.0, np.degrees(np.arctan2(d[:, 1], np.hypot(d[:, 0], d[:, 2])))
 
 
 def direction_angles(direction: np.ndarray) -> tuple[float, float]:
-    """(yaw in [-180, 180), pitch) in degrees of a direction (3,)."""
-    d = np.asarray(direction, dtype=np.float64).reshape(3)
-    yaw = math.degrees(math.atan2(d[0], d[2]))
-    return (yaw + 180.0) % 360.0 - 180.0, math.degrees(math.atan2(d[1], math.hypot(d[0], d[2])))
+    """(yaw in [-180, 180), pitch) in degrees of one direction (3,)."""
+    (yaw,), (pitch,) = directions_to_angles(direction)
+    return float(yaw), float(pitch)
 
 
 def chart_at(direction: np.ndarray) -> np.ndarray:

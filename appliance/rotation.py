@@ -294,7 +294,7 @@ class EquirectRotator:
 
 
 # -- track states ---------------------------------------------------------------------------------------------
-def _tangent_bases(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def tangent_bases(v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Unit east and north vectors (N, 3) at unit directions v (N, 3), and cos(pitch) (N,)."""
     yaw = np.arctan2(v[:, 0], v[:, 2])  # defined (0) at the poles, so the bases stay orthonormal
     cp = np.hypot(v[:, 0], v[:, 2])
@@ -315,8 +315,8 @@ def pixel_jacobian(x, y, R: np.ndarray, width: float, height: float) -> tuple[np
     y = np.asarray(y, dtype=np.float64).reshape(-1)
     R = np.asarray(R, dtype=np.float64)
     v = pixels_to_vectors(x, y, width, height)
-    e0, n0, c0 = _tangent_bases(v)
-    e1, n1, c1 = _tangent_bases(v @ R.T)
+    e0, n0, c0 = tangent_bases(v)
+    e1, n1, c1 = tangent_bases(v @ R.T)
     Re0, Rn0 = e0 @ R.T, n0 @ R.T
     # M: the source tangent frame expressed in the destination one (a 2x2 rotation).
     M = np.empty((len(x), 2, 2))

@@ -1,9 +1,14 @@
-"""A stand-in model that finds pure red rectangles, and frames with red people in them."""
+"""A stand-in model that finds pure red rectangles, frames with red people in them, and detectors and pipelines on it."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.pipeline import Pipeline
+from appliance.vision.coverage import CoverageDetector
+from appliance.vision.detect import SectionedDetector
 
 
 class RedBlobBackend:
@@ -35,3 +40,22 @@ def frame_with_red(boxes, w=1280, h=720):
             if x1 > x0:
                 img[y : y + bh, x0:x1] = (0, 0, 255)
     return img
+
+
+def red_detector(cfg: ApplianceConfig) -> SectionedDetector | CoverageDetector:
+    """The config's detection (the band's sections, and coverage's views beyond "band") on the red stand-in, one thread."""
+    backend = RedBlobBackend()
+    band = SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1)
+    return band if cfg.detection.coverage == "band" else CoverageDetector(band, backend, cfg.detection, 1)
+
+
+def overhead_pipeline(coverage: str = "below", chart_beyond_deg: float = 50.0, per_call: int = 0) -> Pipeline:
+    """A static camera at 15 fps tracking with the red stand-in, no re-id: the overhead scene's tests and tools."""
+    cfg = with_overrides(
+        ApplianceConfig(),
+        detection={"coverage": coverage, "sections_per_call": per_call},
+        tracker={"chart_beyond_deg": chart_beyond_deg},
+        ego={"enabled": False},
+        reid={"enabled": False},
+    )
+    return Pipeline(cfg, detector=red_detector(cfg), embedder=None, fps=15.0)

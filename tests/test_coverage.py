@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from blob_detector import RedBlobBackend
+from blob_detector import red_detector
 
 from appliance import geometry
 from appliance.config import ApplianceConfig, with_overrides
@@ -33,10 +33,7 @@ def red_person(img: np.ndarray, yaw: float, pitch: float, width_deg: float = 8.0
 
 
 def detector(coverage: str, **detection) -> CoverageDetector | SectionedDetector:
-    cfg = with_overrides(ApplianceConfig(), detection={"coverage": coverage, **detection})
-    backend = RedBlobBackend()
-    band = SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1)
-    return band if coverage == "band" else CoverageDetector(band, backend, cfg.detection, 1)
+    return red_detector(with_overrides(ApplianceConfig(), detection={"coverage": coverage, **detection}))
 
 
 def centres(dets, w=W, h=H):
@@ -106,7 +103,7 @@ def test_a_person_above_is_seen_with_the_sphere_only():
 
 
 def test_duplicates_merge_on_the_sphere_and_parts_go():
-    from appliance.vision.coverage import _directions
+    from appliance.charts import angles_to_directions as _directions
 
     # one person seen by three sources (centres 1-2 degrees apart), a neighbour 8 degrees away (16 of yaw at -60)
     yaw, pitch = np.array([30.0, 31.5, 29.0, 47.5]), np.array([-60.0, -59.0, -61.0, -60.0])

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from blob_detector import RedBlobBackend
+from blob_detector import overhead_pipeline
 
 from appliance.camera.synthetic import GroundWalker, OverheadScene
 from appliance.charts import (
@@ -17,20 +17,14 @@ from appliance.charts import (
     direction_angles,
     measure_in_charts,
 )
+from appliance.charts import angles_to_directions as direction
 from appliance.config import ApplianceConfig, with_overrides
 from appliance.errors import ConfigError
 from appliance.pipeline import Pipeline
 from appliance.rotation import pixels_to_vectors, ypr_to_matrix
 from appliance.tracking import Tracker
-from appliance.vision.coverage import CoverageDetector
-from appliance.vision.detect import SectionedDetector
 
 W, H = 960, 480
-
-
-def direction(yaw: float, pitch: float) -> np.ndarray:
-    y, p = math.radians(yaw), math.radians(pitch)
-    return np.array([math.cos(p) * math.sin(y), math.sin(p), math.cos(p) * math.cos(y)])
 
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> float:
@@ -153,20 +147,6 @@ def test_the_chart_limit_is_validated():
     assert ApplianceConfig().tracker.chart_beyond_deg == 50.0
     with pytest.raises(ConfigError, match="chart_beyond_deg"):
         with_overrides(ApplianceConfig(), tracker={"chart_beyond_deg": 5.0})
-
-
-def overhead_pipeline(coverage: str, chart_beyond_deg: float = 50.0, per_call: int = 0) -> Pipeline:
-    cfg = with_overrides(
-        ApplianceConfig(),
-        detection={"coverage": coverage, "sections_per_call": per_call},
-        tracker={"chart_beyond_deg": chart_beyond_deg},
-        ego={"enabled": False},
-        reid={"enabled": False},
-    )
-    backend = RedBlobBackend()
-    band = SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1)
-    detector = band if coverage == "band" else CoverageDetector(band, backend, cfg.detection, 1)
-    return Pipeline(cfg, detector=detector, embedder=None, fps=15.0)
 
 
 def ids_of_people(p: Pipeline, scene: OverheadScene) -> tuple[dict[int, set[int]], dict[int, int]]:

@@ -114,12 +114,11 @@ def appear(args) -> None:
     from appliance.camera.synthetic import SyntheticSource
     from appliance.config import ApplianceConfig, with_overrides
     from appliance.pipeline import Pipeline
-    from appliance.rotation import vectors_to_pixels
     from appliance.service.loop import Service
-    from appliance.vision.detect import band_sections
+    from appliance.vision.detect import BandSources, band_sections
     from appliance.vision.detections import Detections
     from appliance.vision.motion import MotionDetector
-    from appliance.vision.schedule import covered_by_subset, section_in_layout
+    from appliance.vision.schedule import covered_by_subset
 
     class Appearing(SyntheticSource):
         """The synthetic scene with its third walker hidden until ``appear_at`` seconds."""
@@ -136,7 +135,7 @@ def appear(args) -> None:
             finally:
                 self.walkers = saved
 
-    class SlowMotion(MotionDetector):
+    class SlowMotion(BandSources, MotionDetector):
         """The motion detector at a real detector's cost (the shared YOLOX-Nano's six sections on these cores),
         that can look at some sections only, at that share of the cost (as the sectioned detector)."""
 
@@ -144,16 +143,6 @@ def appear(args) -> None:
 
         def sections_for(self, width: int, height: int):
             return band_sections(self.cfg, width, height)
-
-        def source_count(self, width: int, height: int) -> int:
-            return len(self.sections_for(width, height))
-
-        def sources_of(self, directions, width: int, height: int):
-            x = vectors_to_pixels(directions, width, height)[0]
-            return np.array([section_in_layout(float(v), self.sections_for(width, height), width) for v in x], np.int64)
-
-        def coverage_of(self, directions, chosen, width: int, height: int):
-            return covered_by_subset(vectors_to_pixels(directions, width, height)[0], self.sections_for(width, height), chosen, width)
 
         def detect(self, frame, sections=None):
             n = self.cfg.sections

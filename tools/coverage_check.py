@@ -21,11 +21,11 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from appliance import geometry  # noqa: E402
+from appliance.camera.stills import sample_frames  # noqa: E402
 from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
 from appliance.resources import default_media, shared_dir  # noqa: E402
 from appliance.rotation import EquirectRotator, pixels_to_vectors, ypr_to_matrix  # noqa: E402
@@ -81,19 +81,12 @@ def main() -> int:
         )
         for c in COVERAGES
     }
-    cap = cv2.VideoCapture(str(clip))
-    n_total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or 449
-    step = max(1, n_total // args.frames)
     rotator = EquirectRotator(cache_size=8)
     places = ("below", "level", "above")
     # per coverage and place: [reference people found, reference people, detections matched, detections]
     tally = {c: {p: [0, 0, 0, 0] for p in places} for c in COVERAGES}
     ms: dict[str, list[float]] = {c: [] for c in COVERAGES}
-    for i in range(args.frames):
-        cap.set(cv2.CAP_PROP_POS_FRAMES, i * step)
-        ok, frame = cap.read()
-        if not ok:
-            break
+    for i, frame in enumerate(sample_frames(clip, args.frames)):
         h, w = frame.shape[:2]
         yaw = 45.0 * (i % 8)
         R = ypr_to_matrix(yaw, 0.0, 0.0) @ ypr_to_matrix(0.0, -args.tilt, 0.0) @ ypr_to_matrix(yaw, 0.0, 0.0).T

@@ -27,40 +27,18 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
-from blob_detector import RedBlobBackend  # noqa: E402
+from blob_detector import overhead_pipeline  # noqa: E402
 
 from appliance.camera.synthetic import OverheadScene  # noqa: E402
 from appliance.charts import SphereBoxes  # noqa: E402
-from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
-from appliance.pipeline import Pipeline  # noqa: E402
-from appliance.vision.coverage import CoverageDetector  # noqa: E402
-from appliance.vision.detect import SectionedDetector  # noqa: E402
+from appliance.charts import angles_to_directions as direction  # noqa: E402
 
 COVERAGES = ("band", "below", "sphere")
 
 
-def direction(yaw: float, pitch: float) -> np.ndarray:
-    y, p = math.radians(yaw), math.radians(pitch)
-    return np.array([math.cos(p) * math.sin(y), math.sin(p), math.cos(p) * math.cos(y)])
-
-
-def pipeline(coverage: str, chart_beyond_deg: float) -> Pipeline:
-    cfg = with_overrides(
-        ApplianceConfig(),
-        detection={"coverage": coverage},
-        tracker={"chart_beyond_deg": chart_beyond_deg},
-        ego={"enabled": False},
-        reid={"enabled": False},
-    )
-    backend = RedBlobBackend()
-    band = SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1)
-    detector = band if coverage == "band" else CoverageDetector(band, backend, cfg.detection, 1)
-    return Pipeline(cfg, detector=detector, embedder=None, fps=15.0)
-
-
 def run(coverage: str, height_m: float, frames: int, charts: float) -> dict:
     scene = OverheadScene(camera_height_m=height_m, frames=frames)
-    p = pipeline(coverage, charts)
+    p = overhead_pipeline(coverage, charts)
     w, h = scene.size
     found = people = matched = dets = 0
     ids: dict[int, set[int]] = {}

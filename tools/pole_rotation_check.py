@@ -20,11 +20,11 @@ import math
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from appliance import geometry  # noqa: E402
+from appliance.camera.stills import sample_frames  # noqa: E402
 from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
 from appliance.perspective import View, ViewRenderer  # noqa: E402
 from appliance.resources import default_media, shared_dir  # noqa: E402
@@ -49,16 +49,9 @@ def main() -> int:
         return 2
     backend, size = detector.backend, cfg.detection.view_size
     renderer = ViewRenderer(cache_size=len(angles) * 8)
-    cap = cv2.VideoCapture(str(clip))
-    n_total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) or 449
-    step = max(1, n_total // args.frames)
     found = {a: 0 for a in angles}
     people = 0
-    for i in range(args.frames):
-        cap.set(cv2.CAP_PROP_POS_FRAMES, i * step)
-        ok, frame = cap.read()
-        if not ok:
-            break
+    for frame in sample_frames(clip, args.frames):
         h, w = frame.shape[:2]
         dets = detector.band.detect(frame)
         for box, score in zip(dets.boxes, dets.scores):

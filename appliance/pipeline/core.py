@@ -152,7 +152,6 @@ class Pipeline:
         self._replay: list[np.ndarray | None] = []
         # Which sections each detection takes (a sectioned detector only); built with the tracker.
         self.scheduler: SectionScheduler | None = None
-        self._sources = 0  # how many the detector has (band sections, then views)
 
     @property
     def tracker(self) -> Tracker | None:
@@ -170,7 +169,6 @@ class Pipeline:
         if not isinstance(self.detector, SectionSelecting) or not self.cylinder:
             return None
         n, dc = self.detector.source_count(*size), self.cfg.detection
-        self._sources = n
         per_call = min(dc.sections_per_call, n) if dc.sections_per_call else n
         return SectionScheduler(n, per_call=per_call, scan_period_s=dc.scan_period_s, track_period_s=dc.track_period_s)
 
@@ -263,7 +261,8 @@ class Pipeline:
         times = FrameTimes()
         t0 = time.perf_counter()
         coverage = None
-        if sections is not None and len(sections) < self._sources and isinstance(self.detector, SectionSelecting):
+        partial = sections is not None and self.scheduler is not None and len(sections) < self.scheduler.n_sections
+        if partial and sections is not None and isinstance(self.detector, SectionSelecting):
             dets = self.detector.detect(image, sections)
             h, w = image.shape[:2]
             seen, kept = self.detector.coverage_of(tracker.directions(), sections, w, h) if tracker.tracks else (np.zeros(0, bool),) * 2

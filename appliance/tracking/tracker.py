@@ -317,9 +317,10 @@ class Tracker:
             if len(sphere) != len(boxes):
                 raise ValueError(f"{len(sphere)} sphere boxes for {len(boxes)} boxes")
             return sphere
-        sphere = SphereBoxes.from_panorama(boxes, *self._panorama)
-        if any(t.chart is not None for t in self.tracks) or (np.abs(sphere.pitch_deg()) > self.chart_beyond_deg).any():
-            return sphere
+        # every frame: the boxes' centre rows tell whether any lies beyond the limit before any sphere is built
+        centre_pitch = 90.0 - (boxes[:, 1] + boxes[:, 3] / 2.0) / self._panorama[1] * 180.0
+        if self._charted() or (np.abs(centre_pitch) > self.chart_beyond_deg).any():
+            return SphereBoxes.from_panorama(boxes, *self._panorama)
         return None
 
     def _settle_charts(self) -> None:
@@ -339,7 +340,7 @@ class Tracker:
                 t.mean, t.cov, t.chart = m[0], c[0], chart
                 continue
             d = sphere_charts.chart_centres(t.mean[None, :2], t.chart[None], W, H)[0]
-            if abs(float(sphere_charts.pitch_of(d)[0])) < self.chart_beyond_deg - CHART_HYSTERESIS_DEG:
+            if abs(sphere_charts.direction_angles(d)[1]) < self.chart_beyond_deg - CHART_HYSTERESIS_DEG:
                 m, c = carry_states_through_rotation(t.mean[None], t.cov[None], t.chart, W, H)
                 t.mean, t.cov, t.chart = m[0], c[0], None
                 t.last_cx = float(t.mean[0])

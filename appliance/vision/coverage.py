@@ -25,7 +25,6 @@ from a view's edge) is dropped, and NMS on the cylinder merges what is left.
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -34,9 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import geometry
-from ..charts import SphereBoxes
+from ..charts import SphereBoxes, angles_to_directions, directions_to_angles
 from ..config import DetectionConfig
-from ..perspective import View, ViewRenderer, box_to_panorama
+from ..perspective import View, ViewRenderer, box_to_panorama, view_vectors_to_pixels
+from ..rotation import tangent_bases
 from .backends import DetectorBackend
 from .detect import SectionedDetector
 from .detections import Detections, StageTimes, finish_boxes
@@ -69,16 +69,6 @@ def coverage_views(dc: DetectionConfig) -> list[View]:
     return views
 
 
-def _angles(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Yaw and pitch (degrees) of directions (N, 3)."""
-    return np.degrees(np.arctan2(d[:, 0], d[:, 2])), np.degrees(np.arctan2(d[:, 1], np.hypot(d[:, 0], d[:, 2])))
-
-
-def _directions(yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
-    y, p = np.radians(yaw_deg), np.radians(pitch_deg)
-    return np.stack([np.cos(p) * np.sin(y), np.sin(p), np.cos(p) * np.cos(y)], axis=-1)
-
-
 @dataclass(frozen=True)
 class _Sources:
     """Where each source looks: view axes (V, 3) and half-sizes (V,) in degrees; the band's middle pitch and half-height."""
@@ -88,9 +78,9 @@ class _Sources:
     band_mid: float
     band_half: float
 
-    def off_centre(self, yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
-        """(N, 1 + V): how far each direction lies from the band's middle and from each view's axis, in half-sizes."""
-        d = _directions(yaw_deg, pitch_deg)
+    def off_centre(self, d: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
+        """(N, 1 + V): how far each direction (N, 3), at pitch (N,), lies from the band's middle and from each view's
+        axis, in half-sizes."""
         angles = np.degrees(np.arccos(np.clip(d @ self.axes.T, -1.0, 1.0)))
         band = np.abs(pitch_deg - self.band_mid) / self.band_half
         return np.concatenate([band[:, None], angles / self.half_deg[None, :]], axis=1)
@@ -98,10 +88,7 @@ class _Sources:
 
 def _local_offsets(origin: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(N, 2) degrees east and north of ``origin`` (3,) at which ``points`` (N, 3) lie (its tangent plane, gnomonic)."""
-    yaw = math.atan2(origin[0], origin[2])
-    sp, cp = origin[1], math.hypot(origin[0], origin[2])
-    east = np.array([math.cos(yaw), 0.0, -math.sin(yaw)])
-    north = np.array([-sp * math.sin(yaw), cp, -sp * math.cos(yaw)])
+    (east,), (north,), _ = tangent_bases(origin[None])
     depth = np.maximum(points @ origin, 1e-6)
     return np.degrees(np.arctan(np.stack([points @ east, points @ north], axis=1) / depth[:, None]))
 
@@ -229,8 +216,10 @@ class CoverageDetector:
         boxes, scores, index, centres, sizes, tilts = [], [], [], [], [], []
         for k, det in zip(range(len(self.views)) if which is None else which, per_view):
             view = self.views[k]
+            pole = abs(view.pitch_deg) == 90.0
             for x, y, w, h, score in det:
-                if w <= 0 or h <= 0 or not self._upright_here(k, x + w / 2, y + h / 2):
+                tilt = float(self._off_upright_deg(k, np.array(x + w / 2), np.array(y + h / 2))) if pole else 0.0
+                if w <= 0 or h <= 0 or (pole and not self._upright_enough(tilt)):
                     continue
                 pb = box_to_panorama((x, y, w, h), view, width, height, samples_per_edge=8)
                 boxes.append(pb.box)
@@ -238,8 +227,7 @@ class CoverageDetector:
                 index.append(k)
                 centres.append((pb.yaw_deg, pb.pitch_deg))
                 sizes.append((pb.width_deg, pb.height_deg))
-                pole = abs(view.pitch_deg) == 90.0
-                tilts.append(float(self._off_upright_deg(k, np.array(x + w / 2), np.array(y + h / 2))) if pole else 0.0)
+                tilts.append(tilt)
         if not boxes:
             return np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
         arrays = (np.array(boxes, float), np.array(scores, float), np.array(index, np.int64), np.array(centres, float))
@@ -252,12 +240,10 @@ class CoverageDetector:
         dx, dy = np.asarray(cx, dtype=np.float64) - v.width / 2.0, np.asarray(cy, dtype=np.float64) - v.height / 2.0
         return np.abs(np.degrees(np.arctan2(dx, -dy if v.pitch_deg < 0 else dy)))
 
-    def _upright_here(self, k: int, cx: float, cy: float) -> bool:
-        """A box of pole view ``k`` counts where people stand upright in it, within half a rotation step and a margin
-        (``detection.pole_rotations`` views of each pole, turned in steps, share the people around it); other views: always."""
-        if self.cfg.pole_rotations == 1 or abs(self.views[k].pitch_deg) < 90.0:
-            return True
-        return bool(self._off_upright_deg(k, np.array(cx), np.array(cy)) <= 180.0 / self.cfg.pole_rotations + POLE_SECTOR_MARGIN_DEG)
+    def _upright_enough(self, tilt_deg: float) -> bool:
+        """A box of a pole's view counts where people stand upright in it (``tilt_deg`` off upright), within half a
+        rotation step and a margin: ``detection.pole_rotations`` views of each pole, turned in steps, share the people around it."""
+        return self.cfg.pole_rotations == 1 or tilt_deg <= 180.0 / self.cfg.pole_rotations + POLE_SECTOR_MARGIN_DEG
 
     # -- SectionSelecting: the band's sections, then the views --------------------------------------
     def source_count(self, width: int, height: int) -> int:
@@ -267,8 +253,8 @@ class CoverageDetector:
         """The band's section for a direction in the band's own part or best placed in the band, else the view that
         places it best (the merge's rule: the source that sees a person there whole)."""
         d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
-        yaw, pitch = _angles(d)
-        off = self._sources.off_centre(yaw, pitch)
+        _, pitch = directions_to_angles(d)
+        off = self._sources.off_centre(d, pitch)
         out = np.asarray(self.band.sources_of(d, width, height), dtype=np.int64).copy()
         band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
         to_view = ~band_own & (np.argmin(off, axis=1) > 0)
@@ -276,9 +262,7 @@ class CoverageDetector:
         if self.cfg.pole_rotations > 1:  # a pole's turned views share its axis: the one where the person stands upright
             for i in np.flatnonzero(to_view & (np.abs([self.views[k].pitch_deg for k in view]) == 90.0)):
                 same = [k for k, v in enumerate(self.views) if v.pitch_deg == self.views[view[i]].pitch_deg]
-                local = [d[i] @ self.views[k].matrix for k in same]  # x right, y up, z forward in each view
-                half = [(self.views[k].width / 2.0, self.views[k].height / 2.0) for k in same]
-                off_up = [self._off_upright_deg(k, np.array(w2 + c[0]), np.array(h2 - c[1])) for k, c, (w2, h2) in zip(same, local, half)]
+                off_up = [self._off_upright_deg(k, *view_vectors_to_pixels(d[i], self.views[k])[:2]) for k in same]
                 view[i] = same[int(np.argmin(off_up))]
         out[to_view] = self.band.source_count(width, height) + view[to_view]
         return out
@@ -290,7 +274,7 @@ class CoverageDetector:
         nb = self.band.source_count(width, height)
         chosen = sorted(set(int(k) for k in chosen))
         band_chosen = [k for k in chosen if k < nb]
-        _, pitch = _angles(d)
+        _, pitch = directions_to_angles(d)
         in_band = (pitch <= self.cfg.band_pitch_top) & (pitch >= self.cfg.band_pitch_bottom)
         seen = np.zeros(len(d), dtype=bool)
         kept = np.zeros(len(d), dtype=bool)
@@ -299,10 +283,9 @@ class CoverageDetector:
             seen |= seen_b & in_band
             kept |= kept_b & in_band
         for k in (k - nb for k in chosen if k >= nb):
-            local = d @ self.views[k].matrix  # in the view's camera frame: x right, y up, z forward
-            half = np.tan(np.radians(self.views[k].hfov_deg / 2.0))  # views are square
-            depth = np.maximum(local[:, 2], 1e-9)
-            seen |= (local[:, 2] > 0) & (np.abs(local[:, 0]) < half * depth) & (np.abs(local[:, 1]) < half * depth)
+            x, y, front = view_vectors_to_pixels(d, self.views[k])
+            with np.errstate(invalid="ignore"):  # NaN behind the view
+                seen |= front & (x >= 0) & (x < self.views[k].width) & (y >= 0) & (y < self.views[k].height)
         owner = self.sources_of(d, width, height)
         kept |= np.isin(owner, [k for k in chosen if k >= nb])
         return seen, kept & seen
@@ -330,23 +313,22 @@ class CoverageDetector:
             raw = self._infer(batch)
             t3 = time.perf_counter()
             vb, vs, vi, vc, vsize, vtilt = self.views_to_sphere(raw, w, h, which)
-        # band boxes: their centre's direction and width; sources: 0 for the band, 1 + k for view k
-        bx = np.mod(band.boxes[:, 0] + band.boxes[:, 2] / 2, w)
-        byaw, bpitch = geometry.pixel_to_angles(bx, band.boxes[:, 1] + band.boxes[:, 3] / 2, w, h)
-        band_sphere = SphereBoxes.from_panorama(band.boxes, w, h)
-        yaw, pitch = np.concatenate([byaw, vc[:, 0]]), np.concatenate([bpitch, vc[:, 1]])
+        # every box on the sphere (the band's read off the panorama); sources: 0 for the band, 1 + k for view k
+        on_sphere = SphereBoxes.concatenate(
+            [SphereBoxes.from_panorama(band.boxes, w, h), SphereBoxes(angles_to_directions(vc[:, 0], vc[:, 1]).reshape(-1, 3), vsize)]
+        )
+        pitch = on_sphere.pitch_deg()
         source = np.concatenate([np.zeros(len(band), np.int64), 1 + vi])
-        placement = self._sources.off_centre(yaw, pitch)[np.arange(len(source)), source]
+        placement = self._sources.off_centre(on_sphere.centres, pitch)[np.arange(len(source)), source]
         # a pole's turned views share its axis: among them the one where the person stands most upright
         placement = placement + 1e-3 * np.concatenate([np.zeros(len(band)), vtilt])
         band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
         keep = (source == 0) | ~band_own  # the band's own part is the band's alone
         idx = np.flatnonzero(keep)
-        sizes = np.concatenate([band_sphere.sizes_deg, vsize])
-        keep[idx] = merge_on_sphere(_directions(yaw[idx], pitch[idx]), sizes[idx], placement[idx], source[idx] == 0)
+        keep[idx] = merge_on_sphere(on_sphere.centres[idx], on_sphere.sizes_deg[idx], placement[idx], source[idx] == 0)
         boxes = np.concatenate([band.boxes, vb])[keep]
         scores = np.concatenate([band.scores, vs])[keep]
-        sphere = SphereBoxes.concatenate([band_sphere, SphereBoxes(_directions(vc[:, 0], vc[:, 1]).reshape(-1, 3), vsize)]).take(keep)
+        sphere = on_sphere.take(keep)
         secs = np.concatenate([band.sections, self.band.sections_per_frame + vi])[keep]
         # a view's box mostly inside a larger box is a part of a person, one around a band's box is that person
         inside = drop_contained(geometry.clip_boxes(boxes, w, h), w, settled=source[keep] == 0)

@@ -65,7 +65,26 @@ def band_sections(dc: DetectionConfig, width: int, height: int) -> list[geometry
     )
 
 
-class SectionedDetector:
+class BandSources:
+    """``SectionSelecting``'s sources for a detector whose sources are the band's sections (``sections_for``)."""
+
+    def sections_for(self, width: int, height: int) -> Sequence[geometry.Section]:
+        raise NotImplementedError
+
+    def source_count(self, width: int, height: int) -> int:
+        return len(self.sections_for(width, height))
+
+    def sources_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
+        x = vectors_to_pixels(np.asarray(directions, dtype=np.float64).reshape(-1, 3), width, height)[0]
+        sections = self.sections_for(width, height)
+        return np.array([section_in_layout(float(v), sections, width) for v in x], dtype=np.int64)
+
+    def coverage_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        x = vectors_to_pixels(np.asarray(directions, dtype=np.float64).reshape(-1, 3), width, height)[0]
+        return covered_by_subset(x, self.sections_for(width, height), chosen, float(width))
+
+
+class SectionedDetector(BandSources):
     """The proposed multi-section detector."""
 
     mode = "proposed"
@@ -136,19 +155,6 @@ class SectionedDetector:
     def sections_for(self, width: int, height: int) -> tuple[geometry.Section, ...]:
         """The sections of a ``width`` x ``height`` frame, in input-frame pixels (what ``detect``'s ``sections`` index)."""
         return self.layout_for(width, height).sections
-
-    # -- SectionSelecting: the sources are the sections ----------------------------------------------
-    def source_count(self, width: int, height: int) -> int:
-        return len(self.sections_for(width, height))
-
-    def sources_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
-        x = vectors_to_pixels(np.asarray(directions, dtype=np.float64).reshape(-1, 3), width, height)[0]
-        sections = self.sections_for(width, height)
-        return np.array([section_in_layout(float(v), sections, width) for v in x], dtype=np.int64)
-
-    def coverage_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-        x = vectors_to_pixels(np.asarray(directions, dtype=np.float64).reshape(-1, 3), width, height)[0]
-        return covered_by_subset(x, self.sections_for(width, height), chosen, float(width))
 
     def _infer(self, batch: np.ndarray) -> list[np.ndarray]:
         if self.strategy == "batch":

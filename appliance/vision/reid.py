@@ -78,7 +78,7 @@ def crop_for_embedding(
         pitch = 90.0 - (float(box[1]) + float(box[3]) / 2.0) / h * 180.0
         if on_sphere is not None:
             centre, size = on_sphere
-            pitch = float(np.degrees(np.arctan2(centre[1], np.hypot(centre[0], centre[2]))))
+            _, pitch = direction_angles(centre)
             if abs(pitch) > beyond_deg:
                 return (renderer or ViewRenderer(cache_size=1)).render(frame, view_on_sphere_box(centre, size))
         elif abs(pitch) > beyond_deg:
