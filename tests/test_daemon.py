@@ -231,8 +231,8 @@ def test_sigterm_stops_cleanly_within_5_s(tmp_path):
     )
     try:
         got = [sock.recv(4096).decode()]
-        while not got[-1].startswith("READY=1"):  # watchdog pings may come first
-            assert got[-1] == "WATCHDOG=1", got
+        while not got[-1].startswith("READY=1"):  # watchdog pings and the loop's status may come first: READY waits for the port
+            assert got[-1] == "WATCHDOG=1" or got[-1].startswith("STATUS="), got
             got.append(sock.recv(4096).decode())
         r = httpx.get(f"http://127.0.0.1:{port}/health", timeout=5)
         assert r.status_code == 200 and r.json()["embedded_default_source"] is True

@@ -29,9 +29,22 @@ log = logging.getLogger("appliance")
 
 
 class Server(uvicorn.Server):
-    """uvicorn's server: exits with status 0 after SIGTERM/SIGINT (uvicorn re-raises the signal); SIGHUP asks for a reload."""
+    """uvicorn's server: exits with status 0 after SIGTERM/SIGINT (uvicorn re-raises the signal); SIGHUP asks for a reload.
+
+    ``on_listening`` is called once its sockets accept connections: uvicorn runs the app's startup before it
+    binds them, so READY=1 said there could reach systemd before the port answers.
+    """
 
     reload_requested = False
+
+    def __init__(self, config: uvicorn.Config, on_listening: Callable[[], None] | None = None):
+        super().__init__(config)
+        self.on_listening = on_listening
+
+    async def startup(self, sockets=None) -> None:
+        await super().startup(sockets)
+        if self.started and self.on_listening is not None:
+            self.on_listening()
 
     @contextlib.contextmanager
     def capture_signals(self) -> Iterator[None]:
@@ -81,7 +94,7 @@ def serve(cfg: ApplianceConfig, log_level: str = "info", reload: Callable[[], Ap
     while True:
         token = resolve_token(cfg.server)
         service = Service(cfg)
-        app = create_app(service, token)
+        app = create_app(service, token, ready_at_startup=False)
         log.info(
             "serving on http://%s:%d (source: %s%s)",
             cfg.server.host,
@@ -89,7 +102,7 @@ def serve(cfg: ApplianceConfig, log_level: str = "info", reload: Callable[[], Ap
             service.source_name,
             ", bearer token required" if token else "",
         )
-        server = Server(uvicorn_config(app, cfg, log_level))
+        server = Server(uvicorn_config(app, cfg, log_level), on_listening=service.serving)
         logs.install()
         server.run()
         if not server.reload_requested or reload is None:

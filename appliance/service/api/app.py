@@ -41,15 +41,17 @@ ENDPOINTS = [
 ]
 
 
-def create_app(service: Service, token: str = "", manage_service: bool = True) -> FastAPI:
-    """The API over ``service``; with ``manage_service`` the app starts and stops it."""
+def create_app(service: Service, token: str = "", manage_service: bool = True, ready_at_startup: bool = True) -> FastAPI:
+    """The API over ``service``; with ``manage_service`` the app starts and stops it. ``ready_at_startup``: say
+    READY=1 when the app starts; a server that binds its sockets after that (uvicorn) says it itself once it listens."""
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         watchdog = None
         if manage_service:
+            if ready_at_startup:
+                service.serving()  # before the loop starts, so READY=1 comes before the loop's first status
             service.start()
-            service.serving()
             watchdog = asyncio.create_task(_watchdog(service))
         try:
             yield
