@@ -271,6 +271,11 @@ class ViewsConfig(_Section):
     jpeg_quality: int = Field(80, ge=10, le=100)
     # A follow view keeps the last bearing this long after its person was lost, and says so.
     hold_s: float = Field(2.0, ge=0.0, le=60.0)
+    # Pictures (views, thumbnails, snapshots, stream frames) are made on this many threads at this nice
+    # value, below the processing loop's; at most render_queue more wait, the rest get 503 + Retry-After.
+    render_workers: int = Field(2, ge=1, le=16)
+    render_queue: int = Field(8, ge=0, le=256)
+    render_nice: int = Field(10, ge=0, le=19)
 
 
 class MqttConfig(_Section):

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
@@ -315,6 +316,9 @@ class ViewRenderer:
     most ``tolerance_px`` (``view_change_px``), so a smoothed view that has settled costs no rebuild. Source
     x is taken modulo W and the remap wraps horizontally (BORDER_WRAP): the seam interpolates across and
     is invisible; source y is clamped to the first / last row so the poles never mix with the opposite edge.
+
+    One renderer may serve several threads (the API's render pool): the cache is read and changed under a
+    lock, and a map is built outside it.
     """
 
     def __init__(self, cache_size: int = 8, tolerance_px: float = 0.25, interpolation: int = cv2.INTER_LINEAR):
@@ -328,10 +332,12 @@ class ViewRenderer:
         self.builds = 0  # how many maps were computed (for tests and benchmarks)
         self._cache: OrderedDict[int, _CachedMaps] = OrderedDict()
         self._next_key = 0
+        self._lock = threading.Lock()
 
     def clear(self) -> None:
         """Forget every cached map."""
-        self._cache.clear()
+        with self._lock:
+            self._cache.clear()
 
     @staticmethod
     def build_maps(view: View, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -361,16 +367,18 @@ class ViewRenderer:
 
     def maps(self, view: View, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         """The (cached) fixed-point maps of ``view`` for a (width x height) panorama."""
-        for key, entry in reversed(self._cache.items()):  # most recent first: a follow view hits at once
-            if entry.pano_size == (width, height) and view_change_px(entry.view, view) <= self.tolerance_px:
-                self._cache.move_to_end(key)
-                return entry.maps
-        maps = self.build_maps(view, width, height)
-        self.builds += 1
-        self._cache[self._next_key] = _CachedMaps(view, (width, height), maps)
-        self._next_key += 1
-        while len(self._cache) > self.cache_size:
-            self._cache.popitem(last=False)
+        with self._lock:
+            for key, entry in reversed(self._cache.items()):  # most recent first: a follow view hits at once
+                if entry.pano_size == (width, height) and view_change_px(entry.view, view) <= self.tolerance_px:
+                    self._cache.move_to_end(key)
+                    return entry.maps
+        maps = self.build_maps(view, width, height)  # outside the lock: other views are served meanwhile
+        with self._lock:
+            self.builds += 1
+            self._cache[self._next_key] = _CachedMaps(view, (width, height), maps)
+            self._next_key += 1
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
         return maps
 
     def render(self, panorama: np.ndarray, view: View) -> np.ndarray:

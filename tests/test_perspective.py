@@ -376,3 +376,34 @@ def test_renders_colour_and_grey_panoramas_alike():
     r = P.ViewRenderer()
     v = P.View(10.0, 0.0, 0.0, 40.0, 64, 48)
     np.testing.assert_array_equal(r.render(colour, v)[..., 1], r.render(grey, v))
+
+
+def test_one_renderer_serves_many_threads_at_once():
+    """The API's render threads share one renderer: its map cache must not be changed under a reader (an
+    OrderedDict mutated during iteration was a 500 under the dashboard's own thumbnails)."""
+    import sys
+    import threading
+
+    renderer = P.ViewRenderer(cache_size=4)
+    pano = np.zeros((64, 128, 3), np.uint8)
+    errors: list[BaseException] = []
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as possible: the race shows at once if it is there
+
+    def work(k: int) -> None:
+        try:
+            for i in range(150):
+                renderer.render(pano, P.View(float((7 * k + 3 * i) % 360 - 180), 0.0, 0.0, 60.0, 16 + i % 6, 16))
+        except BaseException as exc:  # noqa: BLE001 - the test reports whatever a thread met
+            errors.append(exc)
+
+    try:
+        threads = [threading.Thread(target=work, args=(k,)) for k in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+    finally:
+        sys.setswitchinterval(interval)
+    assert not errors, f"{len(errors)} threads failed, first: {errors[0]!r}"
+    assert len(renderer._cache) <= 4

@@ -171,3 +171,58 @@ def test_view_command_fixed_and_following(tmp_path):
     ok, frame = cv2.VideoCapture(str(follow)).read()
     assert ok and frame.shape[0] == 120 and frame.shape[1] > 160  # the panorama beside the view
     assert main(["view", "--source", "synthetic", "--fov", "500", "--output", str(tmp_path / "x.mp4")]) == 2
+
+
+def test_thumbnails_asked_for_at_once_never_answer_500(server):
+    """The dashboard asks for a thumbnail per track each second besides a follow stream: the renderer's map cache is
+    shared by the request threads (it once answered about one request in six with 500, a cache mutated mid-iteration)."""
+    import httpx
+
+    port, svc = server
+    ids = [t.id for t in svc.published.result.tracks][:3]
+    codes: list[int] = []
+    lock = threading.Lock()
+
+    def ask(tid: int, k: int) -> None:
+        r = httpx.get(f"http://127.0.0.1:{port}/tracks/{tid}/view.jpg?w={64 + k}&h=48", timeout=20)
+        with lock:
+            codes.append(r.status_code)
+
+    for rnd in range(15):
+        threads = [threading.Thread(target=ask, args=(tid, 3 * rnd + k)) for tid in ids for k in range(3)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(30)
+    assert len(codes) == 15 * 3 * len(ids)
+    assert 500 not in codes, f"{codes.count(500)} of {len(codes)} answered 500"
+    # a track that ended between the two requests is a 404; a full pool a 503: anything else is 200
+    assert set(codes) <= {200, 404, 503} and codes.count(200) >= len(codes) // 2
+
+
+def test_the_same_view_of_the_same_frame_is_rendered_once(server):
+    import httpx
+
+    port, svc = server
+    pool = None
+    results: list[tuple[int, bytes]] = []
+
+    def ask() -> None:
+        r = httpx.get(f"http://127.0.0.1:{port}/view.jpg?yaw=12&pitch=3&fov=80&w=800&h=600", timeout=20)
+        results.append((r.status_code, r.content))
+
+    svc_seq = svc.published.seq
+    threads = [threading.Thread(target=ask) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(30)
+    stats = get(port, "/stats")[1]
+    import json
+
+    pool = json.loads(stats)
+    ok = [body for code, body in results if code == 200]
+    assert len(ok) == 8
+    frames_seen = svc.published.seq - svc_seq + 1  # at most one rendering per frame published meanwhile
+    assert pool["renders"] <= frames_seen + 1
+    assert pool["renders_shared"] >= 8 - frames_seen

@@ -64,6 +64,7 @@ class Published:
     image: np.ndarray
     captured_at: float
     tracks_json: bytes  # GET /tracks, serialised once per frame
+    seq: int = 0  # the update's number: the WebSocket message of this frame carries the same
 
 
 class Service:
@@ -325,7 +326,7 @@ class Service:
         alive = {t.track_id for t in tracker.tracks} if tracker else set()
         events = self._events.update(result.tracks, alive)
         tracks_json = json.dumps(body).encode()
-        self.published = Published(result, image, captured_at, tracks_json)
+        self.published = Published(result, image, captured_at, tracks_json, self.updates_published)
         latency_s = time.time() - captured_at
         self._latencies.append(latency_s * 1e3)
         self.metrics.observe(result.times, result.detected, latency_s)

@@ -20,8 +20,10 @@ from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from ... import __version__
+from ...perspective import ViewRenderer
 from ...resources import static_dir
 from ..loop import Service
+from ..renders import RenderPool
 from . import ego, history, live, status, tracks, views
 from .security import AccessGuard, HeadAsGet, allowed_host_names
 
@@ -60,6 +62,7 @@ def create_app(service: Service, token: str = "", manage_service: bool = True, r
                 watchdog.cancel()
             if manage_service:
                 service.stop()
+            app.state.renders.close()
 
     server = service.cfg.server
     app = FastAPI(
@@ -74,6 +77,11 @@ def create_app(service: Service, token: str = "", manage_service: bool = True, r
     app.state.allowed_origins = list(server.allowed_origins)
     app.state.ws_dropped = 0
     app.state.ws_refused = 0
+    views_cfg = service.cfg.views
+    # every picture the API sends is made here, bounded and below the loop's priority (renders.py)
+    app.state.renders = RenderPool(views_cfg.render_workers, views_cfg.render_queue, views_cfg.render_nice)
+    app.state.view_renderer = ViewRenderer()
+    app.state.stream_slots = views.StreamSlots(views_cfg.max_streams)
     # the last added runs first: HEAD becomes GET, then the host and the token are checked
     app.add_middleware(AccessGuard, token=token, hosts=allowed_host_names(server.host, server.allowed_hosts))
     app.add_middleware(HeadAsGet)

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import asyncio
+from collections.abc import Callable, Hashable
+
 import cv2
 import numpy as np
 from fastapi import HTTPException, Request
+from fastapi.responses import Response
 
 from ..loop import Published, Service
+from ..renders import RenderPool
 
 
 def get_service(request: Request) -> Service:
@@ -26,3 +31,20 @@ def latest(service: Service) -> Published:
     if pub is None:
         raise HTTPException(503, "no frame processed yet")
     return pub
+
+
+def render_pool(request: Request) -> RenderPool:
+    return request.app.state.renders
+
+
+def picture_key(pub: Published, *what: Hashable) -> tuple:
+    """A picture's cache key: the frame it shows (its update number and capture time) and what of it."""
+    return (pub.seq, pub.captured_at, *what)
+
+
+async def picture(request: Request, key: Hashable, make: Callable[[], bytes], headers: dict[str, str] | None = None) -> Response:
+    """The JPEG ``make`` returns, made on the render pool (once per key), or 503 with Retry-After when it is full."""
+    future = render_pool(request).submit(key, make)
+    if future is None:
+        raise HTTPException(503, "too many pictures are being made: try again shortly", headers={"Retry-After": "1"})
+    return Response(await asyncio.wrap_future(future), media_type="image/jpeg", headers=headers)

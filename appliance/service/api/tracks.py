@@ -8,8 +8,8 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 
 from ... import draw
-from ..loop import Service
-from .deps import encode_jpeg, get_service, latest
+from ..loop import Published, Service
+from .deps import encode_jpeg, get_service, latest, picture, picture_key
 from .schemas import TrackOut, TracksOut
 
 router = APIRouter(tags=["tracks"])
@@ -46,16 +46,18 @@ async def get_track(track_id: int, service: Service = Depends(get_service)) -> d
 
 
 @router.get("/snapshot.jpg", summary="The latest panorama with the tracks drawn", response_class=Response)
-def get_snapshot(request: Request, raw: bool = False, service: Service = Depends(get_service)) -> Response:
-    """``raw=true``: the panorama alone (the dashboard draws the boxes itself)."""
+async def get_snapshot(request: Request, raw: bool = False, service: Service = Depends(get_service)) -> Response:
+    """``raw=true``: the panorama alone (the dashboard draws the boxes itself). ``X-Frame`` and ``X-Seq`` say which
+    frame it shows: the WebSocket message with that ``seq`` has its tracks."""
     pub = latest(service)
-    key = (pub.result.index, raw)
-    cache = getattr(request.app.state, "snapshot", None)
-    if cache and cache[0] == key:
-        return Response(cache[1], media_type="image/jpeg")
+    quality = service.cfg.server.snapshot_quality
+    headers = {"X-Frame": str(pub.result.index), "X-Seq": str(pub.seq), "Cache-Control": "no-store"}
+    return await picture(request, picture_key(pub, "snapshot", raw), lambda: _snapshot(pub, raw, quality), headers)
+
+
+def _snapshot(pub: Published, raw: bool, quality: int) -> bytes:
     img = pub.image
     if not raw:
         img = img.copy()
         draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
-    request.app.state.snapshot = (key, encode_jpeg(img, service.cfg.server.snapshot_quality))
-    return Response(request.app.state.snapshot[1], media_type="image/jpeg")
+    return encode_jpeg(img, quality)

@@ -1,16 +1,19 @@
 """Virtual cameras: a normal-looking view of any direction or of one person, as a JPEG or an MJPEG stream.
 
-Views are rendered from the latest published panorama in the request's worker
-thread, never on the processing loop. A stream sends the newest frame each time
-it is ready for one, so a slow client gets fewer frames and the pipeline none
-the slower. Streams are bounded (``views.max_streams``; more get 503).
+Views are rendered from the latest published panorama on the render pool
+(``service.renders``: a few threads below the loop's priority, a bounded queue,
+503 with Retry-After past it, one rendering per picture and frame), never on the
+processing loop. A stream sends the newest frame each time it is ready for one,
+so a slow client gets fewer frames and the pipeline none the slower. Streams are
+bounded (``views.max_streams``; more get 503).
 """
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import cv2
 from fastapi import APIRouter, Depends, HTTPException, Query, Request
@@ -20,7 +23,7 @@ from starlette.background import BackgroundTask
 from ... import draw
 from ...perspective import MAX_FOV_DEG, MIN_FOV_DEG, FollowView, View, ViewRenderer, check_view_parameters, fit_view_to_box
 from ..loop import Published, Service
-from .deps import encode_jpeg, get_service, latest
+from .deps import encode_jpeg, get_service, latest, picture, picture_key, render_pool
 
 router = APIRouter(tags=["views"])
 
@@ -46,17 +49,11 @@ class StreamSlots:
 
 
 def _slots(request: Request) -> StreamSlots:
-    slots = getattr(request.app.state, "stream_slots", None)
-    if slots is None:
-        slots = request.app.state.stream_slots = StreamSlots(request.app.state.service.cfg.views.max_streams)
-    return slots
+    return request.app.state.stream_slots
 
 
 def _renderer(request: Request) -> ViewRenderer:
-    renderer = getattr(request.app.state, "view_renderer", None)
-    if renderer is None:
-        renderer = request.app.state.view_renderer = ViewRenderer()
-    return renderer
+    return request.app.state.view_renderer
 
 
 def _size(service: Service, w: int, h: int) -> tuple[int, int]:
@@ -84,7 +81,7 @@ def _latest_with_track(service: Service, track_id: int) -> tuple[Published, tupl
 
 
 @router.get("/view.jpg", summary="A perspective view in any direction of the latest panorama", response_class=Response)
-def get_view(
+async def get_view(
     request: Request,
     yaw: float = Query(0.0, ge=-360.0, le=360.0, description="degrees, 0 = the panorama's centre, positive to the right"),
     pitch: float = Query(0.0, ge=-90.0, le=90.0, description="degrees, positive up"),
@@ -100,11 +97,11 @@ def get_view(
         raise HTTPException(422, str(exc)) from None
     pub = latest(service)
     view = View(yaw, pitch, 0.0, fov, width, height)
-    return Response(encode_jpeg(_renderer(request).render(pub.image, view), service.cfg.views.jpeg_quality), media_type="image/jpeg")
+    return await picture(request, picture_key(pub, "view", yaw, pitch, fov, width, height), _making(request, service, pub, view))
 
 
 @router.get("/tracks/{track_id}/view.jpg", summary="One person, centred, upright, the view fitted to their box", response_class=Response)
-def get_track_view(
+async def get_track_view(
     request: Request,
     track_id: int,
     w: int = Query(320, ge=16, le=4096),
@@ -116,12 +113,23 @@ def get_track_view(
     W, H = pub.result.size
     fitted = fit_view_to_box(box, W, H, aspect=width / height, view_width=width)
     view = View(fitted.yaw_deg, fitted.pitch_deg, 0.0, fitted.hfov_deg, width, height)
-    return Response(encode_jpeg(_renderer(request).render(pub.image, view), service.cfg.views.jpeg_quality), media_type="image/jpeg")
+    return await picture(request, picture_key(pub, "track", track_id, width, height), _making(request, service, pub, view))
+
+
+def _making(request: Request, service: Service, pub: Published, view: View) -> Callable[[], bytes]:
+    renderer, quality = _renderer(request), service.cfg.views.jpeg_quality
+    return lambda: encode_jpeg(renderer.render(pub.image, view), quality)
 
 
 def _part(jpeg: bytes, extra: str = "") -> bytes:
     head = f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(jpeg)}\r\n{extra}\r\n"
     return head.encode() + jpeg + b"\r\n"
+
+
+def _made(request: Request, key: tuple, make: Callable[[], bytes], keep: bool = True) -> bytes | None:
+    """A stream's frame made on the render pool (a stream's thread waits for it); None: the pool is full, skip this frame."""
+    future = render_pool(request).submit(key, make, keep)
+    return None if future is None else future.result()
 
 
 def _frames(service: Service, fps: float) -> Iterator[Published]:
@@ -151,11 +159,16 @@ def _stream(request: Request, service: Service, parts: Iterator[bytes]) -> Strea
 def get_stream(request: Request, service: Service = Depends(get_service)) -> StreamingResponse:
     quality, fps = service.cfg.views.jpeg_quality, service.cfg.views.stream_fps
 
+    def annotated(pub: Published) -> bytes:
+        img = pub.image.copy()
+        draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
+        return encode_jpeg(img, quality)
+
     def parts() -> Iterator[bytes]:
         for pub in _frames(service, fps):
-            img = pub.image.copy()
-            draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
-            yield _part(encode_jpeg(img, quality))
+            jpeg = _made(request, picture_key(pub, "stream"), functools.partial(annotated, pub))  # shared by every client
+            if jpeg is not None:
+                yield _part(jpeg)
 
     return _stream(request, service, parts())
 
@@ -175,14 +188,20 @@ def get_track_stream(
     follow = FollowView(W, H, view_width=width, view_height=height, hold_s=views.hold_s)
     renderer = ViewRenderer(cache_size=2)
 
+    def followed(frame: Published, view: View, state: str) -> bytes:
+        img = renderer.render(frame.image, view)
+        if state != "following":
+            cv2.putText(img, f"#{track_id} {state}", (10, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2, cv2.LINE_AA)
+        return encode_jpeg(img, views.jpeg_quality)
+
     def parts() -> Iterator[bytes]:
+        stream = object()  # this stream's own pictures: a key no other request shares
         for frame in _frames(service, views.stream_fps):
             box = _track_box(frame, track_id)
             view, state = follow.update(box, time.monotonic())
-            img = renderer.render(frame.image, view)
-            if state != "following":
-                cv2.putText(img, f"#{track_id} {state}", (10, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2, cv2.LINE_AA)
-            yield _part(encode_jpeg(img, views.jpeg_quality), f"X-Follow-State: {state}\r\n")
+            jpeg = _made(request, picture_key(frame, "follow", id(stream)), functools.partial(followed, frame, view, state), keep=False)
+            if jpeg is not None:
+                yield _part(jpeg, f"X-Follow-State: {state}\r\n")
             if state == "lost":
                 return
 
