@@ -1,4 +1,4 @@
-"""Command line: ``appliance serve | detect | track | view | eval | eval-suite | bench | stitch | calibrate | cameras | history``.
+"""Command line: ``appliance serve | detect | track | view | eval | eval-suite | bench | stitch | calibrate | cameras | history | models``.
 
 User errors (bad config, missing model, unreadable video) print one line
 ``error: ...`` and exit with status 2, never a traceback.
@@ -479,6 +479,87 @@ def _bearing_span(bins: list[int]) -> str:
     return f"{len(bins) * 10} deg" if bins else "-"
 
 
+def cmd_models(args) -> int:
+    """The model files: where each is found (as the daemon looks), whether its sha256 matches, where it is published; fetch one.
+
+    list / verify exit 1 when a model the configuration needs is missing or a file's checksum is wrong.
+    """
+    from . import models_catalog as mc
+
+    cfg = load_config(args.config)
+    if args.action == "fetch":
+        entry = mc.lookup(args.name)
+        target_dir = Path(args.dir) if args.dir else mc.default_fetch_dir(cfg.models_dir)
+        path, downloaded = mc.fetch(entry, target_dir, args.url)
+        print(f"{entry.name}: {'downloaded to' if downloaded else 'already present and valid, not downloaded:'} {path}")
+        if path.parent.resolve() not in {Path(d).resolve() for d in mc.search_dirs(cfg.models_dir)}:
+            print(f"note: the appliance does not look in {path.parent}: set models_dir or $APPLIANCE_MODELS to it", file=sys.stderr)
+        return 0
+    detector = cfg.detector.model if cfg.detector.backend != "motion" else None
+    rows = mc.survey(detector, cfg.reid.model if cfg.reid.enabled else None, cfg.models_dir)
+    if args.action == "verify" and args.names:
+        wanted = {mc.lookup(n).name for n in args.names}
+        rows = [r for r in rows if r.name in wanted]
+        bad = [r for r in rows if not r.good]
+    else:
+        bad = [r for r in rows if r.valid is False or (r.needed and r.path is None)]
+    if args.json:
+        print(json.dumps({"ok": not bad, "search_dirs": mc.search_dirs(cfg.models_dir), "models": [r.as_dict() for r in rows]}, indent=2))
+    elif args.action == "verify":
+        for r in rows:
+            print(f"{r.state:<18} {r.name}  {r.path or ''}".rstrip())
+    else:
+        print(format_models(rows, mc.search_dirs(cfg.models_dir)))
+    for r in bad:
+        if r.valid is False:
+            assert r.entry is not None
+            print(f"error: {r.path}: sha256 {r.sha256}, expected {r.entry.sha256}", file=sys.stderr)
+        elif r.entry is None:
+            where = ", ".join(mc.search_dirs(cfg.models_dir))
+            print(f"error: {r.name} is missing (not catalogued: put it in one of {where})", file=sys.stderr)
+        else:
+            how = f"appliance models fetch {r.name} --dir DIR" + ("" if r.entry.url else " --url URL")
+            print(f"error: {r.name} is missing ({how})", file=sys.stderr)
+    return 1 if bad else 0
+
+
+def format_models(rows, search_dirs: list[str]) -> str:
+    lines = []
+    for r in rows:
+        lines.append(f"{r.name}: {r.state} ({r.role}, {'needed by the configuration' if r.needed else 'not in use'})")
+        lines.append(f"  found:     {r.path or '-'}")
+        e = r.entry
+        if e is None:
+            continue
+        lines.append(f"  sha256:    {e.sha256}" + ("" if r.valid is None else " (matches)" if r.valid else f" (the file's: {r.sha256})"))
+        lines.append(f"  what:      {e.what}")
+        lines.append(f"  upstream:  {e.upstream}; ONNX: {e.conversion}; {e.licence}")
+        if e.url:
+            lines.append(f"  download:  {e.url}  (appliance models fetch {e.name} --dir DIR)")
+        lines.append(f"  published: {e.published}")
+    lines.append(f"looked in (in this order): {', '.join(search_dirs)}")
+    return "\n".join(lines)
+
+
+def _add_models_command(sub) -> None:
+    mo = sub.add_parser("models", help="the model files: found where, checksum, where published (list, verify); fetch NAME downloads one")
+    mo.add_argument("--config", help="TOML config whose models_dir, detector.model and reid.model are read (default: as serve)")
+    mo.add_argument("--json", action="store_true", help="JSON instead of text")
+    mo.set_defaults(func=cmd_models, action="list", names=[])
+    msub = mo.add_subparsers(dest="action")
+    for name, what in (("list", "each model: where it is found, its checksum, where it is published"), ("verify", "check checksums")):
+        a = msub.add_parser(name, help=what)
+        a.add_argument("--config", default=argparse.SUPPRESS)
+        a.add_argument("--json", action="store_true", default=argparse.SUPPRESS)
+        if name == "verify":
+            a.add_argument("names", nargs="*", metavar="NAME", help="only these (default: every catalogued model and the needed ones)")
+    f = msub.add_parser("fetch", help="download a catalogued model, check its sha256, then move it into place")
+    f.add_argument("name", metavar="NAME", help="a catalogued file name, e.g. yolox_nano_416.onnx")
+    f.add_argument("--dir", help="folder to write to (default: models_dir, else $APPLIANCE_MODELS)")
+    f.add_argument("--url", help="download from here instead of the catalogue's link (the checksum is still checked)")
+    f.add_argument("--config", default=argparse.SUPPRESS)
+
+
 def add_bench_parser(sub) -> None:
     from .evaluation.bench import bench_detect, bench_stitch, bench_track
 
@@ -528,6 +609,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_evaluation_commands(sub)
     _add_camera_and_service_commands(sub)
     add_bench_parser(sub)
+    _add_models_command(sub)
     return p
 
 
