@@ -3,6 +3,7 @@
 
     python tools/service_check.py soak --duration 600      # the clip looped, paced at its 30 fps
     python tools/service_check.py load --rps 500 --ws 50    # GET /tracks load + WebSocket clients
+    python tools/service_check.py views --clients 40 --rounds 5   # big /view.jpg requests at once
 
 Both start `appliance serve` on 127.0.0.1 with the given source (default: the
 shared meeting clip), talk to it only over loopback, and stop it at the end.
@@ -236,6 +237,84 @@ def load(args) -> None:
     print(f"processed fps: {quiet_fps:.2f} without load, {loaded_fps:.2f} under load ({100 * (loaded_fps / quiet_fps - 1):+.1f}%)")
 
 
+# -- views ---------------------------------------------------------------------------------------------
+
+
+async def view_rounds(port: int, clients: int, rounds: int, size: str) -> tuple[list[int], list[float]]:
+    """``rounds`` times, ``clients`` /view.jpg requests at once (each in another direction), each round once all came back."""
+    import httpx
+
+    w, h = size.split("x")
+    codes, latencies = [], []
+    async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=60, limits=httpx.Limits(max_connections=clients)) as client:
+
+        async def one(k: int) -> None:
+            t0 = time.perf_counter()
+            r = await client.get(f"/view.jpg?yaw={(k * 37) % 360 - 180}&pitch={(k % 7) * 10 - 30}&fov=90&w={w}&h={h}")
+            codes.append(r.status_code)
+            latencies.append((time.perf_counter() - t0) * 1e3)
+
+        for r in range(rounds):
+            await asyncio.gather(*(one(r * clients + k) for k in range(clients)))
+    return codes, latencies
+
+
+def frame_share(a: dict, b: dict) -> tuple[float, float, int]:
+    """Processed fps, the share of captured frames processed, and frames skipped, between two /stats."""
+    dt = b["uptime_s"] - a["uptime_s"]
+    processed = b["frames_processed"] - a["frames_processed"]
+    captured = b["frames_captured"] - a["frames_captured"]
+    return processed / dt, processed / max(captured, 1), b["frames_skipped"] - a["frames_skipped"]
+
+
+async def latency_during(port: int, work) -> tuple[list[float], object]:
+    """Capture->WebSocket latencies received while ``work`` runs, and its result."""
+    import websockets
+
+    lat: list[float] = []
+    async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks") as ws:
+
+        async def listen() -> None:
+            while True:
+                msg = json.loads(await ws.recv())
+                lat.append((time.time() - msg["timestamp"]) * 1e3)
+
+        listener = asyncio.create_task(listen())
+        try:
+            result = await work
+        finally:
+            listener.cancel()
+    return lat, result
+
+
+def views(args) -> None:
+    port = free_port()
+    proc = start_server(args.source, port)
+    try:
+        time.sleep(5)  # settle
+        a = http_get_json(port, "/stats")
+        quiet_lat, _ = asyncio.run(latency_during(port, asyncio.sleep(args.quiet)))
+        b = http_get_json(port, "/stats")
+        loaded_lat, (codes, view_ms) = asyncio.run(latency_during(port, view_rounds(port, args.clients, args.rounds, args.size)))
+        c = http_get_json(port, "/stats")
+    finally:
+        stop_server(proc)
+    q_fps, q_share, q_skipped = frame_share(a, b)
+    l_fps, l_share, l_skipped = frame_share(b, c)
+    by_code = {k: codes.count(k) for k in sorted(set(codes))}
+    print(
+        f"without views ({args.quiet:.0f} s): processed {q_fps:.1f} fps, {100 * q_share:.1f}% of captured frames, {q_skipped} skipped, "
+        f"capture->WebSocket p50 {pct(quiet_lat, 50):.0f} ms p95 {pct(quiet_lat, 95):.0f} ms"
+    )
+    print(
+        f"{args.rounds} rounds of {args.clients} views {args.size} at once ({c['uptime_s'] - b['uptime_s']:.1f} s): processed {l_fps:.1f} fps, "
+        f"{100 * l_share:.1f}% of captured frames, {l_skipped} skipped, capture->WebSocket p50 {pct(loaded_lat, 50):.0f} ms "
+        f"p95 {pct(loaded_lat, 95):.0f} ms; answers {by_code}; view latency p50 {pct(view_ms, 50):.0f} ms p95 {pct(view_ms, 95):.0f} ms; "
+        f"renders {c.get('renders')} shared {c.get('renders_shared')} refused {c.get('renders_refused')}"
+    )
+    print(f"ratio loaded/quiet processed fps {l_fps / q_fps:.3f}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="mode", required=True)
@@ -252,6 +331,13 @@ def main() -> None:
     ld.add_argument("--connections", type=int, default=8)
     ld.add_argument("--ws", type=int, default=50)
     ld.set_defaults(func=load)
+    vw = sub.add_parser("views")
+    vw.add_argument("--source", default=default_source)
+    vw.add_argument("--clients", type=int, default=40)
+    vw.add_argument("--rounds", type=int, default=5)
+    vw.add_argument("--size", default="1920x1080")
+    vw.add_argument("--quiet", type=float, default=10.0, help="seconds measured without views first")
+    vw.set_defaults(func=views)
     args = p.parse_args()
     args.func(args)
 

@@ -70,6 +70,10 @@ class TrackedFrame:
     times: FrameTimes = field(default_factory=FrameTimes)
     detected: bool = True
     ego: EgoMotion = field(default_factory=EgoMotion)
+    #: the continuous stretch of input this frame belongs to (from 1); a new one begins at a discontinuity
+    run: int = 1
+    #: why a new run began at this frame ("" when it did not)
+    new_run: str = ""
 
 
 @dataclass
@@ -86,6 +90,7 @@ class DetectionJob:
     tracker: Tracker
     #: the sections to detect (the scheduler's plan); None: all, no scheduler
     sections: tuple[int, ...] | None = None
+    run: int = 1  # the pipeline's run when the job was made: a result from an earlier run has nothing to apply to
 
 
 @dataclass
@@ -97,6 +102,7 @@ class DetectionResult:
     detections: Detections
     times: FrameTimes
     sections: tuple[int, ...] | None = None
+    run: int = 1
 
 
 def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
@@ -106,7 +112,7 @@ def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
     return with_overrides(cfg, detection={"mode": mode}, tracker={"cylinder": mode == "proposed"})
 
 
-def build_tracker(tc: TrackerConfig, width: float | None, height: float | None = None) -> Tracker:
+def build_tracker(tc: TrackerConfig, width: float | None, height: float | None = None, first_id: int = 1) -> Tracker:
     """A DeepSORT tracker with the config's parameters, on a cylinder of circumference ``width`` (None: a plain image);
     with the panorama's ``height``, tracks near the poles keep their state in charts (``tracker.chart_beyond_deg``)."""
     kalman = KalmanFilter(width, tc.std_weight_position, tc.std_weight_velocity)
@@ -122,6 +128,7 @@ def build_tracker(tc: TrackerConfig, width: float | None, height: float | None =
         reid_refresh_frames=tc.reid_refresh_frames,
         kalman=kalman,
         height=height if width else None,
+        first_id=first_id,
         chart_beyond_deg=tc.chart_beyond_deg,
     )
 
@@ -152,6 +159,8 @@ class Pipeline:
         self._replay: list[np.ndarray | None] = []
         # Which sections each detection takes (a sectioned detector only); built with the tracker.
         self.scheduler: SectionScheduler | None = None
+        # A continuous stretch of input; a loop, a long gap or a new frame size begins the next (see _begin_frame).
+        self.run = 1
 
     @property
     def tracker(self) -> Tracker | None:
@@ -159,11 +168,50 @@ class Pipeline:
 
     def _tracker_for(self, size: tuple[int, int]) -> Tracker:
         if self._tracker is None or self._size != size:
+            first_id = self._tracker.next_id if self._tracker is not None else 1
             self._size = size
-            self._tracker = build_tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None, float(size[1]))
+            self._tracker = build_tracker(self.cfg.tracker, float(size[0]) if self.cylinder else None, float(size[1]), first_id)
             self._replay_from = None  # a job for the old frame size has nothing to apply to
             self.scheduler = self._build_scheduler(size)
         return self._tracker
+
+    def discontinuity(self, size: tuple[int, int], timestamp: float) -> str:
+        """Why the frame of ``size`` at ``timestamp`` cannot continue the previous one ("" when it can): its time went
+        back (a file that starts over, a clock step), more than ``tracker.max_age`` frames' time passed (a camera
+        back after an absence longer than any track survives), or its size changed."""
+        if self._tracker is None or self._last_timestamp is None:
+            return ""
+        if self._size is not None and size != self._size:
+            return f"the frame size changed from {self._size[0]}x{self._size[1]} to {size[0]}x{size[1]}"
+        dt = timestamp - self._last_timestamp
+        if dt < 0.0:
+            return "the input went back in time (a file that starts over)"
+        gap = self.cfg.tracker.max_age * self.frame_interval
+        if dt > gap:
+            return f"{dt:.1f} s without frames (tracks survive {gap:.1f} s)"
+        return ""
+
+    def new_run(self) -> None:
+        """End every track and begin a new run: a fresh tracker (ids go on from the last run's, so an id never
+        names two people), no detection in flight applied, no camera rotation measured across the jump."""
+        if self._tracker is not None:
+            self._tracker = build_tracker(
+                self.cfg.tracker, self._tracker.width, self._size[1] if self._size else None, first_id=self._tracker.next_id
+            )
+            self.scheduler = self._build_scheduler(self._size) if self._size else None
+        self._replay_from, self._replay = None, []
+        self._last_timestamp = None
+        self.motion.reset()
+        self.run += 1
+
+    def _begin_frame(self, size: tuple[int, int], timestamp: float) -> tuple[Tracker, str]:
+        """The tracker for this frame, after a new run where the input jumped, and why it did ("" when not)."""
+        reason = self.discontinuity(size, timestamp)
+        if reason:
+            self.new_run()
+        tracker = self._tracker_for(size)
+        self._frame_interval(timestamp)
+        return tracker, reason
 
     def _build_scheduler(self, size: tuple[int, int]) -> SectionScheduler | None:
         if not isinstance(self.detector, SectionSelecting) or not self.cylinder:
@@ -233,25 +281,27 @@ class Pipeline:
         """
         h, w = image.shape[:2]
         times = FrameTimes()
-        tracker = self._tracker_for((w, h))
-        self._frame_interval(timestamp)
+        tracker, reason = self._begin_frame((w, h), timestamp)
         t0 = time.perf_counter()
         ego = self._follow_camera(tracker, image, external)
         job = None
         if start_detection:
-            job = DetectionJob(index, timestamp, image, copy.deepcopy(tracker), self._plan(tracker))
+            job = DetectionJob(index, timestamp, image, copy.deepcopy(tracker), self._plan(tracker), self.run)
             self._replay_from, self._replay = index, []
         elif self._replay_from is not None:
             self._replay.append(ego.rotation if _turned(ego) else None)
         tracker.predict(detection_follows=False)
         views = self.views(tracker, w, h)
         times.track_ms = (time.perf_counter() - t0) * 1e3
-        return TrackedFrame(index, timestamp, (w, h), views, Detections.empty(), times, detected=False, ego=ego), job
+        frame = TrackedFrame(
+            index, timestamp, (w, h), views, Detections.empty(), times, detected=False, ego=ego, run=self.run, new_run=reason
+        )
+        return frame, job
 
     def run_detection(self, job: DetectionJob) -> DetectionResult:
         """Detect, embed and update on the job's own copy of the tracks (the worker's thread; the live tracks are not touched)."""
         dets, times = self._detect_and_update(job.tracker, job.image, job.index, job.sections)
-        return DetectionResult(job.index, job.tracker, dets, times, job.sections)
+        return DetectionResult(job.index, job.tracker, dets, times, job.sections, job.run)
 
     def _detect_and_update(
         self, tracker: Tracker, image: np.ndarray, index: int, sections: tuple[int, ...] | None = None
@@ -292,7 +342,7 @@ class Pipeline:
         tracks an on-time update would have given. None: the result is not for
         the job in flight (superseded, or the frame size changed) and is dropped.
         """
-        if result.index != self._replay_from or self._size is None:
+        if result.index != self._replay_from or result.run != self.run or self._size is None:
             return None
         tracker = result.tracker
         for rotation in self._replay:
@@ -319,8 +369,7 @@ class Pipeline:
         if not detect:
             return self.track(image, index, timestamp, external)[0]
         h, w = image.shape[:2]
-        tracker = self._tracker_for((w, h))
-        self._frame_interval(timestamp)
+        tracker, reason = self._begin_frame((w, h), timestamp)
         t_ego = time.perf_counter()
         ego = self._follow_camera(tracker, image, external)
         ego_ms = (time.perf_counter() - t_ego) * 1e3
@@ -331,7 +380,7 @@ class Pipeline:
         t0 = time.perf_counter()
         views = self.views(tracker, w, h)
         times.track_ms += (time.perf_counter() - t0) * 1e3 + ego_ms
-        return TrackedFrame(index, timestamp, (w, h), views, dets, times, ego=ego)
+        return TrackedFrame(index, timestamp, (w, h), views, dets, times, ego=ego, run=self.run, new_run=reason)
 
     def views(self, tracker: Tracker, w: int, h: int) -> list[TrackView]:
         """What clients see of ``tracker``'s confirmed tracks in a ``w`` x ``h`` panorama."""

@@ -102,6 +102,13 @@ class CameraMotion:
         self.last = EgoMotion(R, self.orientation.copy(), source, est.reliable, est.reason, _rate(R, dt), est.ms)
         return self.last
 
+    def reset(self) -> None:
+        """Forget the previous frame (a new run): the next frame's rotation is not measured against one from before a jump.
+        The world orientation is kept: the best guess of where the camera points."""
+        if self.estimator is not None:
+            self.estimator.reset()
+        self._external_prev = False
+
     def world_bearings(self, yaw_deg: np.ndarray, pitch_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Current-frame (yaw, pitch) in degrees -> world (yaw, pitch): ``w = C @ v``."""
         y, p = np.radians(np.asarray(yaw_deg, dtype=np.float64)), np.radians(np.asarray(pitch_deg, dtype=np.float64))

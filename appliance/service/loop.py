@@ -127,6 +127,8 @@ class Service:
         self._events = TrackEvents()
         self.heading = ExternalHeading(cfg.ego.external_max_age_s)
         self.frames_ego_unreliable = 0
+        self.runs = 1  # the run of the last frame processed (Pipeline.new_run)
+        self.new_run_reason = ""  # why the last run began (a loop, a long gap, a new frame size)
         self._ego_ema_ms = 0.0
         self._since_detect = math.inf
         self._next_due = -math.inf
@@ -233,6 +235,10 @@ class Service:
             log.exception("processing frame %d failed", frame.index)
             return None
         total_ms = (self.timer() - t0) * 1e3
+        self.runs = result.run
+        if result.new_run:
+            self.new_run_reason = result.new_run
+            log.info("run %d begins at frame %d: %s; every track ends", result.run, result.index, result.new_run)
         self._account(result, total_ms, now)
         self._publish(result, frame.image, captured_at, now)
         self.seams.follow(result, now)
@@ -316,6 +322,7 @@ class Service:
         body = {
             "frame": result.index,
             "seq": self.updates_published,
+            "run": result.run,
             "timestamp": captured_at,
             "size": list(result.size),
             "detected": result.detected,
@@ -382,6 +389,8 @@ class Service:
             "updates_published": self.updates_published,
             "tracks": len(self.published.result.tracks) if self.published else 0,
             "reconnects": self.capture.reconnects,
+            "runs": self.runs,
+            "new_run_reason": self.new_run_reason or None,
             "ws_clients": self.listener_count,
             "rss_mb": _rss_mb(),
             **self._ego_stats(),

@@ -36,6 +36,7 @@ COUNTERS = {
     "frames_not_detected": "frames carried on the prediction without detection",
     "frames_corrupt": "frames that could not be decoded",
     "reconnects": "times the camera was reopened",
+    "runs": "continuous stretches of input: a loop, a camera back after a long gap or a new frame size begins the next",
     "updates_published": "updates published",
 }
 

@@ -109,6 +109,7 @@ class Tracker:
         kalman: KalmanFilter | None = None,
         height: float | None = None,
         chart_beyond_deg: float = 90.0,
+        first_id: int = 1,
     ):
         self.width = width
         self.height = height
@@ -129,8 +130,13 @@ class Tracker:
         self.gating_threshold = CHI2INV95[2 if gate_position_only else 4]
         self.tracks: list[Track] = []
         self.frame = 0
-        self._next_id = 1
+        self._next_id = first_id
         self._ctx_cache: dict | None = None
+
+    @property
+    def next_id(self) -> int:
+        """The id the next new track gets (a tracker built for a new run starts from here: no id means two people)."""
+        return self._next_id
 
     # -- per frame --------------------------------------------------------------------------
     def predict(self, detection_follows: bool = True, coverage: Coverage | None = None) -> None:

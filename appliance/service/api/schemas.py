@@ -36,6 +36,10 @@ class CameraOut(BaseModel):
 class TracksOut(BaseModel):
     frame: int = Field(description="source frame index, -1 before the first frame")
     seq: int | None = Field(None, description="update sequence number, from 1")
+    run: int | None = Field(
+        None,
+        description="the continuous stretch of input, from 1: a loop, a camera back after a long gap or a new frame size begins the next, and every track ends",
+    )
     timestamp: float | None = Field(description="capture wall-clock time, seconds since the epoch")
     size: list[int] | None = Field(description="panorama width, height")
     detected: bool = Field(description="whether the detector ran on this frame (else the tracks coast on their prediction)")

@@ -17,6 +17,7 @@ router = APIRouter(tags=["tracks"])
 NO_FRAME_YET: dict[str, object] = {
     "frame": -1,
     "seq": None,
+    "run": None,
     "timestamp": None,
     "size": None,
     "detected": False,
