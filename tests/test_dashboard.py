@@ -3,8 +3,10 @@
 import os
 import shutil
 import socket
+import statistics
 import subprocess
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -56,10 +58,11 @@ def browser():
 class ServerThread:
     """uvicorn serving the API over a fast service, on a fixed port so a restart is the same address."""
 
-    def __init__(self, port: int, token: str = ""):
+    def __init__(self, port: int, token: str = "", factory=None, min_tracks: int = 2):
         import uvicorn
 
-        self.service = fast_service(factory=synthetic_factory(fps=15.0))
+        self.service = fast_service(factory=factory or synthetic_factory(fps=15.0))
+        self.min_tracks = min_tracks
         app = create_app(self.service, token)
         self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
         self.thread = threading.Thread(target=self.server.run, daemon=True)
@@ -67,7 +70,9 @@ class ServerThread:
     def start(self):
         self.thread.start()
         assert wait_for(lambda: self.server.started, timeout=15)
-        assert wait_for(lambda: self.service.published is not None and len(self.service.published.result.tracks) >= 2, timeout=20)
+        assert wait_for(
+            lambda: self.service.published is not None and len(self.service.published.result.tracks) >= self.min_tracks, timeout=20
+        )
         return self
 
     def stop(self):
@@ -220,11 +225,12 @@ def test_dashboard_draws_a_box_around_the_nadir_and_one_across_the_seam(browser)
         assert wait_for(lambda: browser.find_element("id", "connection").text == "live", timeout=15)
         alpha = browser.execute_script(
             """
-            state.size = [1280, 640];
-            state.tracks = [
+            refreshPanorama = () => {};  // the picture stays: only these boxes are drawn
+            shown.seq = -1;
+            shown.msg = {seq: -1, size: [1280, 640], tracks: [
               {id: 1, box: [0, 560, 1280, 80], yaw: 90, pitch: -85, height_deg: 10, age: 1, last_seen: 0},
               {id: 2, box: [1250, 300, 60, 100], yaw: 179, pitch: -10, height_deg: 20, age: 1, last_seen: 0},
-            ];
+            ]};
             drawOverlay();
             const c = document.getElementById('overlay'), ctx = c.getContext('2d');
             const sx = c.width / 1280, sy = c.height / 640;
@@ -243,5 +249,71 @@ def test_dashboard_draws_a_box_around_the_nadir_and_one_across_the_seam(browser)
         assert alpha["centre"] > 0  # the marker at the person's yaw and pitch
         assert alpha["dashed"] > 20  # the strip's top edge runs dashed across the whole width
         assert alpha["left_edge"] > 0 and alpha["right_edge"] > 0 and alpha["middle"] == 0
+    finally:
+        srv.stop()
+
+
+FAST_WALKER_DPS = 90.0  # a quarter turn a second: a picture 0.3 s older than its boxes would put them 27 degrees off
+
+
+def fast_walker_factory():
+    """The synthetic scene with one person in pure red walking fast around the camera."""
+    from appliance.camera.synthetic import SyntheticSource, Walker
+
+    def factory():
+        src = SyntheticSource(width=640, height=320, fps=15.0, paced=True)
+        src.walkers = [Walker(0.0, FAST_WALKER_DPS, 0.0, 40.0, (0, 0, 255))]
+        return src
+
+    factory.uri = "synthetic"
+    return factory
+
+
+# In the page: the person in the picture shown (the circular mean of its red pixels' columns) and the box drawn over
+# it (the circular mean of the overlay's columns along the person's middle row, which cross only the box's two sides),
+# both as degrees of yaw; read in one script, so both are of the same moment.
+MEASURE_JS = """
+const img = document.getElementById('panorama'), c = document.getElementById('overlay');
+if (!img.naturalWidth || !c.width) return null;
+const W = c.width, H = c.height, row = Math.round(H / 2);
+const t = document.createElement('canvas'); t.width = W; t.height = H;
+const tx = t.getContext('2d'); tx.drawImage(img, 0, 0, W, H);
+const pic = tx.getImageData(0, row - 3, W, 7).data, over = c.getContext('2d').getImageData(0, row, W, 1).data;
+const mean = (cols) => {
+  if (!cols.length) return null;
+  let s = 0, k = 0;
+  for (const x of cols) { const a = 2 * Math.PI * (x + 0.5) / W; s += Math.sin(a); k += Math.cos(a); }
+  return (Math.atan2(s, k) * 180 / Math.PI + 360) % 360;
+};
+const red = [], drawn = [];
+for (let y = 0; y < 7; y++) for (let x = 0; x < W; x++) {
+  const i = 4 * (y * W + x);
+  if (pic[i] > 170 && pic[i + 1] < 90 && pic[i + 2] < 90) red.push(x);
+}
+for (let x = 0; x < W; x++) if (over[4 * x + 3] > 0) drawn.push(x);
+return {person: mean(red), box: mean(drawn), sides: drawn.length, seq: Number(img.dataset.seq), drawn_seq: Number(c.dataset.seq)};
+"""
+
+
+def test_the_boxes_drawn_sit_on_the_person_in_the_picture_shown(browser):
+    """A person walking a quarter turn a second: the box drawn over the panorama is where the person is in the
+    picture the page shows, not where they are in the newest message (the picture is always a little older)."""
+    port = free_port()
+    srv = ServerThread(port, factory=fast_walker_factory(), min_tracks=1).start()
+    try:
+        browser.get(f"http://127.0.0.1:{port}/")
+        assert wait_for(lambda: browser.find_element("id", "connection").text == "live", timeout=15)
+        offsets, matched = [], 0
+        end = time.monotonic() + 30
+        while len(offsets) < 25 and time.monotonic() < end:
+            m = browser.execute_script(MEASURE_JS)
+            if m and m["person"] is not None and m["box"] is not None and m["sides"] >= 2:
+                offsets.append(abs((m["box"] - m["person"] + 180.0) % 360.0 - 180.0))
+                matched += m["seq"] == m["drawn_seq"]
+            time.sleep(0.17)
+        assert len(offsets) >= 15, f"only {len(offsets)} measurements with a person and a box"
+        median = statistics.median(offsets)
+        assert median < 2.0, f"boxes {median:.1f} degrees off the person (median of {len(offsets)}; all {sorted(offsets)})"
+        assert matched >= 0.8 * len(offsets), f"the drawn update was the picture's in only {matched} of {len(offsets)}"
     finally:
         srv.stop()

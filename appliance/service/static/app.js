@@ -1,5 +1,7 @@
 // Live dashboard: panorama snapshots, tracks from the /ws/tracks WebSocket drawn on a canvas,
 // a top-down view of bearings, the track list and /stats. Reconnects when the socket drops.
+// The boxes drawn on the panorama are those of the frame the picture shows: each snapshot says its
+// update number (X-Seq), the page keeps the last seconds of messages and draws the matching one.
 "use strict";
 
 const token = new URLSearchParams(location.search).get("token");
@@ -7,17 +9,49 @@ const withToken = (path) => token ? `${path}${path.includes("?") ? "&" : "?"}tok
 const $ = (id) => document.getElementById(id);
 
 const state = { tracks: [], size: [1280, 720], frame: -1, connected: false };
+// The messages of the last few seconds by seq, and what the panorama shows now.
+const recent = new Map();
+const RECENT_MAX = 150;
+const shown = { seq: null, frame: null, msg: null, url: null };
 
 // Same hue per ID as the server's drawings.
 function colorFor(id) { return `hsl(${(id * 47 * 2) % 360}, 85%, 55%)`; }
 
 // -- panorama: a fresh snapshot as soon as the previous one has loaded ----------------------------
-function refreshPanorama() {
-  const img = $("panorama");
-  const next = new Image();
-  next.onload = () => { img.src = next.src; setTimeout(refreshPanorama, 200); };
-  next.onerror = () => setTimeout(refreshPanorama, 1000);
-  next.src = withToken(`/snapshot.jpg?raw=1&t=${Date.now()}`);
+// fetched (not an <img> URL) so that its X-Seq header is read: the overlay is that frame's message
+async function refreshPanorama() {
+  try {
+    const r = await fetch(withToken("/snapshot.jpg?raw=1"), { cache: "no-store" });
+    if (!r.ok) throw new Error(`snapshot ${r.status}`);
+    const seq = Number(r.headers.get("X-Seq")), frame = Number(r.headers.get("X-Frame"));
+    const url = URL.createObjectURL(await r.blob());
+    const next = new Image();
+    await new Promise((resolve, reject) => { next.onload = resolve; next.onerror = reject; next.src = url; });
+    const img = $("panorama");
+    img.src = url;
+    img.dataset.seq = String(seq); img.dataset.frame = String(frame);
+    if (shown.url) URL.revokeObjectURL(shown.url);
+    Object.assign(shown, { seq, frame, url, msg: matching(seq) });
+    drawOverlay();
+    setTimeout(refreshPanorama, 200);
+  } catch (e) {
+    setTimeout(refreshPanorama, 1000);
+  }
+}
+
+// The message of update ``seq``; one not received (yet, or dropped for a slow page) is the nearest by seq.
+function matching(seq) {
+  if (recent.has(seq)) return recent.get(seq);
+  let best = null;
+  for (const [s, m] of recent) if (best === null || Math.abs(s - seq) < Math.abs(best.seq - seq)) best = m;
+  return best;
+}
+
+function remember(msg) {
+  recent.set(msg.seq, msg);
+  while (recent.size > RECENT_MAX) recent.delete(recent.keys().next().value);
+  // the picture came before its message: draw the boxes once it is here
+  if (shown.seq === msg.seq && shown.msg !== msg) { shown.msg = msg; drawOverlay(); }
 }
 
 // -- drawing ---------------------------------------------------------------------------------
@@ -26,11 +60,14 @@ function drawOverlay() {
   const rect = canvas.getBoundingClientRect();
   canvas.width = rect.width; canvas.height = rect.height;
   const ctx = canvas.getContext("2d");
-  const [W, H] = state.size;
-  const sx = canvas.width / W, sy = canvas.height / H;
   ctx.clearRect(0, 0, canvas.width, canvas.height);
+  const msg = shown.msg;
+  canvas.dataset.seq = msg ? String(msg.seq) : "";
+  if (!msg) return;
+  const [W, H] = msg.size || state.size;
+  const sx = canvas.width / W, sy = canvas.height / H;
   ctx.lineWidth = 2; ctx.font = "12px system-ui";
-  for (const t of state.tracks) {
+  for (const t of msg.tracks) {
     const [x, y, w, h] = t.box;
     ctx.strokeStyle = ctx.fillStyle = colorFor(t.id);
     if (w >= W - 0.5) {
@@ -96,7 +133,8 @@ $("tracks").addEventListener("click", (ev) => {
   $("follow").src = following === null ? "" : withToken(`/tracks/${following}/stream.mjpeg?w=320&h=240`);
 });
 
-function render() { drawOverlay(); drawPolar(); renderList(); }
+// The list and the bearings are the newest update; the panorama's boxes wait for their picture.
+function render() { drawPolar(); renderList(); }
 
 // -- live updates -------------------------------------------------------------------------------
 let retryMs = 500;
@@ -107,6 +145,7 @@ function connect() {
   ws.onmessage = (ev) => {
     const msg = JSON.parse(ev.data);
     state.tracks = msg.tracks; state.size = msg.size || state.size; state.frame = msg.frame;
+    remember(msg);
     render();
   };
   ws.onclose = () => {
@@ -147,7 +186,7 @@ async function poll() {
   setTimeout(poll, 1000);
 }
 
-window.addEventListener("resize", render);
+window.addEventListener("resize", () => { drawOverlay(); render(); });
 refreshPanorama();
 connect();
 poll();
