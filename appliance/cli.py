@@ -358,7 +358,7 @@ def cmd_stitch(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-    """Fit a dual-fisheye profile to a camera's own frames; write it only if it is better than the start."""
+    """Fit a dual-fisheye profile to a camera's own frames; write the better of the fit and the start (judged on held-out data)."""
     from .camera.calibrate import calibrate, profile_toml
     from .camera.profiles import load_profile
     from .camera.stills import sample_frames
@@ -368,26 +368,48 @@ def cmd_calibrate(args) -> int:
         raise ApplianceError(f"profile {start.name} is {start.layout}: nothing to calibrate")
     frames = sample_frames(args.input, args.frames)
     result = calibrate(start, frames, refine=not args.no_refine)
-
-    def seams(v: list[float]) -> str:
-        return ", ".join(f"{name} {d:.2f} deg" for name, d in zip(("east", "west"), v))
-
-    print(f"{len(frames)} frame{'s' if len(frames) != 1 else ''} of {frames[0].shape[1]}x{frames[0].shape[0]}, {result.seconds:.1f} s")
-    print(f"seam misalignment: before {seams(result.before_deg)}; after {seams(result.after_deg)}")
-    print(
-        f"feature matches {result.matches} ({result.inliers} kept), median ray angle "
-        f"{result.ray_error_before_deg:.2f} -> {result.ray_error_after_deg:.2f} deg"
-    )
-    for note in result.notes:
-        print(f"note: {note}")
-    if not result.improved:
-        raise ApplianceError(f"the calibration is not better than profile {start.name}: nothing written")
     out = Path(args.output)
     source = Path(args.input).name
-    fitted = result.profile.model_copy(update={"name": out.stem, "description": f"{start.description} (calibrated on {source})".strip()})
+    if result.improved:
+        written = "fit"
+        description = f"{start.description} (calibrated on {source})".strip()
+    else:  # the start's lenses, gains and settings as they were: only the name, this note and the measured residual change
+        written = "start"
+        description = f"{start.description} (checked on {source}: kept, the fit was not better)".strip()
+    best = result.profile.model_copy(update={"name": out.stem, "description": description})
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(profile_toml(fitted))
-    print(f"profile -> {out}")
+    out.write_text(profile_toml(best))
+    if args.json:
+        summary: dict = {"written": written, "output": str(out), "profile": best.name, "start_profile": start.name}
+        summary.update(input=str(args.input), frames=len(frames), frame_size=[frames[0].shape[1], frames[0].shape[0]], **result.summary())
+        print(json.dumps(summary, indent=2))
+        return 0
+
+    def seams(v: list[float], unit: str = " deg") -> str:
+        return ", ".join(f"{name} {d:.2f}{unit}" for name, d in zip(("east", "west"), v))
+
+    def both(label: str, before: list[float], after: list[float], unit: str = " deg") -> str:
+        return f"{label}: before {seams(before, unit)}; after {seams(after, unit)}"
+
+    print(f"{len(frames)} frame{'s' if len(frames) != 1 else ''} of {frames[0].shape[1]}x{frames[0].shape[0]}, {result.seconds:.1f} s")
+    print(
+        f"feature matches {result.matches}: {result.fit_matches} in the fitted bands of the overlap ({result.inliers} kept), "
+        f"{result.held_out_matches} in the held-out bands"
+    )
+    print("in-sample (the fit saw these):")
+    print(f"  fitted matches' median ray angle: before {result.ray_error_before_deg:.2f} deg, after {result.ray_error_after_deg:.2f} deg")
+    print("  " + both("seam misalignment, whole band (half of it fitted)", result.before_deg, result.after_deg))
+    print("held-out (bands of the overlap the fit never saw):")
+    print(
+        f"  held-out matches' median ray angle: before {result.held_out_ray_before_deg:.2f} deg, "
+        f"after {result.held_out_ray_after_deg:.2f} deg"
+    )
+    print("  " + both("held-out seam misalignment", result.held_out_before_deg, result.held_out_after_deg))
+    print("  " + both("held-out zero-shift gradient correlation", result.held_out_corr_before, result.held_out_corr_after, ""))
+    for note in result.notes:
+        print(f"note: {note}")
+    what = "the fit" if result.improved else f"profile {start.name} unchanged"
+    print(f"wrote {what} -> {out}: {result.reason}")
     return 0
 
 
@@ -689,12 +711,15 @@ def _add_camera_and_service_commands(sub) -> None:
     st.add_argument("--max-frames", type=int, default=None)
     st.set_defaults(func=cmd_stitch)
 
-    ca = sub.add_parser("calibrate", help="fit a dual-fisheye camera profile to the camera's own frames (written only if better)")
+    ca = sub.add_parser(
+        "calibrate", help="fit a dual-fisheye camera profile to the camera's own frames; write the fit, or the start where it is better"
+    )
     ca.add_argument("--input", required=True, help="VIDEO, IMAGE or image folder of dual-fisheye frames from the camera")
     ca.add_argument("--profile", required=True, help="starting profile (a shipped name or a .toml path)")
     ca.add_argument("--output", required=True, help="NEW.toml to write")
     ca.add_argument("--frames", type=int, default=10, help="frames taken evenly from a video or folder")
     ca.add_argument("--no-refine", action="store_true", help="features only, without the gradient refinement (faster)")
+    ca.add_argument("--json", action="store_true", help="print one JSON object (what was written, the figures, the path) instead of text")
     ca.set_defaults(func=cmd_calibrate)
 
     cm = sub.add_parser("cameras", help="list the spherical cameras attached and their profiles")

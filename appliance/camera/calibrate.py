@@ -13,8 +13,13 @@
 4. The lenses' fall-off where the overlap shows one (``seam.fit_falloff``), then an exposure gain per
    lens and channel from the overlap (``seam.exposure_gains``).
 
-The result is judged by an independent measure, the gradient alignment at each seam
-(``seam.seam_misalignment``); a fit that is not better than the start is not kept.
+Held out: the overlap is cut along each seam into bands of pitch (``sector_fold``: 5 deg wide,
+alternate bands). The feature fit (step 3) and the gradient refinement (``refine_on_gradients``) see
+only the fitted bands: their matches, their gradients. The result is judged in the held-out bands,
+which the fit never saw: the median ray angle of the matches there, and the gradient alignment there
+(``seam.seam_misalignment`` on those rows: the best shift, and the correlation at zero shift). The fit
+is kept only where both held-out figures (ray angle, shift) are at least as good as the start's;
+otherwise the start is. The whole-band seam figure is reported too, but half of it is in-sample.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from .lens import focal_px, fov_for_focal, project, unproject
 from .profiles import Profile
 from .seam import (
     FALLOFF_MIN,
+    PitchFilter,
     exposure_gains,
     fit_falloff,
     lens_view,
@@ -141,21 +147,65 @@ def detect_circles(frames: list[np.ndarray], profile: Profile, notes: list[str] 
 
 @dataclass
 class Matches:
-    """Matched points of the two lenses, as frame pixels (N, 2) each, with a weight (N,) and a seam index (N,)."""
+    """Matched points of the two lenses, as frame pixels (N, 2) each, with a weight (N,), a seam index (N,) and
+    the pitch (N,, degrees) along the seam where the match lies (as the profile that found it puts it)."""
 
     lens0: np.ndarray
     lens1: np.ndarray
     weight: np.ndarray
     seam: np.ndarray
+    pitch: np.ndarray
 
     def __len__(self) -> int:
         return len(self.weight)
 
+    def subset(self, keep: np.ndarray) -> Matches:
+        return Matches(*(getattr(self, n)[keep] for n in _MATCH_FIELDS))
+
     @staticmethod
     def join(parts: list[Matches]) -> Matches:
         if not parts:
-            return Matches(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0, int))
-        return Matches(*(np.concatenate([getattr(m, n) for m in parts]) for n in ("lens0", "lens1", "weight", "seam")))
+            return Matches(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0, int), np.zeros(0))
+        return Matches(*(np.concatenate([getattr(m, n) for m in parts]) for n in _MATCH_FIELDS))
+
+
+_MATCH_FIELDS = ("lens0", "lens1", "weight", "seam", "pitch")
+
+
+# -- held-out sectors ---------------------------------------------------------------------------------
+
+#: the overlap is cut along the seams into bands of pitch this wide; alternate bands are fitted and held out
+SECTOR_DEG = 5.0
+#: what lies this close to a band's edge counts in neither (a gradient's support, blur and Sobel, spans 0.4 deg)
+SECTOR_GUARD_DEG = 0.5
+#: fewest matches (all seams, all frames) in the fitted bands a fit is made from, and in the held-out bands
+MIN_FITTED = 8
+MIN_HELD_OUT = 6
+#: how much further apart (median, degrees) the gradient refinement may move the fitted matches' rays and be kept
+REFINE_SLACK_DEG = 0.05
+
+
+def sector_fold(pitch_deg: np.ndarray) -> np.ndarray:
+    """(...) int: 0 for a pitch in a fitted band, 1 in a held-out band, -1 within the guard of a band's edge.
+
+    Bands are SECTOR_DEG wide from the pole, so that the horizon is an edge: [-5, 0) is fitted, [0, 5) held out.
+    A scene point lies in the same band in every frame of a fixed camera, so no frame leaks it across.
+    """
+    p = np.asarray(pitch_deg, dtype=np.float64) + 90.0
+    band = np.floor(p / SECTOR_DEG)
+    into = p - band * SECTOR_DEG
+    guard = (into < SECTOR_GUARD_DEG) | (into > SECTOR_DEG - SECTOR_GUARD_DEG)
+    return np.where(guard, -1, (band % 2).astype(int))
+
+
+def fitted_band(pitch_deg: np.ndarray) -> np.ndarray:
+    """The pitches the fit may use (``seam.PitchFilter``)."""
+    return sector_fold(pitch_deg) == 0
+
+
+def held_out_band(pitch_deg: np.ndarray) -> np.ndarray:
+    """The pitches only the held-out figures read (``seam.PitchFilter``)."""
+    return sector_fold(pitch_deg) == 1
 
 
 def _far_weight(pitch_deg: np.ndarray) -> np.ndarray:
@@ -203,8 +253,9 @@ def match_overlap(
             x, y, _ = project(d, profile.lenses[k], h)
             pts.append((np.stack([x, y], axis=-1), np.degrees(pitch_d)))
         near = np.abs(uv0 - uv1).max(axis=1) * res_deg < 2 * search_deg  # a match across the patch is a false one
-        weight = _far_weight(0.5 * (pts[0][1] + pts[1][1]))
-        parts.append(Matches(pts[0][0][near], pts[1][0][near], weight[near], np.full(int(near.sum()), s)))
+        pitch = 0.5 * (pts[0][1] + pts[1][1])
+        weight = _far_weight(pitch)
+        parts.append(Matches(pts[0][0][near], pts[1][0][near], weight[near], np.full(int(near.sum()), s), pitch[near]))
     return Matches.join(parts)
 
 
@@ -250,14 +301,15 @@ def fit_lenses(matches: Matches, start: Profile, frame_h: float) -> tuple[Profil
         x = least_squares(residuals, x, args=(use,), loss="soft_l1", f_scale=f_scale, x_scale=scale, max_nfev=200).x
         err = ray_angles_deg(matches, _with_params(start, x, frame_h), frame_h)
         new_use = err < max(cut, 3.0 * float(np.median(err)))
-        if new_use.sum() < MIN_MATCHES // 2:
+        if new_use.sum() < MIN_FITTED:
             break
         use = new_use
     return _with_params(start, x, frame_h), use
 
 
-def refine_on_gradients(frames: list[np.ndarray], start: Profile, max_evals: int = 120) -> Profile:
-    """``start`` moved (shared focal length, lens 1's rotation) to maximise the seams' gradient correlation.
+def refine_on_gradients(frames: list[np.ndarray], start: Profile, max_evals: int = 120, pitch_keep: PitchFilter | None = None) -> Profile:
+    """``start`` moved (shared focal length, lens 1's rotation) to maximise the seams' gradient correlation
+    (in the bands of pitch ``pitch_keep`` keeps, all without one).
 
     What features leave: a seam with few matches, or matches spread unevenly along it. Powell's
     method, a few tenths of a degree around the feature fit.
@@ -272,7 +324,7 @@ def refine_on_gradients(frames: list[np.ndarray], start: Profile, max_evals: int
             p = _with_params(start, x0 + z * steps, h)
         except ValueError:
             return 10.0
-        return -float(np.mean([np.mean(seam_correlation(f, p)) for f in frames]))
+        return -float(np.mean([np.mean(seam_correlation(f, p, pitch_keep=pitch_keep)) for f in frames]))
 
     res = minimize(cost, np.zeros(4), method="Powell", options={"maxfev": max_evals, "xtol": 0.05, "ftol": 1e-4})
     return _with_params(start, x0 + res.x * steps, h)
@@ -282,34 +334,81 @@ def refine_on_gradients(frames: list[np.ndarray], start: Profile, max_evals: int
 
 
 @dataclass
-class CalibrationResult:
-    """What ``calibrate`` found; misalignments are [east, west] degrees, averaged over the frames."""
+class SeamFigures:
+    """How the two lenses agree at the [east, west] seam, averaged over the frames (unmeasurable frames left out)."""
 
-    profile: Profile  # the better of the start and the fit
+    shift_deg: list[float]  # the shift (degrees) that best aligns their gradients: nan where no frame has texture
+    zero_corr: list[float]  # the gradients' NCC where the profile puts them (no shift), -1..1
+
+
+def seam_figures(frames: list[np.ndarray], profile: Profile, pitch_keep: PitchFilter | None = None) -> SeamFigures:
+    """``seam.seam_misalignment`` over ``frames``, in the bands of pitch ``pitch_keep`` keeps (all without one)."""
+    per = [seam_misalignment(f, profile, pitch_keep=pitch_keep) for f in frames]
+
+    def mean(values: list[float]) -> float:
+        ok = [v for v in values if math.isfinite(v)]
+        return float(np.mean(ok)) if ok else math.nan
+
+    return SeamFigures(
+        [mean([p[s].degrees for p in per]) for s in range(2)],
+        [mean([p[s].zero_score for p in per]) for s in range(2)],
+    )
+
+
+def measure(frames: list[np.ndarray], profile: Profile, pitch_keep: PitchFilter | None = None) -> list[float]:
+    """[east, west] seam misalignment (degrees) averaged over the frames; unmeasurable frames left out."""
+    return seam_figures(frames, profile, pitch_keep).shift_deg
+
+
+@dataclass
+class CalibrationResult:
+    """What ``calibrate`` found; seam figures are [east, west], averaged over the frames.
+
+    The fit sees only the fitted bands of the overlap (``sector_fold``): its feature matches there and,
+    in the refinement, the gradients there. The ``held_out_*`` figures are read in the other bands,
+    which the fit never saw; the whole band (``before_deg`` / ``after_deg``, what the daemon's live
+    check measures) is half in-sample.
+    """
+
+    profile: Profile  # the start, or the fit where the held-out figures are at least as good as the start's
     start: Profile
-    before_deg: list[float]
-    after_deg: list[float]
-    improved: bool
-    matches: int
-    inliers: int
-    ray_error_before_deg: float  # median angle between matched rays
-    ray_error_after_deg: float
+    before_deg: list[float]  # seam misalignment over the whole band (half of it fitted): the start
+    after_deg: list[float]  # the same, the fit (whether kept or not)
+    improved: bool  # the fit is kept (``profile`` is the fit)
+    matches: int  # all matches; the fitted and the held-out bands' are ``fit_matches`` and ``held_out_matches``
+    inliers: int  # fitted matches the fit kept
+    ray_error_before_deg: float  # median angle between the rays of the fitted matches (in-sample): the start
+    ray_error_after_deg: float  # the same, the fit
+    held_out_before_deg: list[float]  # seam misalignment in the held-out bands: the start
+    held_out_after_deg: list[float]  # the same, the fit
+    held_out_corr_before: list[float]  # zero-shift gradient correlation in the held-out bands: the start
+    held_out_corr_after: list[float]
+    held_out_ray_before_deg: float  # median angle between the rays of the held-out matches: the start
+    held_out_ray_after_deg: float
+    fit_matches: int
+    held_out_matches: int
+    reason: str  # why ``profile`` is the fit or the start
     seconds: float
     notes: list[str] = field(default_factory=list)
 
+    def summary(self) -> dict:
+        """The figures as plain JSON-able values (nan as None)."""
 
-def measure(frames: list[np.ndarray], profile: Profile) -> list[float]:
-    """[east, west] seam misalignment (degrees) averaged over the frames; unmeasurable frames left out."""
-    per = np.array([[s.degrees for s in seam_misalignment(f, profile)] for f in frames], dtype=np.float64)
-    out = []
-    for col in per.T:
-        ok = col[np.isfinite(col)]
-        out.append(float(ok.mean()) if len(ok) else math.nan)
-    return out
+        def clean(v):
+            if isinstance(v, list):
+                return [clean(x) for x in v]
+            return None if isinstance(v, float) and not math.isfinite(v) else (round(v, 4) if isinstance(v, float) else v)
+
+        keys = [k for k in self.__dataclass_fields__ if k not in ("profile", "start")]
+        return {k: clean(getattr(self, k)) for k in keys}
 
 
 def _total(deg: list[float]) -> float:
     return float(sum(UNMEASURED_DEG if not math.isfinite(v) else v for v in deg))
+
+
+def _median_ray_deg(matches: Matches, profile: Profile, frame_h: float) -> float:
+    return float(np.median(ray_angles_deg(matches, profile, frame_h))) if len(matches) else math.nan
 
 
 def calibrate(
@@ -318,8 +417,9 @@ def calibrate(
     """Fit ``start`` (a dual-fisheye profile) to ``frames`` (dual-fisheye BGR images of one camera).
 
     Raises SourceError on frames the profile cannot describe (aspect), blank frames and an overlap with
-    too few features to fit anything. ``result.profile`` is never worse than ``start`` by the seam
-    measure: when the fit does not improve it, it is ``start`` and ``improved`` is False.
+    too few features to fit anything. The fit uses the fitted bands of the overlap only; ``result.profile``
+    is the fit where, in the held-out bands, both its seam misalignment (summed over the seams) and its
+    feature residual are at least as good as the start's, and ``start`` otherwise (``improved`` False).
     """
     t0 = time.perf_counter()
     if start.layout != "dual_fisheye":
@@ -334,34 +434,77 @@ def calibrate(
     h = float(frames[0].shape[0])
     notes: list[str] = []
     before = measure(frames, start)
+    held_before = seam_figures(frames, start, held_out_band)
     base = detect_circles(frames, start, notes) if circles else start
     matches = Matches.join([match_overlap(f, base) for f in frames])
     if len(matches) < MIN_MATCHES:
         raise SourceError(
             f"only {len(matches)} feature matches where the lenses overlap (at least {MIN_MATCHES}): featureless or blank input"
         )
-    err_before = float(np.median(ray_angles_deg(matches, start, h)))
-    fitted, inliers = fit_lenses(matches, base, h)
+    fold = sector_fold(matches.pitch)
+    fit_m, held_m = matches.subset(fold == 0), matches.subset(fold == 1)
+    if len(fit_m) < MIN_FITTED or len(held_m) < MIN_HELD_OUT:
+        raise SourceError(
+            f"only {len(fit_m)} feature matches in the fitted bands of the overlap and {len(held_m)} in the held-out ones "
+            f"(at least {MIN_FITTED} and {MIN_HELD_OUT}): featureless or blank input"
+        )
+    fitted, inliers = fit_lenses(fit_m, base, h)
     if refine:
         # three frames say as much about the gradients as ten (the camera is the same), at a third of the cost
-        refined = refine_on_gradients(frames[:: max(1, len(frames) // 3)][:3], fitted)
-        if _total(measure(frames, refined)) < _total(measure(frames, fitted)):
-            fitted = refined
-        else:
+        refined = refine_on_gradients(frames[:: max(1, len(frames) // 3)][:3], fitted, pitch_keep=fitted_band)
+        # judged on the fitted bands only (the held-out ones stay unseen): the gradients must agree better, and the
+        # matches must not disagree more (gradients alone follow a near object's parallax: the holder, say)
+        spread = [_median_ray_deg(fit_m, p, h) for p in (fitted, refined)]
+        if _total(measure(frames, refined, fitted_band)) >= _total(measure(frames, fitted, fitted_band)):
             notes.append("the gradient refinement did not improve the feature fit: left out")
-    err_after = float(np.median(ray_angles_deg(matches, fitted, h)[inliers]))
+        elif spread[1] > spread[0] + REFINE_SLACK_DEG:
+            notes.append(
+                f"the gradient refinement moved the fitted matches apart ({spread[0]:.2f} -> {spread[1]:.2f} deg median): left out"
+            )
+        else:
+            fitted = refined
     if exposure:
         fitted = _with_falloff(frames, fitted, notes)
         gains = exposure_gains(frames, fitted)
         fitted = Profile(**{**fitted.model_dump(), "lenses": [{**ln.model_dump(), **_rounded(g)} for ln, g in zip(fitted.lenses, gains)]})
     after = measure(frames, fitted)
-    improved = _total(after) < _total(before)
-    if not improved:
-        notes.append(f"the fit ({_total(after):.2f} deg over both seams) is not better than the start ({_total(before):.2f} deg)")
+    held_after = seam_figures(frames, fitted, held_out_band)
+    ray = [_median_ray_deg(m, p, h) for m in (fit_m, held_m) for p in (start, fitted)]
+    seams = (_total(held_after.shift_deg), _total(held_before.shift_deg))
+    seams_ok, rays_ok = seams[0] <= seams[1], ray[3] <= ray[2]
+    improved = seams_ok and rays_ok
+    figures = (
+        f"held-out seam misalignment {seams[0]:.2f} deg over both seams against {seams[1]:.2f}, "
+        f"held-out feature residual {ray[3]:.2f} deg against {ray[2]:.2f}"
+    )
+    if improved:
+        reason = f"the fit is at least as good as the start on data it was not fitted on ({figures})"
+    else:
+        worse = " and ".join(w for w, ok in (("seam misalignment", seams_ok), ("feature residual", rays_ok)) if not ok)
+        reason = f"the fit's held-out {worse} {'is' if seams_ok or rays_ok else 'are'} worse than the start's ({figures})"
     best = fitted if improved else start
     best = best.model_copy(update={"seam_residual_deg": [round(v, 3) for v in (after if improved else before)]})
     return CalibrationResult(
-        best, start, before, after, improved, len(matches), int(inliers.sum()), err_before, err_after, time.perf_counter() - t0, notes
+        profile=best,
+        start=start,
+        before_deg=before,
+        after_deg=after,
+        improved=improved,
+        matches=len(matches),
+        inliers=int(inliers.sum()),
+        ray_error_before_deg=ray[0],
+        ray_error_after_deg=ray[1],
+        held_out_before_deg=held_before.shift_deg,
+        held_out_after_deg=held_after.shift_deg,
+        held_out_corr_before=held_before.zero_corr,
+        held_out_corr_after=held_after.zero_corr,
+        held_out_ray_before_deg=ray[2],
+        held_out_ray_after_deg=ray[3],
+        fit_matches=len(fit_m),
+        held_out_matches=len(held_m),
+        reason=reason,
+        seconds=time.perf_counter() - t0,
+        notes=notes,
     )
 
 

@@ -17,6 +17,7 @@ Seam patches are small equirect grids around a seam: columns are yaw, rows pitch
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -29,6 +30,8 @@ from .profiles import Profile
 BLACK_LEVEL = 12.0
 #: pixels this bright are clipped: their ratio says nothing about exposure
 SATURATED = 245.0
+#: which pitches (degrees, an array) of a seam band count: a bool array of the same shape
+PitchFilter = Callable[[np.ndarray], np.ndarray]
 
 
 def seam_yaws_deg(profile: Profile) -> tuple[float, float]:
@@ -107,6 +110,7 @@ class SeamShift:
     yaw_deg: float
     pitch_deg: float
     score: float  # peak NCC of the gradients, 0..1; nan shifts when the overlap has no texture
+    zero_score: float = math.nan  # NCC of the gradients where the profile puts them (no shift)
 
     @property
     def degrees(self) -> float:
@@ -132,12 +136,14 @@ def seam_misalignment(
     pitch_half_deg: float = 45.0,
     res_deg: float = 0.1,
     min_score: float = 0.2,
+    pitch_keep: PitchFilter | None = None,
 ) -> list[SeamShift]:
     """[east, west] shifts that best align lens 1's gradients to lens 0's in the overlap of ``frame`` (H, W, 3).
 
     The template is lens 0's view of the overlap (at most 3 deg either side of the seam, pitch within
-    ``pitch_half_deg``); it is searched for in lens 1's view ``search_deg`` around, by masked NCC of
-    gradient magnitudes (exposure does not move the peak; black pixels never count).
+    ``pitch_half_deg``; with ``pitch_keep``, only the rows whose pitch it keeps); it is searched for in lens
+    1's view ``search_deg`` around, by masked NCC of gradient magnitudes (exposure does not move the peak;
+    black pixels never count).
     """
     grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
     tw = float(np.clip(overlap_half_deg(profile) - 0.5, 1.0, 3.0))
@@ -147,27 +153,41 @@ def seam_misalignment(
         small = patch_directions(yaw, tw, pitch_half_deg, res_deg)
         g0, m0 = _gradient(*lens_view(grey, profile, 0, small))
         g1, m1 = _gradient(*lens_view(grey, profile, 1, big))
-        if m0.sum() < 0.2 * m0.size:
+        rows = _kept_rows(pitch_half_deg, res_deg, m0.shape[0], pitch_keep)
+        m0 &= rows[:, None]
+        if m0.sum() < 0.2 * rows.sum() * m0.shape[1]:
             out.append(SeamShift(math.nan, math.nan, 0.0))
             continue
         ncc, n = masked_ncc(g1, m1, g0, m0)
         ncc = np.where(n >= 0.35 * m0.sum(), ncc, -1.0)  # shifts that keep too little of the template say nothing
+        # zero shift: the template sits search_deg / res_deg cells in; rows run down (pitch falls)
+        zero = search_deg / res_deg
+        z = int(round(zero))
+        zero_score = float(ncc[z, z]) if n[z, z] > 100 else math.nan
         r, c = np.unravel_index(int(np.argmax(ncc)), ncc.shape)
         score = float(ncc[r, c])
         if score < min_score:
-            out.append(SeamShift(math.nan, math.nan, max(score, 0.0)))
+            out.append(SeamShift(math.nan, math.nan, max(score, 0.0), zero_score))
             continue
         rr, cc = _subpixel(ncc, int(r), int(c))
-        # zero shift: the template sits search_deg / res_deg cells in; rows run down (pitch falls)
-        zero = search_deg / res_deg
-        out.append(SeamShift((cc - zero) * res_deg, -(rr - zero) * res_deg, score))
+        out.append(SeamShift((cc - zero) * res_deg, -(rr - zero) * res_deg, score, zero_score))
     return out
 
 
-def seam_correlation(frame: np.ndarray, profile: Profile, pitch_half_deg: float = 45.0, res_deg: float = 0.1) -> list[float]:
+def _kept_rows(pitch_half_deg: float, res_deg: float, rows: int, pitch_keep: PitchFilter | None) -> np.ndarray:
+    """(rows,) bool: the rows of a seam patch (``patch_directions``' pitches) that ``pitch_keep`` keeps (all without one)."""
+    if pitch_keep is None:
+        return np.ones(rows, bool)
+    return np.asarray(pitch_keep(pitch_half_deg - (np.arange(rows) + 0.5) * res_deg), bool)
+
+
+def seam_correlation(
+    frame: np.ndarray, profile: Profile, pitch_half_deg: float = 45.0, res_deg: float = 0.1, pitch_keep: PitchFilter | None = None
+) -> list[float]:
     """[east, west] NCC (-1..1) of the two lenses' gradient magnitudes in the overlap, as the profile puts them.
 
     Smooth in the profile's parameters (what a local refinement climbs); 0 where the overlap is empty.
+    With ``pitch_keep``, only the rows whose pitch it keeps count.
     """
     grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
     tw = float(np.clip(overlap_half_deg(profile) - 0.5, 1.0, 3.0))
@@ -175,6 +195,7 @@ def seam_correlation(frame: np.ndarray, profile: Profile, pitch_half_deg: float 
     for yaw in seam_yaws_deg(profile):
         dirs = patch_directions(yaw, tw, pitch_half_deg, res_deg)
         g0, m0 = _gradient(*lens_view(grey, profile, 0, dirs))
+        m0 &= _kept_rows(pitch_half_deg, res_deg, m0.shape[0], pitch_keep)[:, None]
         g1, m1 = _gradient(*lens_view(grey, profile, 1, dirs))
         ncc, n = masked_ncc(g1, m1, g0, m0)
         out.append(float(ncc[0, 0]) if n[0, 0] > 100 else 0.0)
