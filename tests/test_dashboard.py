@@ -107,12 +107,16 @@ def test_dashboard_shows_follows_and_survives_a_restart(browser, tmp_path):
         # it follows them: bearings change as the figures walk
         first = rows(browser)
         assert wait_for(lambda: any(abs(rows(browser).get(i, b) - b) > 1.0 for i, b in first.items()), timeout=10)
+
         # the canvas has boxes drawn, the stats are filled in, the panorama loaded
-        painted = browser.execute_script(
-            "const c = document.getElementById('overlay'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
-            "let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;"
-        )
-        assert painted > 100
+        # (the boxes are drawn once their picture has loaded)
+        def painted() -> int:
+            return browser.execute_script(
+                "const c = document.getElementById('overlay'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;"
+                "let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;"
+            )
+
+        assert wait_for(lambda: painted() > 100, timeout=10), f"{painted()} pixels painted"
         assert wait_for(
             lambda: (
                 browser.execute_script("return document.querySelector('#stats dd[data-key=processed_fps]')?.textContent") not in (None, "–")
