@@ -7,14 +7,20 @@ out-of-range values are errors that name the key (``detection.sections: ...``).
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 from typing import Literal, TypeVar
 
-import tomllib
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from .errors import ConfigError
 from .resources import default_config_path
+
+# The standard library reads TOML from 3.11; Ubuntu 22.04 (ROS 2 Humble, JetPack 6) has 3.10 and tomli, its origin.
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover - exercised on 3.10 only
+    import tomli as tomllib
 
 ModelT = TypeVar("ModelT", bound=BaseModel)
 

@@ -28,6 +28,7 @@ from appliance.camera.profiles import Profile, load_profile
 from appliance.camera.seam import seam_agreement
 from appliance.camera.stitch import render_dual_fisheye
 from appliance.cli import main
+from appliance.config import tomllib
 from appliance.errors import SourceError
 
 
@@ -138,7 +139,7 @@ def test_calibrate_command_writes_a_better_profile_and_refuses_grey(tmp_path, ca
     assert "held-out seam misalignment: before east" in text and "wrote the fit -> " in text and out.exists()
     mine = load_profile(str(out))
     assert mine.name == "mine" and max(mine.seam_residual_deg) < 0.3
-    assert load_profile(str(out)) == Profile(**__import__("tomllib").loads(profile_toml(mine)))
+    assert load_profile(str(out)) == Profile(**tomllib.loads(profile_toml(mine)))
     grey = tmp_path / "grey.png"
     cv2.imwrite(str(grey), np.full((720, 1440, 3), 128, np.uint8))
     bad = tmp_path / "bad.toml"
@@ -212,7 +213,6 @@ def test_the_held_out_figures_are_read_where_the_fit_did_not_look():
 
 def test_profile_toml_survives_quotes_and_backslashes(tmp_path):
     """A description with '"' and '\\' (a Windows path, a quoted model name) reads back unchanged."""
-    import tomllib
 
     nominal = with_lens(load_profile("generic-dfe"), 1, gain_bgr=(1.01, 0.99, 1.0), k1=0.01)
     odd = Profile(**{**nominal.model_dump(), "description": 'Gear 360 "SM-C200" from C:\\cams\\unit 7', "name": 'my "cam"'})
