@@ -48,6 +48,7 @@ def run(per_call: int, frames: int = 150, lag: int | None = None, loop_s: float 
     ``loop_s``: frame timestamps start over every that many seconds (a file played in a loop)."""
     pipe, backend = pipeline(per_call)
     ids: dict[str, set[int]] = {}
+    runs: dict[tuple[str, int], set[int]] = {}  # the ids of each person in each run
     first_c = None
     max_age = 0.0
     pending = None
@@ -70,15 +71,23 @@ def run(per_call: int, frames: int = 150, lag: int | None = None, loop_s: float 
                 first_c = i
         for name, tid in ids_of(result.tracks, gt).items():
             ids.setdefault(name, set()).add(tid)
+            runs.setdefault((name, result.run), set()).add(tid)
         if i >= 30:  # once the scan has gone round
             max_age = max(max_age, max(a for a in pipe.section_ages() if a is not None))
-    return pipe, backend, ids, first_c, max_age
+    return pipe, backend, ids, first_c, max_age, runs
 
 
 @pytest.mark.parametrize(("lag", "loop_s"), [(None, None), (1, None), (None, 1.5)])
 def test_two_sections_per_call_keep_every_id_and_find_a_newcomer_within_the_scan_period(lag, loop_s):
-    pipe, backend, ids, first_c, max_age = run(2, lag=lag, loop_s=loop_s)
-    assert {k: len(v) for k, v in ids.items()} == {"A": 1, "B": 1, "C": 1}
+    pipe, backend, ids, first_c, max_age, runs = run(2, lag=lag, loop_s=loop_s)
+    if loop_s is None:
+        assert {k: len(v) for k, v in ids.items()} == {"A": 1, "B": 1, "C": 1}
+    else:  # each start of the file is a new run: every track ends there, and each person has one id per run
+        assert pipe.run == 1 + (150 - 1) // round(loop_s * FPS)
+        per_run = {(name, r): tids for (name, r), tids in runs.items()}
+        assert all(len(tids) == 1 for tids in per_run.values()), per_run
+        assert {name for name, _ in per_run} == {"A", "B", "C"}
+        assert all(len(ids[k]) == len([1 for name, _ in per_run if name == k]) for k in ids), "an id of one run is not another's"
     assert pipe.scheduler is not None and pipe.scheduler.per_call == 2
     scan_s = pipe.cfg.detection.scan_period_s
     call_frames = 1 if lag is None else lag + 1  # from a job's frame to the frame its result is applied at
@@ -92,7 +101,7 @@ def test_two_sections_per_call_keep_every_id_and_find_a_newcomer_within_the_scan
 
 
 def test_all_sections_per_call_is_the_former_behaviour():
-    pipe, backend, ids, first_c, max_age = run(0)
+    pipe, backend, ids, first_c, max_age, _ = run(0)
     assert {k: len(v) for k, v in ids.items()} == {"A": 1, "B": 1, "C": 1}
     assert first_c == APPEARS and backend.images == 6 * 150
     assert pipe.scheduler is not None and pipe.scheduler.per_call == 6 and max_age == 0.0

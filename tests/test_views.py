@@ -179,7 +179,6 @@ def test_thumbnails_asked_for_at_once_never_answer_500(server):
     import httpx
 
     port, svc = server
-    ids = [t.id for t in svc.published.result.tracks][:3]
     codes: list[int] = []
     lock = threading.Lock()
 
@@ -189,12 +188,13 @@ def test_thumbnails_asked_for_at_once_never_answer_500(server):
             codes.append(r.status_code)
 
     for rnd in range(15):
+        ids = [t.id for t in svc.published.result.tracks][:3]  # the tracks of now: the scene's people come and go
         threads = [threading.Thread(target=ask, args=(tid, 3 * rnd + k)) for tid in ids for k in range(3)]
         for t in threads:
             t.start()
         for t in threads:
             t.join(30)
-    assert len(codes) == 15 * 3 * len(ids)
+    assert len(codes) >= 15 * 3 * 2
     assert 500 not in codes, f"{codes.count(500)} of {len(codes)} answered 500"
     # a track that ended between the two requests is a 404; a full pool a 503: anything else is 200
     assert set(codes) <= {200, 404, 503} and codes.count(200) >= len(codes) // 2

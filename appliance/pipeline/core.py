@@ -193,12 +193,13 @@ class Pipeline:
 
     def new_run(self) -> None:
         """End every track and begin a new run: a fresh tracker (ids go on from the last run's, so an id never
-        names two people), no detection in flight applied, no camera rotation measured across the jump."""
+        names two people), no detection in flight applied, no camera rotation measured across the jump. The section
+        scheduler stays: its ages are on the pipeline's clock, which never goes back, so every section is still
+        scanned within its period."""
         if self._tracker is not None:
             self._tracker = build_tracker(
                 self.cfg.tracker, self._tracker.width, self._size[1] if self._size else None, first_id=self._tracker.next_id
             )
-            self.scheduler = self._build_scheduler(self._size) if self._size else None
         self._replay_from, self._replay = None, []
         self._last_timestamp = None
         self.motion.reset()
