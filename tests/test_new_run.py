@@ -116,3 +116,16 @@ def test_no_discontinuity_for_frames_in_order(dt):
     pipe.process(f.image, 0, 5.0)
     assert pipe.discontinuity((640, 320), 5.0 + dt) == ""
     assert "size" in pipe.discontinuity((320, 160), 5.0 + dt)
+
+
+def test_a_slow_source_is_one_run():
+    """A camera that sends a frame every two seconds (slower than max_age frames of the assumed 30 fps) is a slow
+    source, not one discontinuity after another: the gap is judged on its measured interval."""
+    cfg = fast_config(tracker={"max_age": 10})
+    pipe = Pipeline(cfg, detector=MotionDetector(cfg.detection), embedder=None, fps=30.0)
+    f = scene_frames(0, 1)[0]
+    for k in range(8):
+        out = pipe.process(f.image, k, 100.0 + 2.0 * k)
+    assert out.run == 1 and pipe.frame_interval == pytest.approx(2.0)
+    out = pipe.process(f.image, 8, 100.0 + 14.0 + 25.0)  # then 25 s without frames: 10 frames of 2 s have passed
+    assert out.run == 2

@@ -187,7 +187,7 @@ class Pipeline:
         if dt < 0.0:
             return "the input went back in time (a file that starts over)"
         gap = self.cfg.tracker.max_age * self.frame_interval
-        if dt > gap:
+        if dt > gap and self._interval_measured:  # a slow source's first interval is its rate, not a gap
             return f"{dt:.1f} s without frames (tracks survive {gap:.1f} s)"
         return ""
 
