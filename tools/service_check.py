@@ -2,25 +2,38 @@
 """Measure the running daemon on loopback: latency and memory over time (soak), or behaviour under load.
 
     python tools/service_check.py soak --duration 600      # the clip looped, paced at its 30 fps
+    python tools/service_check.py soak --duration 600 --outlets   # ... with every outlet on (below)
     python tools/service_check.py load --rps 500 --ws 50    # GET /tracks load + WebSocket clients
+    python tools/service_check.py load --rps 500 --ws 50 --outlets
     python tools/service_check.py views --clients 40 --rounds 5   # big /view.jpg requests at once
 
-Both start `appliance serve` on 127.0.0.1 with the given source (default: the
-shared meeting clip), talk to it only over loopback, and stop it at the end.
-Every loop here is bounded in count and time.
+Each starts `appliance serve` on 127.0.0.1 with the given source (default: the
+shared meeting clip), talks to it only over loopback, and stops it at the end.
+``--outlets``: a real Mosquitto on a free loopback port (started here) with a
+paho subscriber to the events, the track history in a temp folder, /metrics
+scraped every 5 s, ``--ws`` WebSocket clients, 4 follow streams (reopened on
+another person when theirs is lost) and the dashboard in headless Chromium; at
+the end every event the history holds is looked for at the subscriber and in
+the WebSocket messages. Every loop here is bounded in count and time.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import http.client
 import json
 import os
+import re
+import shutil
 import signal
 import socket
+import sqlite3
 import statistics
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -33,22 +46,33 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_server(source: str | None, port: int, extra_env: dict | None = None, config: Path | None = None) -> subprocess.Popen:
-    """`appliance serve` of this checkout (PYTHONPATH: whichever venv runs it) on ``port``, once /health says ready."""
+def serve_command(source: str | None, port: int, config: Path | None = None, log_level: str = "WARNING") -> list[str]:
+    """The command line of `appliance serve` of this checkout on ``port``."""
     exe = ROOT / ".venv" / "bin" / "appliance"
-    cmd = [
+    return [
         str(exe) if exe.exists() else sys.executable,
         *([] if exe.exists() else ["-m", "appliance.cli"]),
         "--log-level",
-        "WARNING",
+        log_level,
         "serve",
         *(["--source", source] if source else []),
         *(["--config", str(config)] if config else []),
         "--port",
         str(port),
     ]
+
+
+def start_server(
+    source: str | None, port: int, extra_env: dict | None = None, config: Path | None = None, log: Path | None = None
+) -> subprocess.Popen:
+    """`appliance serve` of this checkout (PYTHONPATH: whichever venv runs it) on ``port``, once /health says ready.
+
+    ``log``: its stderr goes to that file (for long runs: a pipe nobody reads would fill and block its logging)."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), **(extra_env or {})}
-    proc = subprocess.Popen(cmd, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    stderr = log.open("ab") if log is not None else subprocess.PIPE
+    proc = subprocess.Popen(serve_command(source, port, config), env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=stderr)
+    if log is not None:
+        stderr.close()  # the child has its own copy
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         try:
@@ -58,7 +82,7 @@ def start_server(source: str | None, port: int, extra_env: dict | None = None, c
         except OSError:
             pass
         if proc.poll() is not None:
-            raise SystemExit(f"server exited: {proc.stderr.read()}")
+            raise SystemExit(f"server exited: {log.read_text()[-2000:] if log is not None else proc.stderr.read().decode()}")
         time.sleep(0.5)
     proc.kill()
     raise SystemExit("server did not become ready in 120 s")
@@ -89,6 +113,643 @@ def pct(values, q):
     return values[min(len(values) - 1, int(round(q / 100 * (len(values) - 1))))]
 
 
+# -- outlets: everything a unit of a fleet has on at once ---------------------------------------------
+
+#: headless Chromium as tests/test_dashboard.py drives it
+CHROMIUM_FLAGS = (
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-dev-shm-usage",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--window-size=1400,900",
+)
+
+
+def proc_usage(pid: int) -> tuple[float, int]:
+    """A process's resident memory (MB, VmRSS) and its open file descriptors (entries of /proc/PID/fd)."""
+    rss = float("nan")
+    with open(f"/proc/{pid}/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                rss = int(line.split()[1]) / 1024
+    return rss, len(os.listdir(f"/proc/{pid}/fd"))
+
+
+def write_toml(path: Path, sections: dict[str, dict]) -> Path:
+    """A config file of plain values (str, bool, int, float), one table per section."""
+
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        return json.dumps(str(v))
+
+    text = "".join(f"[{name}]\n" + "".join(f"{k} = {value(v)}\n" for k, v in keys.items()) for name, keys in sections.items() if keys)
+    path.write_text(text)
+    return path
+
+
+def wait_until(predicate, timeout: float, step: float = 0.1) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(step)
+    return bool(predicate())
+
+
+class Broker:
+    """Mosquitto on a free loopback port. Persistence keeps a subscriber's session (its subscription and the QoS 1
+    messages queued for it) across a restart on the same port, as a fleet's broker would."""
+
+    def __init__(self, folder: Path):
+        self.port = free_port()
+        self.folder = folder
+        lines = [
+            f"listener {self.port} 127.0.0.1",
+            "allow_anonymous true",
+            "persistence true",
+            f"persistence_location {folder}/",
+            "max_queued_messages 100000",
+            "log_dest stderr",
+            "log_type error",
+            "log_type warning",
+        ]
+        if os.geteuid() == 0:
+            lines.append("user root")
+        self.conf = folder / "mosquitto.conf"
+        self.conf.write_text("\n".join(lines) + "\n")
+        self.log = folder / "mosquitto.log"
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+        if not os.path.exists(exe):
+            raise SystemExit("no mosquitto: run tools/install_mosquitto.sh (as root)")
+        with self.log.open("ab") as err:
+            self.proc = subprocess.Popen([exe, "-c", str(self.conf)], stdout=subprocess.DEVNULL, stderr=err)
+        for _ in range(200):
+            if self.proc.poll() is not None:
+                raise SystemExit(f"mosquitto exited at start: {self.log.read_text()[-400:]}")
+            try:
+                socket.create_connection(("127.0.0.1", self.port), timeout=0.2).close()
+                return
+            except OSError:
+                time.sleep(0.05)
+        raise SystemExit("mosquitto did not listen within 10 s")
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self.proc = None
+
+
+class EventSubscriber:
+    """A paho client subscribed to every unit's events at QoS 1 with a persistent session (MQTT 3.1.1, clean_session
+    off, a fixed client id): what it misses while it or the broker is away, the broker delivers afterwards."""
+
+    def __init__(self, port: int, topic: str = "appliance/+/events"):
+        import paho.mqtt.client as paho
+        from paho.mqtt.enums import CallbackAPIVersion, MQTTProtocolVersion
+
+        self.got: list[tuple[dict, float]] = []  # (payload, arrival wall time)
+        self.connects = 0
+        self._lock = threading.Lock()
+        self._subscribed = threading.Event()
+        self.client = paho.Client(
+            CallbackAPIVersion.VERSION2,
+            client_id=f"service-check-{os.getpid()}",
+            clean_session=False,
+            protocol=MQTTProtocolVersion.MQTTv311,
+        )
+
+        def on_connect(client, userdata, flags, reason, properties) -> None:
+            self.connects += 1
+            client.subscribe(topic, 1)
+
+        self.client.on_connect = on_connect
+        self.client.on_subscribe = lambda *a: self._subscribed.set()
+        self.client.on_message = self._on_message
+        self.client.reconnect_delay_set(1, 2)
+        self.client.connect("127.0.0.1", port, keepalive=10)
+        self.client.loop_start()
+        if not self._subscribed.wait(10):
+            raise SystemExit("the MQTT subscriber could not subscribe")
+
+    def _on_message(self, client, userdata, msg) -> None:
+        try:
+            body = json.loads(msg.payload)
+        except ValueError:
+            body = {"unparsable": msg.payload[:80].decode(errors="replace")}
+        with self._lock:
+            self.got.append((body, time.time()))
+
+    def events(self) -> list[tuple[dict, float]]:
+        with self._lock:
+            return list(self.got)
+
+    def close(self) -> None:
+        self.client.disconnect()
+        self.client.loop_stop()
+
+
+class MetricsScraper(threading.Thread):
+    """GET /metrics every ``period`` seconds, as Prometheus would."""
+
+    def __init__(self, port: int, period: float = 5.0):
+        super().__init__(name="scraper", daemon=True)
+        self.port, self.period = port, period
+        self.ok, self.failed, self.ms = 0, 0, []
+        self._halt = threading.Event()  # not _stop: threading.Thread has a method of that name
+
+    def run(self) -> None:
+        import urllib.request
+
+        while not self._halt.wait(self.period):
+            t0 = time.perf_counter()
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{self.port}/metrics", timeout=10) as r:
+                    body = r.read()
+                self.ok += int(b"appliance_up" in body)
+                self.failed += int(b"appliance_up" not in body)
+            except OSError:
+                self.failed += 1
+            self.ms.append((time.perf_counter() - t0) * 1e3)
+
+    def stop(self) -> None:
+        self._halt.set()
+        self.join(15)
+
+
+_SEQ_TS = re.compile(r'"seq": (\d+), "run": (\d+), "timestamp": ([0-9.e+-]+)')
+
+
+class WsClients:
+    """``n`` WebSocket clients on an event loop of their own (a thread). Each counts its updates and the gaps in their
+    ``seq``; client 0 also keeps every message's run, track ids and events (``recorded``). Capture->client latencies
+    of all of them are kept in ``latencies`` (``take_latencies`` empties it)."""
+
+    def __init__(self, port: int, n: int):
+        self.port, self.n = port, n
+        self.clients = [{"received": 0, "gaps": 0, "backwards": 0, "first": None, "last": None, "error": None} for _ in range(n)]
+        self.recorded: list[tuple[int, int, list[int], list[dict], float]] = []  # seq, run, track ids, events, arrival
+        self.latencies: list[float] = []
+        self.all_latencies: list[float] = []
+        self._sockets: list = []
+        self._connected = self._failed = 0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._done: asyncio.Event | None = None
+        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), name="ws-clients", daemon=True)
+
+    def start(self, timeout: float = 30.0) -> None:
+        self._thread.start()
+        if not wait_until(lambda: self._connected + self._failed >= self.n, timeout) or self._failed:
+            errors = [c["error"] for c in self.clients if c["error"]]
+            raise SystemExit(f"only {self._connected} of {self.n} WebSocket clients connected within {timeout:.0f} s: {errors[:3]}")
+
+    def take_latencies(self) -> list[float]:
+        taken, self.latencies = self.latencies, []
+        self.all_latencies += taken
+        return taken
+
+    async def _main(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._done = asyncio.Event()
+        await asyncio.gather(*(self._client(k) for k in range(self.n)))
+
+    async def _client(self, k: int) -> None:
+        import websockets
+
+        c = self.clients[k]
+        try:
+            async with websockets.connect(f"ws://127.0.0.1:{self.port}/ws/tracks", max_queue=256, open_timeout=20) as ws:
+                self._sockets.append(ws)
+                self._connected += 1
+                async for msg in ws:
+                    now = time.time()
+                    if k == 0:
+                        body = json.loads(msg)
+                        seq, ts = body["seq"], body["timestamp"]
+                        self.recorded.append((seq, body["run"], [t["id"] for t in body["tracks"]], body.get("events", []), now))
+                    else:
+                        m = _SEQ_TS.search(msg, 0, 200)
+                        if m is None:
+                            continue
+                        seq, ts = int(m.group(1)), float(m.group(3))
+                    self.latencies.append((now - ts) * 1e3)
+                    c["received"] += 1
+                    if c["first"] is None:
+                        c["first"] = seq
+                    elif seq > c["last"] + 1:
+                        c["gaps"] += seq - c["last"] - 1
+                    elif seq <= c["last"]:
+                        c["backwards"] += 1
+                    c["last"] = seq if c["last"] is None else max(seq, c["last"])
+                    if self._done.is_set():
+                        break
+        except Exception as exc:  # a client that fails is reported, not hidden
+            c["error"] = f"{type(exc).__name__}: {exc}"
+            self._failed += 1
+
+    def stop(self) -> None:
+        if self._loop is not None and self._done is not None:
+
+            async def close_all() -> None:
+                self._done.set()
+                await asyncio.gather(*(ws.close() for ws in list(self._sockets)), return_exceptions=True)
+
+            try:
+                asyncio.run_coroutine_threadsafe(close_all(), self._loop).result(15)
+            except Exception:
+                pass
+        self._thread.join(15)
+        self.take_latencies()
+
+    def summary(self) -> dict:
+        cs = self.clients
+        got = [c["received"] for c in cs]
+        return {
+            "clients": self.n,
+            "received_min": min(got),
+            "received_max": max(got),
+            "gaps_total": sum(c["gaps"] for c in cs),
+            "clients_with_gaps": sum(1 for c in cs if c["gaps"]),
+            "backwards": sum(c["backwards"] for c in cs),
+            "errors": [c["error"] for c in cs if c["error"]],
+            "span_min": min((c["last"] - c["first"] + 1) for c in cs if c["first"] is not None) if any(c["first"] for c in cs) else 0,
+        }
+
+
+class FollowStreams:
+    """``n`` follow streams (/tracks/{id}/stream.mjpeg), each of a person no other stream follows; when a stream ends
+    (its person lost: the last part says X-Follow-State: lost) it is opened again on another person."""
+
+    def __init__(self, port: int, n: int = 4, size: tuple[int, int] = (320, 240)):
+        self.port, self.n, self.size = port, n, size
+        self.opened = self.parts = self.ended_lost = self.ended_other = self.refused = self.not_found = self.errors = 0
+        self.following: set[int] = set()
+        self.other_ends: list[str] = []  # streams that ended without their person lost
+        self._conns: dict[int, http.client.HTTPConnection] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._follow, args=(k,), name=f"follow{k}", daemon=True) for k in range(n)]
+
+    def start(self) -> None:
+        for t in self._threads:
+            t.start()
+
+    def _pick(self) -> int | None:
+        try:
+            ids = [t["id"] for t in http_get_json(self.port, "/tracks")["tracks"]]
+        except (OSError, ValueError):
+            return None
+        with self._lock:
+            free = [i for i in ids if i not in self.following]
+            if not free:
+                return None
+            self.following.add(free[0])
+            return free[0]
+
+    def _follow(self, k: int) -> None:
+        while not self._stop.is_set():
+            tid = self._pick()
+            if tid is None:
+                self._stop.wait(0.5)
+                continue
+            conn = http.client.HTTPConnection("127.0.0.1", self.port, timeout=15)
+            with self._lock:
+                self._conns[k] = conn
+            try:
+                conn.request("GET", f"/tracks/{tid}/stream.mjpeg?w={self.size[0]}&h={self.size[1]}")
+                resp = conn.getresponse()
+                if resp.status != 200:
+                    self.refused += resp.status == 503
+                    self.not_found += resp.status == 404
+                    self.errors += resp.status not in (503, 404)
+                    resp.read()
+                    self._stop.wait(1.0 if resp.status == 503 else 0.2)
+                    continue
+                self.opened += 1
+                before = self.parts
+                state = self._read_parts(resp)
+                if state == "lost":
+                    self.ended_lost += 1
+                elif not self._stop.is_set():
+                    self.ended_other += 1
+                    self.other_ends.append(f"#{tid}: {self.parts - before} frames, last state {state or '-'}")
+            except (OSError, http.client.HTTPException, ValueError):
+                if not self._stop.is_set():
+                    self.errors += 1
+                    self._stop.wait(0.5)
+            finally:
+                conn.close()
+                with self._lock:
+                    self.following.discard(tid)
+                    self._conns.pop(k, None)
+
+    def _read_parts(self, resp) -> str:
+        """Reads parts until the stream ends; returns the last X-Follow-State."""
+        state = ""
+        while not self._stop.is_set():
+            line = resp.readline()
+            if not line:
+                return state
+            if not line.startswith(b"--"):
+                continue
+            length = 0
+            while (h := resp.readline()) not in (b"\r\n", b""):
+                name, _, v = h.decode("latin-1").partition(":")
+                if name.lower() == "content-length":
+                    length = int(v)
+                elif name.lower() == "x-follow-state":
+                    state = v.strip()
+            if len(resp.read(length)) == length and length:
+                self.parts += 1
+        return state
+
+    def stop(self) -> None:
+        self._stop.set()
+        with self._lock:
+            conns = list(self._conns.values())
+        for conn in conns:
+            try:
+                if conn.sock is not None:
+                    conn.sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        for t in self._threads:
+            t.join(20)
+
+    def summary(self) -> str:
+        return (
+            f"{self.n} follow streams: opened {self.opened} times, {self.parts} frames received, {self.ended_lost} ended with "
+            f"their person lost (then reopened on another), {self.ended_other} ended otherwise, {self.refused} refused (503), "
+            f"{self.not_found} 404, {self.errors} errors"
+            + (f"; ended otherwise: {'; '.join(self.other_ends[:5])}" if self.other_ends else "")
+        )
+
+
+class Dashboard:
+    """The dashboard (/) in headless Chromium, driven by selenium as tests/test_dashboard.py does."""
+
+    def __init__(self, port: int):
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service as DriverService
+
+        chromium, chromedriver = shutil.which("chromium"), shutil.which("chromedriver")
+        if not (chromium and chromedriver):
+            raise SystemExit("no chromium / chromedriver: run tools/install_browser.sh (as root)")
+        opts = webdriver.ChromeOptions()
+        opts.binary_location = chromium
+        for flag in CHROMIUM_FLAGS:
+            opts.add_argument(flag)
+        self.driver = webdriver.Chrome(service=DriverService(executable_path=chromedriver), options=opts)
+        self.driver.set_page_load_timeout(30)
+        self.driver.get(f"http://127.0.0.1:{port}/")
+        self.samples = self.live = 0
+        if not wait_until(lambda: self.state()[0] == "live", 30, 0.5):
+            raise SystemExit(f"the dashboard did not go live within 30 s: {self.state()}")
+
+    def state(self) -> tuple[str, int]:
+        """The page's connection state and the number of tracks it lists."""
+        conn, rows = self.driver.execute_script(
+            "return [document.getElementById('connection').textContent, document.querySelectorAll('#tracks tr').length];"
+        )
+        return conn, int(rows)
+
+    def sample(self) -> tuple[str, int]:
+        st = self.state()
+        self.samples += 1
+        self.live += st[0] == "live"
+        return st
+
+    def close(self) -> None:
+        self.driver.quit()
+
+
+class Outlets:
+    """Every outlet at once, in a temp folder: a broker and its event subscriber, the history and a config that turns
+    MQTT and the history on (``prepare``, before the daemon starts); /metrics scraped, WebSocket clients, follow
+    streams and the dashboard (``attach``, once it serves). ``close`` ends all of it, whatever happened."""
+
+    def __init__(self, ws: int = 50, streams: int = 4, browser: bool = True, scrape_s: float = 5.0, extra: dict | None = None):
+        self.n_ws, self.n_streams, self.browser, self.scrape_s = ws, streams, browser, scrape_s
+        self.extra = extra or {}
+        self._tmp = tempfile.TemporaryDirectory(prefix="service-check-")
+        self.folder = Path(self._tmp.name)
+        self.history = self.folder / "history.db"
+        self.log = self.folder / "daemon.log"
+        self.broker: Broker | None = None
+        self.subscriber: EventSubscriber | None = None
+        self.scraper: MetricsScraper | None = None
+        self.ws: WsClients | None = None
+        self.streams: FollowStreams | None = None
+        self.dashboard: Dashboard | None = None
+        self._attached: list = []  # what detach closes, in reverse
+        self.keep_log: Path | None = None  # where the daemon's log is copied at the end
+
+    def __enter__(self) -> Outlets:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def prepare(self, source: str | None = None) -> Path:
+        self.broker = Broker(self.folder)
+        self.broker.start()
+        self.subscriber = EventSubscriber(self.broker.port)
+        sections = {
+            "source": {"paced": True, "loop": True, **({"uri": source} if source else {})},
+            "mqtt": {"enabled": True, "host": "127.0.0.1", "port": self.broker.port, "device": "check"},
+            "history": {"path": str(self.history)},
+        }
+        for name, keys in self.extra.items():
+            sections.setdefault(name, {}).update(keys)
+        return write_toml(self.folder / "appliance.toml", sections)
+
+    def attach(self, port: int) -> None:
+        self.scraper = MetricsScraper(port, self.scrape_s)
+        self.scraper.start()
+        self._attached.append(self.scraper)
+        if self.n_ws:
+            self.ws = WsClients(port, self.n_ws)
+            self._attached.append(self.ws)
+            self.ws.start()
+        if self.n_streams:
+            self.streams = FollowStreams(port, self.n_streams)
+            self._attached.append(self.streams)
+            self.streams.start()
+        if self.browser:
+            self.dashboard = Dashboard(port)
+            self._attached.append(self.dashboard)
+
+    def detach(self) -> None:
+        """Closes the clients (the daemon goes on)."""
+        parts, self._attached = self._attached, []
+        for part in reversed(parts):
+            try:
+                (part.close if isinstance(part, Dashboard) else part.stop)()
+            except Exception as exc:
+                print(f"closing {type(part).__name__}: {exc}", flush=True)
+
+    def close(self) -> None:
+        self.detach()
+        if self.subscriber is not None:
+            self.subscriber.close()
+            self.subscriber = None
+        if self.broker is not None:
+            self.broker.stop()
+        if self.keep_log is not None and self.log.exists():
+            shutil.copyfile(self.log, self.keep_log)
+        self._tmp.cleanup()
+
+
+def history_events(db: Path, run: int | None = None) -> list[tuple[float, str, int]]:
+    """(time, type, track id) of the history's events in the order written, of ``run`` (default: the last run)."""
+    con = sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro", uri=True)
+    try:
+        if run is None:
+            run = con.execute("SELECT max(id) FROM runs").fetchone()[0]
+        rows = con.execute("SELECT time, type, track_id FROM events WHERE run_id = ? ORDER BY seq", (run,)).fetchall()
+    finally:
+        con.close()
+    return [(float(t), str(k), int(i)) for t, k, i in rows]
+
+
+def integrity(db: Path) -> str:
+    con = sqlite3.connect(db)
+    try:
+        return ",".join(r[0] for r in con.execute("PRAGMA integrity_check").fetchall())
+    finally:
+        con.close()
+
+
+def compare_events(history: list[tuple[float, str, int]], mqtt: list[tuple[dict, float]]) -> dict:
+    """The history's events looked for among those the MQTT subscriber got (by time, type and id; the same wall time
+    goes to both), and the subscriber's duplicates by event_id."""
+    ids = [e.get("event_id") for e, _ in mqtt]
+    seen = {(round(float(e["time"]), 6), e["type"], int(e["id"])) for e, _ in mqtt if "time" in e}
+    want = [(round(t, 6), k, i) for t, k, i in history]
+    missing = [w for w in want if w not in seen]
+    seqs = sorted({int(e["seq"]) for e, _ in mqtt if "seq" in e})
+    return {
+        "history": len(want),
+        "received": len(mqtt),
+        "distinct": len(set(ids)),
+        "duplicates": len(ids) - len(set(ids)),
+        "missing": len(missing),
+        "missing_first": missing[:5],
+        "seq_holes": (seqs[-1] - seqs[0] + 1 - len(seqs)) if seqs else 0,
+        "extra": len(seen - set(want)),
+    }
+
+
+def align_ws_events(history: list[tuple[float, str, int]], recorded: list[tuple]) -> dict:
+    """Client 0's WebSocket events (in the order received) found as one unbroken stretch of the history's events."""
+    ws = [(ev["type"], int(ev["id"])) for _, _, _, evs, _ in recorded for ev in evs]
+    hist = [(k, i) for _, k, i in history]
+    if not ws:
+        return {"ws_events": 0, "matched": 0, "offset": None}
+    for off in range(0, max(1, len(hist) - len(ws) + 1)):
+        if hist[off : off + len(ws)] == ws:
+            return {"ws_events": len(ws), "matched": len(ws), "offset": off}
+    # no exact stretch: how much of it is there in order
+    best, j = 0, 0
+    for e in ws:
+        while j < len(hist) and hist[j] != e:
+            j += 1
+        if j < len(hist):
+            best, j = best + 1, j + 1
+    return {"ws_events": len(ws), "matched": best, "offset": None}
+
+
+def run_changes(recorded: list[tuple]) -> dict:
+    """At each change of ``run`` in client 0's messages that it received right after the old run's last frame (no gap
+    in seq): did every track of that last frame get its lost event in the new run's first frame?"""
+    runs, changes, seen, clean, bad = set(), 0, 0, 0, []
+    prev = None
+    for seq, run, ids, events, _ in recorded:
+        runs.add(run)
+        if prev is not None and run != prev[1]:
+            changes += 1
+            if seq == prev[0] + 1:
+                seen += 1
+                lost = {int(e["id"]) for e in events if e["type"] == "lost"}
+                missing = sorted(set(prev[2]) - lost)
+                clean += not missing
+                if missing:
+                    bad.append((run, missing))
+        prev = (seq, run, ids)
+    return {"runs_seen": len(runs), "changes": changes, "changes_seen": seen, "all_lost_at_change": clean, "not_lost": bad[:5]}
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process (all its threads) from /proc/PID/stat."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (Chromium's, under chromedriver, under this tool)."""
+    children: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+            children.setdefault(ppid, []).append(int(d))
+    out, todo = [], [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+class CpuShare:
+    """CPU used between two calls by the server, by this tool and by the other processes it started (the broker,
+    chromedriver, Chromium), in % of one core; and the machine's idle share (/proc/stat)."""
+
+    def __init__(self, server_pid: int):
+        self.server_pid = server_pid
+        self._a = self._read()
+
+    def _read(self) -> tuple[float, float, float, list[int]]:
+        kids = [p for p in descendants(os.getpid()) if p != self.server_pid]
+        with open("/proc/stat") as f:
+            ticks = list(map(int, f.readline().split()[1:9]))
+        return time.monotonic(), cpu_seconds(self.server_pid), cpu_seconds(os.getpid()), kids, ticks, {p: cpu_seconds(p) for p in kids}
+
+    def report(self) -> str:
+        t0, srv0, me0, _, ticks0, kids0 = self._a
+        t1, srv1, me1, _, ticks1, kids1 = self._read()
+        dt = max(t1 - t0, 1e-9)
+        others = sum(v - kids0.get(p, 0.0) for p, v in kids1.items())
+        d = [b - a for a, b in zip(ticks0, ticks1)]
+        idle = 100 * (d[3] + d[4]) / max(sum(d), 1) * (os.cpu_count() or 1)
+        return (
+            f"CPU (% of one core, {os.cpu_count()} cores): server {100 * (srv1 - srv0) / dt:.0f}%, this tool {100 * (me1 - me0) / dt:.0f}%, "
+            f"the broker, chromedriver and Chromium {100 * others / dt:.0f}%, idle {idle:.0f}%"
+        )
+
+
 # -- soak --------------------------------------------------------------------------------------------
 
 
@@ -106,8 +767,11 @@ async def ws_latency(port: int, seconds: float) -> tuple[list[float], int]:
 
 
 def soak(args) -> None:
+    if args.outlets:
+        soak_outlets(args)
+        return
     port = free_port()
-    proc = start_server(args.source, port)
+    proc = start_server(args.source, port, config=settings_config(args))
     samples = []
     try:
         t0 = time.monotonic()
@@ -147,6 +811,121 @@ def soak(args) -> None:
         f"RSS first {rss[0]:.0f} MB, max {max(rss):.0f} MB, last {rss[-1]:.0f} MB, "
         f"mean of 2nd half - 1st half {statistics.fmean(rss[half:]) - statistics.fmean(rss[:half] or rss):+.1f} MB"
     )
+
+
+def soak_outlets(args) -> None:
+    """The soak with every outlet on; RSS and open fds of the server from /proc; every event looked for at the end."""
+    with Outlets(ws=args.ws, streams=args.streams, browser=not args.no_browser, extra=parse_settings(args.set)) as out:
+        out.keep_log = args.log
+        cfg = out.prepare(args.source)
+        port = free_port()
+        proc = start_server(args.source, port, config=cfg, log=out.log)
+        samples: list[dict] = []
+        try:
+            out.attach(port)
+            first, t0 = http_get_json(port, "/stats"), time.monotonic()
+            cpu = CpuShare(proc.pid)
+            rss0, fds0 = proc_usage(proc.pid)
+            print(
+                f"t=     0s rss={rss0:.0f} MB fds={fds0} (outlets attached: {args.ws} WebSocket clients, {args.streams} streams)",
+                flush=True,
+            )
+            while time.monotonic() - t0 < args.duration and proc.poll() is None:
+                time.sleep(max(0.0, min(args.interval, args.duration - (time.monotonic() - t0))))
+                st = http_get_json(port, "/stats")
+                rss, fds = proc_usage(proc.pid)
+                lat = out.ws.take_latencies() if out.ws else []
+                dash = out.dashboard.sample() if out.dashboard else ("-", 0)
+                s = {
+                    "t": time.monotonic() - t0,
+                    "rss_mb": rss,
+                    "fds": fds,
+                    "processed_fps": st["processed_fps"],
+                    "camera_fps": st["camera_fps"],
+                    "ws_p50": pct(lat, 50),
+                    "ws_p95": pct(lat, 95),
+                    "runs": st["runs"],
+                    "mqtt_connected": st.get("mqtt_connected"),
+                    "history_error": st.get("history_error"),
+                }
+                samples.append(s)
+                print(
+                    f"t={s['t']:6.0f}s rss={rss:.0f} MB fds={fds} processed={s['processed_fps']:.1f} camera={s['camera_fps']:.1f} fps "
+                    f"capture->client p50={s['ws_p50']:.0f} p95={s['ws_p95']:.0f} ms runs={s['runs']} mqtt={s['mqtt_connected']} "
+                    f"history_error={s['history_error']} dashboard={dash[0]} ({dash[1]} rows)",
+                    flush=True,
+                )
+            last, t1 = http_get_json(port, "/stats"), time.monotonic()
+            cpu_line = cpu.report()
+            out.detach()
+            tail_stats = http_get_json(port, "/stats")
+        finally:
+            stop_server(proc)  # SIGTERM: MQTT sends what it holds, the history writes its last batch
+        if proc.returncode != 0:
+            print(f"the server exited with {proc.returncode}: {out.log.read_text()[-1500:]}")
+        time.sleep(3.0)  # the subscriber receives the last events
+        report_outlets(out, first, last, tail_stats, t1 - t0, samples, (rss0, fds0))
+        print(cpu_line)
+
+
+def report_outlets(out: Outlets, first: dict, last: dict, tail: dict, seconds: float, samples: list[dict], start: tuple) -> None:
+    dt = last["uptime_s"] - first["uptime_s"]
+    processed = last["frames_processed"] - first["frames_processed"]
+    captured = last["frames_captured"] - first["frames_captured"]
+    print(f"\nover {seconds:.0f} s with every outlet on:")
+    print(
+        f"processed {processed / dt:.2f} fps, camera {captured / dt:.2f} fps: {processed / max(captured, 1):.4f} of camera frames "
+        f"({last['frames_skipped_busy'] - first['frames_skipped_busy']} skipped busy, {last['frames_failed'] - first['frames_failed']} failed); "
+        f"detections {(last['frames_detected'] - first['frames_detected']) / dt:.1f}/s"
+    )
+    lat = out.ws.all_latencies if out.ws else []
+    if samples:
+        print(
+            f"capture->WebSocket client over all {len(lat)} messages of all clients: p50 {pct(lat, 50):.1f} ms, p95 {pct(lat, 95):.1f} ms "
+            f"(windows: median p50 {statistics.median([s['ws_p50'] for s in samples]):.1f}, median p95 {statistics.median([s['ws_p95'] for s in samples]):.1f} ms)"
+        )
+        rss = [s["rss_mb"] for s in samples]
+        fds = [s["fds"] for s in samples]
+        half = len(rss) // 2
+        print(
+            f"server RSS {start[0]:.0f} MB at the start, {max(rss):.0f} MB at most, {rss[-1]:.0f} MB at the end "
+            f"(mean of the 2nd half - 1st half {statistics.fmean(rss[half:]) - statistics.fmean(rss[:half] or rss):+.1f} MB); "
+            f"open fds {start[1]} at the start, {max(fds)} at most, {fds[-1]} at the end"
+        )
+    if out.ws:
+        w = out.ws.summary()
+        published = last["updates_published"] - first["updates_published"]
+        print(
+            f"WebSocket: {w['clients']} clients received {w['received_min']}..{w['received_max']} updates each ({published} published "
+            f"between the first and last /stats); seq gaps {w['gaps_total']} in {w['clients_with_gaps']} clients, {w['backwards']} out of order; "
+            f"the server dropped {tail['ws_dropped'] - first['ws_dropped']} for slow clients; client errors {w['errors'][:3]}"
+        )
+    if out.scraper:
+        print(
+            f"/metrics scraped every {out.scrape_s:.0f} s: {out.scraper.ok} ok, {out.scraper.failed} failed, p50 {pct(out.scraper.ms, 50):.1f} ms, max {max(out.scraper.ms or [0]):.1f} ms"
+        )
+    if out.streams:
+        print(out.streams.summary())
+    if out.browser:
+        d = out.dashboard
+        print(f"dashboard: 'live' at {getattr(d, 'live', '?')} of {getattr(d, 'samples', '?')} samples" if d else "dashboard: closed")
+    hist = history_events(out.history)
+    mq = compare_events(hist, out.subscriber.events() if out.subscriber else [])
+    print(
+        f"events: the history holds {mq['history']} of this run (integrity_check {integrity(out.history)}); the MQTT subscriber got "
+        f"{mq['received']} ({mq['distinct']} distinct event_ids, {mq['duplicates']} duplicates, {mq['seq_holes']} holes in seq): "
+        f"{mq['missing']} of the history's missing there {mq['missing_first']}; mqtt_events_dropped {last.get('mqtt_events_dropped')}, "
+        f"history_dropped {last.get('history_dropped')}"
+    )
+    if out.ws:
+        al = align_ws_events(hist, out.ws.recorded)
+        rc = run_changes(out.ws.recorded)
+        print(
+            f"WebSocket client 0's {al['ws_events']} events (of the updates it got): {al['matched']} found in order in the history; "
+            f"runs: {last['runs']} by /stats at the end, {rc['runs_seen']} seen by client 0, {rc['changes']} changes of run, "
+            f"{rc['changes_seen']} received without a gap: at {rc['all_lost_at_change']} of those every track of the old run's last frame "
+            f"got its lost event in the new run's first {rc['not_lost']}"
+        )
 
 
 # -- load --------------------------------------------------------------------------------------------
@@ -211,8 +990,11 @@ def processed_fps_over(port: int, seconds: float) -> tuple[float, int, int]:
 
 
 def load(args) -> None:
+    if args.outlets:
+        load_outlets(args)
+        return
     port = free_port()
-    proc = start_server(args.source, port)
+    proc = start_server(args.source, port, config=settings_config(args))
     try:
         time.sleep(5)  # settle: sessions warm, the detect interval found
         quiet_fps, _, _ = processed_fps_over(port, args.duration)
@@ -235,6 +1017,48 @@ def load(args) -> None:
             f"(server dropped {b['ws_dropped'] - a['ws_dropped']} for slow clients)"
         )
     print(f"processed fps: {quiet_fps:.2f} without load, {loaded_fps:.2f} under load ({100 * (loaded_fps / quiet_fps - 1):+.1f}%)")
+
+
+def load_outlets(args) -> None:
+    """GET /tracks load with every outlet on; the share of camera frames the loop keeps, without load and under it."""
+    with Outlets(ws=args.ws, streams=args.streams, browser=not args.no_browser, extra=parse_settings(args.set)) as out:
+        out.keep_log = args.log
+        cfg = out.prepare(args.source)
+        port = free_port()
+        proc = start_server(args.source, port, config=cfg, log=out.log)
+        try:
+            out.attach(port)
+            time.sleep(5)  # settle: sessions warm, the clients connected
+            a = http_get_json(port, "/stats")
+            time.sleep(args.duration)
+            b = http_get_json(port, "/stats")
+            cpu = CpuShare(proc.pid)
+            latencies, errors, _, _ = asyncio.run(load_phase(port, args.duration, args.rps, args.connections, 0))
+            c = http_get_json(port, "/stats")
+            cpu_line = cpu.report()
+            out.detach()
+            tail = http_get_json(port, "/stats")
+        finally:
+            stop_server(proc)
+        time.sleep(3.0)
+        q_fps, q_share, q_skipped = frame_share(a, b)
+        l_fps, l_share, l_skipped = frame_share(b, c)
+        rps = len(latencies) / (c["uptime_s"] - b["uptime_s"])
+        p99 = pct(latencies, 99)
+        print(
+            f"\nGET /tracks: {len(latencies)} requests = {rps:.0f} req/s over {args.connections} connections (asked {args.rps:.0f}); "
+            f"latency p50 {pct(latencies, 50):.2f} ms, p99 {p99:.2f} ms, max {max(latencies):.1f} ms; errors {len(errors)}; "
+            f"p99 <= 20 ms: {'yes' if p99 <= 20 else 'NO'}"
+        )
+        print(
+            f"loop: without load processed {q_fps:.2f} fps = {q_share:.4f} of camera frames ({q_skipped} skipped); under load "
+            f"{l_fps:.2f} fps = {l_share:.4f} ({l_skipped} skipped); >= 0.97 under load: {'yes' if l_share >= 0.97 else 'NO'}"
+        )
+        print(
+            f"server dropped {c['ws_dropped'] - b['ws_dropped']} WebSocket updates for slow clients under load, {b['ws_dropped'] - a['ws_dropped']} without"
+        )
+        report_outlets(out, a, c, tail, c["uptime_s"] - a["uptime_s"], [], (float("nan"), 0))
+        print(f"under load: {cpu_line}")
 
 
 # -- views ---------------------------------------------------------------------------------------------
@@ -289,7 +1113,7 @@ async def latency_during(port: int, work) -> tuple[list[float], object]:
 
 def views(args) -> None:
     port = free_port()
-    proc = start_server(args.source, port)
+    proc = start_server(args.source, port, config=settings_config(args))
     try:
         time.sleep(5)  # settle
         a = http_get_json(port, "/stats")
@@ -315,6 +1139,54 @@ def views(args) -> None:
     print(f"ratio loaded/quiet processed fps {l_fps / q_fps:.3f}")
 
 
+def parse_settings(items: list[str] | None) -> dict[str, dict]:
+    """``--set section.key=value`` (repeated) as config sections; true/false, integers and numbers are typed."""
+    sections: dict[str, dict] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        section, dot, name = key.partition(".")
+        if not (sep and dot and section and name):
+            raise SystemExit(f"--set {item!r}: give section.key=value")
+        value: object = raw
+        if raw.lower() in ("true", "false"):
+            value = raw.lower() == "true"
+        else:
+            for kind in (int, float):
+                try:
+                    value = kind(raw)
+                    break
+                except ValueError:
+                    pass
+        sections.setdefault(section, {})[name] = value
+    return sections
+
+
+_SETTINGS_DIRS: list[tempfile.TemporaryDirectory] = []  # removed at exit
+
+
+def settings_config(args) -> Path | None:
+    """A config file with the ``--set`` values (None without any), in a temp folder removed when the tool exits."""
+    sections = parse_settings(getattr(args, "set", None))
+    if not sections:
+        return None
+    folder = tempfile.TemporaryDirectory(prefix="service-check-")
+    _SETTINGS_DIRS.append(folder)
+    return write_toml(Path(folder.name) / "appliance.toml", sections)
+
+
+def add_outlet_options(p: argparse.ArgumentParser, ws: bool = True) -> None:
+    p.add_argument(
+        "--outlets",
+        action="store_true",
+        help="MQTT to a real broker, the history, /metrics, WebSocket clients, follow streams, the dashboard",
+    )
+    if ws:
+        p.add_argument("--ws", type=int, default=50, help="with --outlets: WebSocket clients")
+    p.add_argument("--streams", type=int, default=4, help="with --outlets: follow streams")
+    p.add_argument("--no-browser", action="store_true", help="with --outlets: no dashboard in Chromium")
+    p.add_argument("--log", type=Path, help="with --outlets: copy the daemon's log (WARNING and above) here at the end")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="mode", required=True)
@@ -323,6 +1195,7 @@ def main() -> None:
     s.add_argument("--source", default=default_source)
     s.add_argument("--duration", type=float, default=600.0)
     s.add_argument("--interval", type=float, default=20.0)
+    add_outlet_options(s)
     s.set_defaults(func=soak)
     ld = sub.add_parser("load")
     ld.add_argument("--source", default=default_source)
@@ -330,6 +1203,7 @@ def main() -> None:
     ld.add_argument("--rps", type=float, default=500.0)
     ld.add_argument("--connections", type=int, default=8)
     ld.add_argument("--ws", type=int, default=50)
+    add_outlet_options(ld, ws=False)
     ld.set_defaults(func=load)
     vw = sub.add_parser("views")
     vw.add_argument("--source", default=default_source)
@@ -337,6 +1211,13 @@ def main() -> None:
     vw.add_argument("--rounds", type=int, default=5)
     vw.add_argument("--size", default="1920x1080")
     vw.add_argument("--quiet", type=float, default=10.0, help="seconds measured without views first")
+    for sp in (s, ld, vw):
+        sp.add_argument(
+            "--set",
+            action="append",
+            metavar="SECTION.KEY=VALUE",
+            help="a config value for the daemon, e.g. --set pipeline.detection=inline --set pipeline.target_fps=15 (the former defaults)",
+        )
     vw.set_defaults(func=views)
     args = p.parse_args()
     args.func(args)
