@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import signal
@@ -404,3 +405,51 @@ def test_readonly_reads_a_file_another_connection_is_writing(tmp_path):
             assert reader.size_bytes() > 0
             with pytest.raises(HistoryError, match="read-only"):
                 reader.write_batch([], [EventRow(4.0, "new", 3)])
+
+
+def _wal_peak(tmp_path: Path, name: str, checkpoint_every_s: float) -> int:
+    """The largest WAL while a writer writes 200 batches of a busy scene."""
+    path = tmp_path / name
+    writer = HistoryWriter(lambda: HistoryStore(path), batch_s=0.005, checkpoint_every_s=checkpoint_every_s)
+    events = TrackEvents()
+    wal, peak = Path(f"{path}-wal"), 0
+    writer.start()
+    try:
+        for i in range(200):
+            tracks = [view(1000 * i + k, float(k * 30)) for k in range(12)]  # new people every frame: rows and events
+            writer.offer(tracks, events.update(tracks, {t.id for t in tracks}), time.time())
+            before = writer.stats()["history_batches"]
+            wait_for(lambda b=before: writer.stats()["history_batches"] > b)
+            peak = max(peak, wal.stat().st_size if wal.exists() else 0)
+    finally:
+        writer.stop()
+    assert writer.stats()["history_error"] is None
+    return peak
+
+
+def test_the_writer_keeps_the_wal_small_so_a_small_disk_does_not_fill():
+    """SQLite's own checkpoint waits for 1000 pages (4 MiB) of WAL: on a 2 MiB filesystem the WAL filled it and every
+    later batch failed. The writer checkpoints every checkpoint_every_s itself."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        unchecked = _wal_peak(Path(d), "a.db", checkpoint_every_s=math.inf)
+        checked = _wal_peak(Path(d), "b.db", checkpoint_every_s=0.0)
+    assert unchecked > 1_000_000, f"the scene writes too little to show it ({unchecked} bytes of WAL)"
+    assert checked < unchecked / 5, f"WAL at most {checked} bytes with checkpoints, {unchecked} without"
+
+
+def test_events_that_could_not_be_written_by_the_stop_are_counted(tmp_path, caplog):
+    class FullDisk(HistoryStore):
+        def write_batch(self, tracks, events):
+            raise sqlite3.OperationalError("database or disk is full")
+
+    writer = HistoryWriter(lambda: FullDisk(tmp_path / "f.db"), batch_s=0.01)
+    events = TrackEvents()
+    writer.start()
+    writer.offer([view(1), view(2)], events.update([view(1), view(2)], {1, 2}), time.time())
+    wait_for(lambda: writer.stats()["history_error"] is not None)
+    with caplog.at_level(logging.WARNING):
+        writer.stop()
+    assert writer.stats()["history_dropped"] == 2  # the two "new" events
+    assert "lost 2 events" in caplog.text

@@ -300,8 +300,13 @@ class HistoryStore:
         # Deleting only frees pages inside the file; these give them back to the file system.
         # executescript: execute() would step the pragma once, and each step frees a single page.
         self._db.executescript("PRAGMA incremental_vacuum;")
-        self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchall()
+        self.checkpoint()
         return removed
+
+    def checkpoint(self) -> None:
+        """Copies the WAL into the file and truncates it: without it the WAL grows until SQLite's own checkpoint at
+        1000 pages (4 MiB), which on a small disk is what fills it."""
+        self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchall()
 
     def _used_bytes(self) -> int:
         pages = self._db.execute("PRAGMA page_count").fetchone()[0] - self._db.execute("PRAGMA freelist_count").fetchone()[0]
@@ -369,10 +374,13 @@ class HistoryWriter:
         queue_size: int = 256,
         prune_every_s: float = 600.0,
         max_pending_events: int = MAX_PENDING_EVENTS,
+        checkpoint_every_s: float = 10.0,
     ):
         self.store_factory = store_factory
         self.batch_s = batch_s
         self.prune_every_s = prune_every_s
+        self.checkpoint_every_s = checkpoint_every_s
+        self._checkpointed_at = time.monotonic()
         self.rows_written = 0
         self.batches = 0
         self.dropped_events = 0  # pending events pushed out while the database could not be written
@@ -436,6 +444,9 @@ class HistoryWriter:
                 if stopping:
                     break
         finally:
+            if self._events:  # the last batch could not be written: say so, and count them
+                self.dropped_events += len(self._events)
+                log.warning("the track history lost %d events it could not write before stopping", len(self._events))
             if self._store is not None:
                 try:
                     self._store.close()
@@ -525,6 +536,9 @@ class HistoryWriter:
         self.rows_written += len(rows) + len(events)
         self.batches += 1
         try:
+            if time.monotonic() - self._checkpointed_at >= self.checkpoint_every_s:
+                self._checkpointed_at = time.monotonic()
+                store.checkpoint()  # the rows are committed already: a failure here loses none
             self.size_bytes = store.size_bytes()
         except Exception as e:
             self._fail(e)

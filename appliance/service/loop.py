@@ -102,6 +102,7 @@ class Service:
         self.history = _history_writer(cfg) if cfg.history.path else None
         self._listeners: list[Callable[[bytes], None]] = []
         self._listeners_lock = threading.Lock()
+        self._listener_clients: dict[Callable[[bytes], None], Callable[[], int]] = {}
         self.published: Published | None = None
         self.started_at = time.monotonic()
         async_detection = cfg.pipeline.detection == "async"
@@ -191,18 +192,24 @@ class Service:
         return True
 
     # -- listeners (WebSocket) -----------------------------------------------------------------
-    def add_listener(self, fn: Callable[[bytes], None]) -> None:
+    def add_listener(self, fn: Callable[[bytes], None], clients: Callable[[], int] | None = None) -> None:
+        """``fn`` gets every update; ``clients``: how many clients it serves (a broadcast to many), else one."""
         with self._listeners_lock:
             self._listeners.append(fn)
+            if clients is not None:
+                self._listener_clients[fn] = clients
 
     def remove_listener(self, fn: Callable[[bytes], None]) -> None:
         with self._listeners_lock:
             if fn in self._listeners:
                 self._listeners.remove(fn)
+            self._listener_clients.pop(fn, None)
 
     @property
     def listener_count(self) -> int:
-        return len(self._listeners)
+        """WebSocket clients (and other listeners) that get every update."""
+        with self._listeners_lock:
+            return sum(self._listener_clients[fn]() if fn in self._listener_clients else 1 for fn in self._listeners)
 
     # -- the loop ------------------------------------------------------------------------------
     def _loop(self) -> None:

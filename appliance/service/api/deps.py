@@ -14,7 +14,8 @@ from ..loop import Published, Service
 from ..renders import RenderPool
 
 
-def get_service(request: Request) -> Service:
+async def get_service(request: Request) -> Service:
+    """Async, so that FastAPI calls it on the event loop: a sync dependency is a thread-pool hop on every request."""
     return request.app.state.service
 
 

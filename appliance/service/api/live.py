@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Callable
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
@@ -13,6 +14,52 @@ from .security import authorized, origin_allowed
 log = logging.getLogger(__name__)
 
 router = APIRouter(tags=["live"])
+
+
+class Broadcast:
+    """One listener on the service for every WebSocket client: each update crosses to the event loop once, is decoded
+    once, and is put in each client's bounded queue (a client that is behind loses its oldest update)."""
+
+    def __init__(self, service: Service, loop: asyncio.AbstractEventLoop, queue_size: int, on_drop: Callable[[], None]):
+        self.service, self.loop, self.queue_size, self.on_drop = service, loop, queue_size, on_drop
+        self.queues: set[asyncio.Queue[str]] = set()
+        self._listening = False
+
+    def _listener(self, message: bytes) -> None:  # on the processing thread: never blocks
+        self.loop.call_soon_threadsafe(self._fan_out, message)
+
+    def _fan_out(self, message: bytes) -> None:  # on the event loop
+        text = message.decode()
+        for queue in self.queues:
+            if queue.full():
+                queue.get_nowait()
+                self.on_drop()
+            queue.put_nowait(text)
+
+    def join(self) -> asyncio.Queue[str]:
+        queue: asyncio.Queue[str] = asyncio.Queue(maxsize=self.queue_size)
+        self.queues.add(queue)
+        if not self._listening:
+            self.service.add_listener(self._listener, lambda: len(self.queues))
+            self._listening = True
+        return queue
+
+    def leave(self, queue: asyncio.Queue[str]) -> None:
+        self.queues.discard(queue)
+        if not self.queues and self._listening:
+            self.service.remove_listener(self._listener)
+            self._listening = False
+
+
+def _broadcast(app, service: Service) -> Broadcast:
+    broadcast = getattr(app.state, "broadcast", None)
+    if broadcast is None or broadcast.service is not service or broadcast.loop is not asyncio.get_running_loop():
+
+        def dropped() -> None:
+            app.state.ws_dropped += 1
+
+        broadcast = app.state.broadcast = Broadcast(service, asyncio.get_running_loop(), service.cfg.server.ws_queue, dropped)
+    return broadcast
 
 
 @router.websocket("/ws/tracks")
@@ -28,17 +75,6 @@ async def ws_tracks(ws: WebSocket) -> None:
         await ws.close(code=1008, reason="missing or wrong bearer token")
         return
     await ws.accept()
-    loop = asyncio.get_running_loop()
-    queue: asyncio.Queue[bytes] = asyncio.Queue(maxsize=service.cfg.server.ws_queue)
-
-    def offer(message: bytes) -> None:  # on the event loop
-        if queue.full():
-            queue.get_nowait()  # this client is behind: it loses the oldest update
-            app.state.ws_dropped += 1
-        queue.put_nowait(message)
-
-    def listener(message: bytes) -> None:  # on the processing thread: never blocks
-        loop.call_soon_threadsafe(offer, message)
 
     async def receive_until_closed() -> None:
         """Clients only listen: a binary frame is closed with 1003 (unsupported data), as RFC 6455 says."""
@@ -53,18 +89,20 @@ async def ws_tracks(ws: WebSocket) -> None:
         except (WebSocketDisconnect, RuntimeError):
             return
 
-    service.add_listener(listener)
-    closed = asyncio.create_task(receive_until_closed())
+    async def send_updates(queue: asyncio.Queue[str]) -> None:
+        try:
+            while True:
+                await ws.send_text(await queue.get())
+        except (WebSocketDisconnect, RuntimeError, ConnectionError):
+            return
+
+    broadcast = _broadcast(app, service)
+    queue = broadcast.join()
+    # two tasks for the client's life (not one per update): whichever ends first ends the other
+    tasks = {asyncio.create_task(receive_until_closed()), asyncio.create_task(send_updates(queue))}
     try:
-        while not closed.done():
-            getter = asyncio.create_task(queue.get())
-            done, _ = await asyncio.wait({getter, closed}, return_when=asyncio.FIRST_COMPLETED)
-            if getter not in done:
-                getter.cancel()
-                break
-            await ws.send_text(getter.result().decode())
-    except (WebSocketDisconnect, RuntimeError, ConnectionError):
-        pass
+        await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
     finally:
-        service.remove_listener(listener)
-        closed.cancel()
+        broadcast.leave(queue)
+        for task in tasks:
+            task.cancel()

@@ -147,10 +147,24 @@ def _stream(request: Request, service: Service, parts: Iterator[bytes]) -> Strea
     slots = _slots(request)
     if not slots.take():
         raise HTTPException(503, f"{slots.limit} streams are open already (views.max_streams)")
+    released = threading.Event()
+
+    def release() -> None:  # once, whichever way the stream ends
+        if not released.is_set():
+            released.set()
+            slots.give_back()
+
+    def guarded() -> Iterator[bytes]:
+        # an error in the stream skips the response's background task: the slot is given back here as well
+        try:
+            yield from parts
+        finally:
+            release()
+
     return StreamingResponse(
-        parts,
+        guarded(),
         media_type=f"multipart/x-mixed-replace; boundary={BOUNDARY}",
-        background=BackgroundTask(slots.give_back),
+        background=BackgroundTask(release),
         headers={"Cache-Control": "no-store"},
     )
 
