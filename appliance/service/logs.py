@@ -50,3 +50,23 @@ def install(interval_s: float = 10.0) -> None:
             handler.addFilter(redact)
             handler.addFilter(limit)
         logger.addFilter(redact)  # records of loggers with their own handlers and no propagation
+
+
+#: what a client did wrong, which uvicorn logs as an error with a traceback: one warning line is enough
+CLIENT_ERRORS = ("Invalid UTF-8 sequence received from client.",)
+
+
+class ClientErrorsAsWarnings(logging.Filter):
+    """A bad frame from a client is the client's fault and is answered (close code 1007): a warning, no traceback."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.msg in CLIENT_ERRORS:
+            record.exc_info, record.exc_text, record.levelno, record.levelname = None, None, logging.WARNING, "WARNING"
+        return True
+
+
+def quiet_client_errors() -> None:
+    """Once per process, on uvicorn's error logger."""
+    logger = logging.getLogger("uvicorn.error")
+    if not any(isinstance(f, ClientErrorsAsWarnings) for f in logger.filters):
+        logger.addFilter(ClientErrorsAsWarnings())
