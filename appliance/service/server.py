@@ -107,6 +107,10 @@ def serve(cfg: ApplianceConfig, log_level: str = "info", reload: Callable[[], Ap
         )
         server = Server(uvicorn_config(app, cfg, log_level), on_listening=service.serving)
         logs.install()
+        # The API's event loop, the processing loop and the detection worker share one GIL, and every numpy, cv2 or
+        # onnxruntime call hands it back and forth: with Python's 5 ms switch interval the loop waited behind the
+        # event loop's busy spells (with every outlet on, 0.57-0.68 of frames; at 1 ms 0.79-0.85, GET /tracks 203/s).
+        sys.setswitchinterval(0.001)
         server.run()
         if not server.reload_requested or reload is None:
             return
