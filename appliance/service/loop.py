@@ -46,6 +46,7 @@ from .heading import ExternalHeading
 from .history import HistoryStore, HistoryWriter
 from .metrics import ServiceMetrics
 from .mqtt import MqttPublisher
+from .priority import lower_thread_priority
 from .rates import RateMeter
 from .sdnotify import Notifier
 from .seams import SeamKeeper
@@ -106,7 +107,9 @@ class Service:
         self.published: Published | None = None
         self.started_at = time.monotonic()
         async_detection = cfg.pipeline.detection == "async"
-        self.worker = DetectionWorker(self.pipeline.run_detection, lambda: _lower_priority(cfg.pipeline.nice)) if async_detection else None
+        self.worker = (
+            DetectionWorker(self.pipeline.run_detection, lambda: lower_thread_priority(cfg.pipeline.nice)) if async_detection else None
+        )
         self.detect_interval = 1
         self.detections_late = 0  # async results dropped: superseded, or over max_detection_lag frames late
         self._lag_ema = 0.0
@@ -213,7 +216,7 @@ class Service:
 
     # -- the loop ------------------------------------------------------------------------------
     def _loop(self) -> None:
-        _lower_priority(self.cfg.pipeline.nice)
+        lower_thread_priority(self.cfg.pipeline.nice)
         while not self._stop.is_set():
             item = self.slot.get(timeout=0.5)
             self.heartbeat = time.monotonic()
@@ -467,16 +470,6 @@ class Service:
 def _history_writer(cfg: ApplianceConfig) -> HistoryWriter:
     h = cfg.history
     return HistoryWriter(lambda: HistoryStore(h.path, retention_days=h.retention_days, max_mb=h.max_mb), batch_s=h.batch_s)
-
-
-def _lower_priority(nice: int) -> None:
-    """Nice this thread (and the worker threads it starts, which inherit it) so the API thread wins the CPU."""
-    if nice <= 0 or not hasattr(os, "setpriority"):
-        return
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except OSError as exc:  # not allowed here: run at normal priority
-        log.info("cannot lower the processing priority: %s", exc)
 
 
 def _rss_mb() -> float | None:

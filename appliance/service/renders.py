@@ -14,10 +14,11 @@ from __future__ import annotations
 
 import collections
 import logging
-import os
 import threading
 from collections.abc import Callable, Hashable
 from concurrent.futures import Future, ThreadPoolExecutor
+
+from .priority import lower_thread_priority
 
 log = logging.getLogger(__name__)
 
@@ -29,7 +30,7 @@ class RenderPool:
         if workers < 1 or queue < 0 or keep < 0:
             raise ValueError(f"render pool: workers >= 1, queue >= 0, keep >= 0; got {workers}, {queue}, {keep}")
         self.workers, self.capacity, self.keep = workers, workers + queue, keep
-        self._executor = ThreadPoolExecutor(workers, thread_name_prefix="render", initializer=_lower_priority, initargs=(nice,))
+        self._executor = ThreadPoolExecutor(workers, thread_name_prefix="render", initializer=lower_thread_priority, initargs=(nice,))
         self._lock = threading.Lock()
         self._making: dict[Hashable, Future[bytes]] = {}
         self._made: collections.OrderedDict[Hashable, bytes] = collections.OrderedDict()
@@ -79,13 +80,3 @@ class RenderPool:
 
     def close(self) -> None:
         self._executor.shutdown(wait=False, cancel_futures=True)
-
-
-def _lower_priority(nice: int) -> None:
-    """Each render thread yields the CPU to the processing loop and the detector (which run at ``pipeline.nice``)."""
-    if nice <= 0 or not hasattr(os, "setpriority"):
-        return
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-    except OSError as exc:
-        log.info("cannot lower the render threads' priority: %s", exc)

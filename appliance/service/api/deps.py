@@ -10,6 +10,7 @@ import numpy as np
 from fastapi import HTTPException, Request
 from fastapi.responses import Response
 
+from ... import draw
 from ..loop import Published, Service
 from ..renders import RenderPool
 
@@ -32,6 +33,15 @@ def latest(service: Service) -> Published:
     if pub is None:
         raise HTTPException(503, "no frame processed yet")
     return pub
+
+
+def annotated_jpeg(pub: Published, quality: int, raw: bool = False) -> bytes:
+    """The frame's panorama as a JPEG, with its tracks drawn unless ``raw`` (/snapshot.jpg, /stream.mjpeg)."""
+    img = pub.image
+    if not raw:
+        img = img.copy()
+        draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
+    return encode_jpeg(img, quality)
 
 
 def render_pool(request: Request) -> RenderPool:

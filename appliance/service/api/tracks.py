@@ -7,9 +7,8 @@ import time
 from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 
-from ... import draw
-from ..loop import Published, Service
-from .deps import encode_jpeg, get_service, latest, picture, picture_key
+from ..loop import Service
+from .deps import annotated_jpeg, get_service, latest, picture, picture_key
 from .schemas import TrackOut, TracksOut
 
 router = APIRouter(tags=["tracks"])
@@ -53,12 +52,4 @@ async def get_snapshot(request: Request, raw: bool = False, service: Service = D
     pub = latest(service)
     quality = service.cfg.server.snapshot_quality
     headers = {"X-Frame": str(pub.result.index), "X-Seq": str(pub.seq), "Cache-Control": "no-store"}
-    return await picture(request, picture_key(pub, "snapshot", raw), lambda: _snapshot(pub, raw, quality), headers)
-
-
-def _snapshot(pub: Published, raw: bool, quality: int) -> bytes:
-    img = pub.image
-    if not raw:
-        img = img.copy()
-        draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
-    return encode_jpeg(img, quality)
+    return await picture(request, picture_key(pub, "snapshot", raw), lambda: annotated_jpeg(pub, quality, raw), headers)

@@ -20,10 +20,9 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request
 from fastapi.responses import Response, StreamingResponse
 from starlette.background import BackgroundTask
 
-from ... import draw
 from ...perspective import MAX_FOV_DEG, MIN_FOV_DEG, FollowView, View, ViewRenderer, check_view_parameters, fit_view_to_box
 from ..loop import Published, Service
-from .deps import encode_jpeg, get_service, latest, picture, picture_key, render_pool
+from .deps import annotated_jpeg, encode_jpeg, get_service, latest, picture, picture_key, render_pool
 
 router = APIRouter(tags=["views"])
 
@@ -173,14 +172,9 @@ def _stream(request: Request, service: Service, parts: Iterator[bytes]) -> Strea
 def get_stream(request: Request, service: Service = Depends(get_service)) -> StreamingResponse:
     quality, fps = service.cfg.views.jpeg_quality, service.cfg.views.stream_fps
 
-    def annotated(pub: Published) -> bytes:
-        img = pub.image.copy()
-        draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
-        return encode_jpeg(img, quality)
-
     def parts() -> Iterator[bytes]:
         for pub in _frames(service, fps):
-            jpeg = _made(request, picture_key(pub, "stream"), functools.partial(annotated, pub))  # shared by every client
+            jpeg = _made(request, picture_key(pub, "stream"), functools.partial(annotated_jpeg, pub, quality))  # shared by every client
             if jpeg is not None:
                 yield _part(jpeg)
 
