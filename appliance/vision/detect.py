@@ -284,7 +284,7 @@ def _runs_on(backend: DetectorBackend) -> str:
 
 
 def resolve_strategy(parallel: str) -> str:
-    # Measured with `appliance bench detect` on the 2-core reference machine (README):
+    # Measured with `appliance bench detect` on the 2-core reference machine (docs/benchmarks.md):
     # batch and threads are close; threads won by a small margin.
     return "threads" if parallel == "auto" else parallel
 
