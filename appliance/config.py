@@ -219,6 +219,9 @@ class MountConfig(_Section):
     yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
     pitch_deg: float = Field(0.0, ge=-90.0, le=90.0)
     roll_deg: float = Field(0.0, ge=-180.0, le=180.0)
+    # The lens centre's height above the floor, metres: where each person stands is found from it
+    # (``ground`` on each track). 0: unknown, no positions.
+    height_m: float = Field(0.0, ge=0.0, le=500.0)
 
     @property
     def is_upright(self) -> bool:
@@ -239,6 +242,128 @@ class EgoConfig(_Section):
     max_features: int = Field(120, ge=20, le=2000)
     # Points beyond this pitch are not used (the panorama stretches them).
     pole_limit_deg: float = Field(65.0, ge=20.0, le=85.0)
+
+
+class GroundConfig(_Section):
+    """Where each person stands on the floor (mount.height_m set): from the feet, or the head where the feet are hidden."""
+
+    # A person's nominal height and its spread (adults), for the distance from the top of the head.
+    person_height_m: float = Field(1.7, gt=0.3, le=3.0)
+    person_height_std_m: float = Field(0.12, ge=0.01, le=1.0)
+    # Half a person's depth: the box's lowest direction is the near edge of the feet, not their middle.
+    person_radius_m: float = Field(0.15, ge=0.0, le=1.0)
+    # The standard deviation of a box edge's direction, degrees (the detector's noise, after the tracker's smoothing).
+    edge_std_deg: float = Field(0.6, gt=0.0, le=10.0)
+    # No position beyond this distance (metres): near the horizon a foot point says little.
+    max_distance_m: float = Field(30.0, gt=0.0, le=1000.0)
+    # The floor filter's process noise: how hard a person may accelerate (m/s^2).
+    accel_std: float = Field(2.0, gt=0.0, le=50.0)
+
+
+def _check_name(name: str) -> str:
+    if not name or not all(c.isalnum() or c in "_-" for c in name):
+        raise ValueError(f"name {name!r}: letters, digits, '_' and '-' only (it is part of MQTT topics)")
+    return name
+
+
+def _check_range(r: tuple[float, float] | None, lo: float, hi: float, what: str) -> None:
+    if r is not None and not all(lo <= v <= hi for v in r):
+        raise ValueError(f"{what} must lie within [{lo:g}, {hi:g}] degrees, got {list(r)}")
+
+
+class ZoneConfig(_Section):
+    """A place: a sector on the sphere (yaw_deg, optionally pitch_deg) or a polygon on the floor (polygon_m).
+
+    A person is in a sector by the direction of their feet (the box's bottom centre) and in a polygon by
+    where they stand. ``frame = "world"`` holds the zone still in the world while the camera turns.
+    """
+
+    name: str
+    # [from, to], clockwise (yaw grows to the right) from `from` to `to`; may wrap past +-180 (e.g. [170, -170]).
+    yaw_deg: tuple[float, float] | None = None
+    # [low, high]; default: every pitch.
+    pitch_deg: tuple[float, float] | None = None
+    # Corners [x, y] in metres (x forward at yaw 0, y left); needs mount.height_m.
+    polygon_m: list[tuple[float, float]] | None = None
+    frame: Literal["world", "camera"] = "world"
+    # Frames a person must be in (or out) before they count as entered (or left): a box's jitter on the edge is not an event.
+    inertia: int = Field(3, ge=1, le=1000)
+    # A loiter event once a person has stayed this long (seconds; 0: none).
+    loiter_s: float = Field(0.0, ge=0.0, le=86400.0)
+
+    @model_validator(mode="after")
+    def _check(self):
+        _check_name(self.name)
+        if (self.yaw_deg is None) == (self.polygon_m is None):
+            raise ValueError(f"zone {self.name!r}: give either yaw_deg (a sector) or polygon_m (a floor polygon)")
+        if self.pitch_deg is not None and self.yaw_deg is None:
+            raise ValueError(f"zone {self.name!r}: pitch_deg goes with yaw_deg")
+        _check_range(self.yaw_deg, -360.0, 360.0, "yaw_deg")
+        _check_range(self.pitch_deg, -90.0, 90.0, "pitch_deg")
+        if self.pitch_deg is not None and self.pitch_deg[0] >= self.pitch_deg[1]:
+            raise ValueError(f"zone {self.name!r}: pitch_deg is [low, high]")
+        if self.polygon_m is not None and len(self.polygon_m) < 3:
+            raise ValueError(f"zone {self.name!r}: polygon_m needs at least 3 corners")
+        return self
+
+
+class TripwireConfig(_Section):
+    """A line people cross: a segment on the floor (from_m -> to_m) or a bearing (yaw_deg, a ray from the camera).
+
+    ``direction``: which crossings count, as seen looking along the line (from from_m to to_m, or outward
+    along the bearing): "left_to_right", "right_to_left" or "both". On a bearing, left to right is yaw growing.
+    """
+
+    name: str
+    from_m: tuple[float, float] | None = None
+    to_m: tuple[float, float] | None = None
+    yaw_deg: float | None = Field(None, ge=-360.0, le=360.0)
+    frame: Literal["world", "camera"] = "world"
+    direction: Literal["both", "left_to_right", "right_to_left"] = "both"
+    # Frames a person must stay on the new side before the crossing counts.
+    inertia: int = Field(3, ge=1, le=1000)
+
+    @model_validator(mode="after")
+    def _check(self):
+        _check_name(self.name)
+        segment = self.from_m is not None or self.to_m is not None
+        if segment == (self.yaw_deg is not None):
+            raise ValueError(f"tripwire {self.name!r}: give either from_m and to_m (a floor segment) or yaw_deg (a bearing)")
+        if segment and (self.from_m is None or self.to_m is None or self.from_m == self.to_m):
+            raise ValueError(f"tripwire {self.name!r}: from_m and to_m are two different points")
+        return self
+
+
+class PrivacySector(_Section):
+    """A piece of the sphere filled solid in every picture that leaves the appliance."""
+
+    # [from, to] clockwise, may wrap past +-180; pitch_deg [low, high] (default: top to bottom).
+    yaw_deg: tuple[float, float]
+    pitch_deg: tuple[float, float] = (-90.0, 90.0)
+    frame: Literal["world", "camera"] = "world"
+    # Also drop the people inside from tracking (the neighbour's window), not only their pixels.
+    ignore: bool = False
+
+    @model_validator(mode="after")
+    def _check(self):
+        _check_range(self.yaw_deg, -360.0, 360.0, "yaw_deg")
+        _check_range(self.pitch_deg, -90.0, 90.0, "pitch_deg")
+        if self.pitch_deg[0] >= self.pitch_deg[1]:
+            raise ValueError("pitch_deg is [low, high]")
+        return self
+
+
+class PrivacyConfig(_Section):
+    """Masks burnt into every picture: sectors of the sphere, and optionally every tracked person."""
+
+    sectors: list[PrivacySector] = []
+    # Pixelate every tracked person in every picture (the tracks are still published).
+    blur_people: bool = False
+    # World sectors are widened by this margin plus the heading's uncertainty; when the heading is
+    # less sure than max_uncertainty_deg, the whole picture is masked rather than risk showing a sector.
+    margin_deg: float = Field(2.0, ge=0.0, le=45.0)
+    max_uncertainty_deg: float = Field(15.0, gt=0.0, le=180.0)
+    color: tuple[int, int, int] = (0, 0, 0)  # BGR
 
 
 class ServerConfig(_Section):
@@ -354,6 +479,22 @@ class ApplianceConfig(_Section):
     detector: DetectorConfig = DetectorConfig()
     tracker: TrackerConfig = TrackerConfig()
     reid: ReidConfig = ReidConfig()
+    ground: GroundConfig = GroundConfig()
+    zones: list[ZoneConfig] = []
+    tripwires: list[TripwireConfig] = []
+    privacy: PrivacyConfig = PrivacyConfig()
+
+    @model_validator(mode="after")
+    def _check_places(self):
+        names = [z.name for z in self.zones] + [t.name for t in self.tripwires]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"zone and tripwire names must be unique: {', '.join(dup)}")
+        needs_height = [z.name for z in self.zones if z.polygon_m is not None]
+        needs_height += [t.name for t in self.tripwires if t.from_m is not None]
+        if needs_height and not self.mount.height_m:
+            raise ValueError(f"floor zones and tripwires ({', '.join(needs_height)}) need mount.height_m (the lens centre above the floor)")
+        return self
 
 
 def format_validation_error(err: ValidationError, source: str) -> str:
