@@ -109,6 +109,8 @@ class GroundWalker:
     height_m: float = 1.7
     width_m: float = 0.5
     color: tuple[int, int, int] = (0, 0, 255)
+    #: the body below this height (metres) is hidden, as behind a table or a low wall in front of them
+    hidden_below_m: float = 0.0
 
     def position(self, t: float) -> tuple[float, float]:
         return self.x0 + self.vx * t, self.z0 + self.vz * t
@@ -224,7 +226,7 @@ class OverheadScene:
             disc = b * b - 4 * a * cc
             ts = np.where(disc >= 0, (-b - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(2 * a, 1e-12), np.inf)
             ys = ts * d[..., 1]
-            side = np.isfinite(ts) & (ts > 0) & (ys >= -hc) & (ys <= -hc + wk.height_m)
+            side = np.isfinite(ts) & (ts > 0) & (ys >= -hc + wk.hidden_below_m) & (ys <= -hc + wk.height_m)
             # the top of the head: the disc at their height, seen from above
             tc = (-hc + wk.height_m) / np.where(d[..., 1] < -1e-6, d[..., 1], -1e-6)
             top = (d[..., 1] < -1e-6) & ((tc * d[..., 0] - px) ** 2 + (tc * d[..., 2] - pz) ** 2 <= r * r)

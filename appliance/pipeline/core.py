@@ -17,6 +17,8 @@ import numpy as np
 from .. import geometry
 from ..charts import chart_centres, chart_velocity_to_panorama, direction_angles
 from ..config import ApplianceConfig, TrackerConfig, with_overrides
+from ..places.ground import FloorTracks, Ground
+from ..rotation import matrix_to_ypr, pixels_to_vectors
 from ..tracking import Coverage, KalmanFilter, Tracker
 from ..vision.detect import build_detector
 from ..vision.detections import Detections, Detector, SectionSelecting
@@ -43,9 +45,16 @@ class TrackView:
     last_seen: int  # frame index (from 0) of its last detection
     confidence: float
     seam_crossings: int
+    #: where the person stands on the floor (mount.height_m set), else None
+    ground: Ground | None = None
+    #: the zones the person is in, and the seconds since they entered each
+    zones: dict[str, float] = field(default_factory=dict)
 
     def as_dict(self) -> dict:
-        return dict(self.__dict__)
+        d = dict(self.__dict__)
+        d["ground"] = None if self.ground is None else self.ground.as_dict()
+        d["zones"] = {k: round(v, 2) for k, v in self.zones.items()}
+        return d
 
 
 @dataclass
@@ -161,6 +170,9 @@ class Pipeline:
         self.scheduler: SectionScheduler | None = None
         # A continuous stretch of input; a loop, a long gap or a new frame size begins the next (see _begin_frame).
         self.run = 1
+        # Where people stand, with the lens's height known; the camera's position in the world (pushed, else the origin).
+        self.floor = FloorTracks(cfg.ground, cfg.mount.height_m) if cfg.mount.height_m > 0 else None
+        self.position = np.zeros(2)
 
     @property
     def tracker(self) -> Tracker | None:
@@ -203,6 +215,8 @@ class Pipeline:
         self._replay_from, self._replay = None, []
         self._last_timestamp = None
         self.motion.reset()
+        if self.floor is not None:
+            self.floor.reset()
         self.run += 1
 
     def _begin_frame(self, size: tuple[int, int], timestamp: float) -> tuple[Tracker, str]:
@@ -387,6 +401,9 @@ class Pipeline:
         """What clients see of ``tracker``'s confirmed tracks in a ``w`` x ``h`` panorama."""
         out = []
         per_second = 1.0 / self.frame_interval  # Kalman velocities are per processed frame
+        heading = matrix_to_ypr(self.motion.orientation)[0]
+        if self.floor is not None:
+            self.floor.forget({t.track_id for t in tracker.tracks})
         for t in tracker.output_tracks():
             box = geometry.clip_boxes(tracker.panorama_box(t)[None], w, h, cylinder=bool(tracker.width))[0]
             if t.chart is None:
@@ -398,6 +415,9 @@ class Pipeline:
                 wd, hd = float(t.mean[2] * t.mean[3]) * 360.0 / w, float(t.mean[3]) * 180.0 / h
                 vx, vy = chart_velocity_to_panorama(t.mean, t.chart, w, h)
             world_yaw, world_pitch = self.motion.world_bearings(yaw, pitch)
+            ground = None
+            if self.floor is not None:
+                ground = self._ground(t.track_id, int(t.last_seen), box, t.chart is None, yaw, pitch, hd, w, h, heading)
             out.append(
                 TrackView(
                     id=t.track_id,
@@ -414,14 +434,54 @@ class Pipeline:
                     last_seen=int(t.last_seen),
                     confidence=float(t.score),
                     seam_crossings=int(t.seam_crossings),
+                    ground=ground,
                 )
             )
         return out
+
+    def _ground(
+        self, track_id: int, last_seen: int, box: np.ndarray, in_panorama: bool, yaw, pitch, height_deg, w: int, h: int, heading: float
+    ) -> Ground | None:
+        """Where one track stands: its box's lowest and highest directions (the box's bottom and top centre in the
+        panorama; along the meridian through a chart track's centre) turned into the world, then the floor filter."""
+        assert self.floor is not None
+        if in_panorama:
+            cx = box[0] + box[2] / 2.0
+            ends = pixels_to_vectors(np.array([cx, cx]), np.array([box[1] + box[3], box[1]]), w, h).reshape(2, 3)
+            bottom_pitch, top_pitch_cam = 90.0 - (box[1] + box[3]) / h * 180.0, 90.0 - box[1] / h * 180.0
+        else:
+            ends = np.stack([_direction(yaw, max(pitch - height_deg / 2.0, -90.0)), _direction(yaw, min(pitch + height_deg / 2.0, 90.0))])
+            bottom_pitch, top_pitch_cam = pitch - height_deg / 2.0, pitch + height_deg / 2.0
+        world = ends @ self.motion.orientation.T
+        foot_pitch, top_pitch = np.degrees(np.arcsin(np.clip(world[:, 1], -1.0, 1.0)))
+        world_yaw = float(self.motion.world_bearings(yaw, pitch)[0])
+        dc = self.cfg.detection
+        # a box that ends at the detection band's edge was cut there: its bottom is not the feet, its top not the head
+        # (with "below" or "sphere" the views find the rest of the person as a box of its own)
+        feet_cut = abs(bottom_pitch - dc.band_pitch_bottom) <= 1.0
+        head_cut = abs(top_pitch_cam - dc.band_pitch_top) <= 1.0
+        return self.floor.step(
+            track_id,
+            last_seen,
+            float(foot_pitch),
+            float(top_pitch),
+            world_yaw,
+            feet_cut,
+            head_cut,
+            self.frame_interval,
+            self.position,
+            heading,
+        )
 
     def close(self) -> None:
         self.detector.close()
         if self.embedder is not None:
             self.embedder.close()
+
+
+def _direction(yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    y, p = np.radians(yaw_deg), np.radians(pitch_deg)
+    return np.array([np.cos(p) * np.sin(y), np.sin(p), np.cos(p) * np.cos(y)])
 
 
 def _turned(ego: EgoMotion) -> bool:
