@@ -20,7 +20,7 @@ from service_helpers import track_view
 
 from appliance.errors import ApplianceError
 from appliance.pipeline import TrackView
-from appliance.service.events import TrackEvents
+from appliance.pipeline.events import TrackEvents
 from appliance.service.history import EventRow, HistoryError, HistoryStore, HistoryWriter, TrackRow
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +59,17 @@ def test_round_trip_pages_cursors_and_filters(tmp_path):
         assert pages == 3
         assert [e["seq"] for e in seen] == list(range(1, 11))
         assert [e["id"] for e in seen] == list(range(10))
-        assert seen[1] == {"seq": 2, "run": 1, "time": 1001.0, "type": "crossed_seam", "id": 1, "yaw": 5.0}
+        assert seen[1] == {
+            "seq": 2,
+            "run": 1,
+            "time": 1001.0,
+            "type": "crossed_seam",
+            "id": 1,
+            "yaw": 5.0,
+            "place": None,
+            "direction": None,
+            "dwell_s": None,
+        }
         assert seen[0]["yaw"] is None
 
         assert [e["id"] for e in store.events(since=1003.0, until=1006.0).items] == [3, 4, 5, 6]

@@ -299,8 +299,8 @@ def history(args) -> None:
     from appliance.camera.sources import open_source
     from appliance.config import load_config, with_overrides
     from appliance.pipeline import Pipeline
+    from appliance.pipeline.events import TrackEvents
     from appliance.service.api import create_app
-    from appliance.service.events import TrackEvents
     from appliance.service.history import EventRow, HistoryStore, HistoryWriter
     from appliance.service.loop import Service
 

@@ -32,7 +32,7 @@ from ..pipeline import TrackView
 
 log = logging.getLogger(__name__)
 
-EVENT_TYPES = ("new", "lost", "crossed_seam")
+EVENT_TYPES = ("new", "lost", "crossed_seam", "zone_enter", "zone_leave", "loiter", "tripwire")
 #: the most rows one page returns
 MAX_LIMIT = 1000
 #: events kept in memory while the database cannot be written; the oldest go first
@@ -43,7 +43,8 @@ MAX_TRACKS = 10_000
 BUSY_TIMEOUT_S = 2.0
 #: the WAL file is truncated back to this after a checkpoint (it is otherwise reused at its largest size)
 WAL_LIMIT_BYTES = 4 * 1024 * 1024
-SCHEMA_VERSION = 1
+# 2: events name their zone or tripwire (place), a tripwire's direction and a stay's dwell
+SCHEMA_VERSION = 2
 _BIN_DEG = 10
 
 _SCHEMA = (
@@ -58,6 +59,8 @@ _SCHEMA = (
     " type TEXT NOT NULL, track_id INTEGER NOT NULL, yaw REAL)",
     "CREATE INDEX IF NOT EXISTS events_time ON events (time)",
 )
+#: columns added since the first schema: a file written by an older version gains them on opening
+_EVENT_COLUMNS_2 = (("place", "TEXT"), ("direction", "TEXT"), ("dwell_s", "REAL"))
 
 # A second sighting of a track in a later batch widens what the row says rather than replacing it.
 _UPSERT_TRACK = """
@@ -80,6 +83,9 @@ class EventRow:
     type: str  # one of EVENT_TYPES
     track_id: int
     yaw: float | None = None
+    place: str | None = None  # the zone or tripwire
+    direction: str | None = None
+    dwell_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -146,6 +152,7 @@ class HistoryStore:
         self.max_bytes = int(max_mb * 1024 * 1024)
         self.readonly = readonly
         self.run_id: int | None = None
+        self._event_columns: set[str] = set()
         try:
             if readonly:
                 # mode=ro: reading a live daemon's file must never create it, change its journal mode or write a row.
@@ -174,6 +181,7 @@ class HistoryStore:
             missing = {"runs", "tracks", "events"} - names
             if missing:
                 raise sqlite3.DatabaseError(f"no {', '.join(sorted(missing))} table")
+            self._event_columns = self._columns("events")
             return
         # auto_vacuum takes effect only before the first table exists; an older file keeps what it has.
         db.execute("PRAGMA auto_vacuum = INCREMENTAL")
@@ -185,8 +193,16 @@ class HistoryStore:
         with self._transaction():
             for statement in _SCHEMA:
                 db.execute(statement)
+            have = self._columns("events")
+            for name, kind in _EVENT_COLUMNS_2:
+                if name not in have:
+                    db.execute(f"ALTER TABLE events ADD COLUMN {name} {kind}")
             db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            self._event_columns = self._columns("events")
             self.run_id = db.execute("INSERT INTO runs (started_at, version) VALUES (?, ?)", (time.time(), __version__)).lastrowid
+
+    def _columns(self, table: str) -> set[str]:
+        return {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}
 
     def __enter__(self) -> HistoryStore:
         return self
@@ -222,8 +238,8 @@ class HistoryStore:
                 _UPSERT_TRACK, [(run, t.track_id, t.first_seen, t.last_seen, t.seam_crossings, _mask(t.bearings)) for t in tracks]
             )
             db.executemany(
-                "INSERT INTO events (run_id, time, type, track_id, yaw) VALUES (?, ?, ?, ?, ?)",
-                [(run, e.time, e.type, e.track_id, e.yaw) for e in events],
+                "INSERT INTO events (run_id, time, type, track_id, yaw, place, direction, dwell_s) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                [(run, e.time, e.type, e.track_id, e.yaw, e.place, e.direction, e.dwell_s) for e in events],
             )
 
     def events(
@@ -238,8 +254,23 @@ class HistoryStore:
             if value is not None:
                 where.append(clause)
                 args.append(value)
-        rows, cursor = self._page("SELECT seq, run_id, time, type, track_id, yaw FROM events", where, args, limit)
-        items = [{"seq": r[0], "run": r[1], "time": r[2], "type": r[3], "id": r[4], "yaw": r[5]} for r in rows]
+        # an older file opened read-only has no place columns: they read as null
+        extra = ", ".join(n if n in self._event_columns else f"NULL AS {n}" for n, _ in _EVENT_COLUMNS_2)
+        rows, cursor = self._page(f"SELECT seq, run_id, time, type, track_id, yaw, {extra} FROM events", where, args, limit)
+        items = [
+            {
+                "seq": r[0],
+                "run": r[1],
+                "time": r[2],
+                "type": r[3],
+                "id": r[4],
+                "yaw": r[5],
+                "place": r[6],
+                "direction": r[7],
+                "dwell_s": r[8],
+            }
+            for r in rows
+        ]
         return Page(items, cursor)
 
     def tracks(self, *, since: float | None = None, until: float | None = None, limit: int = 100, after: int | None = None) -> Page:
@@ -515,7 +546,12 @@ class HistoryWriter:
             yaw = e.get("yaw")
             if len(self._events) == self._events.maxlen:
                 self.dropped_events += 1
-            self._events.append(EventRow(wall, kind, tid, None if yaw is None else float(yaw)))
+            place = e.get("zone", e.get("tripwire"))
+            dwell = e.get("dwell_s")
+            row = EventRow(
+                wall, kind, tid, None if yaw is None else float(yaw), place, e.get("direction"), None if dwell is None else float(dwell)
+            )
+            self._events.append(row)
             if kind == "lost" and tid in self._tracks:
                 self._tracks[tid].lost = True
 

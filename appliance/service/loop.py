@@ -38,10 +38,10 @@ from ..camera.frames import Frame
 from ..camera.sources import SYNTHETIC, describe_source
 from ..config import ApplianceConfig
 from ..pipeline import DetectionResult, Pipeline, TrackedFrame
+from ..pipeline.messages import FrameMessages
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
 from .credentials import resolve_mqtt_password
 from .detection import DetectionWorker
-from .events import TrackEvents
 from .heading import ExternalHeading
 from .history import HistoryStore, HistoryWriter
 from .metrics import ServiceMetrics
@@ -99,7 +99,8 @@ class Service:
         self.seams = SeamKeeper(cfg.stitch, self.capture, self._stop)
         self.metrics = ServiceMetrics(self)
         # outlets beside the API: each only enqueues on the loop, its own thread does the I/O
-        self.mqtt = MqttPublisher(cfg.mqtt, resolve_mqtt_password(cfg.mqtt), self.stats) if cfg.mqtt.enabled else None
+        zones = [z.name for z in cfg.zones]
+        self.mqtt = MqttPublisher(cfg.mqtt, resolve_mqtt_password(cfg.mqtt), self.stats, zones=zones) if cfg.mqtt.enabled else None
         self.history = _history_writer(cfg) if cfg.history.path else None
         self._listeners: list[Callable[[bytes], None]] = []
         self._listeners_lock = threading.Lock()
@@ -128,7 +129,7 @@ class Service:
         self._latencies: collections.deque[float] = collections.deque(maxlen=2000)
         self._processed_meter = RateMeter()
         self._published_meter = RateMeter()
-        self._events = TrackEvents()
+        self.messages = FrameMessages(cfg)
         self.heading = ExternalHeading(cfg.ego.external_max_age_s)
         self.frames_ego_unreliable = 0
         self.runs = 1  # the run of the last frame processed (Pipeline.new_run)
@@ -327,21 +328,10 @@ class Service:
             self.frames_coasted += 1
 
     def _publish(self, result: TrackedFrame, image: np.ndarray, captured_at: float, now: float) -> None:
-        tracks = [t.as_dict() for t in result.tracks]
         self.updates_published += 1
-        body = {
-            "frame": result.index,
-            "seq": self.updates_published,
-            "run": result.run,
-            "timestamp": captured_at,
-            "size": list(result.size),
-            "detected": result.detected,
-            "camera": result.ego.as_dict(),
-            "tracks": tracks,
-        }
         tracker = self.pipeline.tracker
         alive = {t.track_id for t in tracker.tracks} if tracker else set()
-        events = self._events.update(result.tracks, alive)
+        body, events = self.messages.build(result, alive, self.updates_published, captured_at)
         tracks_json = json.dumps(body).encode()
         self.published = Published(result, image, captured_at, tracks_json, self.updates_published)
         latency_s = time.time() - captured_at
@@ -350,7 +340,7 @@ class Service:
         self._published_meter.tick(now)
         wall = time.time()
         if self.mqtt is not None:
-            self.mqtt.offer(tracks_json, events, len(result.tracks), wall)
+            self.mqtt.offer(tracks_json, events, len(result.tracks), wall, self.messages.zone_counts() if self.cfg.zones else None)
         if self.history is not None:
             self.history.offer(result.tracks, events, wall)
         with self._listeners_lock:

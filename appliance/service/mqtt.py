@@ -9,6 +9,8 @@ Topics, under ``<prefix>/<device>/``:
   ``max_pending_events`` (the oldest dropped and counted), and sent after reconnecting.
 * ``stats``: the /stats figures every ``stats_s`` seconds.
 * ``occupancy``: the number of people, retained, on change (what Home Assistant reads).
+* ``zones/<name>``: the number of people in each configured zone, retained, on change;
+  zone and tripwire events go to ``events`` with the rest.
 * ``available``: ``online`` retained on connecting; ``offline`` retained on a clean stop
   and as the last will, which the broker sends when the daemon dies.
 
@@ -55,8 +57,9 @@ def device_name(cfg: MqttConfig) -> str:
     return name or "appliance"
 
 
-def discovery_messages(cfg: MqttConfig, device: str, base: str) -> list[tuple[str, dict]]:
-    """Home Assistant MQTT discovery: (retained config topic, payload) for a people-count sensor and an occupancy sensor."""
+def discovery_messages(cfg: MqttConfig, device: str, base: str, zones: Sequence[str] = ()) -> list[tuple[str, dict]]:
+    """Home Assistant MQTT discovery: (retained config topic, payload) for a people-count sensor, an occupancy sensor
+    and a people-count sensor per zone."""
     dev = {"identifiers": [f"appliance_{device}"], "name": f"360 tracker {device}", "model": MODEL, "sw_version": __version__}
     common = {"availability_topic": f"{base}/available", "state_topic": f"{base}/occupancy", "device": dev}
     prefix = cfg.discovery_prefix
@@ -82,6 +85,20 @@ def discovery_messages(cfg: MqttConfig, device: str, base: str) -> list[tuple[st
                 "value_template": "{{ 'ON' if value | int > 0 else 'OFF' }}",
             },
         ),
+    ] + [
+        (
+            f"{prefix}/sensor/{device}/zone_{zone}/config",
+            {
+                **common,
+                "state_topic": f"{base}/zones/{zone}",
+                "name": f"People in {zone}",
+                "unique_id": f"appliance_{device}_zone_{zone}",
+                "unit_of_measurement": "people",
+                "state_class": "measurement",
+                "icon": "mdi:map-marker-account",
+            },
+        )
+        for zone in zones
     ]
 
 
@@ -98,8 +115,10 @@ class MqttPublisher:
         password: str = "",
         stats_fn: Callable[[], Mapping[str, Any]] | None = None,
         client_factory: Callable[..., paho.Client] = paho.Client,
+        zones: Sequence[str] = (),
     ):
         self.cfg = cfg
+        self.zones = tuple(zones)
         self.device = device_name(cfg)
         self.base = f"{cfg.topic_prefix.rstrip('/')}/{self.device}"
         self.stats_fn = stats_fn
@@ -111,6 +130,8 @@ class MqttPublisher:
         self._tracks: bytes | None = None
         self._people: int | None = None
         self._people_sent: int | None = None
+        self._zone_counts: dict[str, int] = {}
+        self._zones_sent: dict[str, int] = {}
         self._events: collections.deque[bytes] = collections.deque()
         self._inflight: list[paho.MQTTMessageInfo] = []  # events handed to paho, touched by the worker only
         self._event_seq = 0
@@ -186,11 +207,21 @@ class MqttPublisher:
         self.client.loop_stop()
 
     # -- what the loop calls ---------------------------------------------------------------------
-    def offer(self, tracks_json: bytes, events: Sequence[Mapping[str, Any]], people: int, wall_time: float) -> None:
-        """One published update: the tracks (only the newest is kept), its events (kept until sent) and the head count."""
+    def offer(
+        self,
+        tracks_json: bytes,
+        events: Sequence[Mapping[str, Any]],
+        people: int,
+        wall_time: float,
+        zone_counts: Mapping[str, int] | None = None,
+    ) -> None:
+        """One published update: the tracks (only the newest is kept), its events (kept until sent), the head count
+        and the head count of each zone."""
         with self._lock:
             self._tracks = tracks_json
             self._people = people
+            if zone_counts is not None:
+                self._zone_counts = dict(zone_counts)
             for ev in events:
                 self._event_seq += 1
                 body = {"event_id": f"{self.boot}-{self._event_seq}", "seq": self._event_seq, "time": wall_time, **ev}
@@ -222,6 +253,7 @@ class MqttPublisher:
         with self._lock:
             tracks, self._tracks = self._tracks, None
             people = self._people
+            zone_counts = dict(self._zone_counts)
         now = time.monotonic()
         if tracks is not None:
             if cfg.tracks_max_hz and now - self._last_tracks_at < 1.0 / cfg.tracks_max_hz:
@@ -232,6 +264,9 @@ class MqttPublisher:
         if people is not None and people != self._people_sent:
             if self._publish("occupancy", str(people).encode(), 1, retain=True):
                 self._people_sent = people
+        for zone, count in zone_counts.items():
+            if self._zones_sent.get(zone) != count and self._publish(f"zones/{zone}", str(count).encode(), 1, retain=True):
+                self._zones_sent[zone] = count
 
     def _send_events(self) -> None:
         # paho is never called under our lock: its network thread holds its own lock while calling back
@@ -280,9 +315,10 @@ class MqttPublisher:
         log.info("mqtt: connected to %s:%d", self.cfg.host, self.cfg.port)
         client.publish(f"{self.base}/available", "online", qos=1, retain=True)
         if self.cfg.homeassistant:
-            for topic, body in discovery_messages(self.cfg, self.device, self.base):
+            for topic, body in discovery_messages(self.cfg, self.device, self.base, self.zones):
                 client.publish(topic, json.dumps(body), qos=1, retain=True)
-        self._people_sent = None  # the retained head count again, in case the broker lost it
+        self._people_sent = None  # the retained head counts again, in case the broker lost them
+        self._zones_sent = {}
         self._wake.set()
 
     def _on_disconnect(self, client: paho.Client, userdata: Any, flags: Any, reason: ReasonCode, properties: Any) -> None:

@@ -5,6 +5,19 @@ from __future__ import annotations
 from pydantic import BaseModel, ConfigDict, Field
 
 
+class GroundOut(BaseModel):
+    x_m: float = Field(description="metres forward of the camera (its yaw 0), on the floor")
+    y_m: float = Field(description="metres to the camera's left")
+    world_x_m: float = Field(description="metres forward in the world frame (the start's or the pushed heading), plus the pushed position")
+    world_y_m: float = Field(description="metres to the left in the world frame")
+    distance_m: float = Field(description="from the point below the camera")
+    speed_mps: float = Field(description="the person's speed on the floor, metres per second")
+    heading_deg: float = Field(description="the direction they move in, world yaw (0 forward, positive to the right)")
+    uncertainty_m: float = Field(description="one standard deviation of the position")
+    feet_visible: bool = Field(description="false where the box ends above the feet (cut, hidden): the head gave the distance")
+    source: str = Field(description="feet, head or both: what the last measurement came from")
+
+
 class TrackOut(BaseModel):
     id: int
     box: list[float] = Field(description="x, y, w, h in panorama pixels; x in [0, W), x + w > W across the seam")
@@ -20,6 +33,8 @@ class TrackOut(BaseModel):
     last_seen: int = Field(description="source frame index (from 0) of its last detection")
     confidence: float
     seam_crossings: int
+    ground: GroundOut | None = Field(None, description="where the person stands; null without mount.height_m or a usable box")
+    zones: dict[str, float] = Field(default_factory=dict, description="the zones the person is in: seconds since they entered each")
 
 
 class CameraOut(BaseModel):
@@ -68,6 +83,25 @@ class HealthOut(BaseModel):
     )
 
 
+class ZonePersonOut(BaseModel):
+    id: int
+    dwell_s: float = Field(description="seconds since they entered")
+
+
+class ZoneOut(BaseModel):
+    name: str
+    kind: str = Field(description="sector (of the sphere) or floor (a polygon)")
+    frame: str = Field(description="world or camera")
+    count: int = Field(description="people inside now")
+    people: list[ZonePersonOut]
+
+
+class ZonesOut(BaseModel):
+    frame: int = Field(description="the frame the occupancy was last judged on; -1 before the first")
+    zones: list[ZoneOut]
+    tripwires: list[str] = Field(description="the configured tripwires' names")
+
+
 class Endpoints(BaseModel):
     endpoints: list[str]
 
@@ -96,9 +130,12 @@ class EventOut(BaseModel):
     seq: int = Field(description="the row's number in the history, increasing")
     run: int = Field(description="the daemon run that wrote it: track ids start again at 1 in each run")
     time: float = Field(description="wall-clock time, seconds since the epoch")
-    type: str = Field(description="new, lost or crossed_seam")
+    type: str = Field(description="new, lost, crossed_seam, zone_enter, zone_leave, loiter or tripwire")
     id: int = Field(description="the track id (within its run)")
     yaw: float | None = Field(description="degrees, for crossed_seam")
+    place: str | None = Field(None, description="the zone (zone_enter, zone_leave, loiter) or the tripwire")
+    direction: str | None = Field(None, description="tripwire: left_to_right or right_to_left, looking along it")
+    dwell_s: float | None = Field(None, description="zone_leave, loiter: seconds in the zone")
 
 
 class EventsPage(BaseModel):

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from ..pipeline import TrackView
+from .core import TrackView
 
 
 class TrackEvents:

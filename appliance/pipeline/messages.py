@@ -1,0 +1,46 @@
+"""The message each tracked frame becomes: what GET /tracks serves, the WebSocket sends and ``track --jsonl`` writes.
+
+One builder for the daemon and the command line, so that zones, tripwires and positions checked on
+recorded footage are the ones the daemon would have published.
+"""
+
+from __future__ import annotations
+
+from ..config import ApplianceConfig
+from ..places.zones import ZoneMonitor
+from .core import TrackedFrame
+from .events import TrackEvents
+
+
+class FrameMessages:
+    """Successive frames -> messages: the frame's tracks (with their zones) and its events (track and zone events)."""
+
+    def __init__(self, cfg: ApplianceConfig):
+        self.track_events = TrackEvents()
+        self.zones = ZoneMonitor(cfg.zones, cfg.tripwires)
+        #: each zone's occupancy as of the last frame (GET /zones): a new list per frame, never changed after
+        self.occupancy: list[dict] = self.zones.occupancy(0.0)
+        self.occupancy_frame = -1
+
+    def build(self, result: TrackedFrame, alive: set[int], seq: int, timestamp: float) -> tuple[dict, list[dict]]:
+        """The body of ``result``'s message (``seq`` its update number, ``timestamp`` its capture time) and its events;
+        ``alive``: the ids the tracker still holds. Zones are judged on the frame's own time."""
+        zone_events: list[dict] = []
+        if self.zones.enabled:
+            zone_events = self.zones.update(result.tracks, result.timestamp, alive)
+            self.occupancy, self.occupancy_frame = self.zones.occupancy(result.timestamp), result.index
+        events = self.track_events.update(result.tracks, alive) + zone_events
+        body = {
+            "frame": result.index,
+            "seq": seq,
+            "run": result.run,
+            "timestamp": timestamp,
+            "size": list(result.size),
+            "detected": result.detected,
+            "camera": result.ego.as_dict(),
+            "tracks": [t.as_dict() for t in result.tracks],
+        }
+        return body, events
+
+    def zone_counts(self) -> dict[str, int]:
+        return {z["name"]: z["count"] for z in self.occupancy}
