@@ -39,7 +39,8 @@ def test_zones_occupancy_events_mqtt_counts_and_history(tmp_path, broker):
         zones = client.get("/zones").json()
         tracks = client.get("/tracks").json()["tracks"]
     by_name = {z["name"]: z for z in zones["zones"]}
-    assert zones["tripwires"] == ["back"]
+    assert [w["name"] for w in zones["tripwires"]] == ["back"] and zones["tripwires"][0]["yaw_deg"] == 180.0
+    assert by_name["everywhere"]["yaw_deg"] == [-180.0, 180.0]
     assert by_name["ceiling"]["count"] == 0 and by_name["ceiling"]["kind"] == "sector"
     inside = by_name["everywhere"]["people"]
     assert inside and all(p["dwell_s"] >= 0 for p in inside)
@@ -70,3 +71,26 @@ def test_no_zones_configured_gives_an_empty_list():
     with TestClient(create_app(svc)) as client:
         body = client.get("/zones").json()
     assert body["zones"] == [] and body["tripwires"] == []
+
+
+def test_a_pushed_position_moves_the_world_positions_and_bad_positions_are_refused():
+    cfg = fast_config(mount={"height_m": 1.2}, ego={"external_max_age_s": 5.0})
+    svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
+    with TestClient(create_app(svc)) as client:
+        assert client.post("/ego", json={"yaw": 0.0, "x_m": 1.0}).status_code == 422  # x without y
+        assert (
+            client.post("/ego", content=b'{"yaw": 0, "x_m": NaN, "y_m": 1}', headers={"content-type": "application/json"}).status_code
+            == 422
+        )
+
+        def placed():
+            client.post("/ego", json={"yaw": 0.0, "x_m": 10.0, "y_m": -4.0})
+            tracks = client.get("/tracks").json()["tracks"]
+            return [t for t in tracks if t["ground"] is not None and t["age"] > 5] or None
+
+        assert wait_for(placed, timeout=30)
+        for t in placed():
+            g = t["ground"]
+            assert g["world_x_m"] - g["x_m"] == pytest.approx(10.0, abs=0.05)
+            assert g["world_y_m"] - g["y_m"] == pytest.approx(-4.0, abs=0.05)
+            assert g["distance_m"] == pytest.approx((g["x_m"] ** 2 + g["y_m"] ** 2) ** 0.5, rel=1e-3)

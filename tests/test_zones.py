@@ -123,6 +123,7 @@ def test_a_direction_filter_keeps_one_way():
     m = ZoneMonitor([], [_wire(from_m=(2.0, -1.0), to_m=(2.0, 1.0), direction="right_to_left")])
     there_and_back = [[T(1, 0.0, x=x, y=0.0)] for x in (1.0, 1.0, 3.0, 3.0, 3.0, 1.0, 1.0, 1.0)]
     assert [e["direction"] for _, e in _run(m, there_and_back)] == ["right_to_left"]
+    assert m.wires()[0]["crossings"] == {"left_to_right": 0, "right_to_left": 1}
 
 
 def test_a_bearing_tripwire_counts_yaw_crossing_it_but_not_its_opposite():

@@ -173,10 +173,19 @@ class Pipeline:
         # Where people stand, with the lens's height known; the camera's position in the world (pushed, else the origin).
         self.floor = FloorTracks(cfg.ground, cfg.mount.height_m) if cfg.mount.height_m > 0 else None
         self.position = np.zeros(2)
+        self._position_pushed = False
 
     @property
     def tracker(self) -> Tracker | None:
         return self._tracker
+
+    def set_position(self, position: np.ndarray) -> None:
+        """The camera's position in the world (x forward, y left, metres) from now on. The first one moves the world's
+        origin, so the floor filters start afresh rather than see everyone jump."""
+        if not self._position_pushed and self.floor is not None:
+            self.floor.reset()
+        self._position_pushed = True
+        self.position = np.asarray(position, dtype=np.float64).reshape(2)
 
     def _tracker_for(self, size: tuple[int, int]) -> Tracker:
         if self._tracker is None or self._size != size:

@@ -20,6 +20,7 @@ class FrameMessages:
         self.zones = ZoneMonitor(cfg.zones, cfg.tripwires)
         #: each zone's occupancy as of the last frame (GET /zones): a new list per frame, never changed after
         self.occupancy: list[dict] = self.zones.occupancy(0.0)
+        self.wires: list[dict] = self.zones.wires()
         self.occupancy_frame = -1
 
     def build(self, result: TrackedFrame, alive: set[int], seq: int, timestamp: float) -> tuple[dict, list[dict]]:
@@ -29,6 +30,7 @@ class FrameMessages:
         if self.zones.enabled:
             zone_events = self.zones.update(result.tracks, result.timestamp, alive)
             self.occupancy, self.occupancy_frame = self.zones.occupancy(result.timestamp), result.index
+            self.wires = self.zones.wires()
         events = self.track_events.update(result.tracks, alive) + zone_events
         body = {
             "frame": result.index,

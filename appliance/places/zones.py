@@ -140,6 +140,8 @@ class ZoneMonitor:
         self._stays: dict[tuple[str, int], _Stay] = {}
         self._sides: dict[tuple[str, int], _Side] = {}
         self.events_total = 0
+        #: crossings counted per tripwire and direction since the start
+        self.crossings = {w.name: {"left_to_right": 0, "right_to_left": 0} for w in self.tripwires}
 
     @property
     def enabled(self) -> bool:
@@ -219,6 +221,7 @@ class ZoneMonitor:
         direction = "left_to_right" if old > 0 else "right_to_left"
         if wire.cfg.direction not in ("both", direction):
             return []
+        self.crossings[wire.name][direction] += 1
         return [{"type": "tripwire", "id": t.id, "tripwire": wire.name, "direction": direction}]
 
     def occupancy(self, now: float) -> list[dict]:
@@ -233,13 +236,32 @@ class ZoneMonitor:
                 ),
                 key=lambda p: p["id"],
             )
+            c = zone.cfg
             out.append(
                 {
                     "name": zone.name,
                     "kind": "floor" if zone.polygon is not None else "sector",
-                    "frame": zone.cfg.frame,
+                    "frame": c.frame,
+                    "yaw_deg": c.yaw_deg,
+                    "pitch_deg": c.pitch_deg,
+                    "polygon_m": c.polygon_m,
                     "count": len(people),
                     "people": people,
                 }
             )
         return out
+
+    def wires(self) -> list[dict]:
+        """Each tripwire: where it is and how many crossed it each way (``GET /zones``)."""
+        return [
+            {
+                "name": w.name,
+                "frame": w.cfg.frame,
+                "from_m": w.cfg.from_m,
+                "to_m": w.cfg.to_m,
+                "yaw_deg": w.cfg.yaw_deg,
+                "direction": w.cfg.direction,
+                "crossings": dict(self.crossings[w.name]),
+            }
+            for w in self.tripwires
+        ]

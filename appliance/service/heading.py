@@ -17,6 +17,7 @@ class PushedHeading:
     roll_deg: float
     timestamp: float  # wall clock, seconds since the epoch
     received_at: float
+    position: tuple[float, float] | None = None  # the robot's x, y in the world, metres
 
 
 class ExternalHeading:
@@ -28,8 +29,10 @@ class ExternalHeading:
         self._latest: PushedHeading | None = None
         self.pushed = 0
 
-    def push(self, yaw_deg: float, pitch_deg: float, roll_deg: float, timestamp: float, now: float) -> PushedHeading:
-        heading = PushedHeading(yaw_deg, pitch_deg, roll_deg, timestamp, now)
+    def push(
+        self, yaw_deg: float, pitch_deg: float, roll_deg: float, timestamp: float, now: float, position: tuple[float, float] | None = None
+    ) -> PushedHeading:
+        heading = PushedHeading(yaw_deg, pitch_deg, roll_deg, timestamp, now, position)
         with self._lock:
             if self._latest is None or timestamp >= self._latest.timestamp:  # an older sample arriving late changes nothing
                 self._latest = heading
@@ -50,3 +53,8 @@ class ExternalHeading:
         if h is None or now - h.timestamp > self.max_age_s:  # a timestamp a little ahead (clock skew) is fresh
             return None
         return ypr_to_matrix(h.yaw_deg, h.pitch_deg, h.roll_deg)
+
+    def position(self) -> np.ndarray | None:
+        """(2,) the robot's position in the world from the latest heading, None when it carried none."""
+        h = self._latest
+        return None if h is None or h.position is None else np.array(h.position, dtype=np.float64)

@@ -235,6 +235,9 @@ class Service:
             self.frames_over_rate += 1
             return None
         external = self.heading.fresh(time.time())
+        position = self.heading.position()
+        if position is not None:  # where the robot is: people's world positions are translated by it
+            self.pipeline.set_position(position)
         t0 = self.timer()
         try:
             if self.worker is not None:

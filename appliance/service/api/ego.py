@@ -22,6 +22,7 @@ async def post_ego(body: EgoIn, service: Service = Depends(get_service)) -> EgoO
     stamp = now if body.timestamp is None else body.timestamp
     if stamp > now + MAX_FUTURE_S:
         raise HTTPException(422, f"timestamp {stamp:.3f} is {stamp - now:.1f} s in the future (the clocks disagree)")
-    service.heading.push(body.yaw, body.pitch, body.roll, stamp, now)
+    position = None if body.x_m is None or body.y_m is None else (body.x_m, body.y_m)
+    service.heading.push(body.yaw, body.pitch, body.roll, stamp, now, position)
     age = now - stamp
     return EgoOut(accepted=True, fresh=age <= service.heading.max_age_s, age_s=age, max_age_s=service.heading.max_age_s)

@@ -14,4 +14,4 @@ router = APIRouter(tags=["places"])
 @router.get("/zones", summary="Each zone's occupancy: how many people, who, since when", response_model=ZonesOut)
 async def get_zones(service: Service = Depends(get_service)) -> dict:
     messages = service.messages  # the loop replaces its occupancy list per frame: this reads one whole list
-    return {"frame": messages.occupancy_frame, "zones": messages.occupancy, "tripwires": [t.name for t in service.cfg.tripwires]}
+    return {"frame": messages.occupancy_frame, "zones": messages.occupancy, "tripwires": messages.wires}

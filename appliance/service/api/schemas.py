@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class GroundOut(BaseModel):
@@ -92,14 +92,27 @@ class ZoneOut(BaseModel):
     name: str
     kind: str = Field(description="sector (of the sphere) or floor (a polygon)")
     frame: str = Field(description="world or camera")
+    yaw_deg: list[float] | None = Field(description="a sector: [from, to] clockwise, degrees")
+    pitch_deg: list[float] | None = Field(description="a sector: [low, high]; null: every pitch")
+    polygon_m: list[list[float]] | None = Field(description="a floor zone: corners [x forward, y left] in metres")
     count: int = Field(description="people inside now")
     people: list[ZonePersonOut]
+
+
+class TripwireOut(BaseModel):
+    name: str
+    frame: str
+    from_m: list[float] | None = Field(description="a floor segment's start [x, y], metres")
+    to_m: list[float] | None
+    yaw_deg: float | None = Field(description="a bearing: the ray from the camera at this yaw")
+    direction: str = Field(description="which crossings count: both, left_to_right, right_to_left")
+    crossings: dict[str, int] = Field(description="crossings counted each way since the start")
 
 
 class ZonesOut(BaseModel):
     frame: int = Field(description="the frame the occupancy was last judged on; -1 before the first")
     zones: list[ZoneOut]
-    tripwires: list[str] = Field(description="the configured tripwires' names")
+    tripwires: list[TripwireOut]
 
 
 class Endpoints(BaseModel):
@@ -117,6 +130,16 @@ class EgoIn(BaseModel):
     timestamp: float | None = Field(
         None, gt=0.0, allow_inf_nan=False, description="seconds since the epoch when it was measured; default: now"
     )
+    x_m: float | None = Field(
+        None, ge=-1e6, le=1e6, allow_inf_nan=False, description="the robot's position in the world, metres forward (with y_m)"
+    )
+    y_m: float | None = Field(None, ge=-1e6, le=1e6, allow_inf_nan=False, description="metres to the left (with x_m)")
+
+    @model_validator(mode="after")
+    def _both_or_neither(self):
+        if (self.x_m is None) != (self.y_m is None):
+            raise ValueError("x_m and y_m go together")
+        return self
 
 
 class EgoOut(BaseModel):
