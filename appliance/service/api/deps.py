@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import threading
 from collections.abc import Callable, Hashable
 
 import cv2
@@ -10,8 +11,8 @@ import numpy as np
 from fastapi import HTTPException, Request
 from fastapi.responses import Response
 
-from ... import draw
 from ..loop import Published, Service
+from ..pictures import Pictures
 from ..renders import RenderPool
 
 
@@ -35,13 +36,25 @@ def latest(service: Service) -> Published:
     return pub
 
 
-def annotated_jpeg(pub: Published, quality: int, raw: bool = False) -> bytes:
-    """The frame's panorama as a JPEG, with its tracks drawn unless ``raw`` (/snapshot.jpg, /stream.mjpeg)."""
-    img = pub.image
-    if not raw:
-        img = img.copy()
-        draw.draw_tracks(img, [t.id for t in pub.result.tracks], [t.box for t in pub.result.tracks])
-    return encode_jpeg(img, quality)
+_PICTURES_LOCK = threading.Lock()
+
+
+def pictures(request: Request) -> Pictures:
+    """Where every picture's panorama comes from: the frame's, with the privacy masks burnt in (pictures.py);
+    one per app, made on first use from the service's ``[privacy]`` (cheap: the masks are made on the render pool)."""
+    state = request.app.state
+    found = getattr(state, "pictures", None)
+    if found is None:
+        with _PICTURES_LOCK:
+            found = getattr(state, "pictures", None)
+            if found is None:
+                found = state.pictures = Pictures(state.service.cfg.privacy)
+    return found
+
+
+def annotated_jpeg(pics: Pictures, pub: Published, quality: int, raw: bool = False) -> bytes:
+    """The frame's masked panorama as a JPEG, with its tracks drawn unless ``raw`` (/snapshot.jpg, /stream.mjpeg)."""
+    return encode_jpeg(pics.panorama(pub) if raw else pics.annotated(pub), quality)
 
 
 def render_pool(request: Request) -> RenderPool:

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 
 from ..loop import Service
-from .deps import annotated_jpeg, get_service, latest, picture, picture_key
+from .deps import annotated_jpeg, get_service, latest, picture, picture_key, pictures
 from .schemas import TrackOut, TracksOut
 
 router = APIRouter(tags=["tracks"])
@@ -52,4 +52,5 @@ async def get_snapshot(request: Request, raw: bool = False, service: Service = D
     pub = latest(service)
     quality = service.cfg.server.snapshot_quality
     headers = {"X-Frame": str(pub.result.index), "X-Seq": str(pub.seq), "Cache-Control": "no-store"}
-    return await picture(request, picture_key(pub, "snapshot", raw), lambda: annotated_jpeg(pub, quality, raw), headers)
+    pics = pictures(request)
+    return await picture(request, picture_key(pub, "snapshot", raw), lambda: annotated_jpeg(pics, pub, quality, raw), headers)

@@ -22,7 +22,7 @@ from starlette.background import BackgroundTask
 
 from ...perspective import MAX_FOV_DEG, MIN_FOV_DEG, FollowView, View, ViewRenderer, check_view_parameters, fit_view_to_box
 from ..loop import Published, Service
-from .deps import annotated_jpeg, encode_jpeg, get_service, latest, picture, picture_key, render_pool
+from .deps import annotated_jpeg, encode_jpeg, get_service, latest, picture, picture_key, pictures, render_pool
 
 router = APIRouter(tags=["views"])
 
@@ -116,8 +116,8 @@ async def get_track_view(
 
 
 def _making(request: Request, service: Service, pub: Published, view: View) -> Callable[[], bytes]:
-    renderer, quality = _renderer(request), service.cfg.views.jpeg_quality
-    return lambda: encode_jpeg(renderer.render(pub.image, view), quality)
+    renderer, pics, quality = _renderer(request), pictures(request), service.cfg.views.jpeg_quality
+    return lambda: encode_jpeg(renderer.render(pics.panorama(pub), view), quality)
 
 
 def _part(jpeg: bytes, extra: str = "") -> bytes:
@@ -170,11 +170,13 @@ def _stream(request: Request, service: Service, parts: Iterator[bytes]) -> Strea
 
 @router.get("/stream.mjpeg", summary="The annotated panorama as an MJPEG stream", response_class=StreamingResponse)
 def get_stream(request: Request, service: Service = Depends(get_service)) -> StreamingResponse:
-    quality, fps = service.cfg.views.jpeg_quality, service.cfg.views.stream_fps
+    quality, fps, pics = service.cfg.views.jpeg_quality, service.cfg.views.stream_fps, pictures(request)
 
     def parts() -> Iterator[bytes]:
         for pub in _frames(service, fps):
-            jpeg = _made(request, picture_key(pub, "stream"), functools.partial(annotated_jpeg, pub, quality))  # shared by every client
+            jpeg = _made(
+                request, picture_key(pub, "stream"), functools.partial(annotated_jpeg, pics, pub, quality)
+            )  # shared by every client
             if jpeg is not None:
                 yield _part(jpeg)
 
@@ -194,10 +196,10 @@ def get_track_stream(
     W, H = pub.result.size
     views = service.cfg.views
     follow = FollowView(W, H, view_width=width, view_height=height, hold_s=views.hold_s)
-    renderer = ViewRenderer(cache_size=2)
+    renderer, pics = ViewRenderer(cache_size=2), pictures(request)
 
     def followed(frame: Published, view: View, state: str) -> bytes:
-        img = renderer.render(frame.image, view)
+        img = renderer.render(pics.panorama(frame), view)
         if state != "following":
             cv2.putText(img, f"#{track_id} {state}", (10, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2, cv2.LINE_AA)
         return encode_jpeg(img, views.jpeg_quality)
