@@ -104,9 +104,11 @@ def _draw_detection_frame(cfg, detector, image, dets, out_file) -> None:
     import cv2
 
     from . import draw
+    from .places.privacy import PrivacyMask
 
     h, w = image.shape[:2]
-    img = image.copy()
+    privacy = PrivacyMask(cfg.privacy)  # no camera motion here: the world is the camera's
+    img = privacy.apply(image, np.eye(3), copy=True)
     c = cfg.detection
     if detector.mode == "proposed":
         from .vision.detect import band_sections
@@ -117,6 +119,7 @@ def _draw_detection_frame(cfg, detector, image, dets, out_file) -> None:
         sections = [geometry.Section(0, 0.0, float(w), y0, y1 - y0, 0.0, float(w))]
     draw.draw_sections(img, sections)
     draw.draw_detections(img, dets.boxes, dets.scores)
+    privacy.fill(img, np.eye(3))
     Path(out_file).parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out_file), img):
         raise ApplianceError(f"cannot write {out_file}")
@@ -128,6 +131,7 @@ def cmd_track(args) -> int:
     from . import draw
     from .evaluation.mot import format_row
     from .pipeline import Pipeline, config_for_mode
+    from .places.privacy import PrivacyMask, uncertainty_of
 
     cfg = config_for_mode(load_config(args.config), args.mode)
     if args.no_ego:
@@ -137,6 +141,7 @@ def cmd_track(args) -> int:
     out_path = Path(args.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     video = _VideoOut(args.draw_video, src.fps)
+    privacy = PrivacyMask(cfg.privacy)
     n_frames, ids, crops = 0, set(), 0
     start = time.perf_counter()
     try:
@@ -152,9 +157,11 @@ def cmd_track(args) -> int:
                 n_frames += 1
                 crops += result.times.crops
                 if args.draw_video:
-                    img = frame.image.copy()
+                    C, unc = result.ego.orientation, uncertainty_of(result.ego)  # world sectors stay put as the camera turns
+                    img = privacy.apply(frame.image, C, unc, [t.box for t in result.tracks], copy=True)
                     draw.draw_tracks(img, [t.id for t in result.tracks], [t.box for t in result.tracks])
                     cv2.putText(img, f"frame {frame.index + 1}", (10, 25), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2, cv2.LINE_AA)
+                    privacy.fill(img, C, unc)  # nothing drawn shows through a sector either
                     video.write(img)
     finally:
         pipe.close()
@@ -200,7 +207,8 @@ def cmd_view(args) -> int:
     from . import draw
     from .camera.stitch import parse_size
     from .perspective import FollowView, View, ViewRenderer, check_view_parameters
-    from .pipeline import Pipeline
+    from .pipeline import CameraMotion, Pipeline
+    from .places.privacy import PrivacyMask, uncertainty_of
 
     w, h = parse_size(args.size)
     try:
@@ -211,6 +219,9 @@ def cmd_view(args) -> int:
     src = _open(cfg, args.source, args.max_frames)
     pipe = Pipeline(cfg, fps=src.fps) if args.track is not None else None
     renderer, video, follow = ViewRenderer(), _VideoOut(args.output, src.fps), None
+    privacy = PrivacyMask(cfg.privacy)
+    # without tracking, the camera's rotation is still followed where a world sector must stay put
+    motion = CameraMotion(cfg.ego) if pipe is None and privacy.has_world else None
     n, states = 0, {"following": 0, "holding": 0, "lost": 0}
     try:
         for frame in src:
@@ -218,20 +229,26 @@ def cmd_view(args) -> int:
                 break
             H, W = frame.image.shape[:2]
             view, state = View(args.yaw, args.pitch, 0.0, args.fov, w, h), "fixed"
-            tracks = []
+            tracks, ego = [], None
             if pipe is not None:
-                tracks = pipe.process(frame.image, frame.index, frame.timestamp).tracks
+                result = pipe.process(frame.image, frame.index, frame.timestamp)
+                tracks, ego = result.tracks, result.ego
                 follow = follow or FollowView(W, H, view_width=w, view_height=h, hold_s=cfg.views.hold_s)
                 seen = [t.box for t in tracks if t.id == args.track]
                 box = (seen[0][0], seen[0][1], seen[0][2], seen[0][3]) if seen else None
                 view, state = follow.update(box, frame.timestamp)
                 states[state] += 1
-            img = renderer.render(frame.image, view)
+            elif motion is not None:
+                ego = motion.update(frame.image, 1.0 / (src.fps or 30.0))
+            C, unc = (np.eye(3), 0.0) if ego is None else (ego.orientation, uncertainty_of(ego))
+            masked = privacy.apply(frame.image, C, unc, [t.box for t in tracks])
+            img = renderer.render(masked, view)
             if state in ("holding", "lost"):
                 cv2.putText(img, f"#{args.track} {state}", (10, 28), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2, cv2.LINE_AA)
             if args.side_by_side:
-                pano = frame.image.copy()
+                pano = masked.copy()
                 draw.draw_tracks(pano, [t.id for t in tracks], [t.box for t in tracks])
+                privacy.fill(pano, C, unc)
                 pano = cv2.resize(pano, (int(round(W * h / H)), h))
                 img = np.concatenate([pano, img], axis=1)
             video.write(img)
@@ -313,8 +330,10 @@ def cmd_stitch(args) -> int:
     from .camera.sources import open_raw
     from .camera.stills import is_image_path, read_image
     from .camera.stitch import Stitcher, parse_size
+    from .places.privacy import PrivacyMask
 
     profile = load_profile(args.profile)
+    privacy = PrivacyMask(load_config(args.config).privacy)  # no tracking here: the world is the camera's at the start
     if profile.layout == "equirect":
         raise ApplianceError(f"profile {profile.name} is {profile.layout}: nothing to stitch")
     size = parse_size(args.equirect_size) if args.equirect_size else None
@@ -338,7 +357,7 @@ def cmd_stitch(args) -> int:
             if stitcher is None:
                 in_size = (image.shape[1], image.shape[0])
                 stitcher = Stitcher(profile, in_size, size or (2 * in_size[1], in_size[1]), blend=not args.no_blend, lens_only=args.lens)
-            pano = stitcher(image)
+            pano = privacy.apply(stitcher(image), np.eye(3))
             h, w = pano.shape[:2]
             n += 1
             if to_image:
@@ -709,6 +728,7 @@ def _add_camera_and_service_commands(sub) -> None:
     st.add_argument("--no-blend", action="store_true", help="nearest lens only, no feathering")
     st.add_argument("--lens", type=int, choices=[0, 1], help="that lens's projection alone, black where it does not see")
     st.add_argument("--max-frames", type=int, default=None)
+    st.add_argument("--config", help="TOML config whose [privacy] sectors are filled (default: as serve)")
     st.set_defaults(func=cmd_stitch)
 
     ca = sub.add_parser(
