@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import Literal, TypeVar
+from typing import Annotated, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -269,6 +269,8 @@ def _check_name(name: str) -> str:
 def _check_range(r: tuple[float, float] | None, lo: float, hi: float, what: str) -> None:
     if r is not None and not all(lo <= v <= hi for v in r):
         raise ValueError(f"{what} must lie within [{lo:g}, {hi:g}] degrees, got {list(r)}")
+    if r is not None and what == "yaw_deg" and r[0] == r[1]:
+        raise ValueError(f"yaw_deg [{r[0]:g}, {r[1]:g}] is empty: give [-180, 180] for all round")
 
 
 class ZoneConfig(_Section):
@@ -363,7 +365,11 @@ class PrivacyConfig(_Section):
     # less sure than max_uncertainty_deg, the whole picture is masked rather than risk showing a sector.
     margin_deg: float = Field(2.0, ge=0.0, le=45.0)
     max_uncertainty_deg: float = Field(15.0, gt=0.0, le=180.0)
-    color: tuple[int, int, int] = (0, 0, 0)  # BGR
+    color: tuple[Annotated[int, Field(ge=0, le=255)], Annotated[int, Field(ge=0, le=255)], Annotated[int, Field(ge=0, le=255)]] = (
+        0,
+        0,
+        0,
+    )  # BGR
 
 
 class ServerConfig(_Section):

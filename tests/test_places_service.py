@@ -45,6 +45,7 @@ def test_zones_occupancy_events_mqtt_counts_and_history(tmp_path, broker):
     inside = by_name["everywhere"]["people"]
     assert inside and all(p["dwell_s"] >= 0 for p in inside)
     assert any("everywhere" in t["zones"] for t in tracks)
+    assert messages[-1]["zones"]["ceiling"] == 0 and messages[-1]["zones"]["everywhere"] >= 0
     events = [e for m in messages for e in m["events"]]
     enters = [e for e in events if e["type"] == "zone_enter"]
     assert enters and all(e["zone"] == "everywhere" for e in enters)
@@ -89,6 +90,8 @@ def test_a_pushed_position_moves_the_world_positions_and_bad_positions_are_refus
             return [t for t in tracks if t["ground"] is not None and t["age"] > 5] or None
 
         assert wait_for(placed, timeout=30)
+        camera = client.get("/tracks").json()["camera"]
+        assert (camera["x_m"], camera["y_m"]) == (10.0, -4.0)
         for t in placed():
             g = t["ground"]
             assert g["world_x_m"] - g["x_m"] == pytest.approx(10.0, abs=0.05)

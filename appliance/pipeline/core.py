@@ -15,9 +15,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import geometry
-from ..charts import chart_centres, chart_velocity_to_panorama, direction_angles
+from ..charts import SphereBoxes, chart_centres, chart_velocity_to_panorama, direction_angles, directions_to_angles
 from ..config import ApplianceConfig, TrackerConfig, with_overrides
 from ..places.ground import FloorTracks, Ground
+from ..places.privacy import PrivacyMask
 from ..rotation import matrix_to_ypr, pixels_to_vectors
 from ..tracking import Coverage, KalmanFilter, Tracker
 from ..vision.detect import build_detector
@@ -83,6 +84,8 @@ class TrackedFrame:
     run: int = 1
     #: why a new run began at this frame ("" when it did not)
     new_run: str = ""
+    #: the camera's position in the world (x forward, y left, metres): pushed, else the origin
+    position: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass
@@ -100,6 +103,8 @@ class DetectionJob:
     #: the sections to detect (the scheduler's plan); None: all, no scheduler
     sections: tuple[int, ...] | None = None
     run: int = 1  # the pipeline's run when the job was made: a result from an earlier run has nothing to apply to
+    #: the camera's world orientation at the frame (3, 3): where its privacy sectors with ignore = true lie
+    orientation: np.ndarray | None = None
 
 
 @dataclass
@@ -174,6 +179,9 @@ class Pipeline:
         self.floor = FloorTracks(cfg.ground, cfg.mount.height_m) if cfg.mount.height_m > 0 else None
         self.position = np.zeros(2)
         self._position_pushed = False
+        # Privacy sectors with ignore = true: the people inside are not tracked at all (the neighbour's window).
+        self.ignore = PrivacyMask(cfg.privacy) if any(s.ignore for s in cfg.privacy.sectors) else None
+        self.detections_ignored = 0
 
     @property
     def tracker(self) -> Tracker | None:
@@ -310,7 +318,9 @@ class Pipeline:
         ego = self._follow_camera(tracker, image, external)
         job = None
         if start_detection:
-            job = DetectionJob(index, timestamp, image, copy.deepcopy(tracker), self._plan(tracker), self.run)
+            job = DetectionJob(
+                index, timestamp, image, copy.deepcopy(tracker), self._plan(tracker), self.run, self.motion.orientation.copy()
+            )
             self._replay_from, self._replay = index, []
         elif self._replay_from is not None:
             self._replay.append(ego.rotation if _turned(ego) else None)
@@ -318,17 +328,32 @@ class Pipeline:
         views = self.views(tracker, w, h)
         times.track_ms = (time.perf_counter() - t0) * 1e3
         frame = TrackedFrame(
-            index, timestamp, (w, h), views, Detections.empty(), times, detected=False, ego=ego, run=self.run, new_run=reason
+            index,
+            timestamp,
+            (w, h),
+            views,
+            Detections.empty(),
+            times,
+            detected=False,
+            ego=ego,
+            run=self.run,
+            new_run=reason,
+            position=(float(self.position[0]), float(self.position[1])),
         )
         return frame, job
 
     def run_detection(self, job: DetectionJob) -> DetectionResult:
         """Detect, embed and update on the job's own copy of the tracks (the worker's thread; the live tracks are not touched)."""
-        dets, times = self._detect_and_update(job.tracker, job.image, job.index, job.sections)
+        dets, times = self._detect_and_update(job.tracker, job.image, job.index, job.sections, job.orientation)
         return DetectionResult(job.index, job.tracker, dets, times, job.sections, job.run)
 
     def _detect_and_update(
-        self, tracker: Tracker, image: np.ndarray, index: int, sections: tuple[int, ...] | None = None
+        self,
+        tracker: Tracker,
+        image: np.ndarray,
+        index: int,
+        sections: tuple[int, ...] | None = None,
+        orientation: np.ndarray | None = None,
     ) -> tuple[Detections, FrameTimes]:
         """One frame's detection (of ``sections`` only, where given), the prediction, re-id where needed and the
         update of ``tracker``; the stages' times."""
@@ -343,6 +368,8 @@ class Pipeline:
             coverage = Coverage(seen, kept)
         else:
             dets = self.detector.detect(image)
+        if self.ignore is not None and len(dets):
+            dets = self._drop_ignored(dets, image.shape[1], image.shape[0], self.motion.orientation if orientation is None else orientation)
         t1 = time.perf_counter()
         tracker.predict(coverage=coverage)
         features = None
@@ -357,6 +384,18 @@ class Pipeline:
         tracker.update(dets.boxes, dets.scores, features, frame_index=index, coverage=coverage, sphere=dets.sphere)
         times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
         return dets, times
+
+    def _drop_ignored(self, dets: Detections, w: int, h: int, orientation: np.ndarray) -> Detections:
+        """``dets`` less the boxes centred in a privacy sector with ignore = true: nobody there is ever tracked."""
+        assert self.ignore is not None
+        sphere = dets.sphere if dets.sphere is not None else SphereBoxes.from_panorama(dets.boxes, w, h)
+        yaw, pitch = directions_to_angles(sphere.centres)
+        keep = ~self.ignore.ignored(yaw, pitch, orientation)
+        if keep.all():
+            return dets
+        self.detections_ignored += int((~keep).sum())
+        sections = dets.sections[keep] if len(dets.sections) == len(keep) else dets.sections
+        return Detections(dets.boxes[keep], dets.scores[keep], sections, None if dets.sphere is None else dets.sphere.take(keep))
 
     def apply_detection(self, result: DetectionResult) -> int | None:
         """Make ``result``'s tracks the live ones, carried through the frames since its own; returns how many frames late it was.
@@ -404,7 +443,8 @@ class Pipeline:
         t0 = time.perf_counter()
         views = self.views(tracker, w, h)
         times.track_ms += (time.perf_counter() - t0) * 1e3 + ego_ms
-        return TrackedFrame(index, timestamp, (w, h), views, dets, times, ego=ego, run=self.run, new_run=reason)
+        position = (float(self.position[0]), float(self.position[1]))
+        return TrackedFrame(index, timestamp, (w, h), views, dets, times, ego=ego, run=self.run, new_run=reason, position=position)
 
     def views(self, tracker: Tracker, w: int, h: int) -> list[TrackView]:
         """What clients see of ``tracker``'s confirmed tracks in a ``w`` x ``h`` panorama."""

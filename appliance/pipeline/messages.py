@@ -7,6 +7,7 @@ recorded footage are the ones the daemon would have published.
 from __future__ import annotations
 
 from ..config import ApplianceConfig
+from ..places.privacy import PrivacyMask, uncertainty_of
 from ..places.zones import ZoneMonitor
 from .core import TrackedFrame
 from .events import TrackEvents
@@ -18,6 +19,7 @@ class FrameMessages:
     def __init__(self, cfg: ApplianceConfig):
         self.track_events = TrackEvents()
         self.zones = ZoneMonitor(cfg.zones, cfg.tripwires)
+        self.privacy = PrivacyMask(cfg.privacy) if cfg.privacy.sectors else None
         #: each zone's occupancy as of the last frame (GET /zones): a new list per frame, never changed after
         self.occupancy: list[dict] = self.zones.occupancy(0.0)
         self.wires: list[dict] = self.zones.wires()
@@ -39,8 +41,12 @@ class FrameMessages:
             "timestamp": timestamp,
             "size": list(result.size),
             "detected": result.detected,
-            "camera": result.ego.as_dict(),
+            "camera": {**result.ego.as_dict(), "x_m": result.position[0], "y_m": result.position[1]},
             "tracks": [t.as_dict() for t in result.tracks],
+            # each zone's head count (GET /zones has who and since when)
+            "zones": self.zone_counts() if self.zones.enabled else {},
+            # the sectors every picture of this frame has masked, in its camera frame (the dashboard draws them)
+            "privacy": None if self.privacy is None else self.privacy.sectors_now(result.ego.orientation, uncertainty_of(result.ego)),
         }
         return body, events
 

@@ -24,7 +24,7 @@ from ...perspective import ViewRenderer
 from ...resources import static_dir
 from ..loop import Service
 from ..renders import RenderPool
-from . import ego, history, live, status, tracks, views
+from . import ego, errors, history, live, places, status, tracks, views
 from .security import AccessGuard, HeadAsGet, allowed_host_names
 
 ENDPOINTS = [
@@ -72,6 +72,7 @@ def create_app(service: Service, token: str = "", manage_service: bool = True, r
         docs_url="/docs" if server.docs else None,
         redoc_url="/redoc" if server.docs else None,
     )
+    errors.install(app)
     app.state.service = service
     app.state.token = token
     app.state.allowed_origins = list(server.allowed_origins)
@@ -85,7 +86,7 @@ def create_app(service: Service, token: str = "", manage_service: bool = True, r
     # the last added runs first: HEAD becomes GET, then the host and the token are checked
     app.add_middleware(AccessGuard, token=token, hosts=allowed_host_names(server.host, server.allowed_hosts))
     app.add_middleware(HeadAsGet)
-    for area in (tracks, status, live, ego, views, history):
+    for area in (tracks, status, live, ego, views, history, places):
         app.include_router(area.router)
     _mount_dashboard(app)
     return app

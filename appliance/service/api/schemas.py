@@ -46,6 +46,11 @@ class CameraOut(BaseModel):
     pitch: float
     roll: float
     estimate_ms: float
+    uncertainty_deg: float | None = Field(
+        None, description="how far the heading may be off, degrees (0 with a pushed heading): privacy sectors widen by it"
+    )
+    x_m: float | None = Field(None, description="the camera's position in the world (pushed to POST /ego), metres forward")
+    y_m: float | None = Field(None, description="metres to the left")
 
 
 class TracksOut(BaseModel):
@@ -60,6 +65,12 @@ class TracksOut(BaseModel):
     detected: bool = Field(description="whether the detector ran on this frame (else the tracks coast on their prediction)")
     camera: CameraOut | None = None
     tracks: list[TrackOut]
+    zones: dict[str, int] = Field(default_factory=dict, description="each zone's head count")
+    privacy: list[dict] | None = Field(
+        None,
+        description="the privacy sectors masked in this frame's pictures, in its camera frame: yaw_deg [from, to] clockwise,"
+        " pitch_deg [low, high], frame, margin_deg, ignore, whole (true: the whole picture, the heading being unsure); null without [privacy]",
+    )
     age_s: float | None = Field(None, description="seconds since this frame was captured: a camera gone makes it grow")
 
 
