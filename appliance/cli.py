@@ -145,7 +145,7 @@ def cmd_track(args) -> int:
     n_frames, ids, crops = 0, set(), 0
     start = time.perf_counter()
     try:
-        with out_path.open("w") as out, _ego_log(args.ego_out) as ego_log:
+        with out_path.open("w") as out, _ego_log(args.ego_out) as ego_log, _message_log(cfg, args.jsonl) as message_log:
             for frame in src:
                 if args.max_frames and n_frames >= args.max_frames:
                     break
@@ -154,6 +154,7 @@ def cmd_track(args) -> int:
                     out.write(format_row(frame.index + 1, t.id, t.box, t.confidence))
                     ids.add(t.id)
                 ego_log(frame.index + 1, result.ego)
+                message_log(result, pipe)
                 n_frames += 1
                 crops += result.times.crops
                 if args.draw_video:
@@ -171,10 +172,34 @@ def cmd_track(args) -> int:
         f"{n_frames} frames, {len(ids)} track IDs written, {crops} re-id crops, mode {args.mode or cfg.detection.mode}, "
         f"camera rotation {'followed' if cfg.ego.enabled else 'off'}, {n_frames / max(elapsed, 1e-9):.1f} frames/s end to end -> {out_path}"
     )
-    for extra in (args.draw_video, args.ego_out):
+    for extra in (args.draw_video, args.ego_out, args.jsonl):
         if extra:
             print(f"-> {extra}")
     return 0
+
+
+@contextlib.contextmanager
+def _message_log(cfg, path: str | None):
+    """``--jsonl``: per frame, the message the daemon's WebSocket would send (tracks with ground and zones, the events,
+    each with its frame index); a no-op without a path."""
+    if not path:
+        yield lambda result, pipe: None
+        return
+    import json
+
+    from .pipeline.messages import FrameMessages
+
+    messages = FrameMessages(cfg)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w") as f:
+
+        def write(result, pipe) -> None:
+            alive = {t.track_id for t in pipe.tracker.tracks} if pipe.tracker is not None else set()
+            body, events = messages.build(result, alive, result.index + 1, result.timestamp)
+            body["events"] = [{**e, "frame": result.index} for e in events]
+            f.write(json.dumps(body) + "\n")
+
+        yield write
 
 
 @contextlib.contextmanager
@@ -676,6 +701,9 @@ def _add_video_commands(sub) -> None:
     t.add_argument("--profile", help="camera profile of a dual-fisheye source (a shipped name or a .toml path); it is stitched first")
     t.add_argument("--equirect-size", metavar="WxH", help="stitched size (default 2H x H of the input)")
     t.add_argument("--draw-video", metavar="OUT.mp4", help="render boxes and IDs into a video")
+    t.add_argument(
+        "--jsonl", metavar="FILE", help="per frame, the WebSocket's message: tracks (with ground and zones) and events, one JSON per line"
+    )
     t.add_argument("--ego-out", metavar="EGO.csv", help="write the per-frame camera rotation (estimated or pushed) as CSV")
     t.add_argument("--no-ego", action="store_true", help="do not follow the camera's rotation (the static-camera baseline; ego.enabled)")
     t.set_defaults(func=cmd_track)
