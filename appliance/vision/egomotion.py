@@ -1,9 +1,25 @@
-"""The camera's rotation between consecutive equirect frames, from the images alone.
+"""The camera's orientation and its rotation between equirect frames, from the images alone.
 
 ``RotationEstimator.estimate(frame)`` returns R with ``v_cur = R @ v_prev`` for static world directions
-(the convention of ``appliance.rotation``), or the identity with ``reliable=False`` and a reason.
+(the convention of ``appliance.rotation``), or the identity with ``reliable=False`` and a reason; and the
+camera's orientation Q in the estimator's own frame, with how far it may be off (``uncertainty_deg``).
 
-Method, per frame:
+Key frames: each frame is measured against a key frame, not against the previous frame, so the errors of
+the per-frame estimates do not add up (summed frame to frame, the static meeting clip turned 2 deg a
+minute). The key frame's corners are tracked straight into the current frame, each from where the
+predicted orientation (the last turn going on) puts it; the fit gives the rotation from the key frame, so
+Q = Q_key R_key^T, and R is the change of Q since the last measured frame. An orientation within
+``still_deg`` of the last one is that one: a camera that stays put reads exactly its start. A new key frame
+is taken (with the current orientation, and a little less sure) only when too few of the key frame's
+corners still match, or the view is tilted too far from it (a turn about the vertical only shifts the
+panorama; a tilt distorts it); before that, the key frames kept within the tilt limit are tried, the surest
+first, so a camera that comes back is measured against the key frame it had there. When no key frame
+matches, the rotation from the previous frame (below) continues the orientation and the frame becomes a
+key frame. ``reset()`` (a new run) keeps the key frames: the next frame is found again against them.
+``key_frames=False`` gives the rotation between consecutive frames alone.
+
+Method of one measurement (between consecutive frames; against a key frame the same, from the key's
+corners and the predicted positions):
 
 1. Downscale to a grey work image (default 320 px wide, the input's aspect kept) by exact halvings
    (INTER_LINEAR at a factor of 2 is a 2x2 box filter) and one final area resize if needed.
@@ -43,10 +59,33 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..rotation import fit_rotation_ransac, pixels_to_vectors, ypr_to_matrix
+from ..rotation import fit_rotation_ransac, pixels_to_vectors, rotation_angle_deg, vectors_to_pixels, ypr_to_matrix
 
 _IDENTITY = np.eye(3)
 _IDENTITY.setflags(write=False)
+
+# An unsure frame may have turned UNSURE_MARGIN times the fastest turn per frame measured of late; that peak
+# fades by PEAK_DECAY a frame (half in about 23 s at 30 fps), so a platform that turned fast stays suspect a while
+# (a robot may start a turn at full rate from rest while the picture is unusable).
+UNSURE_MARGIN = 1.5
+PEAK_DECAY = 0.999
+
+
+def work_image(frame: np.ndarray, width: int = 320) -> np.ndarray:
+    """BGR or grey (H, W[, 3]) -> the estimator's grey work image (h, w) uint8, w = ``width``, the aspect kept.
+
+    Given a work image, the estimator uses it as it is (boxes are then in work pixels): a replay of many
+    frames can keep these instead of the frames."""
+    grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+    H, W = grey.shape[:2]
+    w, h = int(width), max(16, int(round(width * H / W)))
+    img = grey
+    # Halving with INTER_LINEAR samples between pixel pairs: an exact 2x2 mean, much faster than INTER_AREA.
+    while img.shape[1] >= 2 * w and img.shape[0] >= 2 * h and img.shape[1] % 2 == 0 and img.shape[0] % 2 == 0:
+        img = cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_LINEAR)
+    if img.shape[1] != w or img.shape[0] != h:
+        img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(img)
 
 
 @dataclass(frozen=True)
@@ -59,6 +98,34 @@ class RotationEstimate:
     inliers: int = 0
     reason: str = ""  # why it is unreliable ("" when reliable)
     ms: float = 0.0
+    #: the camera's orientation Q (3, 3) in the estimator's own frame (that of its first key frame, camera-to-frame
+    #: like ``appliance.rotation``'s C), held through unsure frames; None without key frames
+    orientation: np.ndarray | None = None
+    uncertainty_deg: float = math.inf  # how far ``orientation`` may be off (degrees)
+    key: int = -1  # the number of the key frame this frame was measured against (-1: none)
+
+
+@dataclass
+class _KeyFrame:
+    """A frame the later ones are measured against: its work image, corners and their directions, its orientation."""
+
+    number: int
+    image: np.ndarray  # (h, w) uint8 work image
+    boxes: np.ndarray  # (N, 4) its exclude boxes, work pixels (blanked for phase correlation)
+    pts: np.ndarray  # (K, 2) float32 corners, cv2 coordinates
+    vecs: np.ndarray  # (K, 3) their unit vectors
+    orientation: np.ndarray  # Q (3, 3) in the estimator's frame
+    uncertainty_deg: float
+
+
+@dataclass
+class _Match:
+    """The rotation from a key frame to the current frame (``v_cur = R @ v_key``), measured."""
+
+    R: np.ndarray
+    method: str
+    inliers: int
+    pts: np.ndarray  # (K, 2) the inliers' positions in the current work image, cv2 coordinates
 
 
 class RotationEstimator:
@@ -85,7 +152,25 @@ class RotationEstimator:
     * ``phase_fallback``, ``phase_min_response``, ``phase_max_dy``, ``phase_max_spread``: the yaw-only
       fallback and its acceptance (correlation peak, vertical shift and largest disagreement of the local
       shifts, both in work pixels);
-    * ``seed``: RANSAC's random generator seed (results are reproducible).
+    * ``seed``: RANSAC's random generator seed (results are reproducible);
+    * ``key_frames``: measure against key frames (below); False: the rotation between consecutive frames only
+      (``orientation`` None), whose sum drifts;
+    * ``key_min_fraction``, ``key_min_points``: a new key frame is taken when fewer than this fraction of the key's
+      corners, or fewer than this many, still match;
+    * ``still_deg``: an orientation less than this from the last one is the estimator's noise and reads as no
+      rotation (the meeting clip against its first frame: p99 0.04 deg, at most 0.06);
+    * ``measure_deg``: how far the orientation may be off from its key frame's (``still_deg`` plus the measurement's
+      own error); ``link_deg``: how much less sure a new key frame is than the one it was measured from (the
+      measurement's error alone: the drone profile, within the tilt limit, p99 0.06 deg, at most 0.08);
+      ``unsure_deg``: how far the camera may have turned in an unsure frame at least (else ``UNSURE_MARGIN`` times
+      its fastest turn of late); ``jump_deg``: what a new run adds when no key frame is found again (180: unknown);
+    * ``key_max_tilt_deg``: a new key frame is also taken when the camera's vertical is tilted more than this from
+      the key frame's (a turn about the vertical only shifts the panorama, which Lucas-Kanade follows exactly; a
+      tilt distorts it: measured on the drone profile, the error against the key frame is below 0.06 deg up to
+      8 deg of tilt, 0.1-0.3 deg beyond 12 deg);
+    * ``max_keys``: key frames kept; ``relocate_every``: the key frames within the tilt limit of the current
+      orientation are tried when the key frame is lost, and every this many frames when one of them is surer
+      than the key frame in use.
     """
 
     def __init__(
@@ -112,6 +197,17 @@ class RotationEstimator:
         phase_max_dy: float = 0.5,
         phase_max_spread: float = 0.3,
         seed: int = 0,
+        key_frames: bool = True,
+        key_min_fraction: float = 0.5,
+        key_min_points: int = 40,
+        still_deg: float = 0.1,
+        measure_deg: float = 0.2,
+        link_deg: float = 0.1,
+        unsure_deg: float = 0.5,
+        jump_deg: float = 180.0,
+        max_keys: int = 48,
+        key_max_tilt_deg: float = 6.0,
+        relocate_every: int = 30,
     ):
         if work_width < 64:
             raise ValueError(f"work_width must be at least 64 (got {work_width})")
@@ -136,18 +232,46 @@ class RotationEstimator:
         self.phase_max_dy = float(phase_max_dy)
         self.phase_max_spread = float(phase_max_spread)
         self.seed = int(seed)
+        self.key_frames = bool(key_frames)
+        self.key_min_fraction = float(key_min_fraction)
+        self.key_min_points = int(key_min_points)
+        self.still_deg = float(still_deg)
+        self.measure_deg = float(measure_deg)
+        self.link_deg = float(link_deg)
+        self.unsure_deg = float(unsure_deg)
+        self.jump_deg = float(jump_deg)
+        self.max_keys = max(1, int(max_keys))
+        self.key_max_tilt_deg = float(key_max_tilt_deg)
+        self.relocate_every = max(1, int(relocate_every))
+        self._size: tuple[int, int] | None = None  # input (W, H)
+        self._work: tuple[int, int] = (0, 0)  # work (w, h)
+        self._band_window: np.ndarray | None = None
+        self._made = 0  # key frames made so far (each has its number)
+        self._forget_keys()
+        self._pose = np.eye(3)  # the camera's orientation Q, the last one measured (held through unsure frames)
+        self._pose_u = 0.0  # how far it may be off, degrees
+        self._peak_deg = 0.0  # the fastest turn per frame of late (decaying): how far an unsure frame may have turned
         self.reset()
 
     def reset(self) -> None:
-        """Forget the previous frame (the next call is a "first frame" again)."""
+        """Forget the previous frame (the next call is a "first frame" again).
+
+        The key frames and the orientation are kept: the next frame is measured against them, so a jump in
+        time (a file that starts over, a camera back after a gap) does not move the heading of a camera that
+        stayed put."""
         self._prev: np.ndarray | None = None  # (h, w) uint8 work image
         self._prev_pts = np.zeros((0, 2), np.float32)  # (K, 2) corners in the previous work image (cv2 coordinates)
         self._prev_boxes = np.zeros((0, 4))  # the previous call's exclude boxes, in work pixels
         self._prev_texture = 0.0
-        self._size: tuple[int, int] | None = None  # input (W, H)
-        self._work: tuple[int, int] = (0, 0)  # work (w, h)
         self._rng = np.random.default_rng(self.seed)
-        self._band_window: np.ndarray | None = None
+        self._step = np.zeros(3)  # the last measured turn per frame (rotation vector): the next frame's prediction
+        self._since = 1  # frames since the orientation was last measured
+        self._jumped = True  # no frame measured since the start or a reset
+
+    def _forget_keys(self) -> None:
+        self._keys: list[_KeyFrame] = []
+        self._key: _KeyFrame | None = None
+        self._frames = 0  # frames with texture since the key frames were dropped (paces the relocation tries)
 
     # -- helpers ------------------------------------------------------------------------------------------------
     def _downscale(self, frame: np.ndarray) -> np.ndarray:
@@ -157,17 +281,12 @@ class RotationEstimator:
         if self._size != (W, H):
             w = self.work_width
             h = max(16, int(round(w * H / W)))
+            if (w, h) != self._work:  # other key frames cannot be compared with this size
+                self._forget_keys()
             self._size, self._work = (W, H), (w, h)
             self._prev = None
             self._band_window = None
-        w, h = self._work
-        img = grey
-        # Halving with INTER_LINEAR samples between pixel pairs: an exact 2x2 mean, much faster than INTER_AREA.
-        while img.shape[1] >= 2 * w and img.shape[0] >= 2 * h and img.shape[1] % 2 == 0 and img.shape[0] % 2 == 0:
-            img = cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_LINEAR)
-        if img.shape[1] != w or img.shape[0] != h:
-            img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
-        return np.ascontiguousarray(img)
+        return work_image(grey, self.work_width)
 
     def _band_rows(self, limit_deg: float) -> tuple[int, int]:
         """Work-image rows [y0, y1) with |pitch| <= limit_deg."""
@@ -288,7 +407,18 @@ class RotationEstimator:
         cur = self._downscale(frame_bgr)
         boxes = self._scale_boxes(exclude_boxes)
         texture = self._texture(cur)
-        prev, prev_pts, prev_boxes = self._prev, self._prev_pts, self._prev_boxes
+        if self.key_frames:
+            result, next_pts = self._estimate_keyed(cur, boxes, texture)
+        else:
+            result, next_pts = self._estimate_consecutive(cur, boxes, texture)
+        self._prev, self._prev_pts, self._prev_boxes, self._prev_texture = cur, next_pts, boxes, texture
+        ms = (time.perf_counter() - t0) * 1e3
+        r = result
+        return RotationEstimate(r.matrix, r.reliable, r.method, r.inliers, r.reason, ms, r.orientation, r.uncertainty_deg, r.key)
+
+    def _estimate_consecutive(self, cur: np.ndarray, boxes: np.ndarray, texture: float) -> tuple[RotationEstimate, np.ndarray]:
+        """The rotation from the previous frame alone (no key frames); the points to track next."""
+        prev = self._prev
         result: RotationEstimate
         next_pts = np.zeros((0, 2), np.float32)
         if prev is None:
@@ -296,12 +426,189 @@ class RotationEstimator:
         elif texture < self.min_texture or self._prev_texture < self.min_texture:
             result = RotationEstimate(reason="too few features (blank or blurred)")
         else:
-            result, next_pts = self._track_and_fit(prev, cur, prev_pts, prev_boxes, boxes)
+            result, next_pts = self._track_and_fit(prev, cur, self._prev_pts, self._prev_boxes, boxes)
         if len(next_pts) < self.redetect_fraction * self.max_features:
             next_pts = self._detect(cur, boxes)
-        self._prev, self._prev_pts, self._prev_boxes, self._prev_texture = cur, next_pts, boxes, texture
-        ms = (time.perf_counter() - t0) * 1e3
-        return RotationEstimate(result.matrix, result.reliable, result.method, result.inliers, result.reason, ms)
+        return result, next_pts
+
+    # -- key frames -------------------------------------------------------------------------------------------------
+    def _estimate_keyed(self, cur: np.ndarray, boxes: np.ndarray, texture: float) -> tuple[RotationEstimate, np.ndarray]:
+        """The orientation measured against a key frame, and the rotation since the last measured orientation.
+
+        Each frame is measured against the key frame, not the previous frame, so the noise of the
+        measurements does not add up: a camera that stays put keeps one key frame and reads the same
+        orientation for as long as the key frame's corners are seen. A new key frame (taking the current
+        orientation, and its error) is made only when too few of them match; before that, the key frames
+        already kept near the current orientation are tried, so a camera that comes back to where it was is
+        measured against the key frame it had there. Returns the estimate and the points for a fallback.
+        """
+        first = self._prev is None
+        held, held_u = self._pose, self._pose_u
+        empty = np.zeros((0, 2), np.float32)
+        if texture < self.min_texture or (not first and self._prev_texture < self.min_texture):
+            self._unsure()
+            return self._result("first frame" if first else "too few features (blank or blurred)"), empty
+        self._frames += 1
+        predicted = held @ _rotvec_matrix(self._step * min(self._since, 5)).T  # the last turn goes on
+        key: _KeyFrame | None = self._key
+        match: _Match | None = None
+        if key is not None:
+            match, _ = self._match(key, cur, boxes, predicted)
+        if match is None:  # the key frame is lost: one kept near here?
+            key, match = self._relocate(cur, boxes, predicted, skip=self._key)
+        new_key_u: float | None = None  # a new key frame here, this sure
+        if match is not None and key is not None:
+            self._key = key
+            better: _KeyFrame | None = None
+            m2: _Match | None = None
+            if not self._holds(key, match):  # little overlap left, or the view too distorted
+                better, m2 = self._relocate(cur, boxes, key.orientation @ match.R.T, skip=key)
+                if better is None:
+                    new_key_u = key.uncertainty_deg + self.link_deg
+            elif self._frames % self.relocate_every == 0:  # a surer key frame near here?
+                surer = key.uncertainty_deg - self.link_deg
+                better, m2 = self._relocate(cur, boxes, key.orientation @ match.R.T, skip=key, surer_than=surer)
+                if better is not None and m2 is not None:
+                    # this frame ties the two key frames together: the less sure one is corrected from the surer
+                    key.orientation = better.orientation @ m2.R.T @ match.R
+                    key.uncertainty_deg = better.uncertainty_deg + 2.0 * self.link_deg
+            if better is not None and m2 is not None:
+                self._key, key, match = better, better, m2
+            measured, u = key.orientation @ match.R.T, key.uncertainty_deg + self.measure_deg
+        elif not first:  # no key frame matches: the rotation from the previous frame, and a new key frame here
+            prev = self._prev
+            assert prev is not None
+            pts = self._prev_pts
+            if len(pts) < self.redetect_fraction * self.max_features:
+                pts = self._detect(prev, self._prev_boxes)
+            est, _ = self._track_and_fit(prev, cur, pts, self._prev_boxes, boxes)
+            if not est.reliable:
+                self._unsure()
+                return self._result(est.reason, est.inliers), empty
+            measured, new_key_u = held @ est.matrix.T, held_u + self.link_deg
+            if self._jumped:  # not found again after a jump: where the camera points is a guess
+                new_key_u += self.jump_deg
+            match = _Match(est.matrix, est.method, est.inliers, empty)
+            u = new_key_u + self.measure_deg
+        elif self._keys:  # a new run, and none of the key frames is seen here: try again on the next frame
+            self._unsure()
+            return self._result("first frame"), empty
+        else:  # the very first frame (or the first of a new size): the first key frame, at the last orientation
+            measured, new_key_u = held, held_u + (self.jump_deg if self._made else 0.0)
+            match, u = _Match(np.eye(3), "none", 0, empty), new_key_u
+        # within the estimator's noise of the last orientation: no rotation (so a camera that stays put reads still)
+        pose = held if rotation_angle_deg(measured.T @ held) < self.still_deg else measured
+        if new_key_u is not None:
+            self._key = self._add_key(cur, boxes, measured, min(180.0, new_key_u))
+            next_pts = self._key.pts
+        else:
+            next_pts = match.pts
+        R = _orthonormal(pose.T @ held)  # v_cur = Q_cur^T w = Q_cur^T Q_held v_held
+        self._pose, self._pose_u = pose, min(180.0, u)
+        if first:
+            self._step, self._since, self._jumped = np.zeros(3), 1, False
+            return self._result("first frame"), next_pts
+        self._step = _matrix_rotvec(R) / self._since
+        self._peak_deg = max(self._peak_deg * PEAK_DECAY, math.degrees(float(np.linalg.norm(self._step))))
+        self._since, self._jumped = 1, False
+        return self._result("", match.inliers, R, match.method), next_pts
+
+    def _result(self, reason: str = "", inliers: int = 0, R: np.ndarray | None = None, method: str = "none") -> RotationEstimate:
+        key = self._key.number if self._key is not None else -1
+        Q, u = self._pose.copy(), self._pose_u
+        if R is None:
+            return RotationEstimate(inliers=inliers, reason=reason, orientation=Q, uncertainty_deg=u, key=key)
+        return RotationEstimate(R, True, method, inliers, "", 0.0, Q, u, key)
+
+    def _unsure(self) -> None:
+        """A frame whose orientation is not measured: the camera may have turned as fast as it did of late, and more."""
+        self._since += 1
+        self._peak_deg *= PEAK_DECAY
+        self._pose_u = min(180.0, self._pose_u + max(self.unsure_deg, UNSURE_MARGIN * self._peak_deg))
+
+    def _add_key(self, cur: np.ndarray, boxes: np.ndarray, pose: np.ndarray, u: float) -> _KeyFrame:
+        pts = self._detect(cur, boxes)
+        w, h = self._work
+        vecs = pixels_to_vectors(pts[:, 0] + 0.5, pts[:, 1] + 0.5, w, h).reshape(-1, 3)
+        number = self._made
+        self._made += 1
+        key = _KeyFrame(number, cur, boxes, pts, vecs, pose.copy(), u)
+        self._keys.append(key)
+        if len(self._keys) > self.max_keys:  # the least sure goes (the oldest of those), never the one made now
+            drop = max((k for k in self._keys if k is not key), key=lambda k: (k.uncertainty_deg, -k.number))
+            self._keys.remove(drop)
+        return key
+
+    def _relocate(
+        self, cur: np.ndarray, boxes: np.ndarray, pose: np.ndarray, skip: _KeyFrame | None, surer_than: float = math.inf
+    ) -> tuple[_KeyFrame | None, _Match | None]:
+        """A kept key frame near ``pose`` (the surest first) that the current frame matches well, or (None, None)."""
+        near = []
+        for k in self._keys:
+            if k is skip or k.uncertainty_deg >= surer_than:
+                continue
+            tilt = _tilt_deg(pose.T @ k.orientation)
+            if tilt <= self.key_max_tilt_deg:
+                near.append((k.uncertainty_deg, tilt, k.number, k))
+        for *_, k in sorted(near, key=lambda t: t[:3])[:2]:
+            m, _ = self._match(k, cur, boxes, pose)
+            if m is not None and self._holds(k, m):
+                return k, m
+        return None, None
+
+    def _holds(self, key: _KeyFrame, m: _Match) -> bool:
+        """Whether a key frame still serves: enough of its corners match, and the view is not tilted too far from it."""
+        if m.method == "features" and m.inliers < max(self.key_min_points, self.key_min_fraction * len(key.pts)):
+            return False
+        return _tilt_deg(m.R) <= self.key_max_tilt_deg
+
+    def _match(self, key: _KeyFrame, cur: np.ndarray, boxes: np.ndarray, predicted: np.ndarray) -> tuple[_Match | None, str]:
+        """Track the key frame's corners into ``cur``, starting where the predicted orientation puts them, and fit."""
+        h, w = cur.shape
+        n = 0
+        if len(key.pts) >= self.min_inliers:
+            R_pred = predicted.T @ key.orientation  # v_cur = Q_cur^T Q_key v_key
+            px, py = vectors_to_pixels(key.vecs @ R_pred.T, w, h)
+            pad = max(self.lk_window, w // 8)
+            p0 = cv2.copyMakeBorder(key.image, 0, 0, pad, pad, cv2.BORDER_WRAP)
+            p1 = cv2.copyMakeBorder(cur, 0, 0, pad, pad, cv2.BORDER_WRAP)
+            pts0 = (key.pts + np.array([pad, 0], np.float32)).reshape(-1, 1, 2)
+            guess = np.stack([np.mod(px - 0.5, w) + pad, py - 0.5], axis=1).astype(np.float32).reshape(-1, 1, 2)
+            win = (self.lk_window, self.lk_window)
+            criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
+            flags, levels, eig = cv2.OPTFLOW_USE_INITIAL_FLOW, self.lk_levels, self.min_track_eig
+            pts1, st1, _ = cv2.calcOpticalFlowPyrLK(
+                p0, p1, pts0, guess, winSize=win, maxLevel=levels, criteria=criteria, flags=flags, minEigThreshold=eig
+            )
+            back, st2, _ = cv2.calcOpticalFlowPyrLK(
+                p1, p0, pts1, pts0.copy(), winSize=win, maxLevel=levels, criteria=criteria, flags=flags, minEigThreshold=eig
+            )
+            pts1 = pts1.reshape(-1, 2)
+            fb = np.linalg.norm(back.reshape(-1, 2) - pts0.reshape(-1, 2), axis=1)
+            ok = (st1.reshape(-1) == 1) & (st2.reshape(-1) == 1) & (fb <= self.fb_threshold)
+            ok &= (pts1[:, 0] >= 0) & (pts1[:, 0] < w + 2 * pad) & (pts1[:, 1] >= 0) & (pts1[:, 1] <= h - 1)
+            x1, y1 = np.mod(pts1[:, 0] - pad + 0.5, w), pts1[:, 1] + 0.5
+            limit = (90.0 - self.pole_limit_deg) / 180.0 * h
+            ok &= (y1 >= limit) & (y1 <= h - limit) & ~self._in_boxes(x1, y1, boxes)
+            n = int(ok.sum())
+            if n >= self.min_inliers:
+                a, b = key.vecs[ok], pixels_to_vectors(x1[ok], y1[ok], w, h)
+                cur_pts = np.stack([x1[ok] - 0.5, y1[ok] - 0.5], axis=1).astype(np.float32)
+                R, inl = fit_rotation_ransac(a, b, self.ransac_threshold_deg, self.ransac_iterations, self._rng, self.min_inliers)
+                if R is None:
+                    return None, f"too few inliers (< {self.min_inliers} of {n})"
+                k = int(inl.sum())
+                if k < self.min_inlier_ratio * n:
+                    return None, f"inconsistent motion ({k} of {n} points agree)"
+                if self._spread(a[inl]) < self.min_spread:
+                    return None, "features bunched in one patch (rotation ill-conditioned)"
+                return _Match(R, "features", k, cur_pts[inl]), ""
+        if self.phase_fallback:  # few corners: a pure yaw from the key frame, if the band says so clearly
+            est = self._fallback(self._blank_boxes(key.image, key.boxes), self._blank_boxes(cur, boxes), n)
+            if est.reliable:
+                return _Match(est.matrix, "phase", 0, np.zeros((0, 2), np.float32)), ""
+            return None, est.reason
+        return None, f"too few features ({n} tracked)"
 
     def _track_and_fit(
         self, prev: np.ndarray, cur: np.ndarray, prev_pts: np.ndarray, prev_boxes: np.ndarray, boxes: np.ndarray
@@ -364,3 +671,28 @@ class RotationEstimator:
             return RotationEstimate(reason=f"{reason}; no clear yaw shift ({detail})")
         # Content shifting right by dx means a static direction's yaw grew: v_cur = Ry(+dyaw) v_prev.
         return RotationEstimate(ypr_to_matrix(dx * 360.0 / cur.shape[1], 0.0, 0.0), True, "phase", 0)
+
+
+def _rotvec_matrix(v: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) (axis times angle, radians) -> (3, 3)."""
+    return cv2.Rodrigues(np.asarray(v, dtype=np.float64).reshape(3, 1))[0]
+
+
+def _matrix_rotvec(R: np.ndarray) -> np.ndarray:
+    """(3, 3) rotation -> rotation vector (3,)."""
+    return cv2.Rodrigues(np.asarray(R, dtype=np.float64))[0].reshape(3)
+
+
+def _orthonormal(M: np.ndarray) -> np.ndarray:
+    """The rotation nearest M (rounding off a product of rotations)."""
+    u, _, vt = np.linalg.svd(M)
+    R = u @ vt
+    if np.linalg.det(R) < 0:
+        u[:, -1] *= -1
+        R = u @ vt
+    return R
+
+
+def _tilt_deg(R: np.ndarray) -> float:
+    """How far a rotation turns the vertical (degrees): 0 for a turn about it, which only shifts the panorama."""
+    return math.degrees(math.acos(min(1.0, max(-1.0, float(R[1, 1])))))
