@@ -2,12 +2,13 @@
 """People as places on the real meeting clip: positions that are continuous, and zone events that hold still in
 the world while the camera turns.
 
-    python tools/places_check.py [--height auto|METRES] [--profiles static,robot] [--max-frames N] [--json]
+    python tools/places_check.py [--height auto|METRES] [--profiles static,robot,robot+truth] [--max-frames N] [--json]
 
 The clip (``$APPLIANCE_MEDIA`` or the shared meeting clip) is tracked with the configured detector and
 re-id, every frame detected, as the static camera filmed it and as a camera turning by a known rotation
 (``appliance.evaluation.motion_profiles``: ``robot`` turns on the spot by up to 135 degrees at 180 deg/s)
-would see it. The lens's height above the floor is not known for this clip: ``--height auto`` estimates
+would see it; ``PROFILE+truth`` pushes the true heading instead of estimating it (as ``POST /ego`` would), which
+tells the zones' own share of a difference from the tracking's. The lens's height above the floor is not known for this clip: ``--height auto`` estimates
 it from the people whose feet and head are both in the picture (the height at which the distance from
 the feet equals the distance from the head of a 1.7 m person; their median).
 
@@ -83,8 +84,10 @@ def run(cfg, clip: Path, profile: str, max_frames: int | None, fps: float) -> di
     frames = 0
     try:
         for k, t, world in clip_frames(clip, 1, max_frames):
-            image = world if profile == "static" else rotator.apply(world, camera_matrix(profile, t).T)
-            result = pipe.process(image, k, t)
+            motion, _, truth = profile.partition("+")
+            C = camera_matrix(motion, t)
+            image = world if motion == "static" else rotator.apply(world, C.T)
+            result = pipe.process(image, k, t, external=C if truth else None)
             alive = {tr.track_id for tr in pipe.tracker.tracks} if pipe.tracker else set()
             t0 = time.perf_counter()
             bare.build(result, alive, k + 1, t)
