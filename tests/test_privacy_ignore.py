@@ -72,3 +72,16 @@ def test_the_detection_worker_drops_them_too_with_the_orientation_of_its_frame()
         p.apply_detection(p.run_detection(job))
         seen += [t.yaw for t in out.tracks]
     assert seen and not _near(seen, STANDING_YAW) and p.detections_ignored > 0
+
+
+def test_a_camera_without_estimation_and_without_a_pushed_heading_stays_sure():
+    """ego.estimate = false on a static camera: its world is its own frame, so privacy masks are not widened to everything;
+    a pushed heading that goes stale makes it unsure."""
+    p = _pipeline([])
+    for frame in OverheadScene(frames=40):
+        out = p.process(frame.image, frame.index, frame.timestamp)
+    assert out.ego.uncertainty_deg == 0.0
+    p.process(frame.image, 40, 40 / 15, external=ypr_to_matrix(10.0, 0.0, 0.0))
+    for k in range(41, 60):
+        out = p.process(frame.image, k, k / 15)
+    assert out.ego.uncertainty_deg > 5.0

@@ -88,6 +88,7 @@ class CameraMotion:
         self._anchor: np.ndarray | None = None
         self._anchor_u = 0.0
         self._external_prev = False
+        self.pushed = False  # whether a heading was ever pushed
         self._last_turn_deg = 0.0  # the last measured rotation of one frame
         self.last = EgoMotion()
 
@@ -117,12 +118,16 @@ class CameraMotion:
             self.orientation = C
             self.uncertainty_deg = 0.0
             self._external_prev = True
+            self.pushed = True
             self._last_turn_deg = rotation_angle_deg(R)
             self.last = EgoMotion(R, C.copy(), "external", True, "", _rate(R, dt), est.ms if est else 0.0, 0.0)
             return self.last
         self._external_prev = False
         if est is None:
-            self._unsure()
+            # no estimator: a camera that was never given a heading is the world (the configured static camera);
+            # one whose pushed heading went stale may have turned since
+            if self.pushed:
+                self._unsure()
             reason = "estimation off and no heading pushed"
             self.last = EgoMotion(_IDENTITY, self.orientation.copy(), "none", False, reason, 0.0, 0.0, self.uncertainty_deg)
             return self.last
