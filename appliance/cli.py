@@ -65,7 +65,7 @@ class _VideoOut:
 
 def cmd_detect(args) -> int:
     from .evaluation.mot import write_detections
-    from .vision.detect import build_detector
+    from .vision.factory import build_detector
 
     cfg = load_config(args.config)
     if args.mode:

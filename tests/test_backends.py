@@ -8,7 +8,7 @@ from appliance.config import ApplianceConfig, parse_config
 from appliance.errors import ModelError
 from appliance.resources import require_model
 from appliance.vision.backends import UltralyticsBackend, YoloxBackend, load_backend, sniff_backend, yolox_grids
-from appliance.vision.detect import build_detector
+from appliance.vision.factory import build_detector
 from appliance.vision.motion import MotionDetector
 
 

@@ -128,7 +128,7 @@ def test_duplicates_merge_on_the_sphere_and_parts_go():
 def test_a_real_person_turned_below_the_band_is_found_by_the_real_model(yolox_path, meeting_frames):
     """The meeting clip's first frame with the sphere turned 55 degrees: the man at yaw 48 sits at pitch -53."""
     from appliance.rotation import EquirectRotator, ypr_to_matrix
-    from appliance.vision.detect import build_detector
+    from appliance.vision.factory import build_detector
 
     turned = EquirectRotator().apply(meeting_frames[0], ypr_to_matrix(0.0, -55.0, 0.0))
     h, w = turned.shape[:2]

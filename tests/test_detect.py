@@ -4,8 +4,9 @@ from blob_detector import RedBlobBackend, frame_with_red
 
 from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig
-from appliance.vision.detect import BandDetector, SectionedDetector, build_detector
+from appliance.vision.detect import BandDetector, SectionedDetector
 from appliance.vision.detections import SectionSelecting
+from appliance.vision.factory import build_detector
 from appliance.vision.motion import MotionDetector
 
 

@@ -29,7 +29,7 @@ from appliance.camera.stills import sample_frames  # noqa: E402
 from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
 from appliance.resources import default_media, shared_dir  # noqa: E402
 from appliance.rotation import EquirectRotator, pixels_to_vectors, ypr_to_matrix  # noqa: E402
-from appliance.vision.detect import build_detector  # noqa: E402
+from appliance.vision.factory import build_detector  # noqa: E402
 
 COVERAGES = ("band", "below", "sphere")
 

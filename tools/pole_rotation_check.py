@@ -29,7 +29,7 @@ from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
 from appliance.perspective import View, ViewRenderer  # noqa: E402
 from appliance.resources import default_media, shared_dir  # noqa: E402
 from appliance.vision.coverage import CoverageDetector  # noqa: E402
-from appliance.vision.detect import build_detector  # noqa: E402
+from appliance.vision.factory import build_detector  # noqa: E402
 
 
 def main() -> int:

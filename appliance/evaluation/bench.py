@@ -138,7 +138,7 @@ def _bench_coverage(args, cfg, frames: list[np.ndarray], threads: int) -> int:
     """Each detection.coverage on the same frames, taking turns: stage medians and cost against the band's."""
     from ..config import with_overrides
     from ..errors import ConfigError
-    from ..vision.detect import build_detector
+    from ..vision.factory import build_detector
 
     names = [c.strip() for c in str(args.coverage).split(",") if c.strip()]
     unknown = [c for c in names if c not in ("band", "below", "sphere")]

@@ -21,8 +21,8 @@ from ..places.ground import FloorTracks, Ground
 from ..places.privacy import PrivacyMask
 from ..rotation import matrix_to_ypr, pixels_to_vectors
 from ..tracking import Coverage, KalmanFilter, Tracker
-from ..vision.detect import build_detector
 from ..vision.detections import Detections, Detector, SectionSelecting
+from ..vision.factory import build_detector
 from ..vision.reid import ReidEmbedder, build_embedder
 from ..vision.schedule import SectionScheduler
 from .ego import CameraMotion, EgoMotion

@@ -8,7 +8,7 @@ Service has its own registry: no process-wide state.
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from prometheus_client import CollectorRegistry, Histogram, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
@@ -16,7 +16,6 @@ from prometheus_client.registry import Collector
 
 if TYPE_CHECKING:
     from ..pipeline import FrameTimes
-    from .loop import Service
 
 #: seconds: from a few ms (tracking) to past a frame budget (a slow detector)
 STAGE_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.033, 0.05, 0.075, 0.1, 0.15, 0.25, 0.5, 1.0)
@@ -54,10 +53,18 @@ OPTIONAL_COUNTERS = {
 }
 
 
+class ServiceFigures(Protocol):
+    """What is read at scrape time: loop.Service is one (a protocol, so that loop, which builds this, stays above)."""
+
+    def stats(self) -> dict: ...
+
+    def health(self) -> dict: ...
+
+
 class ServiceMetrics(Collector):
     """The service's figures for Prometheus, plus the latency histograms the loop feeds."""
 
-    def __init__(self, service: Service):
+    def __init__(self, service: ServiceFigures):
         self.service = service
         self.registry = CollectorRegistry(auto_describe=True)
         self.stage = Histogram(

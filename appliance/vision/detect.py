@@ -6,8 +6,8 @@
   the middle part of their section, map them back to the input frame and merge
   across sections with NMS on the cylinder.
 * BandDetector (baseline): one detection on the whole band.
-* build_detector picks the one the config asks for, or the motion fallback
-  (vision.motion) when no model file is found.
+* vision.factory's build_detector picks the one the config asks for, or the
+  motion fallback (vision.motion) when no model file is found.
 
 All return ``Detections`` in input-frame pixels, x wrapped into [0, W).
 """
@@ -24,14 +24,11 @@ import cv2
 import numpy as np
 
 from .. import geometry
-from ..config import ApplianceConfig, DetectionConfig, DetectorConfig
-from ..resources import optional_model
+from ..config import DetectionConfig, DetectorConfig
 from ..rotation import vectors_to_pixels
-from .backends import ULTRALYTICS_EXPECTED, YOLOX_EXPECTED, DetectorBackend, load_backend
-from .detections import Detections, Detector, StageTimes, finish_boxes
-from .motion import MotionDetector
+from .backends import DetectorBackend
+from .detections import Detections, StageTimes, finish_boxes
 from .schedule import covered_by_subset, kept_by_subset, section_in_layout
-from .sessions import available_cores
 
 PAD_VALUE = 114  # YOLOX's letterbox fill
 
@@ -287,27 +284,3 @@ def resolve_strategy(parallel: str) -> str:
     # Measured with `appliance bench detect` on the 2-core reference machine (docs/benchmarks.md):
     # batch and threads are close; threads won by a small margin.
     return "threads" if parallel == "auto" else parallel
-
-
-def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
-    """The detector the config asks for; the motion fallback (with a warning) when no model file exists."""
-    mode = mode or cfg.detection.mode
-    dc = cfg.detector
-    threads = dc.threads or available_cores()
-    if dc.backend == "motion":
-        return MotionDetector(cfg.detection)
-    expected = ULTRALYTICS_EXPECTED if dc.backend == "ultralytics" else YOLOX_EXPECTED
-    path = optional_model(
-        dc.model, cfg.models_dir, f"detector model ({expected})", "FALLING BACK to the motion detector, which only sees moving people"
-    )
-    if path is None:
-        return MotionDetector(cfg.detection)
-    backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou, dc.provider, dc.precision)
-    if mode == "baseline":
-        return BandDetector(backend, cfg.detection, dc, threads)
-    band = SectionedDetector(backend, cfg.detection, dc, resolve_strategy(cfg.detection.parallel), threads)
-    if cfg.detection.coverage == "band":
-        return band
-    from .coverage import CoverageDetector  # it builds on this module's SectionedDetector
-
-    return CoverageDetector(band, backend, cfg.detection, threads)

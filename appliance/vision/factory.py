@@ -1,0 +1,39 @@
+"""build_detector: the detector the config asks for.
+
+SectionedDetector or BandDetector (vision.detect), with CoverageDetector (vision.coverage) around the
+former when the config looks beyond the band, or the motion fallback (vision.motion) when no model
+file is found. It sits above detect and coverage so that neither has to import the other's user.
+"""
+
+from __future__ import annotations
+
+from ..config import ApplianceConfig
+from ..resources import optional_model
+from .backends import ULTRALYTICS_EXPECTED, YOLOX_EXPECTED, load_backend
+from .coverage import CoverageDetector
+from .detect import BandDetector, SectionedDetector, resolve_strategy
+from .detections import Detector
+from .motion import MotionDetector
+from .sessions import available_cores
+
+
+def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
+    """The detector the config asks for; the motion fallback (with a warning) when no model file exists."""
+    mode = mode or cfg.detection.mode
+    dc = cfg.detector
+    threads = dc.threads or available_cores()
+    if dc.backend == "motion":
+        return MotionDetector(cfg.detection)
+    expected = ULTRALYTICS_EXPECTED if dc.backend == "ultralytics" else YOLOX_EXPECTED
+    path = optional_model(
+        dc.model, cfg.models_dir, f"detector model ({expected})", "FALLING BACK to the motion detector, which only sees moving people"
+    )
+    if path is None:
+        return MotionDetector(cfg.detection)
+    backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou, dc.provider, dc.precision)
+    if mode == "baseline":
+        return BandDetector(backend, cfg.detection, dc, threads)
+    band = SectionedDetector(backend, cfg.detection, dc, resolve_strategy(cfg.detection.parallel), threads)
+    if cfg.detection.coverage == "band":
+        return band
+    return CoverageDetector(band, backend, cfg.detection, threads)
