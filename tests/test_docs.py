@@ -1,0 +1,101 @@
+"""docs/architecture.md's code layout names every module of the package, each under its own subpackage."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+PACKAGE = ROOT / "appliance"
+ARCHITECTURE = ROOT / "docs" / "architecture.md"
+HEADING = "## How the code is laid out"
+NOT_MODULES = {"__init__.py", "__main__.py"}  # a package's own files, named by its folder
+DIRECTORY = re.compile(r"([A-Za-z_]\w*)/(?=\s|$)")
+MODULE = re.compile(r"\b([A-Za-z_]\w*\.py)\b")
+
+
+def layout_block(text: str) -> list[str]:
+    """The lines of the first fenced block after the layout heading."""
+    after = text.split(HEADING, 1)[1]
+    start = after.index("```")
+    body = after[after.index("\n", start) + 1 :]
+    return body[: body.index("```")].splitlines()
+
+
+def named_modules(lines: list[str]) -> dict[str, set[str]]:
+    """Folder (relative to the package, '' for its top) -> the file names its own lines mention.
+
+    A line that starts with ``name/`` opens that folder; the lines indented deeper below it are
+    its own, up to the next line at its indentation or less. A nested folder's lines count for it
+    alone, not for the folder around it.
+    """
+    named: dict[str, set[str]] = {}
+    stack: list[tuple[int, str]] = []  # (indentation, folder), innermost last
+    for line in lines:
+        text = line.strip()
+        if not text:
+            continue
+        indent = len(line) - len(line.lstrip())
+        while stack and indent <= stack[-1][0]:
+            stack.pop()
+        opened = DIRECTORY.match(text)
+        if opened:
+            name = opened.group(1)
+            if stack:
+                folder = f"{stack[-1][1]}/{name}".lstrip("/")
+            else:  # the block's top: the package itself
+                folder = "" if name == PACKAGE.name else name
+            stack.append((indent, folder))
+            text = text[opened.end() :]
+        folder = stack[-1][1] if stack else ""
+        named.setdefault(folder, set()).update(MODULE.findall(text))
+    return named
+
+
+def package_modules() -> list[tuple[str, str]]:
+    """(folder relative to the package, file name) for every module of the package."""
+    found = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if path.name in NOT_MODULES:
+            continue
+        folder = path.parent.relative_to(PACKAGE).as_posix()
+        found.append(("" if folder == "." else folder, path.name))
+    return found
+
+
+def where(folder: str) -> str:
+    return f"appliance/{folder}/" if folder else "appliance/"
+
+
+def test_the_layout_parser_keeps_nested_folders_apart():
+    lines = [
+        "appliance/",
+        "  cli.py            the command line",
+        "  service/          the daemon: loop.py,",
+        "                    history.py",
+        "    api/            history.py, app.py",
+        "    mqtt.py",
+        "  geometry.py",
+    ]
+    assert named_modules(lines) == {
+        "": {"cli.py", "geometry.py"},
+        "service": {"loop.py", "history.py", "mqtt.py"},
+        "service/api": {"history.py", "app.py"},
+    }
+
+
+def test_the_architecture_layout_names_every_module():
+    named = named_modules(layout_block(ARCHITECTURE.read_text(encoding="utf-8")))
+    missing = [f"{where(folder)}{name}" for folder, name in package_modules() if name not in named.get(folder, set())]
+    assert not missing, (
+        f"docs/architecture.md's code layout ('{HEADING}') does not name these modules under their subpackage: "
+        + ", ".join(missing)
+        + ". Add each, with a few words on what it holds."
+    )
+
+
+def test_the_architecture_layout_names_no_module_that_is_gone():
+    named = named_modules(layout_block(ARCHITECTURE.read_text(encoding="utf-8")))
+    present = set(package_modules())
+    stale = sorted(f"{where(folder)}{name}" for folder, names in named.items() for name in names if (folder, name) not in present)
+    assert not stale, f"docs/architecture.md's code layout names modules that are not there: {', '.join(stale)}"
