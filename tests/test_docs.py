@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import re
 from pathlib import Path
 
@@ -99,3 +100,84 @@ def test_the_architecture_layout_names_no_module_that_is_gone():
     present = set(package_modules())
     stale = sorted(f"{where(folder)}{name}" for folder, names in named.items() for name in names if (folder, name) not in present)
     assert not stale, f"docs/architecture.md's code layout names modules that are not there: {', '.join(stale)}"
+
+
+def api_reference_tool():
+    """tools/api_reference.py as a module (tools/ is not a package)."""
+    spec = importlib.util.spec_from_file_location("api_reference", ROOT / "tools" / "api_reference.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_api_reference_is_current(capsys):
+    """docs/api.md is what tools/api_reference.py writes from the app's schema now."""
+    assert api_reference_tool().main(["--check"]) == 0, capsys.readouterr().err
+
+
+def test_the_api_reference_check_names_a_stale_file(tmp_path, capsys):
+    stale = tmp_path / "api.md"
+    stale.write_text("# API reference\n\nan old one\n", encoding="utf-8")
+    assert api_reference_tool().main(["--check", "--output", str(stale)]) == 1
+    err = capsys.readouterr().err
+    assert "is stale" in err and "python tools/api_reference.py" in err and "an old one" in err
+    assert api_reference_tool().main(["--check", "--output", str(tmp_path / "absent.md")]) == 1
+    assert "is missing" in capsys.readouterr().err
+
+
+def test_the_api_reference_covers_every_endpoint_and_model_and_nothing_of_the_machine():
+    tool = api_reference_tool()
+    schema = tool.openapi_schema()
+    text = tool.render(schema)
+    assert text == tool.render(tool.openapi_schema())  # the same every time
+    for path, operations in schema["paths"].items():
+        for method in operations:
+            assert f"### `{method.upper()} {path}`" in text
+    for name in schema["components"]["schemas"]:
+        assert f"### `{name}`" in text
+    assert str(ROOT) not in text
+
+
+def test_the_api_reference_follows_refs_into_sections_of_their_own():
+    tool = api_reference_tool()
+    schema = {
+        "paths": {
+            "/b": {
+                "get": {
+                    "summary": "B",
+                    "responses": {"200": {"content": {"application/json": {"schema": {"$ref": "#/components/schemas/Outer"}}}}},
+                }
+            },
+            "/a": {
+                "post": {
+                    "summary": "A",
+                    "parameters": [
+                        {"name": "n", "in": "query", "schema": {"type": "integer", "minimum": 1, "default": 3}, "description": "how many"}
+                    ],
+                    "responses": {"200": {"description": "an image"}},
+                }
+            },
+        },
+        "components": {
+            "schemas": {
+                "Outer": {
+                    "properties": {
+                        "inner": {"anyOf": [{"$ref": "#/components/schemas/Inner"}, {"type": "null"}], "description": "the | inner one"},
+                        "pairs": {"type": "array", "items": {"anyOf": [{"type": "string"}, {"type": "integer"}]}},
+                    },
+                    "required": ["inner"],
+                },
+                "Inner": {"description": "the nested model", "properties": {"x": {"type": "number"}}},
+                "Unused": {"properties": {"y": {"type": "number"}}},
+            }
+        },
+    }
+    text = tool.render(schema)
+    assert text.index("### `POST /a`") < text.index("### `GET /b`")  # sorted by path
+    assert "| `n` | query | integer (≥ 1) | `3` | how many |" in text
+    assert "- `200` an image: no JSON schema" in text
+    assert "| `inner` | [`Inner`](#inner) or null | yes |  | the \\| inner one |" in text
+    assert "| `pairs` | array of (string or integer) |" in text
+    assert "### `Inner`\n\nthe nested model" in text
+    assert "### `Unused`" not in text  # only what the endpoints use
