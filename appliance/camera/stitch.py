@@ -330,12 +330,6 @@ class StitchedSource:
             yield Frame(f.index, f.timestamp, self.stitch(f.image))
 
 
-def render_lens(frame: np.ndarray, profile: Profile, lens: int, output_size: tuple[int, int] | None = None) -> np.ndarray:
-    """Lens ``lens``'s projection alone of a dual-fisheye ``frame`` (H, W, 3) -> (out_h, out_w, 3), black where it does not see."""
-    h, w = frame.shape[:2]
-    return Stitcher(profile, (w, h), output_size or (2 * h, h), lens_only=lens)(frame)
-
-
 def parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))

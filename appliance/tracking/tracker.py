@@ -187,14 +187,6 @@ class Tracker:
             return np.zeros((0, 8)), np.zeros((0, 8, 8))
         return np.stack([t.mean for t in self.tracks]), np.stack([t.cov for t in self.tracks])
 
-    def set_states(self, mean: np.ndarray, cov: np.ndarray) -> None:
-        """Replace all tracks' states (the camera turned: the caller carried them through its rotation)."""
-        if len(mean) != len(self.tracks) or len(cov) != len(self.tracks):
-            raise ValueError(f"{len(mean)} states for {len(self.tracks)} tracks")
-        for t, m, c in zip(self.tracks, mean, cov):
-            t.mean, t.cov = np.asarray(m, dtype=np.float64), np.asarray(c, dtype=np.float64)
-        self._ctx_cache = None
-
     def rotate(self, R: np.ndarray) -> None:
         """The camera turned by R (``v_cur = R @ v_prev``, ``appliance.rotation``): tracks in the panorama are carried
         through it (``carry_states_through_rotation``), a track in a chart keeps its state and its chart turns with it."""

@@ -126,10 +126,6 @@ class ZonesOut(BaseModel):
     tripwires: list[TripwireOut]
 
 
-class Endpoints(BaseModel):
-    endpoints: list[str]
-
-
 class EgoIn(BaseModel):
     """The camera's heading in the world (the robot's, with the mount applied): degrees, as ypr_to_matrix composes them."""
 
