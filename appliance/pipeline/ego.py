@@ -114,7 +114,7 @@ class CameraMotion:
             else:  # the first pushed heading: this frame's rotation from the image, the world frame becomes the pushed one
                 R = est.matrix if est is not None and est.reliable else np.eye(3)
             if Q is not None and est is not None:  # the estimate goes on from the pushed heading
-                self._anchor, self._anchor_u = C @ Q.T, est.uncertainty_deg
+                self._anchor, self._anchor_u = _orthonormal(C) @ Q.T, est.uncertainty_deg
             self.orientation = C
             self.uncertainty_deg = 0.0
             self._external_prev = True
@@ -134,9 +134,9 @@ class CameraMotion:
         if Q is not None:  # measured against key frames: the orientation itself
             if self._anchor is None:
                 self._anchor, self._anchor_u = self.orientation @ Q.T, self.uncertainty_deg + est.uncertainty_deg
-            C = _orthonormal(self._anchor @ Q)
+            C = self._anchor @ Q  # both rotations (re-orthonormalised where they are made)
             # a first frame (a new run) has no rotation from the previous one: the tracks do not go across it
-            R = _orthonormal(C.T @ self.orientation) if est.reliable else np.eye(3)
+            R = C.T @ self.orientation if est.reliable else np.eye(3)
             self.orientation = C
             self.uncertainty_deg = min(MAX_UNCERTAINTY_DEG, self._anchor_u + est.uncertainty_deg)
         elif est.reliable:  # the rotation from the previous frame alone: integrated

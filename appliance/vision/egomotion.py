@@ -503,7 +503,7 @@ class RotationEstimator:
             next_pts = self._key.pts
         else:
             next_pts = match.pts
-        R = _orthonormal(pose.T @ held)  # v_cur = Q_cur^T w = Q_cur^T Q_held v_held
+        R = pose.T @ held  # v_cur = Q_cur^T w = Q_cur^T Q_held v_held
         self._pose, self._pose_u = pose, min(180.0, u)
         if first:
             self._step, self._since, self._jumped = np.zeros(3), 1, False
@@ -532,7 +532,7 @@ class RotationEstimator:
         vecs = pixels_to_vectors(pts[:, 0] + 0.5, pts[:, 1] + 0.5, w, h).reshape(-1, 3)
         number = self._made
         self._made += 1
-        key = _KeyFrame(number, cur, boxes, pts, vecs, pose.copy(), u)
+        key = _KeyFrame(number, cur, boxes, pts, vecs, _orthonormal(pose), u)  # rounding does not build up along key frames
         self._keys.append(key)
         if len(self._keys) > self.max_keys:  # the least sure goes (the oldest of those), never the one made now
             drop = max((k for k in self._keys if k is not key), key=lambda k: (k.uncertainty_deg, -k.number))
