@@ -193,3 +193,16 @@ def test_slow_websocket_client_never_slows_the_loop(monkeypatch):
     assert len(seqs) > 80  # about 30 updates a second for 4 s
     assert rate_loaded > 0.8 * rate_alone, (rate_alone, rate_loaded)  # the loop did not slow down
     assert len(slow_seqs) < len(seqs) / 2 and dropped > 20, (len(slow_seqs), dropped)  # the slow one lost updates
+
+
+def test_index_without_dashboard_lists_every_route(monkeypatch, tmp_path):
+    """Without the dashboard's page the index lists the API's paths, built from the app's own routes."""
+    from appliance.service.api import app as app_module
+
+    monkeypatch.setattr(app_module, "static_dir", lambda: tmp_path)  # no index.html
+    app = create_app(fast_service(), manage_service=False)
+    listed = TestClient(app).get("/").json()["endpoints"]
+    assert len(listed) == len(set(listed))
+    every_http_route = set(app.openapi()["paths"]) | {"/openapi.json"}
+    assert every_http_route | {"/ws/tracks"} == set(listed)
+    assert {"/view.jpg", "/stream.mjpeg", "/tracks/{track_id}/stream.mjpeg"} <= set(listed)

@@ -12,12 +12,13 @@ static files are public. Every request must name an allowed Host.
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager
 
-from fastapi import FastAPI
+from fastapi import FastAPI, Request
 from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.routing import BaseRoute, Mount
 
 from ... import __version__
 from ...perspective import ViewRenderer
@@ -26,21 +27,6 @@ from ..loop import Service
 from ..renders import RenderPool
 from . import ego, errors, history, live, places, status, tracks, views
 from .security import AccessGuard, HeadAsGet, allowed_host_names
-
-ENDPOINTS = [
-    "/tracks",
-    "/tracks/{id}",
-    "/health",
-    "/stats",
-    "/metrics",
-    "/snapshot.jpg",
-    "/config",
-    "/ws/tracks",
-    "/ego",
-    "/events",
-    "/history/tracks",
-    "/docs",
-]
 
 
 def create_app(service: Service, token: str = "", manage_service: bool = True, ready_at_startup: bool = True) -> FastAPI:
@@ -106,8 +92,30 @@ def _mount_dashboard(app: FastAPI) -> None:
         app.mount("/static", StaticFiles(directory=static), name="static")
 
     @app.get("/", include_in_schema=False, response_model=None)
-    def index() -> Response | dict:
+    def index(request: Request) -> Response | dict:
         page = static / "index.html"
         if page.is_file():
             return FileResponse(page)
-        return {"endpoints": ENDPOINTS}
+        return {"endpoints": endpoints(request.app)}
+
+
+def endpoints(app: FastAPI) -> list[str]:
+    """Every path ``app`` answers, HTTP and WebSocket, in the order its routes were added: the index's list when
+    there is no dashboard. The static files' mount and the index itself are left out."""
+    paths: list[str] = []
+    for route, path in _route_paths(app):
+        if not isinstance(route, Mount) and path and path != "/" and path not in paths:
+            paths.append(path)
+    return paths
+
+
+def _route_paths(app: FastAPI) -> Iterator[tuple[BaseRoute, str | None]]:
+    """Each route of ``app`` with its full path, through the routers it includes."""
+    try:
+        from fastapi.routing import iter_route_contexts
+    except ImportError:  # a FastAPI that copies an included router's routes into app.routes
+        for route in app.routes:
+            yield route, getattr(route, "path", None)
+        return
+    for context in iter_route_contexts(app.routes):
+        yield context.original_route, context.path
