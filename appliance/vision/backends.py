@@ -109,9 +109,17 @@ def _free_batch_in_head_reshapes(model, values: int) -> None:
             tensor.CopyFrom(numpy_helper.from_array(np.array([0, values, -1], dtype=shape.dtype), tensor.name))
 
 
-class YoloxBackend:
-    name = "yolox"
-    fixed_input_size = None
+class _OnnxBackend:
+    """What the backends share: the model loaded and its layout checked, the class count, the session cache.
+
+    A subclass names its layout: ``expected`` (said in errors), ``values_axis`` (the output axis that holds each
+    box's values) and ``box_values`` (the values before the class scores); ``_loaded`` keeps what it needs of the
+    model and ``_build_session`` makes a session for a ``_SessionCache`` key.
+    """
+
+    expected: str
+    values_axis: int
+    box_values: int
 
     def __init__(
         self, path: Path, person_class: int, score_threshold: float, nms_iou: float, provider: str = "cpu", precision: str = "auto"
@@ -121,16 +129,40 @@ class YoloxBackend:
         self.score_threshold = score_threshold
         self.nms_iou = nms_iou
         self.precision = precision
-        self._model = load_onnx(path, YOLOX_EXPECTED)
-        inp = tensor_shape(self._model.graph.input[0])
-        out = tensor_shape(self._model.graph.output[0])
-        if len(inp) != 4 or inp[1] != 3 or len(out) != 3 or not isinstance(out[2], int) or out[2] < 6:
-            raise ModelError(f"model {path} has input {inp} and output {out}; expected {YOLOX_EXPECTED}")
-        self.num_classes = out[2] - 5
+        model = load_onnx(path, self.expected)
+        inp = tensor_shape(model.graph.input[0])
+        out = tensor_shape(model.graph.output[0])
+        values = out[self.values_axis] if len(out) == 3 else None
+        if len(inp) != 4 or inp[1] != 3 or not isinstance(values, int) or values < self.box_values + 1:
+            raise ModelError(f"model {path} has input {inp} and output {out}; expected {self.expected}")
+        self.num_classes = values - self.box_values
         if person_class >= self.num_classes:
             raise ModelError(f"model {path} has {self.num_classes} classes; person_class {person_class} is out of range")
         self._requested = provider
+        self._loaded(model, inp)
         self._sessions = _SessionCache(self._build_session, provider)
+
+    def _loaded(self, model, inp: list) -> None:
+        raise NotImplementedError
+
+    def _build_session(self, *key):
+        raise NotImplementedError
+
+    @property
+    def provider(self) -> str:
+        """The inference provider the sessions run on ("cpu" where the one asked for is not available)."""
+        return self._sessions.provider
+
+
+class YoloxBackend(_OnnxBackend):
+    name = "yolox"
+    fixed_input_size = None
+    expected = YOLOX_EXPECTED
+    values_axis = 2
+    box_values = 5
+
+    def _loaded(self, model, inp: list) -> None:
+        self._model = model
         self._grids: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
 
     def _build_session(self, batch: int, width: int, height: int, intra_threads: int):
@@ -151,11 +183,6 @@ class YoloxBackend:
         if batch > 1:
             _free_batch_in_head_reshapes(model, 5 + self.num_classes)
         return make_session(model.SerializeToString(), intra_threads, self.path, YOLOX_EXPECTED, self._requested, self.precision)
-
-    @property
-    def provider(self) -> str:
-        """The inference provider the sessions run on ("cpu" where the one asked for is not available)."""
-        return self._sessions.provider
 
     def infer(self, images: np.ndarray, intra_threads: int) -> list[np.ndarray]:
         b, h, w, _ = images.shape
@@ -179,37 +206,20 @@ class YoloxBackend:
         return results
 
 
-class UltralyticsBackend:
+class UltralyticsBackend(_OnnxBackend):
     name = "ultralytics"
+    expected = ULTRALYTICS_EXPECTED
+    values_axis = 1
+    box_values = 4
 
-    def __init__(
-        self, path: Path, person_class: int, score_threshold: float, nms_iou: float, provider: str = "cpu", precision: str = "auto"
-    ):
-        self.path = path
-        self.person_class = person_class
-        self.score_threshold = score_threshold
-        self.nms_iou = nms_iou
-        self.precision = precision
-        model = load_onnx(path, ULTRALYTICS_EXPECTED)
-        inp = tensor_shape(model.graph.input[0])
-        out = tensor_shape(model.graph.output[0])
-        if len(inp) != 4 or inp[1] != 3 or len(out) != 3 or not isinstance(out[1], int) or out[1] < 5:
-            raise ModelError(f"model {path} has input {inp} and output {out}; expected {ULTRALYTICS_EXPECTED}")
-        self.num_classes = out[1] - 4
-        if person_class >= self.num_classes:
-            raise ModelError(f"model {path} has {self.num_classes} classes; person_class {person_class} is out of range")
+    def _loaded(self, model, inp: list) -> None:
         in_h, in_w = inp[2], inp[3]
         self.fixed_input_size: tuple[int, int] | None = (in_w, in_h) if isinstance(in_w, int) and isinstance(in_h, int) else None
         self._fixed_batch = inp[0] if isinstance(inp[0], int) else None
         self._bytes = model.SerializeToString()
-        self._sessions = _SessionCache(
-            lambda intra: make_session(self._bytes, intra, self.path, ULTRALYTICS_EXPECTED, provider, precision), provider
-        )
 
-    @property
-    def provider(self) -> str:
-        """The inference provider the sessions run on ("cpu" where the one asked for is not available)."""
-        return self._sessions.provider
+    def _build_session(self, intra_threads: int):
+        return make_session(self._bytes, intra_threads, self.path, ULTRALYTICS_EXPECTED, self._requested, self.precision)
 
     def infer(self, images: np.ndarray, intra_threads: int) -> list[np.ndarray]:
         sess = self._sessions.get((intra_threads,))
