@@ -16,6 +16,7 @@ class RedBlobBackend:
 
     name = "red"
     fixed_input_size = None
+    provider = "cpu"
 
     def __init__(self):
         self.calls = 0

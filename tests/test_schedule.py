@@ -276,6 +276,7 @@ def test_section_of_at_seam_and_borders(x, owner):
 class _NoModel:
     name = "none"
     fixed_input_size = None
+    provider = "cpu"
 
     def infer(self, images, intra_threads):
         raise AssertionError("not called")

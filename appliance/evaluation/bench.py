@@ -103,7 +103,7 @@ def bench_detect(args) -> int:
     times, boxes = _time_variants(variants, frames)
 
     result = _detect_header(frames, threads, cfg)
-    runs_on = getattr(backend, "provider", "cpu")
+    runs_on = backend.provider
     if runs_on != "cpu":
         result["provider"] = runs_on
     for name, arr in times.items():
@@ -250,7 +250,7 @@ def _bench_providers(args, cfg, path, frames: list[np.ndarray], threads: int, pr
         base = f"{strategy} cpu"
         for label, (provider, precision, backend) in runs.items():
             name = f"{strategy} {label}"
-            runs_on = getattr(backend, "provider", "cpu")
+            runs_on = backend.provider
             if runs_on != provider:  # it fell back while its sessions were made (logged above)
                 skipped[label] = f"its sessions run on {runs_on}"
                 continue

@@ -36,6 +36,10 @@ class DetectorBackend(Protocol):
     def fixed_input_size(self) -> tuple[int, int] | None:
         """(width, height) the model must be fed, or None if any multiple of 32 works."""
 
+    @property
+    def provider(self) -> str:
+        """The inference provider it runs on: "cpu", "openvino", ... (vision.sessions)."""
+
     def infer(self, images: np.ndarray, intra_threads: int) -> list[np.ndarray]: ...
 
 

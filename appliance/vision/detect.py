@@ -273,7 +273,7 @@ class BandDetector:
 
 def _runs_on(backend: DetectorBackend) -> str:
     """' on openvino (bf16)' and the like where inference is not on the CPU provider; '' where it is."""
-    provider = getattr(backend, "provider", "cpu")  # stand-in backends of the tests have none
+    provider = backend.provider
     if provider == "cpu":
         return ""
     precision = getattr(backend, "precision", "auto")
