@@ -56,6 +56,7 @@ def test_a_static_camera_keeps_its_heading_through_noise_and_new_runs(clip):
             worst = max(worst, rot.rotation_angle_deg(ego.orientation))
     assert worst < 0.02, worst
     assert np.allclose(cam.orientation, np.eye(3))
+    assert cam.estimator.keys_made == 1  # a camera that stays put keeps its first key frame
 
 
 def test_a_turn_and_return_ends_where_it_started(clip):

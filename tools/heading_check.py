@@ -3,7 +3,9 @@
 static meeting clip, and against the known truth on the moving-platform profiles.
 
     python tools/heading_check.py [--static-seconds 3600] [--moving-seconds 60] [--profiles robot,drone,inverted]
-                                  [--rates 30] [--modes keyframes,consecutive] [--people pipeline|none]
+                                  [--rates 30] [--modes keyframes,consecutive] [--people pipeline|none] [--blank 5,3]
+
+About 25 minutes on two cores with the defaults (the hour of static frames twice, three profiles rendered).
 
 Static: the meeting clip (a camera that does not move), looped for ``--static-seconds`` of frame time at its
 29.97 fps, each loop a new run (``CameraMotion.reset()``, as the pipeline does when a file starts over). The
@@ -114,7 +116,8 @@ def static_replay(mode: str, work: list[np.ndarray], boxes: list[np.ndarray | No
             print(
                 f"  {mode:<12}{marks[k]:>9}  yaw {yaw:+8.3f}  pitch {pitch:+8.3f}  roll {roll:+8.3f}  off {angle:7.3f} deg"
                 f"  (largest {worst:.3f})  uncertainty {ego.uncertainty_deg:.3f} (largest {worst_u:.3f})"
-                f"  unsure {unsure / (k + 1):.2%}  [{time.perf_counter() - t0:.0f} s]",
+                f"  unsure {unsure / (k + 1):.2%}  key frames {getattr(cam.estimator, 'keys_made', 0)}"
+                f"  [{time.perf_counter() - t0:.0f} s]",
                 flush=True,
             )
 
@@ -170,9 +173,10 @@ def moving_replay(mode: str, profile: str, work, boxes, truth, fps: float, cfg: 
     e, u = np.array(errors), np.array(unc)
     period = RETURN_PERIOD_S[profile]
     returns = [int(round(m * period * fps)) for m in range(1, int(len(work) / fps / period) + 1)]
-    returns = [r for r in returns if r < len(work) and not (every and r % every < blank[1])]  # a grey frame reads nothing
+    # a grey frame, and the one after it, measure nothing: the return is read where the camera is measured
+    returns = [r for r in returns if r < len(work) and not (every and r >= every and r % every <= blank[1])]
     ret = e[returns] if returns else np.array([math.nan])
-    keys = getattr(cam.estimator, "_made", 0)
+    keys = getattr(cam.estimator, "keys_made", 0)
     return (
         f"  {profile:<9}{fps:6.2f} {mode:<12} return max {ret.max():6.3f} last {ret[-1]:6.3f} ({len(returns)})"
         f"  run p50 {np.median(e):6.3f} p95 {np.percentile(e, 95):6.3f} max {e.max():6.3f}"

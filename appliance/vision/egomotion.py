@@ -268,6 +268,11 @@ class RotationEstimator:
         self._since = 1  # frames since the orientation was last measured
         self._jumped = True  # no frame measured since the start or a reset
 
+    @property
+    def keys_made(self) -> int:
+        """Key frames taken so far (a camera that stays put takes one)."""
+        return self._made
+
     def _forget_keys(self) -> None:
         self._keys: list[_KeyFrame] = []
         self._key: _KeyFrame | None = None
