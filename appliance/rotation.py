@@ -65,6 +65,16 @@ def matrix_to_ypr(R: np.ndarray) -> tuple[float, float, float]:
     return math.degrees(yaw), math.degrees(pitch), math.degrees(roll)
 
 
+def nearest_rotation(M: np.ndarray) -> np.ndarray:
+    """(3, 3) the rotation nearest ``M``: a product of rotations rounded back onto them, so rounding does not build up."""
+    u, _, vt = np.linalg.svd(M)
+    R = u @ vt
+    if np.linalg.det(R) < 0:
+        u[:, -1] *= -1
+        R = u @ vt
+    return R
+
+
 def rotation_angle_deg(R: np.ndarray) -> float:
     """The angle (degrees, [0, 180]) of a rotation: how far it turns about its axis."""
     R = np.asarray(R, dtype=np.float64)

@@ -15,9 +15,7 @@ Also the one-off cost of the world sectors' distance field (``WorldField``, made
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -29,6 +27,9 @@ from appliance.config import PrivacyConfig, PrivacySector  # noqa: E402
 from appliance.places.privacy import PrivacyMask, WorldField  # noqa: E402
 from appliance.resources import shared_dir  # noqa: E402
 from appliance.rotation import ypr_to_matrix  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_views import median_ms  # noqa: E402  (the same timing as the views' benchmark)
 
 WORLD = [
     PrivacySector(yaw_deg=(150.0, -150.0), pitch_deg=(-40.0, 30.0)),
@@ -47,16 +48,6 @@ def load_panorama(path: Path, size: tuple[int, int]) -> np.ndarray:
     if ok and frame is not None:
         return cv2.resize(frame, size, interpolation=cv2.INTER_AREA)
     return np.random.default_rng(0).integers(0, 256, size=(size[1], size[0], 3), dtype=np.uint8)
-
-
-def median_ms(fn: Callable[[int], object], repeat: int) -> tuple[float, float]:
-    fn(-1)
-    times = []
-    for i in range(repeat):
-        t0 = time.perf_counter()
-        fn(i)
-        times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times), min(times)
 
 
 def run(pano: np.ndarray, repeat: int) -> dict[str, tuple[float, float]]:

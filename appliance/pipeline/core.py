@@ -466,7 +466,7 @@ class Pipeline:
             world_yaw, world_pitch = self.motion.world_bearings(yaw, pitch)
             ground = None
             if self.floor is not None:
-                ground = self._ground(t.track_id, int(t.last_seen), box, t.chart is None, yaw, pitch, hd, w, h, heading)
+                ground = self._ground(t.track_id, int(t.last_seen), box, t.chart is None, yaw, pitch, hd, float(world_yaw), w, h, heading)
             out.append(
                 TrackView(
                     id=t.track_id,
@@ -489,7 +489,18 @@ class Pipeline:
         return out
 
     def _ground(
-        self, track_id: int, last_seen: int, box: np.ndarray, in_panorama: bool, yaw, pitch, height_deg, w: int, h: int, heading: float
+        self,
+        track_id: int,
+        last_seen: int,
+        box: np.ndarray,
+        in_panorama: bool,
+        yaw,
+        pitch,
+        height_deg,
+        world_yaw: float,
+        w: int,
+        h: int,
+        heading: float,
     ) -> Ground | None:
         """Where one track stands: its box's lowest and highest directions (the box's bottom and top centre in the
         panorama; along the meridian through a chart track's centre) turned into the world, then the floor filter."""
@@ -503,7 +514,6 @@ class Pipeline:
             bottom_pitch, top_pitch_cam = pitch - height_deg / 2.0, pitch + height_deg / 2.0
         world = ends @ self.motion.orientation.T
         foot_pitch, top_pitch = np.degrees(np.arcsin(np.clip(world[:, 1], -1.0, 1.0)))
-        world_yaw = float(self.motion.world_bearings(yaw, pitch)[0])
         dc = self.cfg.detection
         # a box that ends at the detection band's edge was cut there: its bottom is not the feet, its top not the head
         # (with "below" or "sphere" the views find the rest of the person as a box of its own)

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import EgoConfig
-from ..rotation import matrix_to_ypr, rotation_angle_deg
+from ..rotation import matrix_to_ypr, nearest_rotation, rotation_angle_deg
 from ..vision.egomotion import RotationEstimate, RotationEstimator
 
 _IDENTITY = np.eye(3)
@@ -114,7 +114,7 @@ class CameraMotion:
             else:  # the first pushed heading: this frame's rotation from the image, the world frame becomes the pushed one
                 R = est.matrix if est is not None and est.reliable else np.eye(3)
             if Q is not None and est is not None:  # the estimate goes on from the pushed heading
-                self._anchor, self._anchor_u = _orthonormal(C) @ Q.T, est.uncertainty_deg
+                self._anchor, self._anchor_u = nearest_rotation(C) @ Q.T, est.uncertainty_deg
             self.orientation = C
             self.uncertainty_deg = 0.0
             self._external_prev = True
@@ -142,7 +142,7 @@ class CameraMotion:
         elif est.reliable:  # the rotation from the previous frame alone: integrated
             R = est.matrix
             # C_cur = C_prev R^T; re-orthonormalised so that rounding does not drift over hours
-            self.orientation = _orthonormal(self.orientation @ R.T)
+            self.orientation = nearest_rotation(self.orientation @ R.T)
             self.uncertainty_deg = min(MAX_UNCERTAINTY_DEG, self.uncertainty_deg + FRAME_TO_FRAME_DEG)
         else:
             R = np.eye(3)
@@ -176,12 +176,3 @@ class CameraMotion:
 
 def _rate(R: np.ndarray, dt: float) -> float:
     return rotation_angle_deg(R) / dt if dt > 0 and math.isfinite(dt) else 0.0
-
-
-def _orthonormal(M: np.ndarray) -> np.ndarray:
-    u, _, vt = np.linalg.svd(M)
-    R = u @ vt
-    if np.linalg.det(R) < 0:
-        u[:, -1] *= -1
-        R = u @ vt
-    return R

@@ -6,11 +6,17 @@ recorded footage are the ones the daemon would have published.
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..config import ApplianceConfig
 from ..places.privacy import PrivacyMask, uncertainty_of
 from ..places.zones import ZoneMonitor
+from ..rotation import rotation_angle_deg
 from .core import TrackedFrame
 from .events import TrackEvents
+
+#: the masked sectors sent are those of an orientation at most this far from the frame's (the masks' own cache tolerance)
+SECTORS_TOLERANCE_DEG = 0.25
 
 
 class FrameMessages:
@@ -20,6 +26,8 @@ class FrameMessages:
         self.track_events = TrackEvents()
         self.zones = ZoneMonitor(cfg.zones, cfg.tripwires)
         self.privacy = PrivacyMask(cfg.privacy) if cfg.privacy.sectors else None
+        # the masked sectors of the last orientation: a camera that holds still (or nearly) reuses them
+        self._sectors: tuple[np.ndarray, float, list[dict]] | None = None
         #: each zone's occupancy as of the last frame (GET /zones): a new list per frame, never changed after
         self.occupancy: list[dict] = self.zones.occupancy(0.0)
         self.wires: list[dict] = self.zones.wires()
@@ -46,9 +54,19 @@ class FrameMessages:
             # each zone's head count (GET /zones has who and since when)
             "zones": self.zone_counts() if self.zones.enabled else {},
             # the sectors every picture of this frame has masked, in its camera frame (the dashboard draws them)
-            "privacy": None if self.privacy is None else self.privacy.sectors_now(result.ego.orientation, uncertainty_of(result.ego)),
+            "privacy": None if self.privacy is None else self._masked_sectors(result),
         }
         return body, events
+
+    def _masked_sectors(self, result: TrackedFrame) -> list[dict]:
+        """``PrivacyMask.sectors_now`` of the frame's orientation (about 0.6 ms), made again only when the camera turned
+        by more than the masks' own tolerance or the heading's uncertainty changed."""
+        assert self.privacy is not None
+        C, u = result.ego.orientation, uncertainty_of(result.ego)
+        last = self._sectors
+        if last is None or last[1] != u or rotation_angle_deg(last[0].T @ C) > SECTORS_TOLERANCE_DEG:
+            last = self._sectors = (np.array(C, dtype=np.float64), u, self.privacy.sectors_now(C, u))
+        return last[2]
 
     def zone_counts(self) -> dict[str, int]:
         return {z["name"]: z["count"] for z in self.occupancy}

@@ -343,7 +343,7 @@ class Service:
         self._published_meter.tick(now)
         wall = time.time()
         if self.mqtt is not None:
-            self.mqtt.offer(tracks_json, events, len(result.tracks), wall, self.messages.zone_counts() if self.cfg.zones else None)
+            self.mqtt.offer(tracks_json, events, len(result.tracks), wall, body["zones"] if self.cfg.zones else None)
         if self.history is not None:
             self.history.offer(result.tracks, events, wall)
         with self._listeners_lock:

@@ -59,7 +59,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..rotation import fit_rotation_ransac, pixels_to_vectors, rotation_angle_deg, vectors_to_pixels, ypr_to_matrix
+from ..rotation import fit_rotation_ransac, nearest_rotation, pixels_to_vectors, rotation_angle_deg, vectors_to_pixels, ypr_to_matrix
 
 _IDENTITY = np.eye(3)
 _IDENTITY.setflags(write=False)
@@ -537,7 +537,7 @@ class RotationEstimator:
         vecs = pixels_to_vectors(pts[:, 0] + 0.5, pts[:, 1] + 0.5, w, h).reshape(-1, 3)
         number = self._made
         self._made += 1
-        key = _KeyFrame(number, cur, boxes, pts, vecs, _orthonormal(pose), u)  # rounding does not build up along key frames
+        key = _KeyFrame(number, cur, boxes, pts, vecs, nearest_rotation(pose), u)  # rounding does not build up along key frames
         self._keys.append(key)
         if len(self._keys) > self.max_keys:  # the least sure goes (the oldest of those), never the one made now
             drop = max((k for k in self._keys if k is not key), key=lambda k: (k.uncertainty_deg, -k.number))
@@ -686,16 +686,6 @@ def _rotvec_matrix(v: np.ndarray) -> np.ndarray:
 def _matrix_rotvec(R: np.ndarray) -> np.ndarray:
     """(3, 3) rotation -> rotation vector (3,)."""
     return cv2.Rodrigues(np.asarray(R, dtype=np.float64))[0].reshape(3)
-
-
-def _orthonormal(M: np.ndarray) -> np.ndarray:
-    """The rotation nearest M (rounding off a product of rotations)."""
-    u, _, vt = np.linalg.svd(M)
-    R = u @ vt
-    if np.linalg.det(R) < 0:
-        u[:, -1] *= -1
-        R = u @ vt
-    return R
 
 
 def _tilt_deg(R: np.ndarray) -> float:
