@@ -6,10 +6,11 @@ out-of-range values are errors that name the key (``detection.sections: ...``).
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from pathlib import Path
-from typing import Annotated, Literal, TypeVar
+from typing import Annotated, Literal, NamedTuple, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -23,10 +24,24 @@ else:  # pragma: no cover - exercised on 3.10 only
     import tomli as tomllib
 
 ModelT = TypeVar("ModelT", bound=BaseModel)
+log = logging.getLogger(__name__)
 
 
 class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+#: detection keys renamed, old name -> new: a file with the old one still loads, with a warning
+RENAMED_DETECTION_KEYS = {"sections_per_call": "tiles_per_call"}
+
+
+class ViewAim(NamedTuple):
+    """Where one perspective view looks, degrees: its axis (yaw, pitch), its roll about it and its field of view."""
+
+    yaw_deg: float
+    pitch_deg: float
+    roll_deg: float
+    fov_deg: float
 
 
 class DetectionConfig(_Section):
@@ -43,11 +58,12 @@ class DetectionConfig(_Section):
     keep_fraction: float = Field(0.5, gt=0.0, le=1.0)
     merge_iou: float = Field(0.5, gt=0.0, le=1.0)
     parallel: Literal["auto", "batch", "threads", "sequential"] = "auto"
-    # Sections one detector call takes (0: all), counting coverage's views as sections. Fewer: the
-    # detector's time goes first to the sections with people (vision.schedule), and every section is still
-    # detected at least every scan_period_s (sooner when the calls are fast enough), those with tracks
-    # every track_period_s where they fit.
-    sections_per_call: int = Field(0, ge=0, le=64)
+    # Tiles one detector call takes (0: all): a tile is one picture the detector is given, a section of the
+    # band or one of coverage's perspective views. Fewer: the detector's time goes first to the tiles with
+    # people (vision.schedule), and every tile is still detected at least every scan_period_s (sooner when
+    # the calls are fast enough), those with tracks every track_period_s where they fit. (Formerly
+    # sections_per_call, which still loads, with a warning.)
+    tiles_per_call: int = Field(0, ge=0, le=64)
     scan_period_s: float = Field(0.5, gt=0.0, le=60.0)
     track_period_s: float = Field(0.2, gt=0.0, le=60.0)
     # Where people are looked for: "band" (the sections above), "below" (also a ring of perspective
@@ -65,18 +81,41 @@ class DetectionConfig(_Section):
     pole_rotations: int = Field(6, ge=1, le=12)
     view_size: int = Field(416, ge=64, le=1280, multiple_of=32)
 
-    @property
-    def view_count(self) -> int:
-        """The perspective views the coverage adds to the band: a ring and the nadir (below), both rings and poles (sphere)."""
-        k = self.pole_rotations
-        return {"band": 0, "below": self.views + k, "sphere": 2 * self.views + 2 * k}[self.coverage]
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data):
+        """Keys renamed since: the old name still works, with a warning that names the new one."""
+        if isinstance(data, dict):
+            for old, new in RENAMED_DETECTION_KEYS.items():
+                if old in data:
+                    if new in data:
+                        raise ValueError(f"{old} is the old name of {new}: give only {new}")
+                    log.warning("config: detection.%s is deprecated, it is now detection.%s", old, new)
+                    data = {**{k: v for k, v in data.items() if k != old}, new: data[old]}
+        return data
+
+    def view_aims(self) -> list[ViewAim]:
+        """Where the perspective views that the coverage adds to the band look (none for "band"), lowest first:
+        the nadir's turned views, the ring(s), the zenith's (sphere)."""
+        if self.coverage == "band":
+            return []
+        pitches = [self.view_pitch_deg] if self.coverage == "below" else [self.view_pitch_deg, -self.view_pitch_deg]
+        rolls = [360.0 * r / self.pole_rotations for r in range(self.pole_rotations)]
+        aims = [ViewAim(0.0, -90.0, roll, self.pole_fov_deg) for roll in rolls]
+        for pitch in pitches:
+            # yaw wrapped into [-180, 180), as geometry.wrap_yaw does
+            aims.extend(ViewAim((360.0 * k / self.views + 180.0) % 360.0 - 180.0, pitch, 0.0, self.view_fov_deg) for k in range(self.views))
+        if self.coverage == "sphere":
+            aims.extend(ViewAim(0.0, 90.0, roll, self.pole_fov_deg) for roll in rolls)
+        return aims
 
     @model_validator(mode="after")
     def _check_layout(self):
-        if self.sections_per_call > self.sections + self.view_count:
+        views = len(self.view_aims())
+        if self.tiles_per_call > self.sections + views:
             raise ValueError(
-                f"sections_per_call ({self.sections_per_call}) must not exceed the sections ({self.sections}) "
-                f"and views ({self.view_count}) that coverage {self.coverage!r} has"
+                f"tiles_per_call ({self.tiles_per_call}) must not exceed the tiles: the sections ({self.sections}) "
+                f"and the views ({views}) that coverage {self.coverage!r} has"
             )
         if self.band_pitch_top <= self.band_pitch_bottom:
             raise ValueError("band_pitch_top must be greater than band_pitch_bottom")

@@ -54,7 +54,7 @@ def overhead_pipeline(coverage: str = "below", chart_beyond_deg: float = 50.0, p
     """A static camera at 15 fps tracking with the red stand-in, no re-id: the overhead scene's tests and tools."""
     cfg = with_overrides(
         ApplianceConfig(),
-        detection={"coverage": coverage, "sections_per_call": per_call},
+        detection={"coverage": coverage, "tiles_per_call": per_call},
         tracker={"chart_beyond_deg": chart_beyond_deg},
         ego={"enabled": False},
         reid={"enabled": False},

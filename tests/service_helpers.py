@@ -6,7 +6,7 @@ import time
 
 from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig, with_overrides
-from appliance.pipeline import Pipeline, TrackView
+from appliance.pipeline import Pipeline, TrackSnapshot
 from appliance.service.loop import Service
 from appliance.vision.motion import MotionDetector
 
@@ -59,8 +59,8 @@ def wait_for(predicate, timeout=10.0, step=0.02):
     return False
 
 
-def track_view(tid: int, **fields) -> TrackView:
-    """A TrackView of track ``tid`` with plain values, ``fields`` overriding them."""
+def track_view(tid: int, **fields) -> TrackSnapshot:
+    """A TrackSnapshot of track ``tid`` with plain values, ``fields`` overriding them."""
     base = dict(
         box=[1.0, 2.0, 3.0, 4.0],
         yaw=0.0,
@@ -76,4 +76,4 @@ def track_view(tid: int, **fields) -> TrackView:
         confidence=0.9,
         seam_crossings=0,
     )
-    return TrackView(id=tid, **{**base, **fields})
+    return TrackSnapshot(id=tid, **{**base, **fields})

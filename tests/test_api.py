@@ -62,7 +62,7 @@ def test_health_stats_config_snapshot_docs(client):
         "processed_fps",
         "published_fps",
         "frames_skipped",
-        "sections_skipped",
+        "tiles_skipped",
         "detect_ms",
         "tracking_ms",
         "budget_ms",
@@ -167,8 +167,8 @@ def test_slow_websocket_client_never_slows_the_loop(monkeypatch):
     thread.start()
     try:
         assert wait_for(lambda: server.started, timeout=10)
-        assert wait_for(lambda: svc.frames_processed > 10, timeout=10)
-        rate_alone = svc.stats()["processed_fps"]
+        assert wait_for(lambda: svc.figures.frames_processed > 10, timeout=10)
+        rate_alone = svc.stats().as_dict()["processed_fps"]
 
         async def scenario():
             async with websockets.connect(f"ws://127.0.0.1:{port}/ws/tracks?link=slow") as slow:
@@ -184,7 +184,7 @@ def test_slow_websocket_client_never_slows_the_loop(monkeypatch):
                             return seqs, slow_seqs
 
         seqs, slow_seqs = asyncio.run(scenario())
-        rate_loaded = svc.stats()["processed_fps"]
+        rate_loaded = svc.stats().as_dict()["processed_fps"]
         dropped = app.state.ws_dropped
     finally:
         server.should_exit = True

@@ -170,7 +170,7 @@ def test_the_async_step_tracks_every_frame_and_applies_each_result_once():
     svc.worker = ImmediateWorker(svc.pipeline.run_detection)
     published = [svc.step((Frame(i, i / 30, image(i)), time.time()), now=i / 30) for i in range(60)]
     assert all(r is not None for r in published)  # every frame published, no rate cap by default
-    st = svc.stats()
+    st = svc.stats().as_dict()
     # a job at frame i is applied at frame i + 1, where the next job starts: a detection applied at every frame but the first
     assert st["frames_processed"] == 60 and st["frames_detected"] == 59 and st["detect_interval"] == 1
     assert st["detection"] == "async" and st["detections_late"] == 0
@@ -187,8 +187,8 @@ def test_a_slow_detector_no_longer_slows_the_loop():
     svc = fast_service(cfg, detector=SlowDetector(cfg.detection, 0.09), factory=synthetic_factory(fps=30.0))
     svc.start()
     try:
-        assert wait_for(lambda: svc.frames_processed > 90, timeout=30)
-        st = svc.stats()
+        assert wait_for(lambda: svc.figures.frames_processed > 90, timeout=30)
+        st = svc.stats().as_dict()
     finally:
         svc.stop()
     assert st["frames_processed"] >= 0.85 * st["frames_captured"], st
@@ -200,6 +200,6 @@ def test_a_slow_detector_no_longer_slows_the_loop():
 def test_the_worker_thread_stops_with_the_service():
     svc = fast_service(fast_config(pipeline={"detection": "async"}), factory=synthetic_factory(fps=30.0))
     svc.start()
-    assert wait_for(lambda: svc.frames_detected > 3, timeout=20)
+    assert wait_for(lambda: svc.figures.frames_detected > 3, timeout=20)
     svc.stop()
     assert not any(t.name == "detection" and t.is_alive() for t in threading.enumerate())

@@ -60,10 +60,10 @@ def test_the_layouts():
     assert len(coverage_views(dc.model_copy(update={"coverage": "sphere"}))) == 28
     with pytest.raises(ConfigError, match="coverage"):
         with_overrides(ApplianceConfig(), detection={"coverage": "everywhere"})
-    # views count as sections for the scheduler: 6 sections and 14 views below
-    assert with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 20}).detection.view_count == 14
-    with pytest.raises(ConfigError, match="must not exceed the sections"):
-        with_overrides(ApplianceConfig(), detection={"coverage": "below", "sections_per_call": 21})
+    # the scheduler's tiles: 6 sections and 14 views below
+    assert len(with_overrides(ApplianceConfig(), detection={"coverage": "below", "tiles_per_call": 20}).detection.view_aims()) == 14
+    with pytest.raises(ConfigError, match="must not exceed the tiles"):
+        with_overrides(ApplianceConfig(), detection={"coverage": "below", "tiles_per_call": 21})
     with pytest.raises(ConfigError, match="pole_rotations"):
         with_overrides(ApplianceConfig(), detection={"pole_rotations": 0})
     with pytest.raises(ConfigError, match="view_size"):

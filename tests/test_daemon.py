@@ -45,15 +45,15 @@ def test_slow_detector_forces_planned_degradation():
     svc = fast_service(cfg, detector=SlowDetector(cfg.detection, 0.09), factory=synthetic_factory(fps=30.0))
     svc.start()
     try:
-        assert wait_for(lambda: svc.frames_processed > 60, timeout=20)
-        st = svc.stats()
+        assert wait_for(lambda: svc.figures.frames_processed > 60, timeout=20)
+        st = svc.stats().as_dict()
     finally:
         svc.stop()
     # a 90 ms detector against a 33 ms budget: detect every 3rd or 4th frame, carry the others
     assert 3 <= st["detect_interval"] <= 5
     assert st["frames_not_detected"] > st["frames_detected"]
-    assert st["sections_per_frame"] == 1  # the motion detector runs, whatever detection.sections says
-    assert st["sections_skipped"] == st["frames_not_detected"] * st["sections_per_frame"]
+    assert st["tiles_per_frame"] == 1  # the motion detector runs, whatever detection.sections says
+    assert st["tiles_skipped"] == st["frames_not_detected"] * st["tiles_per_frame"]
     assert st["processed_fps"] > 15  # detecting every frame, a 90 ms detector allows at most 11
     assert st["frames_processed"] == st["frames_detected"] + st["frames_not_detected"]
 
@@ -62,8 +62,8 @@ def test_fast_detector_detects_every_frame():
     svc = fast_service(fast_config(pipeline={"detection": "inline"}), factory=synthetic_factory(fps=30.0))
     svc.start()
     try:
-        assert wait_for(lambda: svc.frames_processed > 30)
-        st = svc.stats()
+        assert wait_for(lambda: svc.figures.frames_processed > 30)
+        st = svc.stats().as_dict()
     finally:
         svc.stop()
     assert st["detect_interval"] == 1 and st["frames_not_detected"] == 0
@@ -101,18 +101,18 @@ def test_reconnects_after_the_camera_vanishes():
     svc = fast_service(cfg, factory=cam)
     svc.start()
     try:
-        assert wait_for(lambda: svc.frames_processed > 10)
+        assert wait_for(lambda: svc.figures.frames_processed > 10)
         cam.plugged.clear()
         assert wait_for(lambda: not svc.health()["camera_connected"], timeout=5)
         h = svc.health()
         assert h["status"] == "degraded" and "video9" in h["source_error"]
-        before = svc.frames_processed
+        before = svc.figures.frames_processed
         time.sleep(0.5)
         assert svc.running  # the loop goes on without a camera
         cam.plugged.set()
-        assert wait_for(lambda: svc.frames_processed > before + 10, timeout=5)
+        assert wait_for(lambda: svc.figures.frames_processed > before + 10, timeout=5)
         assert svc.health()["camera_connected"]
-        assert svc.stats()["reconnects"] >= 2 and cam.opens >= 3
+        assert svc.stats().as_dict()["reconnects"] >= 2 and cam.opens >= 3
     finally:
         svc.stop()
 
@@ -143,7 +143,7 @@ def test_corrupt_frames_are_skipped_and_counted():
         assert wait_for(lambda: svc.capture.frames >= 36, timeout=5)
     finally:
         svc.stop()
-    assert svc.stats()["frames_corrupt"] == 4
+    assert svc.stats().as_dict()["frames_corrupt"] == 4
 
 
 def test_ready_and_watchdog_on_a_fake_notify_socket(tmp_path):
@@ -264,7 +264,7 @@ def test_loop_runs_at_most_target_fps_and_counts_the_rest():
     svc.start()
     try:
         time.sleep(3.0)
-        st = svc.stats()
+        st = svc.stats().as_dict()
     finally:
         svc.stop()
     assert 8.0 <= st["processed_fps"] <= 11.0
@@ -343,5 +343,5 @@ def test_stats_report_the_detector_that_runs():
     assert cfg.detection.sections == 6
     svc = fast_service(cfg)
     svc.step((Frame(0, 0.0, np.full((320, 640, 3), 90, np.uint8)), time.time()), time.monotonic())
-    assert svc.stats()["sections_per_frame"] == 1
+    assert svc.stats().as_dict()["tiles_per_frame"] == 1
     assert isinstance(svc.pipeline, Pipeline) and svc.pipeline.detector.is_fallback

@@ -5,7 +5,7 @@ from blob_detector import RedBlobBackend, frame_with_red
 from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig
 from appliance.vision.detect import BandDetector, SectionedDetector
-from appliance.vision.detections import SectionSelecting
+from appliance.vision.detections import TileSelecting
 from appliance.vision.factory import build_detector
 from appliance.vision.motion import MotionDetector
 
@@ -34,7 +34,7 @@ def test_only_middle_parts_are_kept(cfg):
     det = SectionedDetector(RedBlobBackend(), cfg.detection, cfg.detector, "sequential", 1)
     dets = det.detect(frame_with_red([(600, 320, 40, 120)]))
     # center x = 620 lies in the middle part of section 2 (keep 533..746 in input px)
-    assert dets.sections.tolist() == [2]
+    assert dets.tiles.tolist() == [2]
 
 
 @pytest.mark.parametrize("strategy", ["batch", "threads", "sequential"])
@@ -47,20 +47,20 @@ def test_a_call_on_some_sections_runs_the_model_on_those_only(cfg, strategy):
     everyone = det.detect(frame)
     assert len(everyone) == 4 and backend.images == 6
     backend.images = 0
-    dets = det.detect(frame, sections=[4, 2])
+    dets = det.detect(frame, tiles=[4, 2])
     assert backend.images == 2
     # 620 (section 2's), 1020 (4's), 550 (2's; section 1 is skipped but 2 has it); the seam person is 5's and 0's
     np.testing.assert_allclose(np.sort(dets.boxes[:, 0]), [530, 600, 1000], atol=4)
-    assert sorted(dets.sections.tolist()) == [2, 2, 4]
+    assert sorted(dets.tiles.tolist()) == [2, 2, 4]
     # section 1 alone looks after 266.7..586.7 (its own middle and the near parts of 0 and 2): 550, not 620
-    dets = det.detect(frame, sections=[1])
+    dets = det.detect(frame, tiles=[1])
     np.testing.assert_allclose(dets.boxes[:, 0], [530], atol=4)
-    assert dets.sections.tolist() == [1]
+    assert dets.tiles.tolist() == [1]
     with pytest.raises(ValueError, match="among the 6 sections"):
-        det.detect(frame, sections=[6])
+        det.detect(frame, tiles=[6])
     with pytest.raises(ValueError, match="among the 6 sections"):
-        det.detect(frame, sections=[])
-    assert isinstance(det, SectionSelecting) and not isinstance(BandDetector(backend, cfg.detection, cfg.detector, 1), SectionSelecting)
+        det.detect(frame, tiles=[])
+    assert isinstance(det, TileSelecting) and not isinstance(BandDetector(backend, cfg.detection, cfg.detector, 1), TileSelecting)
     det.close()
 
 

@@ -27,7 +27,7 @@ W, H = 1280, 640
 class WorldPerson:
     """A detector that sees one person standing still in the world while the camera turns by ``camera_yaw(t)``."""
 
-    mode, is_fallback, description, sections_per_frame, timing = "proposed", False, "scripted", 1, StageTimes()
+    mode, is_fallback, description, tiles_per_frame, timing = "proposed", False, "scripted", 1, StageTimes()
 
     def __init__(self, world_yaw=30.0, yaw_speed=0.0):
         self.world_yaw, self.yaw_speed, self.camera_yaw, self.t = world_yaw, yaw_speed, 0.0, 0.0

@@ -81,7 +81,7 @@ def test_uncertainty_covers_the_error_and_grows_while_unsure(clip):
     u, errors = [], []
     for k, img in enumerate(frames):
         ego = cam.update(blank if k in lost else img, 1 / 15)
-        assert ego.as_dict()["uncertainty_deg"] == ego.uncertainty_deg
+        assert ego.report().as_dict()["uncertainty_deg"] == ego.uncertainty_deg
         u.append(ego.uncertainty_deg)
         errors.append(rot.rotation_angle_deg(truth[k].T @ ego.orientation))
         if k in lost:

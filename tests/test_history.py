@@ -19,7 +19,7 @@ import pytest
 from service_helpers import track_view
 
 from appliance.errors import ApplianceError
-from appliance.pipeline import TrackView
+from appliance.pipeline import TrackSnapshot
 from appliance.pipeline.events import TrackEvents
 from appliance.service.history import EventRow, HistoryError, HistoryStore, HistoryWriter, TrackRow
 
@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DAY = 86400.0
 
 
-def view(tid: int, world_yaw: float = 0.0, seam: int = 0) -> TrackView:
+def view(tid: int, world_yaw: float = 0.0, seam: int = 0) -> TrackSnapshot:
     return track_view(tid, yaw=world_yaw, world_yaw=world_yaw, width_deg=10.0, height_deg=30.0, seam_crossings=seam)
 
 
@@ -167,10 +167,10 @@ def test_the_writer_aggregates_frames_into_tracks_and_events(tmp_path):
     for i, (tracks, alive) in enumerate(frames):
         writer.offer(tracks, events.update(tracks, alive), t0 + i)
         if i == 2:  # the rest in a later batch: the rows are widened, not repeated
-            wait_for(lambda: writer.stats()["history_batches"] >= 1)
+            wait_for(lambda: writer.stats().batches >= 1)
     writer.stop()
-    assert writer.stats()["history_batches"] >= 2
-    assert writer.stats()["history_error"] is None
+    assert writer.stats().batches >= 2
+    assert writer.stats().error is None
     assert 2 not in writer._tracks and 1 in writer._tracks  # an aggregate is forgotten once its "lost" is written
 
     with HistoryStore(path, readonly=True) as store:
@@ -182,8 +182,8 @@ def test_the_writer_aggregates_frames_into_tracks_and_events(tmp_path):
         got = [(e["time"] - t0, e["type"], e["id"], e["yaw"]) for e in store.events().items]
         assert got == [(0, "new", 1, None), (2, "crossed_seam", 1, -2.0), (2, "new", 2, None), (4, "lost", 2, None)]
         counts = store.counts()
-        assert writer.stats()["history_rows_written"] >= counts["events"] + counts["tracks"] + 1  # track 1 in both batches
-        assert writer.stats()["history_bytes"] is not None and writer.stats()["history_bytes"] > 0
+        assert writer.stats().rows_written >= counts["events"] + counts["tracks"] + 1  # track 1 in both batches
+        assert writer.stats().bytes is not None and writer.stats().bytes > 0
 
 
 class BlockingStore(HistoryStore):
@@ -213,7 +213,7 @@ def test_offer_never_blocks_and_counts_what_a_full_queue_drops(tmp_path):
             slowest = max(slowest, time.perf_counter() - start)
         assert slowest < 0.05
         assert writer.dropped_updates == 46
-        assert writer.stats()["history_dropped"] == 46 and writer.stats()["history_queue"] == 4
+        assert writer.stats().dropped == 46 and writer.stats().queue == 4
     finally:
         release.set()
         writer.stop()
@@ -225,7 +225,7 @@ def test_offer_never_blocks_and_counts_what_a_full_queue_drops(tmp_path):
 # Writes one track and two events per frame, as fast as it can, and says after each committed batch how many rows it wrote.
 SIGKILL_SCRIPT = """
 import sys, time
-from appliance.pipeline import TrackView
+from appliance.pipeline import TrackSnapshot
 from appliance.service.history import HistoryStore, HistoryWriter
 path = sys.argv[1]
 writer = HistoryWriter(lambda: HistoryStore(path), batch_s=0.05, queue_size=10000)
@@ -233,12 +233,12 @@ writer.start()
 reported, i = 0, 0
 while True:
     i += 1
-    track = TrackView(i, [0.0, 0.0, 1.0, 1.0], 0.0, 0.0, float(i % 360), 0.0, 1.0, 1.0, 0.0, 0.0, 1, 0, 0.9, 0)
+    track = TrackSnapshot(i, [0.0, 0.0, 1.0, 1.0], 0.0, 0.0, float(i % 360), 0.0, 1.0, 1.0, 0.0, 0.0, 1, 0, 0.9, 0)
     writer.offer([track], [{"type": "new", "id": i}, {"type": "lost", "id": i - 1}], time.time())
     stats = writer.stats()
-    if stats["history_batches"] != reported:
-        reported = stats["history_batches"]
-        print(reported, stats["history_rows_written"], flush=True)
+    if stats.batches != reported:
+        reported = stats.batches
+        print(reported, stats.rows_written, flush=True)
     time.sleep(0.0002)
 """
 
@@ -335,15 +335,15 @@ def test_the_writer_survives_a_store_that_cannot_be_opened(tmp_path, caplog):
     writer = HistoryWriter(factory, batch_s=0.01)
     with caplog.at_level(logging.ERROR, logger="appliance.service.history"):
         writer.start()
-        wait_for(lambda: writer.stats()["history_error"] is not None)
+        wait_for(lambda: writer.stats().error is not None)
         for i in range(5):
             writer.offer([view(1)], [{"type": "new", "id": 1}], float(i))
-        wait_for(lambda: writer.stats()["history_dropped"] == 5)
+        wait_for(lambda: writer.stats().dropped == 5)
         time.sleep(0.05)  # a few more failed opens
         assert writer._thread.is_alive()
         writer.stop()
     stats = writer.stats()
-    assert "h.db" in stats["history_error"] and stats["history_batches"] == 0 and stats["history_bytes"] is None
+    assert "h.db" in stats.error and stats.batches == 0 and stats.bytes is None
     assert len([r for r in caplog.records if "not a usable" in r.getMessage()]) == 1  # one line, not one per batch
 
 
@@ -378,15 +378,15 @@ def test_the_writer_keeps_rows_pending_while_writes_fail_and_bounds_them(tmp_pat
         writer.start()
         wait_for(lambda: bool(stores) and stores[0].failures >= 3)
     stats = writer.stats()
-    assert stats["history_error"] == "OperationalError: database or disk is full"
-    assert writer.dropped_events == 3 and stats["history_dropped"] == 3 and stats["history_batches"] == 0
+    assert stats.error == "OperationalError: database or disk is full"
+    assert writer.dropped_events == 3 and stats.dropped == 3 and stats.batches == 0
     assert len([r for r in caplog.records if "disk is full" in r.getMessage()]) == 1
     assert writer._thread.is_alive()
 
     failing.clear()
-    wait_for(lambda: writer.stats()["history_batches"] == 1)
+    wait_for(lambda: writer.stats().batches == 1)
     writer.stop()
-    assert writer.stats()["history_error"] is None
+    assert writer.stats().error is None
     with HistoryStore(tmp_path / "h.db", readonly=True) as store:
         assert [e["yaw"] for e in store.events().items] == [3.0, 4.0, 5.0, 6.0, 7.0]  # the newest five
         (track,) = store.tracks().items
@@ -428,12 +428,12 @@ def _wal_peak(tmp_path: Path, name: str, checkpoint_every_s: float) -> int:
         for i in range(200):
             tracks = [view(1000 * i + k, float(k * 30)) for k in range(12)]  # new people every frame: rows and events
             writer.offer(tracks, events.update(tracks, {t.id for t in tracks}), time.time())
-            before = writer.stats()["history_batches"]
-            wait_for(lambda b=before: writer.stats()["history_batches"] > b)
+            before = writer.stats().batches
+            wait_for(lambda b=before: writer.stats().batches > b)
             peak = max(peak, wal.stat().st_size if wal.exists() else 0)
     finally:
         writer.stop()
-    assert writer.stats()["history_error"] is None
+    assert writer.stats().error is None
     return peak
 
 
@@ -458,8 +458,8 @@ def test_events_that_could_not_be_written_by_the_stop_are_counted(tmp_path, capl
     events = TrackEvents()
     writer.start()
     writer.offer([view(1), view(2)], events.update([view(1), view(2)], {1, 2}), time.time())
-    wait_for(lambda: writer.stats()["history_error"] is not None)
+    wait_for(lambda: writer.stats().error is not None)
     with caplog.at_level(logging.WARNING):
         writer.stop()
-    assert writer.stats()["history_dropped"] == 2  # the two "new" events
+    assert writer.stats().dropped == 2  # the two "new" events
     assert "lost 2 events" in caplog.text

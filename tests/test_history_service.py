@@ -60,7 +60,7 @@ def test_a_restart_continues_the_history_without_clashes(tmp_path):
         svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
         svc.start()
         try:
-            assert wait_for(lambda svc=svc: svc.stats().get("history_rows_written", 0) >= 6, timeout=30)
+            assert wait_for(lambda svc=svc: svc.stats().as_dict().get("history_rows_written", 0) >= 6, timeout=30)
         finally:
             svc.stop()
     with HistoryStore(db, readonly=True) as store:

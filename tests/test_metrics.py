@@ -22,10 +22,13 @@ def scrape(c, **kw) -> dict:
 def test_metrics_in_the_exposition_format():
     svc = fast_service()
     with TestClient(create_app(svc)) as c:
-        assert wait_for(lambda: svc.frames_processed > 10, timeout=10)
+        assert wait_for(lambda: svc.figures.frames_processed > 10, timeout=10)
         m = scrape(c)
         assert m["appliance_frames_processed_total"] >= 10
-        assert m["appliance_processed_fps"] > 0 and m["appliance_resident_memory_bytes"] > 10e6
+        assert m["appliance_processed_fps"] > 0
+        # the process's own figures, by prometheus-client's process collector, and /stats' RSS from the same
+        assert m["process_resident_memory_bytes"] > 10e6 and m["process_open_fds"] > 0 and m["process_cpu_seconds_total"] > 0
+        assert 10 < c.get("/stats").json()["rss_mb"] < 1e5
         assert m["appliance_stage_seconds_count{stage=track}"] >= 10
         assert m["appliance_capture_to_publish_seconds_count"] >= 10
         assert m["appliance_up"] == 0.0  # the synthetic scene and the motion fallback: degraded, said

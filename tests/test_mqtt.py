@@ -56,7 +56,7 @@ def test_topics_schema_retained_availability_and_discovery(broker, protocol):
         assert wait_for(lambda: pub.connected, timeout=10)
         pub.offer(tracks_json(1, [1, 2]), [{"type": "new", "id": 1}, {"type": "new", "id": 2}], 2, time.time())
         pub.offer(tracks_json(2, [1, 2]), [{"type": "crossed_seam", "id": 2, "yaw": 179.0}], 2, time.time())
-        assert wait_for(lambda: pub.stats()["mqtt_events_sent"] == 3)
+        assert wait_for(lambda: pub.stats().events_sent == 3)
         # a subscriber that comes later gets what is retained: availability, discovery, the head count
         late = Subscriber(broker.port, all_topics())
         late.wait_for("/available")
@@ -96,13 +96,13 @@ def test_events_each_once_with_ids_in_order(broker):
         for i in range(200):
             pub.offer(tracks_json(i, [i]), [{"type": "new", "id": i}], 1, time.time())
         sub.wait_for("/events", lambda m: len(m) >= 200)
-        assert wait_for(lambda: pub.stats()["mqtt_events_sent"] == 200)
+        assert wait_for(lambda: pub.stats().events_sent == 200)
     finally:
         pub.stop()
     ids = [e["event_id"] for e in sub.json_on("/events")]
     assert len(ids) == 200 and len(set(ids)) == 200
     assert [e["id"] for e in sub.json_on("/events")] == list(range(200))
-    assert pub.stats()["mqtt_queue"] == 0
+    assert pub.stats().queue == 0
     sub.close()
 
 
@@ -117,15 +117,15 @@ def test_events_kept_while_the_broker_is_away_and_sent_after(broker):
         for i in range(50):
             pub.offer(tracks_json(i, [i]), [{"type": "new", "id": i}], 1, time.time())
         offered_s = time.monotonic() - t0
-        assert pub.stats()["mqtt_queue"] == 50 and pub.stats()["mqtt_connected"] is False
+        assert pub.stats().queue == 50 and pub.stats().connected is False
         broker.start()
         sub = Subscriber(broker.port, ["appliance/robot1/events"])  # before the publisher's 2 s reconnect
         sub.wait_for("/events", lambda m: len(m) >= 50, timeout=20)
-        assert wait_for(lambda: pub.stats()["mqtt_queue"] == 0)
+        assert wait_for(lambda: pub.stats().queue == 0)
     finally:
         pub.stop()
     assert [e["id"] for e in sub.json_on("/events")] == list(range(50))
-    assert pub.stats()["mqtt_connects"] == 2 and pub.stats()["mqtt_events_dropped"] == 0
+    assert pub.stats().connects == 2 and pub.stats().events_dropped == 0
     assert offered_s < 1.0  # nothing waited on the absent broker
     sub.close()
 
@@ -139,7 +139,7 @@ def test_pending_events_are_bounded_oldest_dropped_and_counted():
         st = pub.stats()
     finally:
         pub.stop(timeout=0.5)
-    assert st["mqtt_queue"] == 10 and st["mqtt_events_dropped"] == 40 and st["mqtt_connected"] is False
+    assert st.queue == 10 and st.events_dropped == 40 and st.connected is False
     assert [json.loads(e)["id"] for e in pub._events] == list(range(40, 50))  # the newest are kept
 
 
@@ -160,7 +160,7 @@ def test_wrong_password_is_one_clear_log_line_and_no_crash(tmp_path, caplog):
             good.stop()
     finally:
         b.stop()
-    assert st["mqtt_connected"] is False and "refused" in st["mqtt_error"] and "password" in st["mqtt_error"]
+    assert st.connected is False and "refused" in st.error and "password" in st.error
     refused = [r for r in caplog.records if "refused" in r.getMessage()]
     assert len(refused) == 1, [r.getMessage() for r in caplog.records]  # one line, not one per attempt
 
@@ -184,7 +184,7 @@ def test_tls_with_a_test_ca(tmp_path):
         untrusted.start()
         try:
             time.sleep(1.5)
-            assert untrusted.stats()["mqtt_connected"] is False
+            assert untrusted.stats().connected is False
         finally:
             untrusted.stop(timeout=0.5)
         sub.close()
@@ -233,11 +233,13 @@ def test_service_reports_the_mqtt_state_in_stats_and_metrics(broker):
     svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
     sub = Subscriber(broker.port, ["appliance/unit/tracks"])
     with TestClient(create_app(svc)) as client:
-        assert wait_for(lambda: svc.frames_processed > 10 and svc.stats()["mqtt_connected"], timeout=20)
+        assert wait_for(lambda: svc.figures.frames_processed > 10 and svc.stats().as_dict()["mqtt_connected"], timeout=20)
         sub.wait_for("/tracks", lambda m: len(m) >= 5)
         st = client.get("/stats").json()
         metrics = client.get("/metrics").text
+        typed = svc.stats().mqtt
     assert st["mqtt_connected"] is True and st["mqtt_messages_sent"] > 0
+    assert typed is not None and typed.connected and typed.messages_sent > 0
     assert "appliance_mqtt_connected 1.0" in metrics
     sub.close()
 

@@ -52,7 +52,7 @@ def test_a_file_that_starts_over_ends_every_track_and_begins_a_new_run():
     assert not after & before, f"ids {sorted(after & before)} of the old run sit on people of the new one"
     assert min(after) > max(before), "ids go on from the last run's: an id never names two people"
     assert jump.get("run") == 2 and messages[n_before - 1].get("run") == 1
-    stats = svc.stats()
+    stats = svc.stats().as_dict()
     assert stats["runs"] == 2 and "back in time" in stats["new_run_reason"]
 
 

@@ -106,7 +106,7 @@ def test_last_seen_is_the_source_index_of_the_last_detection():
     box = np.array([[600.0, 300.0, 40.0, 110.0]])
 
     class OneBox:
-        mode, is_fallback, description, sections_per_frame, timing = "proposed", False, "one box", 1, StageTimes()
+        mode, is_fallback, description, tiles_per_frame, timing = "proposed", False, "one box", 1, StageTimes()
 
         def detect(self, frame):
             return Detections(box.copy(), np.array([0.9]), np.array([0]))

@@ -8,8 +8,8 @@ from appliance import geometry
 from appliance.config import ApplianceConfig
 from appliance.vision.detect import SectionedDetector, band_sections
 from appliance.vision.schedule import (
-    SectionPlan,
-    SectionScheduler,
+    TilePlan,
+    TileScheduler,
     covered_by_subset,
     kept_by_subset,
     section_in_layout,
@@ -26,9 +26,9 @@ def simulate(sched, calls, call_s, occupancy, interval_s=None, start=0.0):
     of a section, max age seen by ages() just before each done, detections per section, plans).
     """
     q = call_s if interval_s is None else interval_s
-    last: list[float | None] = [None] * sched.n_sections
+    last: list[float | None] = [None] * sched.n_tiles
     max_gap = max_age = 0.0
-    counts = [0] * sched.n_sections
+    counts = [0] * sched.n_tiles
     plans = []
     for k in range(calls):
         now = start + k * q
@@ -38,12 +38,12 @@ def simulate(sched, calls, call_s, occupancy, interval_s=None, start=0.0):
         ages = sched.ages(end)
         if all(a is not None for a in ages):
             max_age = max(max_age, max(a for a in ages if a is not None))
-        for i in plan.sections:
+        for i in plan.tiles:
             if last[i] is not None:
                 max_gap = max(max_gap, end - last[i])
             last[i] = end
             counts[i] += 1
-        sched.done(plan.sections, end)
+        sched.done(plan.tiles, end)
     return max_gap, max_age, counts, plans
 
 
@@ -54,31 +54,31 @@ def adversarial(n, seed):
 
 
 def test_all_sections_every_call_when_per_call_is_n():
-    s = SectionScheduler(N, per_call=N)
+    s = TileScheduler(N, per_call=N)
     for k in range(5):
         plan = s.plan(k * 0.1, {2: 3.0} if k % 2 else {})
-        assert plan.sections == tuple(range(N))
+        assert plan.tiles == tuple(range(N))
         assert plan.reasons == dict.fromkeys(range(N), "all")
-        s.done(plan.sections, k * 0.1 + 0.1)
+        s.done(plan.tiles, k * 0.1 + 0.1)
     assert s.worst_case_gap_s(0.1) == pytest.approx(0.1)
     assert s.worst_case_scan_s(0.1) == pytest.approx(0.2)
 
 
 def test_first_calls_take_never_detected_sections_in_index_order():
-    s = SectionScheduler(N, per_call=2)
+    s = TileScheduler(N, per_call=2)
     _, _, _, plans = simulate(s, 3, 0.05, lambda k: {5: 10.0})
-    assert [p.sections for p in plans] == [(0, 1), (2, 3), (4, 5)]
+    assert [p.tiles for p in plans] == [(0, 1), (2, 3), (4, 5)]
     assert all(set(p.reasons.values()) == {"scan"} for p in plans)
 
 
 @pytest.mark.parametrize("n, per_call", [(6, 1), (6, 2), (6, 3), (6, 4), (6, 5), (5, 2), (5, 3), (7, 3)])
 @pytest.mark.parametrize("call_s", [0.02, 0.07, 0.2, 0.3])
 def test_scan_guarantee_under_simulation(n, per_call, call_s):
-    s = SectionScheduler(n, per_call=per_call, scan_period_s=0.5, track_period_s=0.2)
+    s = TileScheduler(n, per_call=per_call, scan_period_s=0.5, track_period_s=0.2)
     bound = s.worst_case_gap_s(call_s)
     assert bound == pytest.approx(max(0.5, math.ceil(n / per_call) * call_s))
     max_gap, max_age, counts, plans = simulate(s, 1000, call_s, adversarial(n, n * 100 + per_call * 10 + int(call_s * 100)))
-    assert all(len(p.sections) == per_call for p in plans)
+    assert all(len(p.tiles) == per_call for p in plans)
     assert min(counts) > 0
     assert max_gap <= bound + 1e-9
     assert max_age <= bound + 1e-9
@@ -89,14 +89,14 @@ def test_scan_guarantee_under_simulation(n, per_call, call_s):
 
 def test_scan_guarantee_with_idle_time_between_calls():
     for interval in (0.1, 0.2):
-        s = SectionScheduler(N, per_call=2, scan_period_s=0.5)
+        s = TileScheduler(N, per_call=2, scan_period_s=0.5)
         max_gap, _, _, _ = simulate(s, 1000, 0.05, adversarial(N, 7), interval_s=interval)
         assert max_gap <= s.worst_case_gap_s(0.05, interval) + 1e-9
     assert s.worst_case_gap_s(0.05, 0.2) == pytest.approx(0.6)
 
 
 def test_tracked_sections_get_priority_but_empty_ones_do_not_starve():
-    s = SectionScheduler(N, per_call=2, scan_period_s=0.5, track_period_s=0.2)
+    s = TileScheduler(N, per_call=2, scan_period_s=0.5, track_period_s=0.2)
     occupied = {1: 1.0, 4: 2.0}
     max_gap, _, counts, plans = simulate(s, 2000, 0.05, lambda k: occupied)
     empty = [i for i in range(N) if i not in occupied]
@@ -105,53 +105,53 @@ def test_tracked_sections_get_priority_but_empty_ones_do_not_starve():
     assert max_gap <= 0.5 + 1e-9
     # each tracked section is re-detected within track_period_s: capacity allows it here
     for i in occupied:
-        times = [k * 0.05 + 0.05 for k, p in enumerate(plans) if i in p.sections]
+        times = [k * 0.05 + 0.05 for k, p in enumerate(plans) if i in p.tiles]
         assert max(np.diff(times)) <= 0.2 + 1e-9
     reasons = {r for p in plans[N:] for r in p.reasons.values()}
     assert reasons <= {"scan", "tracked", "uncertain"} and "tracked" in reasons
 
 
 def test_empty_sections_round_robin_oldest_first():
-    s = SectionScheduler(N, per_call=2, scan_period_s=100.0)
+    s = TileScheduler(N, per_call=2, scan_period_s=100.0)
     s.done(range(N), 0.0)
     s.done([0, 1], 0.5)
-    assert s.plan(1.0, {}).sections == (2, 3)
+    assert s.plan(1.0, {}).tiles == (2, 3)
     # with no deadline in reach, the round robin alone visits every section in turn
-    s = SectionScheduler(N, per_call=1, scan_period_s=100.0)
+    s = TileScheduler(N, per_call=1, scan_period_s=100.0)
     _, _, counts, plans = simulate(s, 60, 0.05, lambda k: {})
     assert counts == [10] * N
-    assert [p.sections[0] for p in plans[:12]] == list(range(N)) * 2
+    assert [p.tiles[0] for p in plans[:12]] == list(range(N)) * 2
 
 
 def test_due_section_goes_first_whatever_the_tracks_say():
-    s = SectionScheduler(4, per_call=1, scan_period_s=0.5, track_period_s=0.2)
+    s = TileScheduler(4, per_call=1, scan_period_s=0.5, track_period_s=0.2)
     s.done([0, 1, 2, 3], 0.0)
     s.done([3], 0.3)
     plan = s.plan(0.3, {3: 1e9})
-    assert plan.sections == (3,)  # nothing due yet: the tracked section
+    assert plan.tiles == (3,)  # nothing due yet: the tracked section
     s.done([3], 0.35)
     plan = s.plan(0.45, {3: 1e9})  # horizon: interval 0.15 + call 0.05, so sections 0..2 (age 0.45) would pass 0.5
-    assert plan.sections == (0,) and plan.reasons == {0: "scan"}
+    assert plan.tiles == (0,) and plan.reasons == {0: "scan"}
 
 
 def test_occupied_sections_ordered_by_age_times_weight():
-    s = SectionScheduler(N, per_call=2, scan_period_s=10.0, track_period_s=10.0)
+    s = TileScheduler(N, per_call=2, scan_period_s=10.0, track_period_s=10.0)
     s.done(range(N), 0.0)
     s.done([2], 0.6)
     # claims at 1.0: section 1: 1.0 * 1 = 1.0, section 2: 0.4 * 4 = 1.6, section 3: 1.0 * 1.5 = 1.5
     plan = s.plan(1.0, {1: 1.0, 2: 4.0, 3: 1.5})
-    assert plan == SectionPlan((2, 3), {2: "uncertain", 3: "uncertain"})
+    assert plan == TilePlan((2, 3), {2: "uncertain", 3: "uncertain"})
     # a fresh occupied section still comes before an old empty one
-    assert s.plan(1.0, {2: 4.0}) == SectionPlan((0, 2), {0: "scan", 2: "uncertain"})
+    assert s.plan(1.0, {2: 4.0}) == TilePlan((0, 2), {0: "scan", 2: "uncertain"})
 
 
 def test_track_period_gives_tracked_reason_before_uncertain():
-    s = SectionScheduler(N, per_call=1, scan_period_s=10.0, track_period_s=0.2)
+    s = TileScheduler(N, per_call=1, scan_period_s=10.0, track_period_s=0.2)
     s.done(range(N), 0.0)
     s.done([4], 0.25)
     # section 1 (age 0.3, weight 0.1) is past track_period_s; section 4 (age 0.05, weight 100) is not
     plan = s.plan(0.3, {1: 0.1, 4: 100.0})
-    assert plan == SectionPlan((1,), {1: "tracked"})
+    assert plan == TilePlan((1,), {1: "tracked"})
 
 
 @pytest.mark.parametrize("per_call", [1, 2, 3, 5])
@@ -159,7 +159,7 @@ def test_new_person_in_empty_section_detected_within_bound(per_call):
     rng = random.Random(per_call)
     for _trial in range(40):
         call_s = rng.choice([0.02, 0.05, 0.09, 0.15])
-        s = SectionScheduler(N, per_call=per_call, scan_period_s=0.5, track_period_s=0.2)
+        s = TileScheduler(N, per_call=per_call, scan_period_s=0.5, track_period_s=0.2)
         bound = s.worst_case_scan_s(call_s)
         walker = rng.randrange(N)
         appears = rng.uniform(0.0, 3.0)
@@ -170,16 +170,16 @@ def test_new_person_in_empty_section_detected_within_bound(per_call):
         while detected_at is None:
             now = k * call_s
             plan = s.plan(now, others)
-            if walker in plan.sections and now >= appears:  # the frame was taken after they appeared
+            if walker in plan.tiles and now >= appears:  # the frame was taken after they appeared
                 detected_at = now + call_s
-            s.done(plan.sections, now + call_s)
+            s.done(plan.tiles, now + call_s)
             k += 1
             assert now < appears + 10 * bound, "never detected"
         assert detected_at - appears <= bound + 1e-9
 
 
 def test_ages_after_done():
-    s = SectionScheduler(N, per_call=2)
+    s = TileScheduler(N, per_call=2)
     assert s.ages(5.0) == [None] * N
     s.done([1, 3], 1.0)
     assert s.ages(1.25) == [None, pytest.approx(0.25), None, pytest.approx(0.25), None, None]
@@ -191,51 +191,51 @@ def test_ages_after_done():
 
 def test_deterministic_and_ties_by_index():
     def run():
-        s = SectionScheduler(N, per_call=2)
+        s = TileScheduler(N, per_call=2)
         _, _, _, plans = simulate(s, 300, 0.04, adversarial(N, 42))
         return plans
 
     assert run() == run()
-    s = SectionScheduler(N, per_call=3, scan_period_s=10.0, track_period_s=10.0)
+    s = TileScheduler(N, per_call=3, scan_period_s=10.0, track_period_s=10.0)
     s.done(range(N), 0.0)
-    assert s.plan(1.0, {}).sections == (0, 1, 2)
-    assert s.plan(1.0, {4: 1.0, 5: 1.0, 2: 1.0}).sections == (2, 4, 5)
-    assert s.plan(1.0, {4: 1.0, 5: 1.0, 2: 1.0, 1: 1.0}).sections == (1, 2, 4)
+    assert s.plan(1.0, {}).tiles == (0, 1, 2)
+    assert s.plan(1.0, {4: 1.0, 5: 1.0, 2: 1.0}).tiles == (2, 4, 5)
+    assert s.plan(1.0, {4: 1.0, 5: 1.0, 2: 1.0, 1: 1.0}).tiles == (1, 2, 4)
 
 
 def test_plan_is_sorted_with_a_reason_per_section():
-    s = SectionScheduler(N, per_call=3)
+    s = TileScheduler(N, per_call=3)
     _, _, _, plans = simulate(s, 200, 0.03, adversarial(N, 3))
     for p in plans:
-        assert list(p.sections) == sorted(set(p.sections))
-        assert set(p.reasons) == set(p.sections)
+        assert list(p.tiles) == sorted(set(p.tiles))
+        assert set(p.reasons) == set(p.tiles)
 
 
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        ({"n_sections": 0, "per_call": 1}, "n_sections"),
-        ({"n_sections": 6, "per_call": 0}, "per_call"),
-        ({"n_sections": 6, "per_call": 7}, "per_call"),
-        ({"n_sections": 6, "per_call": 2, "scan_period_s": 0.0}, "scan_period_s"),
-        ({"n_sections": 6, "per_call": 2, "scan_period_s": -1.0}, "scan_period_s"),
-        ({"n_sections": 6, "per_call": 2, "track_period_s": 0.0}, "track_period_s"),
-        ({"n_sections": 6, "per_call": 2, "track_period_s": math.nan}, "track_period_s"),
+        ({"n_tiles": 0, "per_call": 1}, "n_tiles"),
+        ({"n_tiles": 6, "per_call": 0}, "per_call"),
+        ({"n_tiles": 6, "per_call": 7}, "per_call"),
+        ({"n_tiles": 6, "per_call": 2, "scan_period_s": 0.0}, "scan_period_s"),
+        ({"n_tiles": 6, "per_call": 2, "scan_period_s": -1.0}, "scan_period_s"),
+        ({"n_tiles": 6, "per_call": 2, "track_period_s": 0.0}, "track_period_s"),
+        ({"n_tiles": 6, "per_call": 2, "track_period_s": math.nan}, "track_period_s"),
     ],
 )
 def test_validation_errors(kwargs, match):
-    n = kwargs.pop("n_sections")
+    n = kwargs.pop("n_tiles")
     with pytest.raises(ValueError, match=match):
-        SectionScheduler(n, **kwargs)
+        TileScheduler(n, **kwargs)
 
 
 def test_call_validation_errors():
-    s = SectionScheduler(N, per_call=2)
-    with pytest.raises(ValueError, match="section index"):
+    s = TileScheduler(N, per_call=2)
+    with pytest.raises(ValueError, match="tile index"):
         s.plan(0.0, {6: 1.0})
     with pytest.raises(ValueError, match="weight"):
         s.plan(0.0, {1: -1.0})
-    with pytest.raises(ValueError, match="section index"):
+    with pytest.raises(ValueError, match="tile index"):
         s.done([-1], 0.0)
     with pytest.raises(ValueError, match="call_s"):
         s.worst_case_scan_s(0.0)

@@ -11,7 +11,7 @@ from test_stitch import texture
 from appliance.camera.profiles import Profile, load_profile
 from appliance.camera.stitch import render_dual_fisheye
 from appliance.config import StitchConfig
-from appliance.pipeline import TrackedFrame, TrackView
+from appliance.pipeline import TrackedFrame, TrackSnapshot
 from appliance.service.capture import SourceOpener
 from appliance.service.seams import SeamKeeper
 from appliance.vision.detections import Detections
@@ -42,8 +42,8 @@ def test_a_calibrated_camera_reports_agreeing_seams(tmp_path):
     svc = _service(tmp_path, load_profile("generic-dfe"), "generic-dfe")
     svc.start()
     try:
-        assert wait_for(lambda: svc.stats()["seam_agreement_deg"] is not None, timeout=20)
-        east, west = svc.stats()["seam_agreement_deg"]
+        assert wait_for(lambda: svc.stats().as_dict()["seam_agreement_deg"] is not None, timeout=20)
+        east, west = svc.stats().as_dict()["seam_agreement_deg"]
         assert east < 0.5 and west < 0.5
         assert svc.health()["seams"] == "ok"
     finally:
@@ -55,8 +55,8 @@ def test_a_knocked_lens_shows_in_health(tmp_path):
     svc = _service(tmp_path, _knocked(), "generic-dfe")
     svc.start()
     try:
-        assert wait_for(lambda: svc.stats()["seam_agreement_deg"] is not None, timeout=20)
-        assert min(svc.stats()["seam_agreement_deg"]) > 1.5
+        assert wait_for(lambda: svc.stats().as_dict()["seam_agreement_deg"] is not None, timeout=20)
+        assert min(svc.stats().as_dict()["seam_agreement_deg"]) > 1.5
         h = svc.health()
         assert h["seams"].startswith("misaligned") and h["status"] == "degraded"
     finally:
@@ -72,8 +72,8 @@ def test_a_knocked_lens_is_recalibrated_in_the_background(tmp_path):
     svc = _service(tmp_path, _knocked(), "generic-dfe", scene=blocks(seed=2), recalibrate=True, calibrated_profile=str(written))
     svc.start()
     try:
-        assert wait_for(lambda: svc.stats()["recalibrations"] >= 1, timeout=120), svc.stats()
-        st = svc.stats()
+        assert wait_for(lambda: svc.stats().as_dict()["recalibrations"] >= 1, timeout=120), svc.stats().as_dict()
+        st = svc.stats().as_dict()
         assert max(st["seam_agreement_deg"]) < 0.5 and st["recalibration_error"] is None
         assert svc.health()["seams"] == "ok"
         # what the stitcher uses from its next frame on is the fit: lens 1 near the knocked camera's 184 degrees
@@ -91,8 +91,10 @@ def test_a_recalibration_that_cannot_help_keeps_the_profile(tmp_path):
     svc = _service(tmp_path, _knocked(), "generic-dfe", recalibrate=True)
     svc.start()
     try:
-        assert wait_for(lambda: svc.stats()["recalibration_attempts"] >= 1 and svc.stats()["recalibration_error"], timeout=60)
-        st = svc.stats()
+        assert wait_for(
+            lambda: svc.stats().as_dict()["recalibration_attempts"] >= 1 and svc.stats().as_dict()["recalibration_error"], timeout=60
+        )
+        st = svc.stats().as_dict()
         assert st["recalibrations"] == 0 and svc.capture.source.profile.lenses[1].yaw_deg == 180.0
         assert "featureless" in st["recalibration_error"] and svc.health()["seams"].startswith("misaligned")
     finally:
@@ -121,7 +123,7 @@ def test_seams_move_off_a_person_standing_on_one(tmp_path):
     W, H = 1280, 640
     # gear360's seams are at yaw +-90 deg: a person 6 degrees wide standing on the east one (x = 960)
     box = [960.0 - 10.0, 250.0, 21.0, 120.0]
-    view = TrackView(
+    view = TrackSnapshot(
         id=1,
         box=box,
         yaw=90.0,

@@ -1,6 +1,8 @@
-"""Sections scheduled where the people are: the pipeline detects some sections per call and keeps every track."""
+"""Tiles scheduled where the people are: the pipeline detects some tiles per call and keeps every track."""
 
 from __future__ import annotations
+
+import logging
 
 import numpy as np
 import pytest
@@ -26,7 +28,7 @@ def people(i: int) -> dict[str, tuple[int, int, int, int]]:
 
 
 def pipeline(per_call: int) -> tuple[Pipeline, RedBlobBackend]:
-    cfg = with_overrides(fast_config(), ego={"estimate": False}, detection={"sections_per_call": per_call})
+    cfg = with_overrides(fast_config(), ego={"estimate": False}, detection={"tiles_per_call": per_call})
     backend = RedBlobBackend()
     return Pipeline(cfg, detector=SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1), embedder=None, fps=FPS), backend
 
@@ -73,12 +75,12 @@ def run(per_call: int, frames: int = 150, lag: int | None = None, loop_s: float 
             ids.setdefault(name, set()).add(tid)
             runs.setdefault((name, result.run), set()).add(tid)
         if i >= 30:  # once the scan has gone round
-            max_age = max(max_age, max(a for a in pipe.section_ages() if a is not None))
+            max_age = max(max_age, max(a for a in pipe.tile_ages() if a is not None))
     return pipe, backend, ids, first_c, max_age, runs
 
 
 @pytest.mark.parametrize(("lag", "loop_s"), [(None, None), (1, None), (None, 1.5)])
-def test_two_sections_per_call_keep_every_id_and_find_a_newcomer_within_the_scan_period(lag, loop_s):
+def test_two_tiles_per_call_keep_every_id_and_find_a_newcomer_within_the_scan_period(lag, loop_s):
     pipe, backend, ids, first_c, max_age, runs = run(2, lag=lag, loop_s=loop_s)
     if loop_s is None:
         assert {k: len(v) for k, v in ids.items()} == {"A": 1, "B": 1, "C": 1}
@@ -100,7 +102,7 @@ def test_two_sections_per_call_keep_every_id_and_find_a_newcomer_within_the_scan
     assert counts[1] >= 2 * counts[2] > 0
 
 
-def test_all_sections_per_call_is_the_former_behaviour():
+def test_all_tiles_per_call_is_the_former_behaviour():
     pipe, backend, ids, first_c, max_age, _ = run(0)
     assert {k: len(v) for k, v in ids.items()} == {"A": 1, "B": 1, "C": 1}
     assert first_c == APPEARS and backend.images == 6 * 150
@@ -108,26 +110,40 @@ def test_all_sections_per_call_is_the_former_behaviour():
     assert pipe.scheduler.counts == [150] * 6
 
 
-def test_sections_per_call_beyond_the_layout_is_refused():
-    with pytest.raises(ConfigError, match="sections_per_call"):
-        with_overrides(fast_config(), detection={"sections_per_call": 7})
+def test_tiles_per_call_beyond_the_layout_is_refused():
+    with pytest.raises(ConfigError, match="tiles_per_call"):
+        with_overrides(fast_config(), detection={"tiles_per_call": 7})
+
+
+def test_the_old_name_sections_per_call_still_loads_with_a_warning(tmp_path, caplog):
+    from appliance.config import load_config
+
+    path = tmp_path / "old.toml"
+    path.write_text("[detection]\nsections_per_call = 3\n")
+    with caplog.at_level(logging.WARNING, logger="appliance.config"):
+        cfg = load_config(path)
+    assert cfg.detection.tiles_per_call == 3
+    assert "detection.sections_per_call is deprecated, it is now detection.tiles_per_call" in caplog.text
+    path.write_text("[detection]\nsections_per_call = 3\ntiles_per_call = 2\n")
+    with pytest.raises(ConfigError, match="sections_per_call is the old name of tiles_per_call"):
+        load_config(path)
 
 
 def test_stats_show_each_sections_detection_age_and_count():
     from service_helpers import fast_service, synthetic_factory, wait_for
 
-    cfg = fast_config(pipeline={"detection": "async"}, detection={"sections_per_call": 3})
+    cfg = fast_config(pipeline={"detection": "async"}, detection={"tiles_per_call": 3})
     detector = SectionedDetector(RedBlobBackend(), cfg.detection, cfg.detector, "sequential", 1)
     svc = fast_service(cfg, detector=detector, factory=synthetic_factory(fps=30.0))
     svc.start()
     try:
-        assert wait_for(lambda: svc.frames_detected > 20, timeout=30)
-        st = svc.stats()
+        assert wait_for(lambda: svc.figures.frames_detected > 20, timeout=30)
+        st = svc.stats().as_dict()
     finally:
         svc.stop()
-    assert st["sections_per_call"] == 3 and len(st["section_age_s"]) == 6 == len(st["section_detections"])
-    assert all(a is not None and 0.0 <= a <= 1.0 for a in st["section_age_s"]), st["section_age_s"]
+    assert st["tiles_per_call"] == 3 and len(st["tile_age_s"]) == 6 == len(st["tile_detections"])
+    assert all(a is not None and 0.0 <= a <= 1.0 for a in st["tile_age_s"]), st["tile_age_s"]
     # three sections per call: the counts add up to three per applied result, the empty sections take turns
-    assert sum(st["section_detections"]) % 3 == 0 and min(st["section_detections"]) >= 1
+    assert sum(st["tile_detections"]) % 3 == 0 and min(st["tile_detections"]) >= 1
     plain = fast_service(fast_config())  # the motion fallback has no sections
-    assert plain.stats()["section_age_s"] == [] and plain.stats()["sections_per_call"] is None
+    assert plain.stats().as_dict()["tile_age_s"] == [] and plain.stats().as_dict()["tiles_per_call"] is None

@@ -24,7 +24,7 @@ class FakeDetector:
     timing = StageTimes()
 
     def __init__(self, sections=6):
-        self.sections_per_frame = sections
+        self.tiles_per_frame = sections
 
     def detect(self, frame):
         return Detections.empty()
@@ -72,30 +72,30 @@ def test_a_detector_within_budget_detects_every_frame():
     svc, pipe = service(detect_ms=40.0)  # budget 100 ms
     for i in range(20):
         svc.step(frame(i), now=i * 0.1)
-    assert all(pipe.calls) and svc.detect_interval == 1
-    assert svc.frames_detected == 20 and svc.frames_coasted == 0
+    assert all(pipe.calls) and svc.figures.detect_interval == 1
+    assert svc.figures.frames_detected == 20 and svc.figures.frames_coasted == 0
 
 
 def test_a_slow_detector_detects_every_kth_frame_and_coasts_between():
     svc, pipe = service(detect_ms=250.0)  # 2.5 budgets: every third frame
     for i in range(60):
         svc.step(frame(i), now=i * 0.1)
-    assert svc.detect_interval == 3
+    assert svc.figures.detect_interval == 3
     tail = pipe.calls[-12:]
     assert tail.count(True) == 4 and tail.count(False) == 8
-    st = svc.stats()
+    st = svc.stats().as_dict()
     assert st["frames_processed"] == st["frames_detected"] + st["frames_not_detected"] == 60
-    assert st["sections_skipped"] == st["frames_not_detected"] * 6
+    assert st["tiles_skipped"] == st["frames_not_detected"] * 6
 
 
 def test_frames_faster_than_the_target_rate_are_left_out_and_counted():
     svc, pipe = service(detect_ms=10.0, target_fps=10.0)
     for i in range(30):  # 1 s of a 30 fps camera: the loop settles on its period
         svc.step(frame(i), now=i / 30)
-    before, left_out = len(pipe.calls), svc.frames_over_rate
+    before, left_out = len(pipe.calls), svc.figures.frames_over_rate
     for i in range(30, 90):
         svc.step(frame(i), now=i / 30)
-    assert len(pipe.calls) - before == 20 and svc.frames_over_rate - left_out == 40  # one frame in three
+    assert len(pipe.calls) - before == 20 and svc.figures.frames_over_rate - left_out == 40  # one frame in three
 
 
 def test_events_new_crossed_and_lost_are_said_once():

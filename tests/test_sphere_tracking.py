@@ -202,7 +202,7 @@ def test_the_scheduler_spends_detector_calls_on_views_as_on_sections():
     assert all(len(v) == 1 for v in ids.values()) and min(seen.values()) >= 140, (ids, seen)
     counts = p.scheduler.counts
     # the source that keeps the person standing 7 m away is taken every call, the empty ones at their scan's pace
-    (standing,) = p.detector.sources_of(direction(*scene.truth(0.0)[2][:2])[None], W, H)  # type: ignore[attr-defined]
+    (standing,) = p.detector.tiles_of(direction(*scene.truth(0.0)[2][:2])[None], W, H)  # type: ignore[attr-defined]
     assert len(counts) == 20 and counts[standing] >= 140 > 2 * min(counts), counts
     # the tracks tell the scheduler where they are: under the camera, the nadir's view in which they stand upright,
     # the one whose box the detection keeps
@@ -213,12 +213,12 @@ def test_the_scheduler_spends_detector_calls_on_views_as_on_sections():
         img = np.full((H, W, 3), 90, np.uint8)
         red_person(img, yaw, -80.0, width_deg=6.0, height_deg=12.0)
         dets = p.detector.detect(img)
-        (owner,) = p.detector.sources_of(direction(yaw, -80.0)[None], W, H).tolist()  # type: ignore[attr-defined]
-        assert len(dets) == 1 and dets.sections.tolist() == [owner], (yaw, dets.sections, owner)
+        (owner,) = p.detector.tiles_of(direction(yaw, -80.0)[None], W, H).tolist()  # type: ignore[attr-defined]
+        assert len(dets) == 1 and dets.tiles.tolist() == [owner], (yaw, dets.tiles, owner)
         owners.append(owner)
     assert len(set(owners)) == 3 and all(6 <= k < 12 for k in owners)
     d = direction(0.0, -80.0)[None]
-    seen_d, kept_d = p.detector.coverage_of(d, [6], W, H)  # type: ignore[attr-defined]
+    seen_d, kept_d = p.detector.footprint_of(d, [6], W, H)  # type: ignore[attr-defined]
     assert seen_d.tolist() == [True] and kept_d.tolist() == [True]
-    seen_b, kept_b = p.detector.coverage_of(d, [0, 1, 2, 3, 4, 5], W, H)  # type: ignore[attr-defined]
+    seen_b, kept_b = p.detector.footprint_of(d, [0, 1, 2, 3, 4, 5], W, H)  # type: ignore[attr-defined]
     assert seen_b.tolist() == [False] and kept_b.tolist() == [False]

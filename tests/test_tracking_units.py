@@ -127,14 +127,14 @@ def confirmed_tracker(boxes, frames=4):
 
 
 def test_a_track_the_detection_did_not_look_at_is_neither_matched_nor_missed():
-    from appliance.tracking import Coverage
+    from appliance.tracking import Footprint
 
     tr = confirmed_tracker([[100, 100, 20, 50], [400, 100, 20, 50]])
     ids = [t.track_id for t in tr.tracks]
-    only_first = Coverage(np.array([True, False]), np.array([True, False]))
+    only_first = Footprint(np.array([True, False]), np.array([True, False]))
     for _ in range(10):  # far beyond max_age: the second track must survive, unmissed
-        tr.predict(coverage=only_first)
-        tr.update(np.array([[100, 100, 20, 50.0]]), np.array([0.9]), coverage=only_first)
+        tr.predict(footprint=only_first)
+        tr.update(np.array([[100, 100, 20, 50.0]]), np.array([0.9]), footprint=only_first)
     assert [t.track_id for t in tr.tracks] == ids
     assert [t.time_since_update for t in tr.tracks] == [0, 0]
     # the same frames with a full detection that finds only the first person: the second one dies
@@ -147,41 +147,41 @@ def test_a_track_the_detection_did_not_look_at_is_neither_matched_nor_missed():
 
 
 def test_a_seen_track_may_match_a_detection_and_a_box_outside_never_takes_an_unseen_track():
-    from appliance.tracking import Coverage
+    from appliance.tracking import Footprint
 
     tr = confirmed_tracker([[100, 100, 20, 50], [400, 100, 20, 50]])
     ids = [t.track_id for t in tr.tracks]
     # both seen (in the picture), the second not expected: it matches the box that is there, or is left alone
-    seen_only = Coverage(np.array([True, True]), np.array([True, False]))
-    tr.predict(coverage=seen_only)
-    tr.update(np.array([[100, 100, 20, 50.0], [402, 100, 20, 50.0]]), np.array([0.9, 0.9]), coverage=seen_only)
+    seen_only = Footprint(np.array([True, True]), np.array([True, False]))
+    tr.predict(footprint=seen_only)
+    tr.update(np.array([[100, 100, 20, 50.0], [402, 100, 20, 50.0]]), np.array([0.9, 0.9]), footprint=seen_only)
     assert [t.track_id for t in tr.tracks] == ids and tr.tracks[1].mean[0] > 410.5
-    tr.predict(coverage=seen_only)
-    tr.update(np.array([[100, 100, 20, 50.0]]), np.array([0.9]), coverage=seen_only)
+    tr.predict(footprint=seen_only)
+    tr.update(np.array([[100, 100, 20, 50.0]]), np.array([0.9]), footprint=seen_only)
     assert tr.tracks[1].time_since_update == 0  # not expected: no miss
     # not seen: a box right on it starts a new track instead of updating the unseen one
-    unseen = Coverage(np.array([True, False]), np.array([True, False]))
-    tr.predict(coverage=unseen)
-    tr.update(np.array([[100, 100, 20, 50.0], [402, 100, 20, 50.0]]), np.array([0.9, 0.9]), coverage=unseen)
+    unseen = Footprint(np.array([True, False]), np.array([True, False]))
+    tr.predict(footprint=unseen)
+    tr.update(np.array([[100, 100, 20, 50.0], [402, 100, 20, 50.0]]), np.array([0.9, 0.9]), footprint=unseen)
     assert len(tr.tracks) == 3 and tr.tracks[2].hits == 1
 
 
 def test_a_tentative_track_outside_the_detection_survives():
-    from appliance.tracking import Coverage, Tracker
+    from appliance.tracking import Footprint, Tracker
 
     tr = Tracker(640.0, n_init=3)
     tr.step(np.array([[100, 100, 20, 50.0], [400, 100, 20, 50.0]]), np.array([0.9, 0.9]))
-    cov = Coverage(np.array([True, False]), np.array([True, False]))
-    tr.predict(coverage=cov)
-    tr.update(np.zeros((0, 4)), np.zeros(0), coverage=cov)
+    cov = Footprint(np.array([True, False]), np.array([True, False]))
+    tr.predict(footprint=cov)
+    tr.update(np.zeros((0, 4)), np.zeros(0), footprint=cov)
     assert len(tr.tracks) == 1 and tr.tracks[0].mean[0] > 300  # the first died at its miss, the second waits
 
 
-def test_coverage_must_fit_the_tracks():
-    from appliance.tracking import Coverage
+def test_footprint_must_fit_the_tracks():
+    from appliance.tracking import Footprint
 
     with pytest.raises(ValueError, match="subset"):
-        Coverage(np.array([False]), np.array([True]))
+        Footprint(np.array([False]), np.array([True]))
     tr = confirmed_tracker([[100, 100, 20, 50]])
-    with pytest.raises(ValueError, match="coverage of 2 tracks for 1"):
-        tr.predict(coverage=Coverage(np.ones(2, bool), np.ones(2, bool)))
+    with pytest.raises(ValueError, match="footprint of 2 tracks for 1"):
+        tr.predict(footprint=Footprint(np.ones(2, bool), np.ones(2, bool)))

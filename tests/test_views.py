@@ -102,15 +102,15 @@ def test_streams_are_bounded_and_a_client_that_never_reads_slows_nothing(server)
         assert head1.startswith(b"HTTP/1.1 200") and head2.startswith(b"HTTP/1.1 200")
         assert get(port, "/stream.mjpeg")[0] == 503  # views.max_streams = 2
         # neither client reads from now on: their buffers fill, the loop goes on at its rate
-        before, t0 = svc.frames_processed, time.monotonic()
+        before, t0 = svc.figures.frames_processed, time.monotonic()
         time.sleep(3.0)
-        rate = (svc.frames_processed - before) / (time.monotonic() - t0)
+        rate = (svc.figures.frames_processed - before) / (time.monotonic() - t0)
         assert rate > 0.7 * svc.cfg.pipeline.target_fps
         assert get(port, "/health", timeout=3)[0] == 200
     finally:
         first.close()
         second.close()
-    assert wait_for(lambda: get(port, "/health")[0] == 200 and svc.listener_count >= 0, timeout=5)
+    assert wait_for(lambda: get(port, "/health")[0] == 200 and svc.outlets.listener_count >= 0, timeout=5)
     # the slots come back when the clients go
     assert wait_for(lambda: _open_stream(port)[1].startswith(b"HTTP/1.1 200"), timeout=10)
 

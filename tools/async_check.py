@@ -6,7 +6,7 @@
 
 "inline" is the former default (target_fps 15, the loop detects every k-th frame itself);
 "async" the new one (every frame, detection on its worker, all six sections per call);
-"scheduled" async with ``detection.sections_per_call`` sections per call (``--per-call``, default 3),
+"scheduled" async with ``detection.tiles_per_call`` sections per call (``--per-call``, default 3),
 chosen where the people are (vision.schedule). The modes take turns.
 """
 
@@ -37,7 +37,7 @@ def mode_toml(mode: str, per_call: int) -> str:
     return {
         "inline": '[pipeline]\ndetection = "inline"\ntarget_fps = 15.0\n',
         "async": '[pipeline]\ndetection = "async"\n',
-        "scheduled": f'[pipeline]\ndetection = "async"\n[detection]\nsections_per_call = {per_call}\n',
+        "scheduled": f'[pipeline]\ndetection = "async"\n[detection]\ntiles_per_call = {per_call}\n',
     }[mode]
 
 
@@ -45,7 +45,7 @@ def mode_overrides(mode: str, per_call: int) -> dict:
     return {
         "inline": {"pipeline": {"detection": "inline", "target_fps": 15.0}},
         "async": {"pipeline": {"detection": "async"}},
-        "scheduled": {"pipeline": {"detection": "async"}, "detection": {"sections_per_call": per_call}},
+        "scheduled": {"pipeline": {"detection": "async"}, "detection": {"tiles_per_call": per_call}},
     }[mode]
 
 
@@ -74,7 +74,7 @@ def run_daemon(mode: str, seconds: float, warmup: float, folder: Path, per_call:
     finally:
         stop_server(proc)
     d = {k: s1[k] - s0[k] for k in ("frames_processed", "frames_captured", "frames_detected")}
-    per_section = [(b - a) / max(1, d["frames_processed"]) for a, b in zip(s0["section_detections"], s1["section_detections"])]
+    per_section = [(b - a) / max(1, d["frames_processed"]) for a, b in zip(s0["tile_detections"], s1["tile_detections"])]
     return {
         "camera_fps": d["frames_captured"] / (t1 - t0),
         "processed_fps": d["frames_processed"] / (t1 - t0),
@@ -84,7 +84,7 @@ def run_daemon(mode: str, seconds: float, warmup: float, folder: Path, per_call:
         # per section: the fraction of processed frames after which that section had a fresh detection
         "section_fresh_min": min(per_section) if per_section else float("nan"),
         "section_fresh_max": max(per_section) if per_section else float("nan"),
-        "section_age_max_s": max((a for a in s1["section_age_s"] if a is not None), default=float("nan")),
+        "tile_age_max_s": max((a for a in s1["tile_age_s"] if a is not None), default=float("nan")),
         "lag_frames": s1.get("detection_lag_frames", 0.0),
         "detect_ms": s1["detect_ms"],
         "ws_p50": pct(lat[len(lat) // 10 :], 50),
@@ -115,7 +115,7 @@ def appear(args) -> None:
     from appliance.config import ApplianceConfig, with_overrides
     from appliance.pipeline import Pipeline
     from appliance.service.loop import Service
-    from appliance.vision.detect import BandSources, band_sections
+    from appliance.vision.detect import BandTiles, band_sections
     from appliance.vision.detections import Detections
     from appliance.vision.motion import MotionDetector
     from appliance.vision.schedule import covered_by_subset
@@ -135,7 +135,7 @@ def appear(args) -> None:
             finally:
                 self.walkers = saved
 
-    class SlowMotion(BandSources, MotionDetector):
+    class SlowMotion(BandTiles, MotionDetector):
         """The motion detector at a real detector's cost (the shared YOLOX-Nano's six sections on these cores),
         that can look at some sections only, at that share of the cost (as the sectioned detector)."""
 
@@ -144,15 +144,15 @@ def appear(args) -> None:
         def sections_for(self, width: int, height: int):
             return band_sections(self.cfg, width, height)
 
-        def detect(self, frame, sections=None):
+        def detect(self, frame, tiles=None):
             n = self.cfg.sections
-            time.sleep(self.delay * (n if sections is None else len(sections)) / n)
+            time.sleep(self.delay * (n if tiles is None else len(tiles)) / n)
             dets = super().detect(frame)
-            if sections is None or not len(dets):
+            if tiles is None or not len(dets):
                 return dets
             h, w = frame.shape[:2]
-            _, kept = covered_by_subset(np.mod(dets.boxes[:, 0] + dets.boxes[:, 2] / 2, w), self.sections_for(w, h), sections, w)
-            return Detections(dets.boxes[kept], dets.scores[kept], dets.sections[kept])
+            _, kept = covered_by_subset(np.mod(dets.boxes[:, 0] + dets.boxes[:, 2] / 2, w), self.sections_for(w, h), tiles, w)
+            return Detections(dets.boxes[kept], dets.scores[kept], dets.tiles[kept])
 
     rng = np.random.default_rng(0)
     delays: dict[str, list[float]] = {m: [] for m in MODES}

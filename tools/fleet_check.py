@@ -259,7 +259,7 @@ def fleet(args) -> None:
                     broker.start()
                 time.sleep(max(0.0, t0 + frame * period - time.monotonic()))
             drain_until = time.monotonic() + 60
-            while time.monotonic() < drain_until and any(p.stats()["mqtt_queue"] for p in pubs):
+            while time.monotonic() < drain_until and any(p.stats().queue for p in pubs):
                 time.sleep(0.2)
             time.sleep(2.0)
         finally:
@@ -286,7 +286,7 @@ def fleet(args) -> None:
     print(
         f"events offered {total_offered}, received {total_raw} ({total_unique} distinct ids), missing {missing}, duplicates {total_raw - total_unique}"
     )
-    print(f"publisher reconnects: {[s['mqtt_connects'] - 1 for s in states]}, dropped: {sum(s['mqtt_events_dropped'] for s in states)}")
+    print(f"publisher reconnects: {[s.connects - 1 for s in states]}, dropped: {sum(s.events_dropped for s in states)}")
 
 
 # -- the history: bytes per hour, GET /events p99 ---------------------------------------------------------
@@ -342,7 +342,7 @@ def history(args) -> None:
             f"one hour of the meeting clip looped (its tracks over {clip_s:.1f} s, repeated {reps} times): {counts['tracks']} tracks, {counts['events']} events"
         )
         print(
-            f"history file {db.stat().st_size / 1024:.0f} KiB (+ WAL {wal.stat().st_size / 1024 if wal.exists() else 0:.0f} KiB); rows written {st['history_rows_written']}, dropped {st['history_dropped']}"
+            f"history file {db.stat().st_size / 1024:.0f} KiB (+ WAL {wal.stat().st_size / 1024 if wal.exists() else 0:.0f} KiB); rows written {st.rows_written}, dropped {st.dropped}"
         )
 
         # 10k events, then GET /events through the real server

@@ -58,8 +58,8 @@ class NoisyEdges:
     def __getattr__(self, name):
         return getattr(self.detector, name)
 
-    def detect(self, frame, sections=None):
-        dets = self.detector.detect(frame) if sections is None else self.detector.detect(frame, sections)
+    def detect(self, frame, tiles=None):
+        dets = self.detector.detect(frame) if tiles is None else self.detector.detect(frame, tiles)
         n = len(dets)
         if not n or not self.std_deg:
             return dets
@@ -74,7 +74,7 @@ class NoisyEdges:
             sizes = sphere.sizes_deg.copy()
             sizes[:, 1] = np.maximum(sizes[:, 1] + top - bottom, 0.1)
             sphere = SphereBoxes(angles_to_directions(yaw, np.clip(pitch + (top + bottom) / 2.0, -90.0, 90.0)), sizes)
-        return Detections(boxes, dets.scores, dets.sections, sphere)
+        return Detections(boxes, dets.scores, dets.tiles, sphere)
 
 
 def run(height_m: float, frames: int, edge_noise_deg: float = 0.0) -> list[dict]:

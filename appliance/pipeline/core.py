@@ -3,7 +3,7 @@
 The stage between the parts (camera frames, vision, tracking) and their users
 (the real-time service, the command line, the benchmarks): it wires a
 detector, an embedder and a tracker from the config, and says what clients see
-of each track (``TrackView``).
+of each track (``TrackSnapshot``).
 """
 
 from __future__ import annotations
@@ -11,8 +11,10 @@ from __future__ import annotations
 import copy
 import time
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
 from .. import geometry
 from ..charts import SphereBoxes, chart_centres, chart_velocity_to_panorama, direction_angles, directions_to_angles
@@ -20,36 +22,37 @@ from ..config import ApplianceConfig, TrackerConfig, with_overrides
 from ..places.ground import FloorTracks, Ground
 from ..places.privacy import PrivacyMask
 from ..rotation import matrix_to_ypr, pixels_to_vectors
-from ..tracking import Coverage, KalmanFilter, Tracker
-from ..vision.detections import Detections, Detector, SectionSelecting
+from ..tracking import Footprint, KalmanFilter, Tracker
+from ..vision.detections import Detections, Detector, TileSelecting
 from ..vision.factory import build_detector
 from ..vision.reid import ReidEmbedder, build_embedder
-from ..vision.schedule import SectionScheduler
+from ..vision.schedule import TileScheduler
 from .ego import CameraMotion, EgoMotion
 
 
 @dataclass
-class TrackView:
-    """What clients see of one track, in input-frame pixels and degrees."""
+class TrackSnapshot:
+    """What clients see of one track in one frame, in input-frame pixels and degrees: the API's schema of a track
+    (``/tracks``, the WebSocket, MQTT and ``track --jsonl`` all send ``as_dict``)."""
 
     id: int
-    box: list[float]  # x, y, w, h; x in [0, W), x + w > W across the seam
-    yaw: float  # degrees, in the current frame: where to point a camera now
-    pitch: float
-    world_yaw: float  # degrees, relative to the heading at start (or to a pushed heading)
+    box: Annotated[list[float], Field(description="x, y, w, h in panorama pixels; x in [0, W), x + w > W across the seam")]
+    yaw: Annotated[float, Field(description="degrees, -180..180, of the box center in the current frame: where to point a camera now")]
+    pitch: Annotated[float, Field(description="degrees, -90..90, of the box center in the current frame")]
+    world_yaw: Annotated[float, Field(description="degrees, relative to the heading at start (or to the pushed heading)")]
     world_pitch: float
     width_deg: float
     height_deg: float
-    yaw_rate: float  # the person's own motion, degrees per second (frame timestamps)
-    pitch_rate: float
-    age: int  # frames since the track started
-    last_seen: int  # frame index (from 0) of its last detection
+    yaw_rate: Annotated[float, Field(description="the person's own motion, degrees per second (frame timestamps)")]
+    pitch_rate: Annotated[float, Field(description="degrees per second")]
+    age: Annotated[int, Field(description="frames since the track started")]
+    last_seen: Annotated[int, Field(description="source frame index (from 0) of its last detection")]
     confidence: float
     seam_crossings: int
-    #: where the person stands on the floor (mount.height_m set), else None
-    ground: Ground | None = None
-    #: the zones the person is in, and the seconds since they entered each
-    zones: dict[str, float] = field(default_factory=dict)
+    ground: Annotated[Ground | None, Field(description="where the person stands; null without mount.height_m or a usable box")] = None
+    zones: Annotated[dict[str, float], Field(description="the zones the person is in: seconds since they entered each")] = field(
+        default_factory=dict
+    )
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
@@ -75,7 +78,7 @@ class TrackedFrame:
     index: int
     timestamp: float
     size: tuple[int, int]
-    tracks: list[TrackView]
+    tracks: list[TrackSnapshot]
     detections: Detections
     times: FrameTimes = field(default_factory=FrameTimes)
     detected: bool = True
@@ -100,8 +103,8 @@ class DetectionJob:
     timestamp: float
     image: np.ndarray
     tracker: Tracker
-    #: the sections to detect (the scheduler's plan); None: all, no scheduler
-    sections: tuple[int, ...] | None = None
+    #: the tiles to detect (the scheduler's plan); None: all, no scheduler
+    tiles: tuple[int, ...] | None = None
     run: int = 1  # the pipeline's run when the job was made: a result from an earlier run has nothing to apply to
     #: the camera's world orientation at the frame (3, 3): where its privacy sectors with ignore = true lie
     orientation: np.ndarray | None = None
@@ -115,7 +118,7 @@ class DetectionResult:
     tracker: Tracker
     detections: Detections
     times: FrameTimes
-    sections: tuple[int, ...] | None = None
+    tiles: tuple[int, ...] | None = None
     run: int = 1
 
 
@@ -171,8 +174,8 @@ class Pipeline:
         # (None where there was none), replayed onto that job's result when it comes back.
         self._replay_from: int | None = None
         self._replay: list[np.ndarray | None] = []
-        # Which sections each detection takes (a sectioned detector only); built with the tracker.
-        self.scheduler: SectionScheduler | None = None
+        # Which tiles (sections and views) each detection takes (a tile-selecting detector only); built with the tracker.
+        self.scheduler: TileScheduler | None = None
         # A continuous stretch of input; a loop, a long gap or a new frame size begins the next (see _begin_frame).
         self.run = 1
         # Where people stand, with the lens's height known; the camera's position in the world (pushed, else the origin).
@@ -222,8 +225,8 @@ class Pipeline:
 
     def new_run(self) -> None:
         """End every track and begin a new run: a fresh tracker (ids go on from the last run's, so an id never
-        names two people), no detection in flight applied, no camera rotation measured across the jump. The section
-        scheduler stays: its ages are on the pipeline's clock, which never goes back, so every section is still
+        names two people), no detection in flight applied, no camera rotation measured across the jump. The tile
+        scheduler stays: its ages are on the pipeline's clock, which never goes back, so every tile is still
         scanned within its period."""
         if self._tracker is not None:
             self._tracker = build_tracker(
@@ -245,28 +248,28 @@ class Pipeline:
         self._frame_interval(timestamp)
         return tracker, reason
 
-    def _build_scheduler(self, size: tuple[int, int]) -> SectionScheduler | None:
-        if not isinstance(self.detector, SectionSelecting) or not self.cylinder:
+    def _build_scheduler(self, size: tuple[int, int]) -> TileScheduler | None:
+        if not isinstance(self.detector, TileSelecting) or not self.cylinder:
             return None
-        n, dc = self.detector.source_count(*size), self.cfg.detection
-        per_call = min(dc.sections_per_call, n) if dc.sections_per_call else n
-        return SectionScheduler(n, per_call=per_call, scan_period_s=dc.scan_period_s, track_period_s=dc.track_period_s)
+        n, dc = self.detector.tile_count(*size), self.cfg.detection
+        per_call = min(dc.tiles_per_call, n) if dc.tiles_per_call else n
+        return TileScheduler(n, per_call=per_call, scan_period_s=dc.scan_period_s, track_period_s=dc.track_period_s)
 
     def _plan(self, tracker: Tracker) -> tuple[int, ...] | None:
-        """The sections the detection of this frame takes (None: no scheduler, all of them)."""
+        """The tiles the detection of this frame takes (None: no scheduler, all of them)."""
         if self.scheduler is None or self._size is None:
             return None
         occupied: dict[int, float] = {}
-        if tracker.tracks and isinstance(self.detector, SectionSelecting):
-            owners = self.detector.sources_of(tracker.directions(), *self._size)
-            # a source's claim: its tracks, each counted more the less sure its position (std of x over the box width)
+        if tracker.tracks and isinstance(self.detector, TileSelecting):
+            owners = self.detector.tiles_of(tracker.directions(), *self._size)
+            # a tile's claim: its tracks, each counted more the less sure its position (std of x over the box width)
             for t, k in zip(tracker.tracks, owners):
                 box_w = max(float(t.mean[2] * t.mean[3]), 1.0)
                 occupied[int(k)] = occupied.get(int(k), 0.0) + 1.0 + float(np.sqrt(max(t.cov[0, 0], 0.0))) / box_w
-        return self.scheduler.plan(self.clock, occupied).sections
+        return self.scheduler.plan(self.clock, occupied).tiles
 
-    def section_ages(self) -> list[float | None]:
-        """Seconds (frame time) since each section was last detected; [] without a sectioned detector."""
+    def tile_ages(self) -> list[float | None]:
+        """Seconds (frame time) since each tile was last detected; [] without a scheduler."""
         if self.scheduler is None:
             return []
         return self.scheduler.ages(self.clock)
@@ -325,13 +328,13 @@ class Pipeline:
         elif self._replay_from is not None:
             self._replay.append(ego.rotation if _turned(ego) else None)
         tracker.predict(detection_follows=False)
-        views = self.views(tracker, w, h)
+        snapshots = self.snapshots(tracker, w, h)
         times.track_ms = (time.perf_counter() - t0) * 1e3
         frame = TrackedFrame(
             index,
             timestamp,
             (w, h),
-            views,
+            snapshots,
             Detections.empty(),
             times,
             detected=False,
@@ -344,34 +347,34 @@ class Pipeline:
 
     def run_detection(self, job: DetectionJob) -> DetectionResult:
         """Detect, embed and update on the job's own copy of the tracks (the worker's thread; the live tracks are not touched)."""
-        dets, times = self._detect_and_update(job.tracker, job.image, job.index, job.sections, job.orientation)
-        return DetectionResult(job.index, job.tracker, dets, times, job.sections, job.run)
+        dets, times = self._detect_and_update(job.tracker, job.image, job.index, job.tiles, job.orientation)
+        return DetectionResult(job.index, job.tracker, dets, times, job.tiles, job.run)
 
     def _detect_and_update(
         self,
         tracker: Tracker,
         image: np.ndarray,
         index: int,
-        sections: tuple[int, ...] | None = None,
+        tiles: tuple[int, ...] | None = None,
         orientation: np.ndarray | None = None,
     ) -> tuple[Detections, FrameTimes]:
-        """One frame's detection (of ``sections`` only, where given), the prediction, re-id where needed and the
+        """One frame's detection (of ``tiles`` only, where given), the prediction, re-id where needed and the
         update of ``tracker``; the stages' times."""
         times = FrameTimes()
         t0 = time.perf_counter()
-        coverage = None
-        partial = sections is not None and self.scheduler is not None and len(sections) < self.scheduler.n_sections
-        if partial and sections is not None and isinstance(self.detector, SectionSelecting):
-            dets = self.detector.detect(image, sections)
+        footprint = None
+        partial = tiles is not None and self.scheduler is not None and len(tiles) < self.scheduler.n_tiles
+        if partial and tiles is not None and isinstance(self.detector, TileSelecting):
+            dets = self.detector.detect(image, tiles)
             h, w = image.shape[:2]
-            seen, kept = self.detector.coverage_of(tracker.directions(), sections, w, h) if tracker.tracks else (np.zeros(0, bool),) * 2
-            coverage = Coverage(seen, kept)
+            seen, kept = self.detector.footprint_of(tracker.directions(), tiles, w, h) if tracker.tracks else (np.zeros(0, bool),) * 2
+            footprint = Footprint(seen, kept)
         else:
             dets = self.detector.detect(image)
         if self.ignore is not None and len(dets):
             dets = self._drop_ignored(dets, image.shape[1], image.shape[0], self.motion.orientation if orientation is None else orientation)
         t1 = time.perf_counter()
-        tracker.predict(coverage=coverage)
+        tracker.predict(footprint=footprint)
         features = None
         if self.embedder is not None and len(dets):
             need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame, dets.sphere)
@@ -381,7 +384,7 @@ class Pipeline:
                 features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder, sphere=sphere)
             times.crops = int(need.sum())
         t2 = time.perf_counter()
-        tracker.update(dets.boxes, dets.scores, features, frame_index=index, coverage=coverage, sphere=dets.sphere)
+        tracker.update(dets.boxes, dets.scores, features, frame_index=index, footprint=footprint, sphere=dets.sphere)
         times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
         return dets, times
 
@@ -394,8 +397,8 @@ class Pipeline:
         if keep.all():
             return dets
         self.detections_ignored += int((~keep).sum())
-        sections = dets.sections[keep] if len(dets.sections) == len(keep) else dets.sections
-        return Detections(dets.boxes[keep], dets.scores[keep], sections, None if dets.sphere is None else dets.sphere.take(keep))
+        tiles = dets.tiles[keep] if len(dets.tiles) == len(keep) else dets.tiles
+        return Detections(dets.boxes[keep], dets.scores[keep], tiles, None if dets.sphere is None else dets.sphere.take(keep))
 
     def apply_detection(self, result: DetectionResult) -> int | None:
         """Make ``result``'s tracks the live ones, carried through the frames since its own; returns how many frames late it was.
@@ -414,8 +417,8 @@ class Pipeline:
             tracker.predict(detection_follows=False)
         lag = len(self._replay)
         self._tracker, self._replay_from, self._replay = tracker, None, []
-        if self.scheduler is not None and result.sections is not None:
-            self.scheduler.done(result.sections, self.clock)  # in use from now: that is its age's start
+        if self.scheduler is not None and result.tiles is not None:
+            self.scheduler.done(result.tiles, self.clock)  # in use from now: that is its age's start
         return lag
 
     def process(
@@ -436,17 +439,17 @@ class Pipeline:
         t_ego = time.perf_counter()
         ego = self._follow_camera(tracker, image, external)
         ego_ms = (time.perf_counter() - t_ego) * 1e3
-        sections = self._plan(tracker)
-        dets, times = self._detect_and_update(tracker, image, index, sections)
-        if self.scheduler is not None and sections is not None:
-            self.scheduler.done(sections, self.clock)
+        tiles = self._plan(tracker)
+        dets, times = self._detect_and_update(tracker, image, index, tiles)
+        if self.scheduler is not None and tiles is not None:
+            self.scheduler.done(tiles, self.clock)
         t0 = time.perf_counter()
-        views = self.views(tracker, w, h)
+        snapshots = self.snapshots(tracker, w, h)
         times.track_ms += (time.perf_counter() - t0) * 1e3 + ego_ms
         position = (float(self.position[0]), float(self.position[1]))
-        return TrackedFrame(index, timestamp, (w, h), views, dets, times, ego=ego, run=self.run, new_run=reason, position=position)
+        return TrackedFrame(index, timestamp, (w, h), snapshots, dets, times, ego=ego, run=self.run, new_run=reason, position=position)
 
-    def views(self, tracker: Tracker, w: int, h: int) -> list[TrackView]:
+    def snapshots(self, tracker: Tracker, w: int, h: int) -> list[TrackSnapshot]:
         """What clients see of ``tracker``'s confirmed tracks in a ``w`` x ``h`` panorama."""
         out = []
         per_second = 1.0 / self.frame_interval  # Kalman velocities are per processed frame
@@ -468,7 +471,7 @@ class Pipeline:
             if self.floor is not None:
                 ground = self._ground(t.track_id, int(t.last_seen), box, t.chart is None, yaw, pitch, hd, float(world_yaw), w, h, heading)
             out.append(
-                TrackView(
+                TrackSnapshot(
                     id=t.track_id,
                     box=[float(v) for v in box],
                     yaw=float(yaw),

@@ -23,9 +23,11 @@ static direction, ``v = C.T @ w`` for a world direction ``w``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
 from ..config import EgoConfig
 from ..rotation import matrix_to_ypr, nearest_rotation, rotation_angle_deg
@@ -57,19 +59,35 @@ class EgoMotion:
     #: how far ``orientation`` may be off, degrees (0: a pushed heading, or no estimation: the camera is the world)
     uncertainty_deg: float = 0.0
 
-    def as_dict(self) -> dict:
+    def report(self, position: tuple[float, float] | None = None) -> CameraReport:
+        """What clients see of it, with the camera's pushed ``position`` (x, y) in metres."""
         yaw, pitch, roll = matrix_to_ypr(self.orientation)
-        return {
-            "source": self.source,
-            "reliable": self.reliable,
-            "reason": self.reason or None,
-            "rotation_rate_dps": self.rate_dps,
-            "yaw": yaw,
-            "pitch": pitch,
-            "roll": roll,
-            "estimate_ms": self.estimate_ms,
-            "uncertainty_deg": self.uncertainty_deg,
-        }
+        x, y = (None, None) if position is None else position
+        return CameraReport(
+            self.source, self.reliable, self.reason or None, self.rate_dps, yaw, pitch, roll, self.estimate_ms, self.uncertainty_deg, x, y
+        )
+
+
+@dataclass
+class CameraReport:
+    """What clients see of one frame's camera motion: the API's schema of it (``camera`` in ``/tracks``)."""
+
+    source: Annotated[str, Field(description="where this frame's rotation came from: external, image, none (unsure: no rotation), off")]
+    reliable: bool
+    reason: str | None
+    rotation_rate_dps: Annotated[float, Field(description="the camera's rotation rate, degrees per second")]
+    yaw: Annotated[float, Field(description="the camera's heading in the world frame, degrees")]
+    pitch: float
+    roll: float
+    estimate_ms: float
+    uncertainty_deg: Annotated[
+        float, Field(description="how far the heading may be off, degrees (0 with a pushed heading): privacy sectors widen by it")
+    ]
+    x_m: Annotated[float | None, Field(description="the camera's position in the world (pushed to POST /ego), metres forward")] = None
+    y_m: Annotated[float | None, Field(description="metres to the left")] = None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
 
 
 class CameraMotion:

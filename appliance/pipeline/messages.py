@@ -49,7 +49,7 @@ class FrameMessages:
             "timestamp": timestamp,
             "size": list(result.size),
             "detected": result.detected,
-            "camera": {**result.ego.as_dict(), "x_m": result.position[0], "y_m": result.position[1]},
+            "camera": result.ego.report(result.position).as_dict(),
             "tracks": [t.as_dict() for t in result.tracks],
             # each zone's head count (GET /zones has who and since when)
             "zones": self.zone_counts() if self.zones.enabled else {},

@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
 from ..config import GroundConfig
 
@@ -158,18 +160,20 @@ class FloorTrack:
 
 @dataclass(frozen=True)
 class Ground:
-    """What clients see of where one person stands (``TrackView.ground``)."""
+    """What clients see of where one person stands (``TrackSnapshot.ground``): the API's schema of it."""
 
-    x_m: float  # camera frame: forward at the camera's yaw 0
-    y_m: float  # camera frame: to the left
-    world_x_m: float
-    world_y_m: float
-    distance_m: float  # from the point below the camera
-    speed_mps: float
-    heading_deg: float  # the direction the person moves in, world yaw (0 forward, grows to the right)
-    uncertainty_m: float  # one standard deviation of the position
-    feet_visible: bool
-    source: str  # feet, head or both: what the last measurement came from
+    x_m: Annotated[float, Field(description="metres forward of the camera (its yaw 0), on the floor")]
+    y_m: Annotated[float, Field(description="metres to the camera's left")]
+    world_x_m: Annotated[
+        float, Field(description="metres forward in the world frame (the start's or the pushed heading), plus the pushed position")
+    ]
+    world_y_m: Annotated[float, Field(description="metres to the left in the world frame")]
+    distance_m: Annotated[float, Field(description="from the point below the camera")]
+    speed_mps: Annotated[float, Field(description="the person's speed on the floor, metres per second")]
+    heading_deg: Annotated[float, Field(description="the direction they move in, world yaw (0 forward, positive to the right)")]
+    uncertainty_m: Annotated[float, Field(description="one standard deviation of the position")]
+    feet_visible: Annotated[bool, Field(description="false where the box ends above the feet (cut, hidden): the head gave the distance")]
+    source: Annotated[str, Field(description="feet, head or both: what the last measurement came from")]
 
     def as_dict(self) -> dict:
         return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in self.__dict__.items()}

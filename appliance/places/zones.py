@@ -29,7 +29,7 @@ from .sectors import in_sector, wrap_deg
 
 
 class Placed(Protocol):
-    """What zones read of a track (``pipeline.TrackView`` is one)."""
+    """What zones read of a track (``pipeline.TrackSnapshot`` is one)."""
 
     id: int
     yaw: float

@@ -22,13 +22,13 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
 from .. import __version__
 from ..errors import ApplianceError
-from ..pipeline import TrackView
+from ..pipeline import TrackSnapshot
 
 log = logging.getLogger(__name__)
 
@@ -394,6 +394,21 @@ class _Aggregate:
 _Update = tuple[float, tuple[tuple[int, float, int], ...], tuple[dict, ...]]
 
 
+@dataclass(frozen=True)
+class HistoryStats:
+    """The history writer's figures; /stats shows each as ``history_<name>``."""
+
+    rows_written: int
+    batches: int
+    queue: int  # updates waiting for the writer
+    dropped: int  # updates and events the writer could not take
+    bytes: int | None  # the database's size
+    error: str | None
+
+    def as_dict(self) -> dict:
+        return {f"history_{k}": v for k, v in asdict(self).items()}
+
+
 class HistoryWriter:
     """Takes each published frame from the loop without blocking; a thread aggregates and writes every batch_s."""
 
@@ -435,7 +450,7 @@ class HistoryWriter:
         """Frames offered that never reached the aggregates."""
         return self._refused + self._discarded
 
-    def offer(self, tracks: Sequence[TrackView], events: Sequence[dict], wall_time: float) -> None:
+    def offer(self, tracks: Sequence[TrackSnapshot], events: Sequence[dict], wall_time: float) -> None:
         """Queues one published frame and its events; when the queue is full the frame is dropped and counted."""
         update = (wall_time, tuple((t.id, t.world_yaw, t.seam_crossings) for t in tracks), tuple(events))
         try:
@@ -454,15 +469,10 @@ class HistoryWriter:
             if self._thread.is_alive():
                 log.warning("the track history did not finish writing within %.1f s", timeout)
 
-    def stats(self) -> dict:
-        return {
-            "history_rows_written": self.rows_written,
-            "history_batches": self.batches,
-            "history_queue": self._queue.qsize(),
-            "history_dropped": self.dropped_updates + self.dropped_events,
-            "history_bytes": self.size_bytes,
-            "history_error": self.error,
-        }
+    def stats(self) -> HistoryStats:
+        return HistoryStats(
+            self.rows_written, self.batches, self._queue.qsize(), self.dropped_updates + self.dropped_events, self.size_bytes, self.error
+        )
 
     def _run(self) -> None:
         try:

@@ -10,12 +10,13 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Protocol
 
-from prometheus_client import CollectorRegistry, Histogram, generate_latest
+from prometheus_client import CollectorRegistry, Histogram, ProcessCollector, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
 if TYPE_CHECKING:
     from ..pipeline import FrameTimes
+    from .stats import ServiceStats
 
 #: seconds: from a few ms (tracking) to past a frame budget (a slow detector)
 STAGE_BUCKETS = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.033, 0.05, 0.075, 0.1, 0.15, 0.25, 0.5, 1.0)
@@ -38,25 +39,29 @@ COUNTERS = {
     "runs": "continuous stretches of input: a loop, a camera back after a long gap or a new frame size begins the next",
     "updates_published": "updates published",
 }
-
-OPTIONAL_GAUGES = {
-    "mqtt_connected": "1 while connected to the MQTT broker",
-    "mqtt_queue": "MQTT events waiting to be sent or acknowledged",
-    "history_queue": "updates waiting for the history writer",
-    "history_bytes": "size of the history database",
+#: the outlets' figures, where the outlet is configured: metric name -> (the outlet's field, help)
+MQTT_GAUGES = {
+    "mqtt_connected": ("connected", "1 while connected to the MQTT broker"),
+    "mqtt_queue": ("queue", "MQTT events waiting to be sent or acknowledged"),
 }
-OPTIONAL_COUNTERS = {
-    "mqtt_messages_sent": "MQTT messages sent",
-    "mqtt_events_dropped": "MQTT events dropped while the broker was away (oldest first)",
-    "history_rows_written": "rows written to the history",
-    "history_dropped": "updates the history writer could not take",
+MQTT_COUNTERS = {
+    "mqtt_messages_sent": ("messages_sent", "MQTT messages sent"),
+    "mqtt_events_dropped": ("events_dropped", "MQTT events dropped while the broker was away (oldest first)"),
+}
+HISTORY_GAUGES = {
+    "history_queue": ("queue", "updates waiting for the history writer"),
+    "history_bytes": ("bytes", "size of the history database"),
+}
+HISTORY_COUNTERS = {
+    "history_rows_written": ("rows_written", "rows written to the history"),
+    "history_dropped": ("dropped", "updates the history writer could not take"),
 }
 
 
 class ServiceFigures(Protocol):
     """What is read at scrape time: loop.Service is one (a protocol, so that loop, which builds this, stays above)."""
 
-    def stats(self) -> dict: ...
+    def stats(self) -> ServiceStats: ...
 
     def health(self) -> dict: ...
 
@@ -74,6 +79,9 @@ class ServiceMetrics(Collector):
             "appliance_capture_to_publish_seconds", "from capture to publication", buckets=STAGE_BUCKETS, registry=self.registry
         )
         self.registry.register(self)
+        # the process's own figures, with the names every Prometheus exporter uses (process_resident_memory_bytes,
+        # process_cpu_seconds_total, process_open_fds, ...), read from /proc at scrape time
+        ProcessCollector(registry=self.registry)
 
     def observe(self, times: FrameTimes, detected: bool, latency_s: float) -> None:
         if detected:
@@ -89,17 +97,17 @@ class ServiceMetrics(Collector):
     def collect(self) -> Iterator[Metric]:
         st = self.service.stats()
         for key, doc in GAUGES.items():
-            yield GaugeMetricFamily(f"appliance_{key}", doc, value=float(st[key] or 0.0))
+            yield GaugeMetricFamily(f"appliance_{key}", doc, value=float(getattr(st, key) or 0.0))
         for key, doc in COUNTERS.items():
-            yield CounterMetricFamily(f"appliance_{key}", doc, value=float(st[key] or 0))
-        for key, doc in OPTIONAL_GAUGES.items():  # outlets that are configured
-            if st.get(key) is not None:
-                yield GaugeMetricFamily(f"appliance_{key}", doc, value=float(st[key]))
-        for key, doc in OPTIONAL_COUNTERS.items():
-            if st.get(key) is not None:
-                yield CounterMetricFamily(f"appliance_{key}", doc, value=float(st[key]))
-        if st.get("rss_mb") is not None:
-            yield GaugeMetricFamily("appliance_resident_memory_bytes", "resident memory", value=st["rss_mb"] * 2**20)
+            yield CounterMetricFamily(f"appliance_{key}", doc, value=float(getattr(st, key) or 0))
+        for outlet, gauges, counters in ((st.mqtt, MQTT_GAUGES, MQTT_COUNTERS), (st.history, HISTORY_GAUGES, HISTORY_COUNTERS)):
+            if outlet is None:  # not configured
+                continue
+            for name, (field, doc) in gauges.items():
+                if (value := getattr(outlet, field)) is not None:
+                    yield GaugeMetricFamily(f"appliance_{name}", doc, value=float(value))
+            for name, (field, doc) in counters.items():
+                yield CounterMetricFamily(f"appliance_{name}", doc, value=float(getattr(outlet, field)))
         health = self.service.health()
         yield GaugeMetricFamily("appliance_up", "1 when healthy, 0 when degraded", value=1.0 if health["status"] == "ok" else 0.0)
         yield GaugeMetricFamily("appliance_camera_connected", "1 while frames come", value=1.0 if health["camera_connected"] else 0.0)

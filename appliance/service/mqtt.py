@@ -31,6 +31,7 @@ import threading
 import time
 import uuid
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import paho.mqtt.client as paho
@@ -348,16 +349,26 @@ class MqttPublisher:
             log.warning("mqtt: %s", message)
 
     # -- what /stats shows ----------------------------------------------------------------------------
-    def stats(self) -> dict:
+    def stats(self) -> MqttStats:
         with self._lock:
             pending = len(self._events)
         inflight = sum(1 for info in list(self._inflight) if not info.is_published())
-        return {
-            "mqtt_connected": self.connected,
-            "mqtt_connects": self.connects,
-            "mqtt_queue": pending + inflight,
-            "mqtt_messages_sent": self.sent,
-            "mqtt_events_sent": self.events_sent,
-            "mqtt_events_dropped": self.events_dropped,
-            "mqtt_error": self.last_error,
-        }
+        return MqttStats(
+            self.connected, self.connects, pending + inflight, self.sent, self.events_sent, self.events_dropped, self.last_error
+        )
+
+
+@dataclass(frozen=True)
+class MqttStats:
+    """The publisher's figures; /stats shows each as ``mqtt_<name>``."""
+
+    connected: bool
+    connects: int
+    queue: int  # events waiting to be sent or acknowledged
+    messages_sent: int
+    events_sent: int
+    events_dropped: int  # dropped while the broker was away, oldest first
+    error: str | None
+
+    def as_dict(self) -> dict:
+        return {f"mqtt_{k}": v for k, v in asdict(self).items()}

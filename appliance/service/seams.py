@@ -15,6 +15,7 @@ import logging
 import math
 import threading
 import time
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -175,14 +176,23 @@ class SeamKeeper:
             self.recalibration_error = f"could not write {path}: {exc}"
             log.warning("the recalibrated profile could not be written to %s: %s", path, exc)
 
-    def stats(self) -> dict:
+    def stats(self) -> SeamStats:
         src = self._source()
         age = None if self.measured_at is None else time.monotonic() - self.measured_at
-        return {
-            "seam_agreement_deg": self.agreement_deg,
-            "seam_agreement_age_s": age,
-            "seam_offsets_deg": list(src.seam_offsets_deg) if src is not None else None,
-            "recalibrations": self.recalibrations,
-            "recalibration_attempts": self.recalibration_attempts,
-            "recalibration_error": self.recalibration_error,
-        }
+        offsets = list(src.seam_offsets_deg) if src is not None else None
+        return SeamStats(self.agreement_deg, age, offsets, self.recalibrations, self.recalibration_attempts, self.recalibration_error)
+
+
+@dataclass(frozen=True)
+class SeamStats:
+    """What /stats shows of the seams (a dual-fisheye camera's): ``as_dict`` gives its keys."""
+
+    seam_agreement_deg: list[float] | None  # east and west seams
+    seam_agreement_age_s: float | None
+    seam_offsets_deg: list[float] | None
+    recalibrations: int
+    recalibration_attempts: int
+    recalibration_error: str | None
+
+    def as_dict(self) -> dict:
+        return asdict(self)

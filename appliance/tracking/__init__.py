@@ -7,6 +7,6 @@ person's state), ``tracker`` (the frame-by-frame DeepSORT loop).
 
 from .kalman import KalmanFilter
 from .track import Track, TrackState
-from .tracker import Coverage, Tracker
+from .tracker import Footprint, Tracker
 
-__all__ = ["Coverage", "KalmanFilter", "Track", "Tracker", "TrackState"]
+__all__ = ["Footprint", "KalmanFilter", "Track", "Tracker", "TrackState"]

@@ -13,7 +13,7 @@ Per frame: ``predict()`` every track with the Kalman filter, then
    unmatched detections start tentative tracks, confirmed after ``n_init`` hits.
 
 A detection that looked at part of the panorama only (some of its sections)
-passes a ``Coverage``: tracks outside what it saw are neither matched nor
+passes a ``Footprint``: tracks outside what it saw are neither matched nor
 missed, and their miss count does not grow.
 
 On the cylinder (``width`` set) the Kalman innovation, the gate and IoU all take
@@ -63,7 +63,7 @@ def box_area(boxes: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class Coverage:
+class Footprint:
     """What one detection looked at, per track (``Tracker.tracks`` order), each (N,) bool.
 
     ``seen``: the track lay in the part of the picture the detector looked at, so a
@@ -77,7 +77,7 @@ class Coverage:
 
     def __post_init__(self):
         if self.seen.shape != self.expected.shape or bool((self.expected & ~self.seen).any()):
-            raise ValueError("coverage: expected must be a subset of seen, one flag per track")
+            raise ValueError("footprint: expected must be a subset of seen, one flag per track")
 
 
 class Tracker:
@@ -139,12 +139,12 @@ class Tracker:
         return self._next_id
 
     # -- per frame --------------------------------------------------------------------------
-    def predict(self, detection_follows: bool = True, coverage: Coverage | None = None) -> None:
+    def predict(self, detection_follows: bool = True, footprint: Footprint | None = None) -> None:
         """Advance every track one frame.
 
         ``detection_follows=False`` coasts: a frame the loop does not detect in
         (to keep within its time budget) moves the tracks on their prediction
-        without counting as a miss. ``coverage``: a detection follows that looks
+        without counting as a miss. ``footprint``: a detection follows that looks
         at part of the panorama; only the tracks it ``expected`` count a miss.
         """
         self.frame += 1
@@ -153,9 +153,9 @@ class Tracker:
         mean = np.stack([t.mean for t in self.tracks])
         cov = np.stack([t.cov for t in self.tracks])
         mean, cov = self.kf.predict(mean, cov)
-        if coverage is not None:
-            self._check_coverage(coverage)
-            steps = coverage.expected.astype(int) if detection_follows else np.zeros(len(self.tracks), int)
+        if footprint is not None:
+            self._check_footprint(footprint)
+            steps = footprint.expected.astype(int) if detection_follows else np.zeros(len(self.tracks), int)
         else:
             steps = np.full(len(self.tracks), 1 if detection_follows else 0)
         for t, m, c, step in zip(self.tracks, mean, cov, steps):
@@ -163,9 +163,9 @@ class Tracker:
             t.age += 1
             t.time_since_update += int(step)
 
-    def _check_coverage(self, coverage: Coverage) -> None:
-        if len(coverage.seen) != len(self.tracks):
-            raise ValueError(f"coverage of {len(coverage.seen)} tracks for {len(self.tracks)} tracks")
+    def _check_footprint(self, footprint: Footprint) -> None:
+        if len(footprint.seen) != len(self.tracks):
+            raise ValueError(f"footprint of {len(footprint.seen)} tracks for {len(self.tracks)} tracks")
 
     def directions(self) -> np.ndarray:
         """(N, 3) unit directions of every track's centre at the next frame (the motion model's prediction), in the
@@ -243,19 +243,19 @@ class Tracker:
         scores: np.ndarray,
         features: np.ndarray | None = None,
         frame_index: int | None = None,
-        coverage: Coverage | None = None,
+        footprint: Footprint | None = None,
         sphere: SphereBoxes | None = None,
     ) -> None:
         """Associate this frame's detections (M, 4) with the tracks, with features (M, D) or NaN rows where absent.
 
         ``frame_index``: the caller's number for this frame (a source frame index), kept as each
-        updated track's ``last_seen``; default the tracker's own frame count. ``coverage``: the
+        updated track's ``last_seen``; default the tracker's own frame count. ``footprint``: the
         one passed to ``predict`` (a detection on part of the panorama). ``sphere``: the same
         boxes on the sphere (where a detector found them in a view, its centre and angular size
         there); default from the panorama boxes. Only tracks in charts use it.
         """
-        if coverage is not None:
-            self._check_coverage(coverage)
+        if footprint is not None:
+            self._check_footprint(footprint)
         seen = self.frame if frame_index is None else int(frame_index)
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
@@ -266,7 +266,7 @@ class Tracker:
         sphere = self._sphere(boxes, sphere)
 
         matches: list[tuple[int, int]] = []
-        candidates = np.arange(len(self.tracks)) if coverage is None else np.flatnonzero(coverage.seen)
+        candidates = np.arange(len(self.tracks)) if footprint is None else np.flatnonzero(footprint.seen)
         unmatched_t = [int(i) for i in candidates]
         unmatched_d = list(range(m))
         if len(candidates) and m:
@@ -274,8 +274,8 @@ class Tracker:
             sub_m, sub_t, unmatched_d = self._associate(_rows(ctx, candidates), feats, has_feat, [self.tracks[i] for i in candidates])
             matches = [(int(candidates[t]), d) for t, d in sub_m]
             unmatched_t = [int(candidates[t]) for t in sub_t]
-        if coverage is not None:
-            unmatched_t = [i for i in unmatched_t if coverage.expected[i]]
+        if footprint is not None:
+            unmatched_t = [i for i in unmatched_t if footprint.expected[i]]
 
         if matches:
             ti = np.array([t for t, _ in matches])

@@ -53,20 +53,8 @@ BAND_INNER = 0.75
 
 
 def coverage_views(dc: DetectionConfig) -> list[View]:
-    """The perspective views the coverage setting adds to the band (none for "band"), lowest first."""
-    if dc.coverage == "band":
-        return []
-    size, fov = dc.view_size, dc.view_fov_deg
-    pitches = [dc.view_pitch_deg] if dc.coverage == "below" else [dc.view_pitch_deg, -dc.view_pitch_deg]
-    rolls = [360.0 * r / dc.pole_rotations for r in range(dc.pole_rotations)]
-    views = [View(0.0, -90.0, roll, dc.pole_fov_deg, size, size) for roll in rolls]
-    for pitch in pitches:
-        for k in range(dc.views):
-            yaw = float(geometry.wrap_yaw(360.0 * k / dc.views))
-            views.append(View(yaw, pitch, 0.0, fov, size, size))
-    if dc.coverage == "sphere":
-        views.extend(View(0.0, 90.0, roll, dc.pole_fov_deg, size, size) for roll in rolls)
-    return views
+    """The perspective views the coverage setting adds to the band (``DetectionConfig.view_aims``), lowest first."""
+    return [View(a.yaw_deg, a.pitch_deg, a.roll_deg, a.fov_deg, dc.view_size, dc.view_size) for a in dc.view_aims()]
 
 
 @dataclass(frozen=True)
@@ -184,8 +172,8 @@ class CoverageDetector:
         self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="views") if self.threads > 1 else None
 
     @property
-    def sections_per_frame(self) -> int:
-        return self.band.sections_per_frame + len(self.views)
+    def tiles_per_frame(self) -> int:
+        return self.band.tiles_per_frame + len(self.views)
 
     @property
     def description(self) -> str:
@@ -245,17 +233,17 @@ class CoverageDetector:
         rotation step and a margin: ``detection.pole_rotations`` views of each pole, turned in steps, share the people around it."""
         return self.cfg.pole_rotations == 1 or tilt_deg <= 180.0 / self.cfg.pole_rotations + POLE_SECTOR_MARGIN_DEG
 
-    # -- SectionSelecting: the band's sections, then the views --------------------------------------
-    def source_count(self, width: int, height: int) -> int:
-        return self.band.source_count(width, height) + len(self.views)
+    # -- TileSelecting: the band's sections, then the views --------------------------------------
+    def tile_count(self, width: int, height: int) -> int:
+        return self.band.tile_count(width, height) + len(self.views)
 
-    def sources_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
+    def tiles_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
         """The band's section for a direction in the band's own part or best placed in the band, else the view that
         places it best (the merge's rule: the source that sees a person there whole)."""
         d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
         _, pitch = directions_to_angles(d)
         off = self._sources.off_centre(d, pitch)
-        out = np.asarray(self.band.sources_of(d, width, height), dtype=np.int64).copy()
+        out = np.asarray(self.band.tiles_of(d, width, height), dtype=np.int64).copy()
         band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
         to_view = ~band_own & (np.argmin(off, axis=1) > 0)
         view = np.argmin(off[:, 1:], axis=1)
@@ -264,14 +252,14 @@ class CoverageDetector:
                 same = [k for k, v in enumerate(self.views) if v.pitch_deg == self.views[view[i]].pitch_deg]
                 off_up = [self._off_upright_deg(k, *view_vectors_to_pixels(d[i], self.views[k])[:2]) for k in same]
                 view[i] = same[int(np.argmin(off_up))]
-        out[to_view] = self.band.source_count(width, height) + view[to_view]
+        out[to_view] = self.band.tile_count(width, height) + view[to_view]
         return out
 
-    def coverage_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    def footprint_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         """Seen: in the picture of a chosen band section (within the band's rows) or of a chosen view. Kept: the band
-        keeps it (``band.coverage_of``, in the band's part) or its source (``sources_of``) is chosen."""
+        keeps it (``band.footprint_of``, in the band's part) or its source (``tiles_of``) is chosen."""
         d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
-        nb = self.band.source_count(width, height)
+        nb = self.band.tile_count(width, height)
         chosen = sorted(set(int(k) for k in chosen))
         band_chosen = [k for k in chosen if k < nb]
         _, pitch = directions_to_angles(d)
@@ -279,27 +267,27 @@ class CoverageDetector:
         seen = np.zeros(len(d), dtype=bool)
         kept = np.zeros(len(d), dtype=bool)
         if band_chosen:
-            seen_b, kept_b = self.band.coverage_of(d, band_chosen, width, height)
+            seen_b, kept_b = self.band.footprint_of(d, band_chosen, width, height)
             seen |= seen_b & in_band
             kept |= kept_b & in_band
         for k in (k - nb for k in chosen if k >= nb):
             x, y, front = view_vectors_to_pixels(d, self.views[k])
             with np.errstate(invalid="ignore"):  # NaN behind the view
                 seen |= front & (x >= 0) & (x < self.views[k].width) & (y >= 0) & (y < self.views[k].height)
-        owner = self.sources_of(d, width, height)
+        owner = self.tiles_of(d, width, height)
         kept |= np.isin(owner, [k for k in chosen if k >= nb])
         return seen, kept & seen
 
-    def detect(self, frame: np.ndarray, sections: Sequence[int] | None = None) -> Detections:
-        """Persons in ``frame``; ``sections``: only those sources (the band's sections, then the views), default all."""
+    def detect(self, frame: np.ndarray, tiles: Sequence[int] | None = None) -> Detections:
+        """Persons in ``frame``; ``tiles``: only those (the band's sections, then the views), default all."""
         h, w = frame.shape[:2]
-        nb = self.band.source_count(w, h)
+        nb = self.band.tile_count(w, h)
         which: list[int] | None = None
         band_part: list[int] | None = None
-        if sections is not None:
-            chosen = sorted(set(int(k) for k in sections))
+        if tiles is not None:
+            chosen = sorted(set(int(k) for k in tiles))
             if not chosen or not all(0 <= k < nb + len(self.views) for k in chosen):
-                raise ValueError(f"sections {chosen}: indices must be among the {nb} sections and {len(self.views)} views")
+                raise ValueError(f"tiles {chosen}: indices must be among the {nb} sections and {len(self.views)} views")
             band_part = [k for k in chosen if k < nb]
             which = [k - nb for k in chosen if k >= nb]
         band = self.band.detect(frame, band_part) if band_part is None or band_part else Detections.empty()
@@ -329,7 +317,7 @@ class CoverageDetector:
         boxes = np.concatenate([band.boxes, vb])[keep]
         scores = np.concatenate([band.scores, vs])[keep]
         sphere = on_sphere.take(keep)
-        secs = np.concatenate([band.sections, self.band.sections_per_frame + vi])[keep]
+        secs = np.concatenate([band.tiles, self.band.tiles_per_frame + vi])[keep]
         # a view's box mostly inside a larger box is a part of a person, one around a band's box is that person
         inside = drop_contained(geometry.clip_boxes(boxes, w, h), w, settled=source[keep] == 0)
         dets = finish_boxes(boxes[inside], scores[inside], secs[inside], w, h, self.cfg.merge_iou, 0.0, sphere=sphere.take(inside))

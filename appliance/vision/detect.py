@@ -62,26 +62,26 @@ def band_sections(dc: DetectionConfig, width: int, height: int) -> list[geometry
     )
 
 
-class BandSources:
-    """``SectionSelecting``'s sources for a detector whose sources are the band's sections (``sections_for``)."""
+class BandTiles:
+    """``TileSelecting``'s sources for a detector whose sources are the band's sections (``sections_for``)."""
 
     def sections_for(self, width: int, height: int) -> Sequence[geometry.Section]:
         raise NotImplementedError
 
-    def source_count(self, width: int, height: int) -> int:
+    def tile_count(self, width: int, height: int) -> int:
         return len(self.sections_for(width, height))
 
-    def sources_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
+    def tiles_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
         x = vectors_to_pixels(np.asarray(directions, dtype=np.float64).reshape(-1, 3), width, height)[0]
         sections = self.sections_for(width, height)
         return np.array([section_in_layout(float(v), sections, width) for v in x], dtype=np.int64)
 
-    def coverage_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    def footprint_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         x = vectors_to_pixels(np.asarray(directions, dtype=np.float64).reshape(-1, 3), width, height)[0]
         return covered_by_subset(x, self.sections_for(width, height), chosen, float(width))
 
 
-class SectionedDetector(BandSources):
+class SectionedDetector(BandTiles):
     """The proposed multi-section detector."""
 
     mode = "proposed"
@@ -101,7 +101,7 @@ class SectionedDetector(BandSources):
         self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="sections") if strategy == "threads" and self.threads > 1 else None
 
     @property
-    def sections_per_frame(self) -> int:
+    def tiles_per_frame(self) -> int:
         return self.cfg.sections
 
     @property
@@ -150,7 +150,7 @@ class SectionedDetector(BandSources):
         return batch
 
     def sections_for(self, width: int, height: int) -> tuple[geometry.Section, ...]:
-        """The sections of a ``width`` x ``height`` frame, in input-frame pixels (what ``detect``'s ``sections`` index)."""
+        """The sections of a ``width`` x ``height`` frame, in input-frame pixels (what ``detect``'s ``tiles`` index)."""
         return self.layout_for(width, height).sections
 
     def _infer(self, batch: np.ndarray) -> list[np.ndarray]:
@@ -200,19 +200,19 @@ class SectionedDetector(BandSources):
             np.concatenate(boxes), np.concatenate(scores), np.concatenate(secs), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height
         )
 
-    def detect(self, frame: np.ndarray, sections: Sequence[int] | None = None) -> Detections:
-        """Persons in ``frame``; ``sections``: only those sections (indices into ``sections_for``), default all."""
+    def detect(self, frame: np.ndarray, tiles: Sequence[int] | None = None) -> Detections:
+        """Persons in ``frame``; ``tiles``: only those sections (its tiles: indices into ``sections_for``), default all."""
         t0 = time.perf_counter()
         batch = self.preprocess(frame)
-        if sections is not None:
-            sections = sorted(set(int(k) for k in sections))
-            if not sections or not all(0 <= k < len(batch) for k in sections):
-                raise ValueError(f"sections {sections}: indices must be among the {len(batch)} sections")
-            batch = batch[sections] if len(sections) < len(batch) else batch
+        if tiles is not None:
+            tiles = sorted(set(int(k) for k in tiles))
+            if not tiles or not all(0 <= k < len(batch) for k in tiles):
+                raise ValueError(f"tiles {tiles}: indices must be among the {len(batch)} sections")
+            batch = batch[tiles] if len(tiles) < len(batch) else batch
         t1 = time.perf_counter()
         raw = self._infer(batch)
         t2 = time.perf_counter()
-        dets = self.postprocess(raw, sections)
+        dets = self.postprocess(raw, tiles)
         t3 = time.perf_counter()
         self.timing = StageTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3)
         return dets
@@ -226,7 +226,7 @@ class BandDetector:
 
     mode = "baseline"
     is_fallback = False
-    sections_per_frame = 1
+    tiles_per_frame = 1
 
     def __init__(self, backend: DetectorBackend, detection: DetectionConfig, detector: DetectorConfig, threads: int):
         self.backend = backend

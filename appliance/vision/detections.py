@@ -18,8 +18,8 @@ class Detections:
 
     boxes: np.ndarray
     scores: np.ndarray
-    #: index of the section each box came from (-1 for whole-band detectors), (N,)
-    sections: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    #: the tile each box came from (N,): a band section, then the views (-1 for whole-band detectors)
+    tiles: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     #: the same boxes on the sphere, where the detector saw them in perspective views (their centre and
     #: angular size there); None: read them off the panorama boxes (``SphereBoxes.from_panorama``)
     sphere: SphereBoxes | None = None
@@ -54,7 +54,7 @@ class Detector(Protocol):
     timing: StageTimes
 
     @property
-    def sections_per_frame(self) -> int:
+    def tiles_per_frame(self) -> int:
         """Detector inputs per frame: what one detection costs, as /stats reports it."""
 
     @property
@@ -71,27 +71,27 @@ class Detector(Protocol):
 
 
 @runtime_checkable
-class SectionSelecting(Protocol):
-    """A detector that can look at some of its sources only per call: the band's sections (the sectioned detector),
-    then its perspective views (the coverage detector), numbered as ``Detections.sections`` numbers them."""
+class TileSelecting(Protocol):
+    """A detector that can look at some of its tiles only per call: the band's sections (the sectioned detector),
+    then its perspective views (the coverage detector), numbered as ``Detections.tiles`` numbers them."""
 
-    def source_count(self, width: int, height: int) -> int:
+    def tile_count(self, width: int, height: int) -> int:
         """How many sources a ``width`` x ``height`` frame has."""
 
-    def sources_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
+    def tiles_of(self, directions: np.ndarray, width: int, height: int) -> np.ndarray:
         """(N,) int: the source that keeps a box centred at each direction (N, 3) (the one to detect for a track there)."""
 
-    def coverage_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    def footprint_of(self, directions: np.ndarray, chosen: Sequence[int], width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
         """What a call on ``chosen`` covers, per direction (N, 3): (seen, kept), each (N,) bool, ``kept`` within ``seen``
-        (``tracking.Coverage``: a track seen may be matched, one kept and not found is missed)."""
+        (``tracking.Footprint``: a track seen may be matched, one kept and not found is missed)."""
 
-    def detect(self, frame: np.ndarray, sections: Sequence[int] | None = None) -> Detections: ...
+    def detect(self, frame: np.ndarray, tiles: Sequence[int] | None = None) -> Detections: ...
 
 
 def finish_boxes(
     boxes: np.ndarray,
     scores: np.ndarray,
-    sections: np.ndarray,
+    tiles: np.ndarray,
     width: int,
     height: int,
     merge_iou: float,
@@ -103,7 +103,7 @@ def finish_boxes(
     (``sphere``, the same boxes on the sphere, follows them)."""
     boxes = geometry.clip_boxes(boxes, width, height, cylinder)
     ok = (boxes[:, 3] >= min_height) & (boxes[:, 2] > 0)
-    boxes, scores, sections = boxes[ok], scores[ok], sections[ok]
+    boxes, scores, tiles = boxes[ok], scores[ok], tiles[ok]
     keep = geometry.nms_cylinder(boxes, scores, merge_iou, width if cylinder else None)
     kept_sphere = None if sphere is None else sphere.take(np.flatnonzero(ok)[keep])
-    return Detections(boxes[keep], scores[keep], sections[keep], kept_sphere)
+    return Detections(boxes[keep], scores[keep], tiles[keep], kept_sphere)

@@ -22,7 +22,7 @@ class MotionDetector:
 
     mode = "motion"
     is_fallback = True
-    sections_per_frame = 1
+    tiles_per_frame = 1
     description = "motion (fallback: no model file)"
 
     def __init__(self, detection: DetectionConfig, min_area_fraction: float = 0.0004, work_width: int = 640):

@@ -1,45 +1,47 @@
-"""Which sections of the panorama one detector call takes.
+"""Which tiles one detector call takes.
 
-The sectioned detector cuts the band into ``n`` overlapping sections (detect.py).
-When one call cannot take all of them in a frame's time, ``SectionScheduler``
+A tile is one picture the detector is given: one of the ``n`` overlapping sections
+the sectioned detector cuts the band into (detect.py), or one of the perspective
+views that ``detection.coverage`` adds (coverage.py). When one call cannot take
+all of them in a frame's time, ``TileScheduler``
 picks ``per_call`` of them per call, so that detector time goes where the people
-are while every section is still looked at regularly. Pure: no threads, no I/O,
+are while every tile is still looked at regularly. Pure: no threads, no I/O,
 no clock of its own (the caller passes ``now``, in seconds on any monotonic clock).
 
-Policy, in order, until ``per_call`` sections are taken (ties by section index):
+Policy, in order, until ``per_call`` tiles are taken (ties by tile index):
 
-1. "scan", due: a section that would be older than ``scan_period_s`` by the time
+1. "scan", due: a tile that would be older than ``scan_period_s`` by the time
    the next call could take it (its age + the recent interval between calls + the
    recent call duration exceeds the period), or that was never detected; oldest
    first, whatever the tracks say.
-2. "tracked": an occupied section that would likewise be older than
+2. "tracked": an occupied tile that would likewise be older than
    ``track_period_s``; highest age x weight first.
-3. "uncertain": the other occupied sections, highest age x weight first: a
-   section's claim grows with how long its tracks have gone unchecked and with
+3. "uncertain": the other occupied tiles, highest age x weight first: a
+   tile's claim grows with how long its tracks have gone unchecked and with
    how much they need checking (the weight the caller passes).
-4. "scan", round robin: the empty sections, oldest first, so none waits on
+4. "scan", round robin: the empty tiles, oldest first, so none waits on
    its deadline alone.
 
-``per_call == n`` takes every section every call (reason "all").
+``per_call == n`` takes every tile every call (reason "all").
 
 The bound (``worst_case_gap_s``, ``worst_case_scan_s``): with calls started every
 ``q`` seconds (``q = call_s`` when they run back to back) and each taking
-``call_s``, the time between two detections of any section is at most
+``call_s``, the time between two detections of any tile is at most
 
     max(scan_period_s, ceil(n / per_call) * q)          (q when per_call == n)
 
 The first term holds when the scan fits (``ceil(n / per_call) * q <= scan_period_s``):
-a section then becomes due a fixed number of calls after its last detection, so
-at most ``per_call`` sections (those one call finished) become due at once, and each
-is taken the call it becomes due. When the scan does not fit, due sections queue and
+a tile then becomes due a fixed number of calls after its last detection, so
+at most ``per_call`` tiles (those one call finished) become due at once, and each
+is taken the call it becomes due. When the scan does not fit, due tiles queue and
 are taken oldest first, which is a round robin of ``ceil(n / per_call)`` calls. A
-person who appears in an empty section is detected at most that gap + ``call_s``
+person who appears in an empty tile is detected at most that gap + ``call_s``
 later: a call already under way when they appear works on an earlier frame.
 The interval and duration come from the times passed to ``plan`` and ``done`` (the
 longest of the last few calls), so for calls of fixed length the bound holds from
 the second call on; a call slower than the recent ones can overrun it by the difference.
 
-Neighbouring sections overlap by half: a person in the overlap is seen by either,
+Neighbouring band sections overlap by half: a person in the overlap is seen by either,
 but only the section whose kept middle holds their centre keeps the box, so a plan
 needs that one only (``section_of``, ``section_in_layout``).
 """
@@ -57,59 +59,59 @@ from .. import geometry
 from ..geometry import Section
 
 # The recent calls the due test looks back on: the longest of them is taken, so a
-# slower call than usual makes sections due early rather than late.
+# slower call than usual makes tiles due early rather than late.
 _RECENT_CALLS = 4
 
 
 @dataclass(frozen=True)
-class SectionPlan:
-    """The sections one detector call takes."""
+class TilePlan:
+    """The tiles one detector call takes."""
 
-    sections: tuple[int, ...]  # sorted
-    reasons: dict[int, str]  # per chosen section: "all", "scan", "tracked" or "uncertain"
+    tiles: tuple[int, ...]  # sorted
+    reasons: dict[int, str]  # per chosen tile: "all", "scan", "tracked" or "uncertain"
 
 
-class SectionScheduler:
-    """Chooses ``per_call`` of ``n_sections`` sections per detector call (module docstring)."""
+class TileScheduler:
+    """Chooses ``per_call`` of ``n_tiles`` tiles per detector call (module docstring)."""
 
-    def __init__(self, n_sections: int, *, per_call: int, scan_period_s: float = 0.5, track_period_s: float = 0.2):
-        if n_sections < 1:
-            raise ValueError(f"n_sections must be at least 1, got {n_sections}")
-        if not 1 <= per_call <= n_sections:
-            raise ValueError(f"per_call must be between 1 and n_sections ({n_sections}), got {per_call}")
+    def __init__(self, n_tiles: int, *, per_call: int, scan_period_s: float = 0.5, track_period_s: float = 0.2):
+        if n_tiles < 1:
+            raise ValueError(f"n_tiles must be at least 1, got {n_tiles}")
+        if not 1 <= per_call <= n_tiles:
+            raise ValueError(f"per_call must be between 1 and n_tiles ({n_tiles}), got {per_call}")
         for name, value in (("scan_period_s", scan_period_s), ("track_period_s", track_period_s)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number of seconds, got {value}")
-        self.n_sections = n_sections
+        self.n_tiles = n_tiles
         self.per_call = per_call
         self.scan_period_s = float(scan_period_s)
         self.track_period_s = float(track_period_s)
-        self._last: list[float | None] = [None] * n_sections
+        self._last: list[float | None] = [None] * n_tiles
         self._last_plan: float | None = None
         self._pending_since: float | None = None  # the plan whose call has not reported done yet
         self._intervals: deque[float] = deque(maxlen=_RECENT_CALLS)
         self._durations: deque[float] = deque(maxlen=_RECENT_CALLS)
-        #: detector calls that took each section so far
-        self.counts = [0] * n_sections
+        #: detector calls that took each tile so far
+        self.counts = [0] * n_tiles
 
     def horizon_s(self) -> float:
-        """How much older a section skipped now will be when the next call finishes: recent interval + duration."""
+        """How much older a tile skipped now will be when the next call finishes: recent interval + duration."""
         return (max(self._intervals) if self._intervals else 0.0) + (max(self._durations) if self._durations else 0.0)
 
-    def plan(self, now: float, occupied: Mapping[int, float]) -> SectionPlan:
-        """The sections to detect in the call starting at ``now``.
+    def plan(self, now: float, occupied: Mapping[int, float]) -> TilePlan:
+        """The tiles to detect in the call starting at ``now``.
 
-        ``occupied``: section index -> priority weight (>= 0) of the live tracks whose
-        predicted centre lies in that section's kept middle; absent means empty.
+        ``occupied``: tile index -> priority weight (>= 0) of the live tracks whose
+        predicted centre lies in that tile's kept middle; absent means empty.
         """
         self._check_occupied(occupied)
         if self._last_plan is not None and now > self._last_plan:
             self._intervals.append(now - self._last_plan)
         self._last_plan = now
         self._pending_since = now
-        n = self.n_sections
+        n = self.n_tiles
         if self.per_call == n:
-            return SectionPlan(tuple(range(n)), dict.fromkeys(range(n), "all"))
+            return TilePlan(tuple(range(n)), dict.fromkeys(range(n), "all"))
 
         horizon = self.horizon_s()
         ranked: list[tuple[tuple[float, float, float, int], str]] = []
@@ -129,33 +131,33 @@ class SectionScheduler:
         ranked.sort(key=lambda r: r[0])
         chosen = {r[0][3]: r[1] for r in ranked[: self.per_call]}
         order = tuple(sorted(chosen))
-        return SectionPlan(order, {i: chosen[i] for i in order})
+        return TilePlan(order, {i: chosen[i] for i in order})
 
-    def done(self, sections: Iterable[int], now: float) -> None:
-        """The detector finished ``sections`` at ``now`` (the call planned last, normally)."""
-        picked = [self._check_index(i) for i in sections]
+    def done(self, tiles: Iterable[int], now: float) -> None:
+        """The detector finished ``tiles`` at ``now`` (the call planned last, normally)."""
+        picked = [self._check_index(i) for i in tiles]
         if self._pending_since is not None:
             self._durations.append(max(0.0, now - self._pending_since))
             self._pending_since = None
         for i in picked:
             self.counts[i] += 1
             last = self._last[i]
-            self._last[i] = now if last is None else max(last, now)  # a late report never makes a section look older
+            self._last[i] = now if last is None else max(last, now)  # a late report never makes a tile look older
 
     def ages(self, now: float) -> list[float | None]:
-        """Seconds since each section was last detected; None: never."""
+        """Seconds since each tile was last detected; None: never."""
         return [None if last is None else max(0.0, now - last) for last in self._last]
 
     def worst_case_gap_s(self, call_s: float, interval_s: float | None = None) -> float:
-        """The longest time between two detections of any section (module docstring), calls starting
+        """The longest time between two detections of any tile (module docstring), calls starting
         every ``interval_s`` (default ``call_s``: back to back) and each taking ``call_s``."""
         q = self._interval(call_s, interval_s)
-        if self.per_call == self.n_sections:
+        if self.per_call == self.n_tiles:
             return q
-        return max(self.scan_period_s, math.ceil(self.n_sections / self.per_call) * q)
+        return max(self.scan_period_s, math.ceil(self.n_tiles / self.per_call) * q)
 
     def worst_case_scan_s(self, call_s: float, interval_s: float | None = None) -> float:
-        """The longest time from a person appearing in an empty section to the end of the call that first detects them."""
+        """The longest time from a person appearing in an empty tile to the end of the call that first detects them."""
         return self.worst_case_gap_s(call_s, interval_s) + call_s
 
     def _interval(self, call_s: float, interval_s: float | None) -> float:
@@ -167,15 +169,15 @@ class SectionScheduler:
         return q
 
     def _check_index(self, i: int) -> int:
-        if not 0 <= i < self.n_sections:
-            raise ValueError(f"section index must be in [0, {self.n_sections}), got {i}")
+        if not 0 <= i < self.n_tiles:
+            raise ValueError(f"tile index must be in [0, {self.n_tiles}), got {i}")
         return i
 
     def _check_occupied(self, occupied: Mapping[int, float]) -> None:
         for i, weight in occupied.items():
             self._check_index(i)
             if not (math.isfinite(weight) and weight >= 0):
-                raise ValueError(f"the weight of section {i} must be a finite number >= 0, got {weight}")
+                raise ValueError(f"the weight of tile {i} must be a finite number >= 0, got {weight}")
 
 
 def section_in_layout(x: float, sections: Sequence[Section], width: float) -> int:

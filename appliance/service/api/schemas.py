@@ -1,56 +1,16 @@
-"""Response schemas of the API (what /docs shows; handlers that serve pre-serialised JSON declare them too)."""
+"""Response schemas of the API (what /docs shows; handlers that serve pre-serialised JSON declare them too).
+
+A track, its floor position and the camera's motion are defined once, where they are made
+(``pipeline.TrackSnapshot``, ``places.ground.Ground``, ``pipeline.ego.CameraReport``); the frame
+around them is defined here.
+"""
 
 from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-
-class GroundOut(BaseModel):
-    x_m: float = Field(description="metres forward of the camera (its yaw 0), on the floor")
-    y_m: float = Field(description="metres to the camera's left")
-    world_x_m: float = Field(description="metres forward in the world frame (the start's or the pushed heading), plus the pushed position")
-    world_y_m: float = Field(description="metres to the left in the world frame")
-    distance_m: float = Field(description="from the point below the camera")
-    speed_mps: float = Field(description="the person's speed on the floor, metres per second")
-    heading_deg: float = Field(description="the direction they move in, world yaw (0 forward, positive to the right)")
-    uncertainty_m: float = Field(description="one standard deviation of the position")
-    feet_visible: bool = Field(description="false where the box ends above the feet (cut, hidden): the head gave the distance")
-    source: str = Field(description="feet, head or both: what the last measurement came from")
-
-
-class TrackOut(BaseModel):
-    id: int
-    box: list[float] = Field(description="x, y, w, h in panorama pixels; x in [0, W), x + w > W across the seam")
-    yaw: float = Field(description="degrees, -180..180, of the box center in the current frame")
-    pitch: float = Field(description="degrees, -90..90, of the box center in the current frame")
-    world_yaw: float = Field(description="degrees, relative to the heading at start (or to the pushed heading)")
-    world_pitch: float
-    width_deg: float
-    height_deg: float
-    yaw_rate: float = Field(description="the person's own motion, degrees per second")
-    pitch_rate: float = Field(description="degrees per second")
-    age: int = Field(description="frames since the track started")
-    last_seen: int = Field(description="source frame index (from 0) of its last detection")
-    confidence: float
-    seam_crossings: int
-    ground: GroundOut | None = Field(None, description="where the person stands; null without mount.height_m or a usable box")
-    zones: dict[str, float] = Field(default_factory=dict, description="the zones the person is in: seconds since they entered each")
-
-
-class CameraOut(BaseModel):
-    source: str = Field(description="where this frame's rotation came from: external, image, none (unsure: no rotation), off")
-    reliable: bool
-    reason: str | None
-    rotation_rate_dps: float = Field(description="the camera's rotation rate, degrees per second")
-    yaw: float = Field(description="the camera's heading in the world frame, degrees")
-    pitch: float
-    roll: float
-    estimate_ms: float
-    uncertainty_deg: float | None = Field(
-        None, description="how far the heading may be off, degrees (0 with a pushed heading): privacy sectors widen by it"
-    )
-    x_m: float | None = Field(None, description="the camera's position in the world (pushed to POST /ego), metres forward")
-    y_m: float | None = Field(None, description="metres to the left")
+from ...pipeline import TrackSnapshot
+from ...pipeline.ego import CameraReport
 
 
 class TracksOut(BaseModel):
@@ -63,8 +23,8 @@ class TracksOut(BaseModel):
     timestamp: float | None = Field(description="capture wall-clock time, seconds since the epoch")
     size: list[int] | None = Field(description="panorama width, height")
     detected: bool = Field(description="whether the detector ran on this frame (else the tracks coast on their prediction)")
-    camera: CameraOut | None = None
-    tracks: list[TrackOut]
+    camera: CameraReport | None = None
+    tracks: list[TrackSnapshot]
     zones: dict[str, int] = Field(default_factory=dict, description="each zone's head count")
     privacy: list[dict] | None = Field(
         None,

@@ -21,7 +21,7 @@ async def get_health(service: Service = Depends(get_service)) -> dict:
 @router.get("/stats", summary="Rates, skipped frames, stage times, budget, latency")
 async def get_stats(request: Request, service: Service = Depends(get_service)) -> dict:
     state = request.app.state
-    return {**service.stats(), "ws_dropped": state.ws_dropped, "ws_refused": state.ws_refused, **state.renders.stats()}
+    return {**service.stats().as_dict(), "ws_dropped": state.ws_dropped, "ws_refused": state.ws_refused, **state.renders.stats()}
 
 
 @router.get("/metrics", summary="Prometheus metrics (text exposition format)", response_class=Response)

@@ -135,9 +135,9 @@ def _frames(service: Service, fps: float) -> Iterator[Published]:
     """The newest published frame, at most ``fps`` a second, each once; ends when the service stops."""
     last, period = -1, 1.0 / fps
     while service.running:
-        pub, seq = service.published, service.updates_published
-        if pub is not None and seq != last:
-            last = seq
+        pub = service.published
+        if pub is not None and pub.seq != last:
+            last = pub.seq
             yield pub
         time.sleep(period)
 

@@ -1,0 +1,83 @@
+"""Each published update to everyone who takes it: WebSocket listeners, MQTT and the history.
+
+Every outlet only enqueues on the loop's thread; its own thread (or the API's event
+loop, for WebSocket clients) does the I/O, so a slow client, an absent broker or a
+busy disk never holds the loop up.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from collections.abc import Callable
+
+from ..config import ApplianceConfig
+from ..pipeline import TrackSnapshot
+from .credentials import resolve_mqtt_password
+from .history import HistoryStore, HistoryWriter
+from .mqtt import MqttPublisher
+
+
+class FanOut:
+    """The outlets beside the API. ``stats_fn`` gives the figures MQTT publishes on its stats topic."""
+
+    def __init__(self, cfg: ApplianceConfig, stats_fn: Callable[[], dict]):
+        self.with_zones = bool(cfg.zones)
+        zones = [z.name for z in cfg.zones]
+        self.mqtt = MqttPublisher(cfg.mqtt, resolve_mqtt_password(cfg.mqtt), stats_fn, zones=zones) if cfg.mqtt.enabled else None
+        self.history = _history_writer(cfg) if cfg.history.path else None
+        self._listeners: list[Callable[[bytes], None]] = []
+        self._listener_clients: dict[Callable[[bytes], None], Callable[[], int]] = {}
+        self._lock = threading.Lock()
+
+    def start(self) -> None:
+        if self.mqtt is not None:
+            self.mqtt.start()
+        if self.history is not None:
+            self.history.start()
+
+    def stop(self, timeout: float) -> None:
+        if self.mqtt is not None:
+            self.mqtt.stop(timeout)
+        if self.history is not None:
+            self.history.stop(timeout)
+
+    # -- listeners (WebSocket) -----------------------------------------------------------------
+    def add_listener(self, fn: Callable[[bytes], None], clients: Callable[[], int] | None = None) -> None:
+        """``fn`` gets every update; ``clients``: how many clients it serves (a broadcast to many), else one."""
+        with self._lock:
+            self._listeners.append(fn)
+            if clients is not None:
+                self._listener_clients[fn] = clients
+
+    def remove_listener(self, fn: Callable[[bytes], None]) -> None:
+        with self._lock:
+            if fn in self._listeners:
+                self._listeners.remove(fn)
+            self._listener_clients.pop(fn, None)
+
+    @property
+    def listener_count(self) -> int:
+        """WebSocket clients (and other listeners) that get every update."""
+        with self._lock:
+            return sum(self._listener_clients[fn]() if fn in self._listener_clients else 1 for fn in self._listeners)
+
+    # -- one update ------------------------------------------------------------------------------
+    def publish(self, tracks_json: bytes, body: dict, events: list[dict], tracks: list[TrackSnapshot], wall: float) -> None:
+        """Hand one update to every outlet: ``tracks_json`` is GET /tracks' body serialised, ``body`` the same as a dict."""
+        if self.mqtt is not None:
+            self.mqtt.offer(tracks_json, events, len(tracks), wall, body["zones"] if self.with_zones else None)
+        if self.history is not None:
+            self.history.offer(tracks, events, wall)
+        with self._lock:
+            listeners = list(self._listeners)
+        if listeners:
+            # the tracks are serialised once: the WebSocket message is /tracks' JSON plus the events
+            message = tracks_json[:-1] + b', "events": ' + json.dumps(events).encode() + b"}"
+            for fn in listeners:
+                fn(message)  # each listener only enqueues: a slow client never blocks the loop
+
+
+def _history_writer(cfg: ApplianceConfig) -> HistoryWriter:
+    h = cfg.history
+    return HistoryWriter(lambda: HistoryStore(h.path, retention_days=h.retention_days, max_mb=h.max_mb), batch_s=h.batch_s)

@@ -1,0 +1,176 @@
+"""The service's figures: the loop's counters and running averages, and one typed result that /stats, /metrics and MQTT read.
+
+``LoopFigures`` is updated once per processed frame by the loop (``account``) and
+read by ``Service.stats``, which adds what the capture thread, the pipeline, the
+seams and the outlets know and returns a ``ServiceStats``. Its fields are the
+/stats keys; ``as_dict`` flattens the outlets' own figures (``MqttStats``,
+``HistoryStats``, ``SeamStats``) into the same flat object clients have always
+read. A misspelt figure is then an attribute error in a test, not a KeyError
+when Prometheus first scrapes.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from prometheus_client import ProcessCollector
+
+from ..pipeline import TrackedFrame
+from .history import HistoryStats
+from .mqtt import MqttStats
+from .rates import RateMeter
+from .seams import SeamStats
+
+#: the weight of the newest frame in the running averages
+EMA_WEIGHT = 0.2
+
+
+class LoopFigures:
+    """What the processing loop counts and averages, one ``account`` per processed frame (the loop's thread only)."""
+
+    def __init__(self, asynchronous: bool, max_detect_interval: int):
+        self.asynchronous = asynchronous
+        self.max_detect_interval = max_detect_interval
+        self.frames_processed = 0
+        self.frames_detected = 0
+        self.frames_coasted = 0
+        self.frames_failed = 0
+        self.frames_over_rate = 0
+        self.frames_ego_unreliable = 0
+        self.updates_published = 0
+        self.detect_interval = 1
+        self.detections_late = 0  # async results dropped: superseded, or over max_detection_lag frames late
+        self.lag_ema = 0.0
+        self.interval_ema = 1.0
+        self.last_detected_frame: int | None = None
+        self.last_detection_at: float | None = None
+        self.frame_ms = 0.0
+        self.track_ms = 0.0
+        self.detect_ms = 0.0
+        self.reid_ms = 0.0
+        self.full_ms = 0.0  # a detected frame's whole time: what inline detection must fit in the budget
+        self.ego_ms = 0.0
+        self.latencies_ms: collections.deque[float] = collections.deque(maxlen=2000)
+        self.processed = RateMeter()
+        self.published = RateMeter()
+
+    def detection_applied(self, index: int, lag: int, now: float) -> None:
+        """An async detection for frame ``index`` was applied ``lag`` frames late, at monotonic ``now``."""
+        self.lag_ema += EMA_WEIGHT * (lag + 1 - self.lag_ema)
+        if self.last_detected_frame is not None:
+            self.interval_ema += EMA_WEIGHT * (index - self.last_detected_frame - self.interval_ema)
+        self.last_detected_frame = index
+        self.last_detection_at = now
+
+    def account(self, result: TrackedFrame, total_ms: float, now: float, budget_ms: float) -> None:
+        """One processed frame that took ``total_ms`` on the loop; ``budget_ms``: one frame's time."""
+        a = EMA_WEIGHT
+        self.frames_processed += 1
+        self.processed.tick(now)
+        t = result.times
+        self.frame_ms += a * (total_ms - self.frame_ms)
+        self.track_ms += a * (t.track_ms - self.track_ms)
+        self.ego_ms += a * (result.ego.estimate_ms - self.ego_ms)
+        if result.ego.source == "none":
+            self.frames_ego_unreliable += 1
+        if not result.detected:
+            self.frames_coasted += 1
+            return
+        self.frames_detected += 1
+        self.detect_ms += a * (t.detect_ms - self.detect_ms)
+        self.reid_ms += a * (t.reid_ms - self.reid_ms)
+        self.full_ms += a * (total_ms - self.full_ms)
+        if self.asynchronous:  # the worker's own pace, measured
+            self.detect_interval = max(1, round(self.interval_ema))
+        else:  # inline: detect every k-th frame, k the smallest that keeps the mean frame time in budget
+            needed = math.ceil(self.full_ms / budget_ms)
+            self.detect_interval = int(min(self.max_detect_interval, max(1, needed)))
+
+    def published_one(self, latency_ms: float, now: float) -> int:
+        """An update went out ``latency_ms`` after its capture; returns its sequence number (from 1)."""
+        self.updates_published += 1
+        self.latencies_ms.append(latency_ms)
+        self.published.tick(now)
+        return self.updates_published
+
+    def latency_percentiles(self) -> tuple[float | None, float | None]:
+        """(p50, p95) of the recent capture-to-publication latencies, ms; None before the first."""
+        if not self.latencies_ms:
+            return None, None
+        lat = np.array(self.latencies_ms)
+        return float(np.percentile(lat, 50)), float(np.percentile(lat, 95))
+
+
+@dataclass(frozen=True)
+class ServiceStats:
+    """GET /stats: each field is a key of its JSON (the outlets' figures are flattened into it by ``as_dict``)."""
+
+    uptime_s: float
+    camera_fps: float
+    source_nominal_fps: float | None
+    processed_fps: float
+    published_fps: float
+    frames_captured: int
+    frames_processed: int
+    frames_skipped: int  # busy + over the rate
+    frames_skipped_busy: int
+    frames_skipped_over_rate: int
+    frames_corrupt: int
+    frames_failed: int
+    frames_detected: int
+    frames_not_detected: int
+    detect_interval: int
+    detection: str  # async or inline
+    detection_lag_frames: float
+    detection_age_s: float | None
+    detections_late: int
+    detections_failed: int
+    tiles_per_frame: int
+    tiles_skipped: int
+    tiles_per_call: int | None  # None: no tile scheduler
+    tile_age_s: list[float | None]
+    tile_detections: list[int]
+    budget_ms: float
+    frame_ms: float
+    detect_ms: float
+    reid_ms: float
+    tracking_ms: float
+    latency_ms_p50: float | None
+    latency_ms_p95: float | None
+    updates_published: int
+    tracks: int
+    reconnects: int
+    runs: int
+    new_run_reason: str | None
+    ws_clients: int
+    rss_mb: float | None
+    ego_source: str
+    camera_rotation_dps: float
+    ego_estimate_ms: float
+    frames_ego_unreliable: int
+    external_heading_age_s: float | None
+    external_headings: int  # headings pushed so far
+    seams: SeamStats
+    mqtt: MqttStats | None  # None: MQTT is off
+    history: HistoryStats | None  # None: no history
+
+    def as_dict(self) -> dict[str, Any]:
+        """The flat /stats object: every field, the outlets' figures under their own prefixed keys."""
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("seams", "mqtt", "history")}
+        out.update(self.seams.as_dict())
+        out.update(self.mqtt.as_dict() if self.mqtt is not None else {"mqtt_connected": None})
+        if self.history is not None:
+            out.update(self.history.as_dict())
+        return out
+
+
+def resident_memory_mb(collector: ProcessCollector) -> float | None:
+    """The process's resident memory now, MB, as prometheus-client's process collector reads it (None off Linux)."""
+    for metric in collector.collect():
+        if metric.name == "process_resident_memory_bytes" and metric.samples:
+            return metric.samples[0].value / 2**20
+    return None
