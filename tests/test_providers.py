@@ -12,7 +12,8 @@ import onnxruntime as ort
 import pytest
 from tiny_models import yolox_model
 
-from appliance.cli import build_parser
+from appliance.cli import main
+from appliance.config import load_config
 from appliance.errors import ConfigError, ModelError
 from appliance.evaluation import bench
 from appliance.vision import backends as backends_mod
@@ -201,22 +202,22 @@ def test_openvino_detects_like_the_cpu_on_the_real_model(yolox_path, request):
 
 
 def test_bench_provider_list_is_parsed():
-    assert bench._parse_providers(None) == []
-    assert bench._parse_providers("openvino, cuda") == [("cpu", "auto"), ("openvino", "fp32"), ("openvino", "bf16"), ("cuda", "auto")]
-    assert bench._parse_providers("tensorrt,cpu,openvino:fp16") == [("cpu", "auto"), ("tensorrt", "auto"), ("openvino", "fp16")]
+    assert bench.parse_providers(None) == []
+    assert bench.parse_providers("openvino, cuda") == [("cpu", "auto"), ("openvino", "fp32"), ("openvino", "bf16"), ("cuda", "auto")]
+    assert bench.parse_providers("tensorrt,cpu,openvino:fp16") == [("cpu", "auto"), ("tensorrt", "auto"), ("openvino", "fp16")]
     for bad in ("gpu", "cuda:fp16", "openvino:int8"):
         with pytest.raises(ConfigError, match="--backend"):
-            bench._parse_providers(bad)
+            bench.parse_providers(bad)
 
 
-def bench_args(*extra: str):
-    return build_parser().parse_args(["bench", "detect", "--frames", "3", "--json", *extra])
+def bench_providers(spec: str) -> dict:
+    result = bench.bench_detect(load_config(), frames=3, providers=bench.parse_providers(spec))
+    assert result.kind == "providers"
+    return result.figures
 
 
 def test_bench_without_backends_prints_the_strategy_table(capsys, yolox_path, meeting_clip):
-    args = bench_args()
-    assert getattr(args, "backends", None) is None or args.backends is None
-    assert bench.bench_detect(args) == 0
+    assert main(["bench", "detect", "--frames", "3", "--json"]) == 0
     r = json.loads(capsys.readouterr().out)
     assert set(r["variants"]) == {"sequential", "batch", "threads", "baseline (whole band)"} and "provider" not in r
 
@@ -232,15 +233,12 @@ class SaysItRunsOn:
         return self.inner.infer(images, intra_threads)
 
 
-def test_bench_compares_providers_on_the_same_frames(capsys, yolox_path, meeting_clip, monkeypatch):
+def test_bench_compares_providers_on_the_same_frames(yolox_path, meeting_clip, monkeypatch):
     """cuda here is the CPU under another name: what is tested is the comparison, turns, ratios and box counts."""
     monkeypatch.setattr(sessions, "provider_unavailable", lambda p, state=None: None if p in ("cpu", "cuda") else "absent here")
     real_load = backends_mod.load_backend
     monkeypatch.setattr(backends_mod, "load_backend", lambda *a: SaysItRunsOn(real_load(*a[:5]), a[5]) if a[5] == "cuda" else real_load(*a))
-    args = bench_args()
-    args.backends = "cuda,tensorrt"
-    assert bench.bench_detect(args) == 0
-    r = json.loads(capsys.readouterr().out)
+    r = bench_providers("cuda,tensorrt")
     assert list(r["variants"]) == ["batch cpu", "batch cuda", "threads cpu", "threads cuda"]
     assert r["skipped"] == {"tensorrt": "absent here"}
     for name, v in r["variants"].items():
@@ -249,12 +247,9 @@ def test_bench_compares_providers_on_the_same_frames(capsys, yolox_path, meeting
     assert r["variants"]["batch cpu"]["speedup_vs_cpu"] == 1.0 and r["variants"]["batch cuda"]["provider"] == "cuda"
 
 
-def test_bench_skips_a_provider_that_falls_back(capsys, yolox_path, meeting_clip, monkeypatch):
+def test_bench_skips_a_provider_that_falls_back(yolox_path, meeting_clip, monkeypatch):
     monkeypatch.setattr(sessions, "provider_unavailable", lambda p, state=None: None)  # claims everything, gets the CPU
-    args = bench_args()
-    args.backends = "tensorrt"
-    assert bench.bench_detect(args) == 0
-    r = json.loads(capsys.readouterr().out)
+    r = bench_providers("tensorrt")
     assert list(r["variants"]) == ["batch cpu", "threads cpu"] and r["skipped"] == {"tensorrt": "its sessions run on cpu"}
 
 
