@@ -8,18 +8,49 @@ are not complete within ``header_timeout_s`` is closed, and beyond ``max_connect
 the oldest idle connection (no request in progress) is closed to make room, so
 descriptors stay free for the camera and a flood of idle sockets cannot lock out
 a client that sends its request.
+
+The bounds subclass uvicorn's ``httptools_impl.HttpToolsProtocol``, which is not
+public API. This module is the one place that names it; ``PROTOCOL_HOOKS`` and
+``PROTOCOL_ATTRIBUTES`` list what the subclass relies on, and
+:func:`protocol_mismatches` says what of that a uvicorn lacks. The daemon refuses
+to start on such a uvicorn rather than serve without its bounds. pyproject.toml
+pins the uvicorn range tested; tests/test_http.py checks the protocol's shape and
+each bound on it, tests/test_security.py the bounds on a real server.
 """
 
 from __future__ import annotations
 
 import asyncio
+import inspect
 import logging
 import resource
 from typing import Any
 
+import uvicorn
 from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
+from ..errors import ApplianceError
+
 log = logging.getLogger(__name__)
+
+#: The methods of ``HttpToolsProtocol`` the bounds override and call through ``super()``, with the arguments
+#: they are given: the asyncio protocol's, and the httptools parser's callbacks (the parser is built with the
+#: protocol itself as its callback object, so an override is what the parser calls).
+PROTOCOL_HOOKS: dict[str, tuple[str, ...]] = {
+    "connection_made": ("transport",),
+    "connection_lost": ("exc",),
+    "data_received": ("data",),
+    "on_message_begin": (),
+    "on_url": ("url",),
+    "on_header": ("name", "value"),
+    "on_headers_complete": (),
+    "on_body": ("body",),
+    "on_message_complete": (),
+    "on_response_complete": (),
+}
+#: The attributes a protocol has once its connection is made: its event loop, the server's set of
+#: open connections (shared by every protocol) and its transport.
+PROTOCOL_ATTRIBUTES = ("loop", "connections", "transport")
 
 #: descriptors kept free for the camera, model files, the log and systemd's socket
 FD_RESERVE = 64
@@ -42,8 +73,44 @@ def connection_cap(limit_concurrency: int, fd_limit: int) -> int:
     return max(8, min(limit_concurrency, fd_limit - FD_RESERVE))
 
 
+def protocol_mismatches(base: type = HttpToolsProtocol) -> list[str]:
+    """What of ``PROTOCOL_HOOKS`` the class ``base`` lacks or takes other arguments for (empty: all there)."""
+    wrong: list[str] = []
+    for name, params in PROTOCOL_HOOKS.items():
+        hook = getattr(base, name, None)
+        if not callable(hook):
+            wrong.append(f"{name}() is gone")
+            continue
+        try:
+            inspect.signature(hook).bind(None, *params)  # None: self
+        except TypeError:
+            wrong.append(f"{name}({', '.join(params)}) is now {name}{inspect.signature(hook)}")
+        except ValueError:  # no signature to read (a builtin): trust it
+            pass
+    return wrong
+
+
+def instance_mismatches(protocol: object) -> list[str]:
+    """What of ``PROTOCOL_ATTRIBUTES`` a protocol whose connection is made lacks (empty: all there)."""
+    return [f"no attribute {name!r}" for name in PROTOCOL_ATTRIBUTES if not hasattr(protocol, name)]
+
+
+def check_protocol(base: type = HttpToolsProtocol) -> None:
+    """ApplianceError, naming each difference, when ``base`` is not the protocol the bounds were written for."""
+    wrong = protocol_mismatches(base)
+    if wrong:
+        raise ApplianceError(
+            f"uvicorn {uvicorn.__version__}: {base.__module__}.{base.__qualname__} is not what the HTTP bounds subclass "
+            f"({'; '.join(wrong)}); install a uvicorn in the range pyproject.toml pins"
+        )
+
+
 def bounded_protocol(max_header_bytes: int, header_timeout_s: float, max_connections: int) -> type[HttpToolsProtocol]:
-    """An HttpToolsProtocol subclass with the given bounds (uvicorn takes the class as ``http=``)."""
+    """An HttpToolsProtocol subclass with the given bounds (uvicorn takes the class as ``http=``).
+
+    ApplianceError when the installed uvicorn's protocol lacks what the subclass relies on (:func:`check_protocol`).
+    """
+    check_protocol()
 
     class BoundedHttpToolsProtocol(HttpToolsProtocol):
         def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -121,6 +188,15 @@ def bounded_protocol(max_header_bytes: int, header_timeout_s: float, max_connect
                 return
             self._busy = True
             super().on_headers_complete()
+
+        # a refused request has no cycle to take its body or its end: uvicorn's would fail, and answer 400 after the 431
+        def on_body(self, body: bytes) -> None:
+            if not self._refused:
+                super().on_body(body)
+
+        def on_message_complete(self) -> None:
+            if not self._refused:
+                super().on_message_complete()
 
         def on_response_complete(self) -> None:
             self._busy = False
