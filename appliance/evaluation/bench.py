@@ -231,7 +231,7 @@ def _bench_coverage(cfg: ApplianceConfig, frames: list[np.ndarray], threads: int
 
     names = parse_coverages(list(names))  # the band first, as the baseline
     variants = {c: build_detector(with_overrides(cfg, detection={"coverage": c})) for c in names}
-    views = {c: getattr(d, "sections_per_frame", 0) for c, d in variants.items()}
+    views = {c: d.tiles_per_frame for c, d in variants.items()}
     times, boxes = _time_variants(variants, frames)
     result = _detect_header(frames, threads, cfg)
     for name, arr in times.items():
