@@ -34,6 +34,10 @@ class _Section(BaseModel):
 #: detection keys renamed, old name -> new: a file with the old one still loads, with a warning
 RENAMED_DETECTION_KEYS = {"sections_per_call": "tiles_per_call"}
 
+#: The key of a field's ``json_schema_extra`` that holds its example as TOML text: config/appliance.toml shows the
+#: example, commented out, in place of the key's default (an optional key, a list of tables).
+TOML_EXAMPLE = "toml_example"
+
 
 class ViewAim(NamedTuple):
     """Where one perspective view looks, degrees: its axis (yaw, pitch), its roll about it and its field of view."""
@@ -45,41 +49,93 @@ class ViewAim(NamedTuple):
 
 
 class DetectionConfig(_Section):
-    """The paper's crop / resize / sections scheme (Section III-A)."""
+    """Where people are looked for: the paper's crop / resize / sections scheme (Section III-A), and the views that
+    coverage adds."""
 
-    mode: Literal["proposed", "baseline"] = "proposed"
-    band_pitch_top: float = Field(40.0, gt=-90.0, le=90.0)
-    band_pitch_bottom: float = Field(-40.0, ge=-90.0, lt=90.0)
-    resize_width: int = Field(2880, ge=32, le=16384)
-    resize_height: int = Field(720, ge=32, le=8192)
-    sections: int = Field(6, ge=1, le=64)
-    section_width: int = Field(960, ge=32, le=16384)
-    section_stride: int = Field(480, ge=1, le=16384)
-    keep_fraction: float = Field(0.5, gt=0.0, le=1.0)
-    merge_iou: float = Field(0.5, gt=0.0, le=1.0)
-    parallel: Literal["auto", "batch", "threads", "sequential"] = "auto"
-    # Tiles one detector call takes (0: all): a tile is one picture the detector is given, a section of the
-    # band or one of coverage's perspective views. Fewer: the detector's time goes first to the tiles with
-    # people (vision.schedule), and every tile is still detected at least every scan_period_s (sooner when
-    # the calls are fast enough), those with tracks every track_period_s where they fit. (Formerly
-    # sections_per_call, which still loads, with a warning.)
-    tiles_per_call: int = Field(0, ge=0, le=64)
-    scan_period_s: float = Field(0.5, gt=0.0, le=60.0)
-    track_period_s: float = Field(0.2, gt=0.0, le=60.0)
-    # Where people are looked for: "band" (the sections above), "below" (also a ring of perspective
-    # views looking down and one of the nadir: drones, masts, ceilings), "sphere" (also the mirror ring
-    # looking up and the zenith). The rings: `views` views at view_pitch_deg (below; its negative above),
-    # view_fov_deg wide, view_size pixels square; the poles' views pole_fov_deg wide. Seen from above people
-    # lie radially around the nadir, and the model finds them only within about 25 degrees of upright
-    # (tools/pole_rotation_check.py), so each pole is looked at in pole_rotations views turned in equal
-    # steps, each keeping the people who stand upright in it (1: one view, for cameras nobody passes under).
-    coverage: Literal["band", "below", "sphere"] = "band"
-    views: int = Field(8, ge=3, le=32)
-    view_pitch_deg: float = Field(-40.0, ge=-80.0, le=-10.0)
-    view_fov_deg: float = Field(70.0, ge=20.0, le=120.0)
-    pole_fov_deg: float = Field(90.0, ge=20.0, le=150.0)
-    pole_rotations: int = Field(6, ge=1, le=12)
-    view_size: int = Field(416, ge=64, le=1280, multiple_of=32)
+    mode: Literal["proposed", "baseline"] = Field(
+        "proposed", description='"proposed": the paper\'s sections; "baseline": one detection on the whole band.'
+    )
+    band_pitch_top: float = Field(
+        40.0,
+        gt=-90.0,
+        le=90.0,
+        description="The top of the band kept for detection, in degrees of pitch (40 to -40: rows 200-520 of a 1280x720 frame).",
+    )
+    band_pitch_bottom: float = Field(
+        -40.0, ge=-90.0, lt=90.0, description="The bottom of the band kept for detection, in degrees of pitch."
+    )
+    resize_width: int = Field(
+        2880, ge=32, le=16384, description="The band is resized to this width before it is cut into sections (the paper: 2880x720)."
+    )
+    resize_height: int = Field(720, ge=32, le=8192, description="The height the band is resized to before it is cut into sections.")
+    sections: int = Field(6, ge=1, le=64, description="Number of overlapping sections; the last wraps around the seam.")
+    section_width: int = Field(960, ge=32, le=16384, description="A section's width, in resized pixels.")
+    section_stride: int = Field(480, ge=1, le=16384, description="The step from one section to the next, in resized pixels.")
+    keep_fraction: float = Field(
+        0.5, gt=0.0, le=1.0, description="A box is kept only if its center lies in this middle fraction of its section."
+    )
+    merge_iou: float = Field(
+        0.5, gt=0.0, le=1.0, description="IoU above which boxes from different sections are one person (NMS on the cylinder)."
+    )
+    parallel: Literal["auto", "batch", "threads", "sequential"] = Field(
+        "auto",
+        description=(
+            'How the sections run: "threads" (one single-threaded run per section, on all cores), "batch" (one batched run), '
+            '"sequential", or "auto" (the fastest measured: threads).'
+        ),
+    )
+    tiles_per_call: int = Field(
+        0,
+        ge=0,
+        le=64,
+        description=(
+            "Tiles one detector call takes (0: all). A tile is one picture the detector is given: a section of the band or one "
+            'of coverage\'s views (the band\'s six, then the views: 20 in all with "below", 34 with "sphere"). Fewer: each call '
+            "is cheaper, and the detector's time goes first to the tiles with tracks (vision.schedule); every tile is still "
+            "detected at least every scan_period_s, those with tracks every track_period_s where the calls fit. /stats shows "
+            "each tile's detection age (tile_age_s). Formerly sections_per_call, which still loads, with a warning."
+        ),
+    )
+    scan_period_s: float = Field(
+        0.5,
+        gt=0.0,
+        le=60.0,
+        description=(
+            "With tiles_per_call: every tile is detected at least every this many seconds (sooner when the calls are fast "
+            "enough), so a newcomer anywhere is found within that plus one call."
+        ),
+    )
+    track_period_s: float = Field(
+        0.2,
+        gt=0.0,
+        le=60.0,
+        description="With tiles_per_call: the tiles with tracks are detected every this many seconds, where the calls fit.",
+    )
+    coverage: Literal["band", "below", "sphere"] = Field(
+        "band",
+        description=(
+            'Where people are looked for: "band" (the sections above: a camera at chest height), "below" (also a ring of '
+            'perspective views looking down and one of the nadir: a drone, a mast, a ceiling), "sphere" (also the mirror ring '
+            "looking up and the zenith). Each view costs about as much as two sections."
+        ),
+    )
+    views: int = Field(8, ge=3, le=32, description='The number of views in each ring of "below" and "sphere".')
+    view_pitch_deg: float = Field(
+        -40.0, ge=-80.0, le=-10.0, description="The pitch of the ring looking down, degrees; the ring looking up is at its negative."
+    )
+    view_fov_deg: float = Field(70.0, ge=20.0, le=120.0, description="How wide the rings' views are, degrees (horizontal and vertical).")
+    pole_fov_deg: float = Field(90.0, ge=20.0, le=150.0, description="How wide the poles' views are (the nadir's, the zenith's), degrees.")
+    pole_rotations: int = Field(
+        6,
+        ge=1,
+        le=12,
+        description=(
+            "Seen from above people lie radially around the nadir (head outward), and the model finds them only within about "
+            "25 degrees of upright (tools/pole_rotation_check.py): each pole is looked at in this many views turned in equal "
+            "steps, each keeping the people upright in it (1: a single view, for cameras nobody passes under)."
+        ),
+    )
+    view_size: int = Field(416, ge=64, le=1280, multiple_of=32, description="The side of every view, pixels (square; a multiple of 32).")
 
     @model_validator(mode="before")
     @classmethod
@@ -135,70 +191,146 @@ class DetectionConfig(_Section):
 
 
 class DetectorConfig(_Section):
-    """The person detector behind the sections."""
+    """The person detector run on the sections and views."""
 
-    backend: Literal["auto", "yolox", "ultralytics", "motion"] = "auto"
-    model: str = "yolox_nano_416.onnx"
-    input_width: int = Field(416, ge=32, le=4096, multiple_of=32)
-    input_height: int = Field(320, ge=32, le=4096, multiple_of=32)
-    person_class: int = Field(0, ge=0)
-    score_threshold: float = Field(0.3, ge=0.0, le=1.0)
-    nms_iou: float = Field(0.45, gt=0.0, le=1.0)
-    threads: int = Field(0, ge=0, le=256)
-    min_box_height: float = Field(8.0, ge=0.0)
-    # Where inference runs: onnxruntime's CPU provider, its OpenVINO execution provider (Intel CPUs and
-    # GPUs; the onnxruntime-ep-openvino plugin), CUDA or TensorRT where installed; "auto" takes the
-    # first available of tensorrt, cuda, openvino, cpu. One that is missing logs one line and uses the CPU.
-    provider: Literal["cpu", "openvino", "cuda", "tensorrt", "auto"] = "cpu"
-    # OpenVINO's inference precision ("auto": the device's default; bf16 where the processor has AMX).
-    precision: Literal["auto", "fp32", "bf16", "fp16"] = "auto"
+    backend: Literal["auto", "yolox", "ultralytics", "motion"] = Field(
+        "auto",
+        description=(
+            '"yolox", "ultralytics", or "auto", which tells YOLOX and Ultralytics exports apart by their output layout; '
+            '"motion" is background subtraction (also the fallback when the model file is missing).'
+        ),
+    )
+    model: str = Field("yolox_nano_416.onnx", description="File name in the models folder, or a path.")
+    input_width: int = Field(
+        416,
+        ge=32,
+        le=4096,
+        multiple_of=32,
+        description="Model input width per section, pixels (a multiple of 32); 416x320 fits a 4:3 section without padding.",
+    )
+    input_height: int = Field(320, ge=32, le=4096, multiple_of=32, description="Model input height per section, pixels (a multiple of 32).")
+    person_class: int = Field(0, ge=0, description='Class index of "person" in the model\'s classes (COCO: 0).')
+    score_threshold: float = Field(0.3, ge=0.0, le=1.0, description="Minimum score of a box (YOLOX: objectness x class).")
+    nms_iou: float = Field(0.45, gt=0.0, le=1.0, description="IoU of the per-section NMS: boxes overlapping more are one.")
+    threads: int = Field(0, ge=0, le=256, description="onnxruntime threads; 0 = all cores available to the process.")
+    min_box_height: float = Field(8.0, ge=0.0, description="Boxes shorter than this many input-frame pixels are dropped.")
+    provider: Literal["cpu", "openvino", "cuda", "tensorrt", "auto"] = Field(
+        "cpu",
+        description=(
+            'Where inference runs: "cpu" (onnxruntime\'s CPU provider), "openvino" (its OpenVINO execution provider, for '
+            'Intel CPUs and GPUs: `pip install onnxruntime-ep-openvino`), "cuda", "tensorrt", or "auto" (the first of '
+            "tensorrt, cuda, openvino, cpu that is installed). One that is missing logs one line and uses the CPU."
+        ),
+    )
+    precision: Literal["auto", "fp32", "bf16", "fp16"] = Field(
+        "auto",
+        description=(
+            'OpenVINO\'s inference precision: "auto" (the device\'s default; bf16 where the processor has AMX), "fp32", "bf16", "fp16".'
+        ),
+    )
 
 
 class TrackerConfig(_Section):
     """DeepSORT's parameters (Wojke et al. 2017; the values of its reference application)."""
 
-    cylinder: bool = True
-    max_age: int = Field(30, ge=1, le=10000)
-    n_init: int = Field(3, ge=1, le=100)
-    max_iou_distance: float = Field(0.7, gt=0.0, le=1.0)
-    max_cosine_distance: float = Field(0.2, gt=0.0, le=2.0)
-    nn_budget: int = Field(100, ge=1, le=10000)
-    gate_position_only: bool = False
-    std_weight_position: float = Field(1.0 / 20, gt=0.0, le=10.0)
-    std_weight_velocity: float = Field(1.0 / 160, gt=0.0, le=10.0)
-    reid_skip_unambiguous: bool = True
-    reid_refresh_frames: int = Field(10, ge=1, le=10000)
-    # Beyond this pitch (degrees, up or down) a track keeps its state in a chart of its own, the sphere turned
-    # to put it at the centre, instead of in panorama pixels that stretch without bound toward a pole (90: never).
-    chart_beyond_deg: float = Field(50.0, ge=10.0, le=90.0)
+    cylinder: bool = Field(
+        True,
+        description=(
+            "Track on the cylinder: Kalman innovation, gate and IoU take the short way across the seam; false is plain "
+            "DeepSORT on the image (the paper's baseline)."
+        ),
+    )
+    max_age: int = Field(30, ge=1, le=10000, description="Frames a confirmed track survives without a detection.")
+    n_init: int = Field(3, ge=1, le=100, description="Hits before a track is confirmed.")
+    max_iou_distance: float = Field(0.7, gt=0.0, le=1.0, description="IoU stage: pairs with 1 - IoU above this are not matched.")
+    max_cosine_distance: float = Field(
+        0.2, gt=0.0, le=2.0, description="Appearance stage: pairs with cosine distance above this are not matched."
+    )
+    nn_budget: int = Field(100, ge=1, le=10000, description="Appearance stage: the gallery size per track (embeddings kept).")
+    gate_position_only: bool = Field(
+        False, description="Gate on position only (2 degrees of freedom) instead of position, aspect and height (4)."
+    )
+    std_weight_position: float = Field(
+        1.0 / 20, gt=0.0, le=10.0, description="Kalman position noise, relative to the box height (DeepSORT's 1/20)."
+    )
+    std_weight_velocity: float = Field(
+        1.0 / 160, gt=0.0, le=10.0, description="Kalman velocity noise, relative to the box height (DeepSORT's 1/160)."
+    )
+    reid_skip_unambiguous: bool = Field(
+        True, description="Skip the re-id embedding of a detection whose match is certain anyway (see reid_refresh_frames)."
+    )
+    reid_refresh_frames: int = Field(
+        10,
+        ge=1,
+        le=10000,
+        description="With reid_skip_unambiguous: each track's gallery is still refreshed at least every this many frames.",
+    )
+    chart_beyond_deg: float = Field(
+        50.0,
+        ge=10.0,
+        le=90.0,
+        description=(
+            "Beyond this pitch (degrees, up or down) a track keeps its state in a chart of its own: the sphere turned to put "
+            "the track at its centre, where a person walking under the camera moves smoothly instead of crossing every yaw "
+            "of the panorama, whose pixels stretch without bound toward a pole (90: never). Back in the panorama 5 degrees "
+            "inside."
+        ),
+    )
 
 
 class ReidConfig(_Section):
     """The appearance embedder."""
 
-    enabled: bool = True
-    model: str = "person-reidentification-retail-0288.onnx"
-    sessions: int = Field(0, ge=0, le=64)
-    max_crops_per_frame: int = Field(8, ge=0, le=1000)
-    # Where the embedder runs: "detector" (wherever detector.provider puts the detector, at its precision)
-    # or a provider of its own, as detector.provider; one that is missing logs one line and uses the CPU.
-    provider: Literal["detector", "cpu", "openvino", "cuda", "tensorrt", "auto"] = "detector"
-    # A box centred beyond this pitch (degrees, up or down) is cropped from a perspective view fitted to
-    # it rather than from the panorama, which stretches people sideways there (90: never).
-    perspective_beyond_deg: float = Field(45.0, ge=0.0, le=90.0)
+    enabled: bool = Field(True, description="Appearance embeddings for the matching cascade; false tracks on motion and IoU only.")
+    model: str = Field(
+        "person-reidentification-retail-0288.onnx",
+        description="person-reidentification-retail-0288.onnx (fast) or -0287.onnx (larger, more accurate).",
+    )
+    sessions: int = Field(
+        0, ge=0, le=64, description="Parallel onnxruntime sessions for crops (the models take one crop at a time); 0 = one per core."
+    )
+    max_crops_per_frame: int = Field(
+        8, ge=0, le=1000, description="At most this many crops are embedded per frame, the most ambiguous first; 0 = no cap."
+    )
+    provider: Literal["detector", "cpu", "openvino", "cuda", "tensorrt", "auto"] = Field(
+        "detector",
+        description=(
+            'Where the embedder runs: "detector" (wherever detector.provider puts the detector, at its precision) or a '
+            "provider of its own (cpu, openvino, cuda, tensorrt, auto, as detector.provider); a missing one logs one line "
+            "and uses the CPU."
+        ),
+    )
+    perspective_beyond_deg: float = Field(
+        45.0,
+        ge=0.0,
+        le=90.0,
+        description=(
+            "A box centred beyond this pitch (degrees, up or down: below or above the band) is cropped from a perspective "
+            "view fitted to it, not from the panorama, which stretches people sideways there (90: never)."
+        ),
+    )
 
 
 class SourceConfig(_Section):
     """Where frames come from."""
 
-    # "auto": $APPLIANCE_MEDIA or the shared meeting clip if present, else the built-in synthetic scene;
-    # a video file or image folder; "synthetic".
-    uri: str = "auto"
-    paced: bool = True
-    loop: bool = True
+    uri: str = Field(
+        "auto",
+        description=(
+            '"auto": $APPLIANCE_MEDIA or ../shared/media/app360_meeting.mp4 if present, else the built-in synthetic '
+            '360-degree scene; or a video file, an image folder, "synthetic".'
+        ),
+    )
+    paced: bool = Field(True, description="Files: deliver frames at the file's frame rate, as a camera would.")
+    loop: bool = Field(True, description="Files: start over at the end.")
     # A backoff too small to sleep on spins the CPU and floods the log: at least 10 ms.
-    reconnect_initial_s: float = Field(0.5, ge=0.01, le=60.0)
-    reconnect_max_s: float = Field(10.0, ge=0.01, le=600.0)
+    reconnect_initial_s: float = Field(
+        0.5,
+        ge=0.01,
+        le=60.0,
+        description="When the source fails: first retry after this many seconds (at least 0.01), doubling up to reconnect_max_s.",
+    )
+    reconnect_max_s: float = Field(10.0, ge=0.01, le=600.0, description="The longest wait between two retries, seconds.")
 
     @model_validator(mode="after")
     def _check_backoff(self):
@@ -208,59 +340,111 @@ class SourceConfig(_Section):
 
 
 class StitchConfig(_Section):
-    """Dual-fisheye cameras: the profile (a shipped name, see `appliance cameras`, or a .toml path) and the equirect size."""
+    """Dual-fisheye cameras: how the two lenses become one equirectangular panorama."""
 
-    profile: str = ""
-    equirect_size: str = Field("", pattern=r"^(\d+x\d+)?$")
-    blend: bool = True
-    # Move each seam, within the lenses' overlap, away from the people being tracked.
-    place_seams: bool = True
-    # How often the daemon measures the seams' agreement (seconds; 0: never), and the misalignment at
-    # both seams (degrees) that marks the camera as knocked out of calibration in /health.
-    seam_check_s: float = Field(60.0, ge=0.0, le=86400.0)
-    seam_alarm_deg: float = Field(1.5, gt=0.0, le=45.0)
-    # When both seams are misaligned, recalibrate in the background from recalibrate_frames live frames
-    # (a second apart; as `appliance calibrate` does, on the seams' low-priority thread) and stitch with the
-    # result when its seams agree within the alarm; it is also written to calibrated_profile (a .toml path)
-    # when one is given, so that a restart can start from it. A fit that does not help waits 10 checks.
-    recalibrate: bool = False
-    recalibrate_frames: int = Field(3, ge=1, le=30)
-    calibrated_profile: str = Field("", pattern=r"^$|\.toml$")
+    profile: str = Field(
+        "",
+        description=(
+            "Camera profile of a dual-fisheye source (a shipped name: generic-dfe, theta-s, gear360, see `appliance "
+            'cameras`; or a path to a .toml); "" or an equirect profile (theta-v) for equirectangular input.'
+        ),
+    )
+    equirect_size: str = Field("", pattern=r"^(\d+x\d+)?$", description='Stitched size "WxH"; "" = 2H x H of the input.')
+    blend: bool = Field(True, description="Feather the band both lenses see (false: nearest lens only, faster).")
+    place_seams: bool = Field(True, description="Move each seam, within the lenses' overlap, away from the people being tracked.")
+    seam_check_s: float = Field(
+        60.0,
+        ge=0.0,
+        le=86400.0,
+        description="Measure how well the two lenses agree at the seams every this many seconds (0: never).",
+    )
+    seam_alarm_deg: float = Field(
+        1.5,
+        gt=0.0,
+        le=45.0,
+        description=(
+            "With both seams off by more than this many degrees, /health says the camera needs calibrating (a near object "
+            "alone spoils one seam's figure, not both)."
+        ),
+    )
+    recalibrate: bool = Field(
+        False,
+        description=(
+            "When both seams are off by more than seam_alarm_deg, recalibrate in the background: fit the profile again on "
+            "recalibrate_frames live frames (a second apart, as `appliance calibrate` does, on the seams' thread: some "
+            "seconds of one core) and stitch with the fit when its seams agree within seam_alarm_deg. A fit that does not "
+            "help waits 10 checks."
+        ),
+    )
+    recalibrate_frames: int = Field(3, ge=1, le=30, description="The live frames a recalibration fits the profile on, a second apart.")
+    calibrated_profile: str = Field(
+        "",
+        pattern=r"^$|\.toml$",
+        description=(
+            "A .toml path the recalibrated fit is written to (e.g. in the unit's StateDirectory; point stitch.profile at it "
+            'to start from it after a restart); "" = not written.'
+        ),
+    )
 
 
 class PipelineConfig(_Section):
     """The real-time loop."""
 
-    # At most this many frames per second; 0: every frame the camera gives.
-    target_fps: float = Field(0.0, ge=0.0, le=240.0)
-    # "async": every frame is tracked (camera rotation, Kalman prediction, publication) and the
-    # detector and re-id run on a worker of their own on the newest frame they can take; each result
-    # is applied to the tracks as they were at its frame and carried forward (a delayed measurement).
-    # "inline": the loop detects itself, every k-th frame when detection does not fit the budget.
-    detection: Literal["async", "inline"] = "async"
-    max_detect_interval: int = Field(6, ge=1, le=120)
-    # async: a result more than this many frames late is dropped (and counted) rather than replayed.
-    max_detection_lag: int = Field(90, ge=1, le=10000)
-    # A new frame is waited for this long before the loop reports the camera as stalled.
-    stall_s: float = Field(2.0, gt=0.0, le=600.0)
-    # Niceness of the processing threads: the API answers first, the pipeline takes the rest.
-    nice: int = Field(5, ge=0, le=19)
+    detection: Literal["async", "inline"] = Field(
+        "async",
+        description=(
+            '"async" (default): every camera frame is tracked - the camera\'s rotation, the Kalman prediction, publication '
+            "- and detection with re-id runs on a worker of its own on the newest frame it can take. Its result, for a "
+            "frame some frames back, is applied to the tracks as they were at that frame and carried forward to the "
+            'present (a delayed measurement). "inline": the loop detects itself, within a frame-time budget of 1000 / fps '
+            "ms: when detection does not fit, every k-th frame (k up to max_detect_interval), carrying the tracks on the "
+            "prediction in between."
+        ),
+    )
+    target_fps: float = Field(
+        0.0,
+        ge=0.0,
+        le=240.0,
+        description=(
+            "At most this many frames per second (a faster camera's extra frames are skipped and counted); 0 = every frame "
+            "the camera gives."
+        ),
+    )
+    max_detect_interval: int = Field(
+        6, ge=1, le=120, description="inline: the largest k, detecting every k-th frame when detection does not fit the budget."
+    )
+    max_detection_lag: int = Field(
+        90, ge=1, le=10000, description="async: a result more than this many frames late is dropped (and counted), not replayed."
+    )
+    stall_s: float = Field(2.0, gt=0.0, le=600.0, description="No new frame for this many seconds: /health reports the camera as stalled.")
+    nice: int = Field(
+        5,
+        ge=0,
+        le=19,
+        description="Niceness of the processing threads (0-19): API requests are answered first, the pipeline takes the rest of the CPU.",
+    )
 
 
 class MountConfig(_Section):
-    """How the camera is mounted; frames are turned upright before anything else sees them.
+    """How the camera is mounted. Frames are turned upright before anything else sees them, so that people stand upright
+    in the band; yaw_deg, pitch_deg and roll_deg add a tilt on top, e.g. a leaning mast: the camera's orientation in the
+    robot's frame."""
 
-    ``inverted``: hung upside down (under a drone, from a ceiling). yaw/pitch/roll (degrees) add a
-    tilt on top, e.g. a mast that leans: the camera's orientation in the robot's frame.
-    """
-
-    orientation: Literal["upright", "inverted"] = "upright"
-    yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
-    pitch_deg: float = Field(0.0, ge=-90.0, le=90.0)
-    roll_deg: float = Field(0.0, ge=-180.0, le=180.0)
-    # The lens centre's height above the floor, metres: where each person stands is found from it
-    # (``ground`` on each track). 0: unknown, no positions.
-    height_m: float = Field(0.0, ge=0.0, le=500.0)
+    orientation: Literal["upright", "inverted"] = Field(
+        "upright", description='"upright", or "inverted" (hung upside down: under a drone or from a ceiling).'
+    )
+    yaw_deg: float = Field(0.0, ge=-180.0, le=180.0, description="The tilt's yaw, degrees.")
+    pitch_deg: float = Field(0.0, ge=-90.0, le=90.0, description="The tilt's pitch, degrees.")
+    roll_deg: float = Field(0.0, ge=-180.0, le=180.0, description="The tilt's roll, degrees.")
+    height_m: float = Field(
+        0.0,
+        ge=0.0,
+        le=500.0,
+        description=(
+            "The lens centre's height above the floor, metres (a robot 1.0, a table 0.8, a mast 4): with it each track says "
+            "where the person stands (its ground). 0 = unknown: no positions, no floor zones."
+        ),
+    )
 
     @property
     def is_upright(self) -> bool:
@@ -270,33 +454,71 @@ class MountConfig(_Section):
 class EgoConfig(_Section):
     """The camera's own rotation between frames (a robot or drone that turns), and tracking through it."""
 
-    # Carry every track through the camera's rotation before association (false: the static-camera baseline).
-    enabled: bool = True
-    # Estimate the rotation from the images (sparse features on a downscaled panorama, a robust fit).
-    estimate: bool = True
-    # A heading pushed to POST /ego is used instead of the image estimate while it is at most this old.
-    external_max_age_s: float = Field(0.5, gt=0.0, le=60.0)
-    # The estimator's grey work image width and corner count: cost against accuracy.
-    work_width: int = Field(320, ge=64, le=2048)
-    max_features: int = Field(120, ge=20, le=2000)
-    # Points beyond this pitch are not used (the panorama stretches them).
-    pole_limit_deg: float = Field(65.0, ge=20.0, le=85.0)
+    enabled: bool = Field(
+        True,
+        description=(
+            "Carry every track through the camera's rotation before association, so that the Kalman filter models people's "
+            "own motion; false is the static-camera baseline."
+        ),
+    )
+    estimate: bool = Field(
+        True,
+        description=(
+            "Estimate the rotation from the images (sparse features tracked on a downscaled panorama, a robust rotation "
+            "fit; unreliable frames count as no rotation)."
+        ),
+    )
+    external_max_age_s: float = Field(
+        0.5,
+        gt=0.0,
+        le=60.0,
+        description=(
+            "A heading pushed to POST /ego (yaw/pitch/roll) replaces the image estimate while it is at most this many seconds old."
+        ),
+    )
+    work_width: int = Field(
+        320, ge=64, le=2048, description="The width of the estimator's grey work image, pixels (cost against accuracy)."
+    )
+    max_features: int = Field(120, ge=20, le=2000, description="The estimator's corner count (cost against accuracy).")
+    pole_limit_deg: float = Field(
+        65.0, ge=20.0, le=85.0, description="Points beyond this pitch (degrees) are not used: the panorama stretches them."
+    )
 
 
 class GroundConfig(_Section):
-    """Where each person stands on the floor (mount.height_m set): from the feet, or the head where the feet are hidden."""
+    """Where people stand (mount.height_m set): from the feet, or the head where the feet are hidden."""
 
-    # A person's nominal height and its spread (adults), for the distance from the top of the head.
-    person_height_m: float = Field(1.7, gt=0.3, le=3.0)
-    person_height_std_m: float = Field(0.12, ge=0.01, le=1.0)
-    # Half a person's depth: the box's lowest direction is the near edge of the feet, not their middle.
-    person_radius_m: float = Field(0.15, ge=0.0, le=1.0)
-    # The standard deviation of a box edge's direction, degrees (the detector's noise, after the tracker's smoothing).
-    edge_std_deg: float = Field(0.6, gt=0.0, le=10.0)
-    # No position beyond this distance (metres): near the horizon a foot point says little.
-    max_distance_m: float = Field(30.0, gt=0.0, le=1000.0)
-    # The floor filter's process noise: how hard a person may accelerate (m/s^2).
-    accel_std: float = Field(2.0, gt=0.0, le=50.0)
+    person_height_m: float = Field(
+        1.7, gt=0.3, le=3.0, description="A person's nominal height, metres (adults), for the distance from the top of the head."
+    )
+    person_height_std_m: float = Field(0.12, ge=0.01, le=1.0, description="The spread of people's heights, metres.")
+    person_radius_m: float = Field(
+        0.15,
+        ge=0.0,
+        le=1.0,
+        description="Half a person's depth, metres: the box's lowest point is the near edge of the feet, not their middle.",
+    )
+    edge_std_deg: float = Field(
+        0.6,
+        gt=0.0,
+        le=10.0,
+        description=(
+            "The angular noise of a box edge, degrees (the detector's, after the tracker's smoothing): what each position's "
+            "uncertainty_m is computed from."
+        ),
+    )
+    max_distance_m: float = Field(
+        30.0,
+        gt=0.0,
+        le=1000.0,
+        description=(
+            "No position beyond this distance, metres: toward the horizon a foot point says little (the error grows with "
+            "the distance's square)."
+        ),
+    )
+    accel_std: float = Field(
+        2.0, gt=0.0, le=50.0, description="How hard a person may accelerate (m/s^2): the floor filter's process noise."
+    )
 
 
 def _check_name(name: str) -> str:
@@ -313,24 +535,37 @@ def _check_range(r: tuple[float, float] | None, lo: float, hi: float, what: str)
 
 
 class ZoneConfig(_Section):
-    """A place: a sector on the sphere (yaw_deg, optionally pitch_deg) or a polygon on the floor (polygon_m).
+    """A zone: a sector of the sphere (yaw_deg, optionally pitch_deg) or a polygon on the floor (polygon_m). A person is in
+    a sector by the direction of their feet (the box's bottom centre) and in a polygon by where they stand."""
 
-    A person is in a sector by the direction of their feet (the box's bottom centre) and in a polygon by
-    where they stand. ``frame = "world"`` holds the zone still in the world while the camera turns.
-    """
-
-    name: str
-    # [from, to], clockwise (yaw grows to the right) from `from` to `to`; may wrap past +-180 (e.g. [170, -170]).
-    yaw_deg: tuple[float, float] | None = None
-    # [low, high]; default: every pitch.
-    pitch_deg: tuple[float, float] | None = None
-    # Corners [x, y] in metres (x forward at yaw 0, y left); needs mount.height_m.
-    polygon_m: list[tuple[float, float]] | None = None
-    frame: Literal["world", "camera"] = "world"
-    # Frames a person must be in (or out) before they count as entered (or left): a box's jitter on the edge is not an event.
-    inertia: int = Field(3, ge=1, le=1000)
-    # A loiter event once a person has stayed this long (seconds; 0: none).
-    loiter_s: float = Field(0.0, ge=0.0, le=86400.0)
+    name: str = Field(
+        description="The zone's name: letters, digits, '_' and '-' only (it is part of MQTT topics), unique among zones and tripwires."
+    )
+    yaw_deg: tuple[float, float] | None = Field(
+        None,
+        description="A sector: [from, to] degrees, clockwise (yaw grows to the right); may wrap past +-180 (e.g. [170, -170]).",
+    )
+    pitch_deg: tuple[float, float] | None = Field(
+        None, description="With yaw_deg: [low, high] degrees, by the feet's direction; default: every pitch."
+    )
+    polygon_m: list[tuple[float, float]] | None = Field(
+        None, description="A floor polygon instead: its corners [x, y] in metres (x forward at yaw 0, y left); needs mount.height_m."
+    )
+    frame: Literal["world", "camera"] = Field(
+        "world", description='"world" (held still in the world while the camera turns) or "camera" (still in the picture).'
+    )
+    inertia: int = Field(
+        3,
+        ge=1,
+        le=1000,
+        description=(
+            "Frames a person must be inside (or outside) before they count as entered (or left): a box's jitter on the "
+            "edge is not an event."
+        ),
+    )
+    loiter_s: float = Field(
+        0.0, ge=0.0, le=86400.0, description="A loiter event once a person has stayed this many seconds inside (0: none)."
+    )
 
     @model_validator(mode="after")
     def _check(self):
@@ -349,20 +584,28 @@ class ZoneConfig(_Section):
 
 
 class TripwireConfig(_Section):
-    """A line people cross: a segment on the floor (from_m -> to_m) or a bearing (yaw_deg, a ray from the camera).
+    """A tripwire: a line people cross, a segment on the floor (from_m -> to_m) or a bearing (yaw_deg, a ray from the
+    camera)."""
 
-    ``direction``: which crossings count, as seen looking along the line (from from_m to to_m, or outward
-    along the bearing): "left_to_right", "right_to_left" or "both". On a bearing, left to right is yaw growing.
-    """
-
-    name: str
-    from_m: tuple[float, float] | None = None
-    to_m: tuple[float, float] | None = None
-    yaw_deg: float | None = Field(None, ge=-360.0, le=360.0)
-    frame: Literal["world", "camera"] = "world"
-    direction: Literal["both", "left_to_right", "right_to_left"] = "both"
-    # Frames a person must stay on the new side before the crossing counts.
-    inertia: int = Field(3, ge=1, le=1000)
+    name: str = Field(
+        description="The tripwire's name: letters, digits, '_' and '-' only (it is part of MQTT topics), unique among zones and tripwires."
+    )
+    from_m: tuple[float, float] | None = Field(
+        None, description="A floor segment's start [x, y], metres (as a zone's polygon_m); needs mount.height_m."
+    )
+    to_m: tuple[float, float] | None = Field(None, description="The floor segment's end [x, y], metres.")
+    yaw_deg: float | None = Field(None, ge=-360.0, le=360.0, description="A bearing instead, degrees: a ray from the camera.")
+    frame: Literal["world", "camera"] = Field(
+        "world", description='"world" (held still in the world while the camera turns) or "camera" (still in the picture).'
+    )
+    direction: Literal["both", "left_to_right", "right_to_left"] = Field(
+        "both",
+        description=(
+            'Which crossings count, looking along the line (from from_m to to_m, or outward along the bearing): "both", '
+            '"left_to_right" or "right_to_left". On a bearing, left to right is yaw growing.'
+        ),
+    )
+    inertia: int = Field(3, ge=1, le=1000, description="Frames a person must stay on the new side before the crossing counts.")
 
     @model_validator(mode="after")
     def _check(self):
@@ -376,14 +619,18 @@ class TripwireConfig(_Section):
 
 
 class PrivacySector(_Section):
-    """A piece of the sphere filled solid in every picture that leaves the appliance."""
+    """A sector: a piece of the sphere filled solid in every picture that leaves the appliance."""
 
-    # [from, to] clockwise, may wrap past +-180; pitch_deg [low, high] (default: top to bottom).
-    yaw_deg: tuple[float, float]
-    pitch_deg: tuple[float, float] = (-90.0, 90.0)
-    frame: Literal["world", "camera"] = "world"
-    # Also drop the people inside from tracking (the neighbour's window), not only their pixels.
-    ignore: bool = False
+    yaw_deg: tuple[float, float] = Field(description="[from, to] clockwise, degrees; may wrap past +-180.")
+    pitch_deg: tuple[float, float] = Field((-90.0, 90.0), description="[low, high], degrees (default: top to bottom).")
+    frame: Literal["world", "camera"] = Field(
+        "world",
+        description=(
+            '"world" (still in the world while the camera turns, placed by the camera\'s orientation: estimated, or pushed '
+            'to POST /ego) or "camera" (still in the picture).'
+        ),
+    )
+    ignore: bool = Field(False, description="Also drop the people inside from tracking (the neighbour's window), not only their pixels.")
 
     @model_validator(mode="after")
     def _check(self):
@@ -394,98 +641,194 @@ class PrivacySector(_Section):
         return self
 
 
-class PrivacyConfig(_Section):
-    """Masks burnt into every picture: sectors of the sphere, and optionally every tracked person."""
+_SECTORS_EXAMPLE = """\
+[[privacy.sectors]]   # a neighbour's window, 30 to 75 degrees right of the heading at start
+yaw_deg = [30.0, 75.0]
+pitch_deg = [-10.0, 45.0]
+[[privacy.sectors]]   # the robot's own body: behind and below the camera, across the seam
+yaw_deg = [150.0, -150.0]
+pitch_deg = [-90.0, -45.0]
+frame = "camera"
+ignore = true
+"""
 
-    sectors: list[PrivacySector] = []
-    # Pixelate every tracked person in every picture (the tracks are still published).
-    blur_people: bool = False
-    # World sectors are widened by this margin plus the heading's uncertainty; when the heading is
-    # less sure than max_uncertainty_deg, the whole picture is masked rather than risk showing a sector.
-    margin_deg: float = Field(2.0, ge=0.0, le=45.0)
-    max_uncertainty_deg: float = Field(15.0, gt=0.0, le=180.0)
-    color: tuple[Annotated[int, Field(ge=0, le=255)], Annotated[int, Field(ge=0, le=255)], Annotated[int, Field(ge=0, le=255)]] = (
-        0,
-        0,
-        0,
-    )  # BGR
+
+class PrivacyConfig(_Section):
+    """Masks burnt into every picture that leaves the appliance (/snapshot.jpg, raw too, the views, the thumbnails, both
+    MJPEG streams and the command line's drawn outputs): pieces of the sphere filled solid with color, and optionally every
+    tracked person pixelated. The tracks themselves are still published (a sector's ignore = true drops them too)."""
+
+    sectors: list[PrivacySector] = Field(
+        [],
+        description="Pieces of the sphere filled solid with color, each a [[privacy.sectors]] table after the keys of [privacy].",
+        json_schema_extra={TOML_EXAMPLE: _SECTORS_EXAMPLE},
+    )
+    blur_people: bool = Field(False, description="Pixelate every tracked person's box in every picture as well.")
+    margin_deg: float = Field(
+        2.0,
+        ge=0.0,
+        le=45.0,
+        description="World sectors are widened by this margin plus how unsure the camera's heading is, degrees.",
+    )
+    max_uncertainty_deg: float = Field(
+        15.0,
+        gt=0.0,
+        le=180.0,
+        description=(
+            "When the camera's heading is more unsure than this (degrees), the whole picture is filled rather than risk showing a sector."
+        ),
+    )
+    color: tuple[Annotated[int, Field(ge=0, le=255)], Annotated[int, Field(ge=0, le=255)], Annotated[int, Field(ge=0, le=255)]] = Field(
+        (0, 0, 0), description="The colour the sectors are filled with, [blue, green, red] (0-255)."
+    )
 
 
 class ServerConfig(_Section):
-    host: str = "127.0.0.1"
-    port: int = Field(8080, ge=0, le=65535)
-    # Bearer token required on every data endpoint when set. Better kept out of this file:
-    # token_file (readable by the service only), a systemd credential named "token"
-    # ($CREDENTIALS_DIRECTORY/token), or $APPLIANCE_TOKEN; the first found wins, this key last.
-    token: str = ""
-    token_file: str = ""
-    # Host names the API answers to besides the loopback names and `host` (DNS rebinding);
-    # "*" answers to any (a camera on a LAN reached by several names).
-    allowed_hosts: list[str] = []
-    # Web origins (scheme://host:port) whose pages may open the WebSocket besides the API's own.
-    allowed_origins: list[str] = []
-    # The OpenAPI pages /docs and /redoc load their scripts from a public CDN: off unless asked for.
-    docs: bool = False
-    ws_queue: int = Field(8, ge=1, le=1000)
-    snapshot_quality: int = Field(80, ge=10, le=100)
-    # Connections served at once (more get 503) and how long an idle keep-alive connection is kept.
-    limit_concurrency: int = Field(256, ge=8, le=65536)
-    keep_alive_s: float = Field(5.0, gt=0.0, le=300.0)
-    # A request's header block: at most this many bytes, complete within this many seconds (slowloris).
-    max_header_bytes: int = Field(16384, ge=1024, le=1048576)
-    header_timeout_s: float = Field(10.0, gt=0.0, le=300.0)
+    """The HTTP API: the dashboard, the REST endpoints and the WebSocket."""
+
+    host: str = Field("127.0.0.1", description='The address served: loopback only by default; "0.0.0.0" serves the network.')
+    port: int = Field(8080, ge=0, le=65535, description="The TCP port served.")
+    token: str = Field(
+        "",
+        description=(
+            'When a token is set, every data endpoint needs "Authorization: Bearer <token>" (or ?token=; the dashboard page '
+            "and its scripts stay public). Keep it out of this file: token_file (a file readable by the service only), a "
+            'systemd credential named "token" (LoadCredential=, read from $CREDENTIALS_DIRECTORY/token), or '
+            "$APPLIANCE_TOKEN; the first found wins, `token` last."
+        ),
+    )
+    token_file: str = Field("", description="A file with the token in it, readable by the service only (see token).")
+    allowed_hosts: list[str] = Field(
+        [],
+        description=(
+            'Host names answered besides the loopback names and `host` (a guard against DNS rebinding); ["*"] answers to '
+            "any name (a camera on a LAN reached by several names)."
+        ),
+    )
+    allowed_origins: list[str] = Field(
+        [], description='Web origins ("http://host:port") whose pages may open the WebSocket, besides the API\'s own.'
+    )
+    docs: bool = Field(
+        False,
+        description=(
+            "/docs and /redoc (the OpenAPI pages) load their scripts from a public CDN: off by default (/openapi.json always works)."
+        ),
+    )
+    ws_queue: int = Field(
+        8, ge=1, le=1000, description="Updates queued per WebSocket client; a client that falls further behind loses the oldest."
+    )
+    snapshot_quality: int = Field(80, ge=10, le=100, description="JPEG quality of /snapshot.jpg.")
+    limit_concurrency: int = Field(256, ge=8, le=65536, description="Connections served at once (more get 503).")
+    keep_alive_s: float = Field(5.0, gt=0.0, le=300.0, description="How long an idle keep-alive connection is kept, seconds.")
+    max_header_bytes: int = Field(
+        16384,
+        ge=1024,
+        le=1048576,
+        description="A request's headers: at most this many bytes, or the connection is closed (huge headers cost memory).",
+    )
+    header_timeout_s: float = Field(
+        10.0,
+        gt=0.0,
+        le=300.0,
+        description=(
+            "A request's headers must be complete within this many seconds, or the connection is closed (trickled "
+            "headers, slowloris, cost sockets)."
+        ),
+    )
 
 
 class ViewsConfig(_Section):
-    """Virtual cameras: perspective views of the sphere (/view.jpg, /tracks/{id}/view.jpg) and MJPEG streams."""
+    """Virtual cameras: perspective views of the sphere, GET /view.jpg?yaw=&pitch=&fov=&w=&h= and /tracks/{id}/view.jpg,
+    and the MJPEG streams /stream.mjpeg (the annotated panorama) and /tracks/{id}/stream.mjpeg (a follow view)."""
 
-    # Streams open at once (more get 503): each costs a render and a JPEG per frame it sends.
-    max_streams: int = Field(4, ge=0, le=64)
-    stream_fps: float = Field(10.0, gt=0.0, le=60.0)
-    max_width: int = Field(1920, ge=16, le=4096)
-    max_height: int = Field(1080, ge=16, le=4096)
-    jpeg_quality: int = Field(80, ge=10, le=100)
-    # A follow view keeps the last bearing this long after its person was lost, and says so.
-    hold_s: float = Field(2.0, ge=0.0, le=60.0)
-    # Pictures (views, thumbnails, snapshots, stream frames) are made on this many threads at this nice
-    # value, below the processing loop's; at most render_queue more wait, the rest get 503 + Retry-After.
-    render_workers: int = Field(2, ge=1, le=16)
-    render_queue: int = Field(8, ge=0, le=256)
-    render_nice: int = Field(10, ge=0, le=19)
+    max_streams: int = Field(
+        4, ge=0, le=64, description="Streams open at once (more get 503): each costs a render and a JPEG per frame it sends."
+    )
+    stream_fps: float = Field(10.0, gt=0.0, le=60.0, description="The frames per second each stream is sent.")
+    max_width: int = Field(1920, ge=16, le=4096, description="The widest view asked for, pixels (a wider one is a 422).")
+    max_height: int = Field(1080, ge=16, le=4096, description="The tallest view asked for, pixels (a taller one is a 422).")
+    jpeg_quality: int = Field(80, ge=10, le=100, description="JPEG quality of the views and the streams.")
+    hold_s: float = Field(
+        2.0,
+        ge=0.0,
+        le=60.0,
+        description="A follow view holds the last bearing this many seconds after its person is lost, and says so.",
+    )
+    render_workers: int = Field(
+        2,
+        ge=1,
+        le=16,
+        description=(
+            "Every picture (views, thumbnails, /snapshot.jpg, stream frames) is made on this many threads; the same "
+            "picture of the same frame is made once, however many ask for it."
+        ),
+    )
+    render_queue: int = Field(
+        8,
+        ge=0,
+        le=256,
+        description="At most this many more pictures wait for a thread; the rest are answered 503 with Retry-After.",
+    )
+    render_nice: int = Field(
+        10,
+        ge=0,
+        le=19,
+        description="The niceness of the picture threads: below the processing loop's pipeline.nice, so that views never starve it.",
+    )
 
 
 class MqttConfig(_Section):
-    """Publishing to an MQTT broker: tracks, events, stats, availability, Home Assistant discovery."""
+    """Publishing to an MQTT broker (off by default). Topics: <topic_prefix>/<device>/tracks (every update, the /tracks
+    JSON, tracks_qos), events (new, lost, crossed_seam, each once, with an event_id; events_qos), stats (every stats_s
+    seconds), occupancy (the number of people, retained, on change) and available ("online"; "offline" retained, also as
+    the last will); and Home Assistant discovery. Publishing never waits on the broker: while it is away the loop goes on,
+    events are kept (at most max_pending_events, the oldest dropped and counted) and sent after reconnecting."""
 
-    enabled: bool = False
-    host: str = Field("127.0.0.1", min_length=1)
-    port: int = Field(1883, ge=1, le=65535)
-    protocol: Literal["5", "3.1.1"] = "5"
-    # "" = "appliance-<device>"
-    client_id: str = ""
-    # Topics are <topic_prefix>/<device>/{tracks,events,stats,available,occupancy}; device "" = the host name.
-    topic_prefix: str = Field("appliance", pattern=r"^[^#+]+$")
-    device: str = Field("", pattern=r"^[A-Za-z0-9_-]*$")
-    # The password is better kept in password_file (or $APPLIANCE_MQTT_PASSWORD) than here.
-    username: str = ""
-    password: str = ""
-    password_file: str = ""
-    tls: bool = False
-    ca_file: str = ""
-    cert_file: str = ""
-    key_file: str = ""
-    tracks_qos: int = Field(0, ge=0, le=2)
-    events_qos: int = Field(1, ge=0, le=2)
-    # Tracks are sent at most this often (0: every update).
-    tracks_max_hz: float = Field(0.0, ge=0.0, le=240.0)
-    stats_s: float = Field(5.0, gt=0.0, le=3600.0)
-    keepalive_s: int = Field(30, ge=5, le=3600)
-    reconnect_min_s: float = Field(1.0, gt=0.0, le=600.0)
-    reconnect_max_s: float = Field(60.0, gt=0.0, le=3600.0)
-    # Events kept while the broker is away (the oldest dropped and counted beyond this).
-    max_pending_events: int = Field(10000, ge=1, le=1_000_000)
-    homeassistant: bool = True
-    discovery_prefix: str = Field("homeassistant", pattern=r"^[^#+]+$")
+    enabled: bool = Field(False, description="Publish to the broker.")
+    host: str = Field("127.0.0.1", min_length=1, description="The broker's host name or address.")
+    port: int = Field(1883, ge=1, le=65535, description="The broker's port.")
+    protocol: Literal["5", "3.1.1"] = Field("5", description='The MQTT version: "5" or "3.1.1".')
+    client_id: str = Field("", description='The client id at the broker; "" = "appliance-<device>".')
+    topic_prefix: str = Field(
+        "appliance", pattern=r"^[^#+]+$", description="The first level of every topic, <topic_prefix>/<device>/... (no # or +)."
+    )
+    device: str = Field(
+        "",
+        pattern=r"^[A-Za-z0-9_-]*$",
+        description="The second level of every topic (letters, digits, '_' and '-'); \"\" = this host's name.",
+    )
+    username: str = Field("", description='The user name at the broker; "" = none.')
+    password: str = Field(
+        "", description="The password, better in password_file (readable by the service only) or $APPLIANCE_MQTT_PASSWORD than here."
+    )
+    password_file: str = Field("", description="A file with the password in it, readable by the service only.")
+    tls: bool = Field(False, description="Connect with TLS, with the broker's CA (ca_file) and an optional client certificate.")
+    ca_file: str = Field("", description="TLS: the broker's CA; \"\" = the system's.")
+    cert_file: str = Field("", description="TLS: an optional client certificate, with its key in key_file.")
+    key_file: str = Field("", description="TLS: the client certificate's key (with cert_file).")
+    tracks_qos: int = Field(0, ge=0, le=2, description="The QoS of the tracks messages.")
+    events_qos: int = Field(1, ge=0, le=2, description="The QoS of the events messages.")
+    tracks_max_hz: float = Field(0.0, ge=0.0, le=240.0, description="Tracks at most this many times per second (0: every update).")
+    stats_s: float = Field(5.0, gt=0.0, le=3600.0, description="Stats every this many seconds.")
+    keepalive_s: int = Field(30, ge=5, le=3600, description="The MQTT keep-alive interval, seconds.")
+    reconnect_min_s: float = Field(1.0, gt=0.0, le=600.0, description="Reconnect after this many seconds, doubling up to reconnect_max_s.")
+    reconnect_max_s: float = Field(60.0, gt=0.0, le=3600.0, description="The longest wait between two reconnection attempts, seconds.")
+    max_pending_events: int = Field(
+        10000,
+        ge=1,
+        le=1_000_000,
+        description="Events kept while the broker is away; beyond this the oldest are dropped and counted.",
+    )
+    homeassistant: bool = Field(
+        True,
+        description=(
+            "Home Assistant MQTT discovery (retained): a sensor with the number of people, an occupancy binary sensor, both "
+            "unavailable while the appliance is offline."
+        ),
+    )
+    discovery_prefix: str = Field(
+        "homeassistant", pattern=r"^[^#+]+$", description="The topic root of Home Assistant's discovery (no # or +)."
+    )
 
     @model_validator(mode="after")
     def _check(self):
@@ -499,18 +842,54 @@ class MqttConfig(_Section):
 
 
 class HistoryConfig(_Section):
-    """The track history: one row per track and per event in SQLite, kept across restarts."""
+    """The track history in SQLite, kept across restarts: one row per track (first and last seen, seam crossings, the
+    bearings covered) and one per event, for GET /events, /history/tracks and `appliance history`."""
 
-    # The database file; "" = no history.
-    path: str = ""
-    retention_days: float = Field(30.0, gt=0.0, le=3650.0)
-    max_mb: float = Field(512.0, ge=1.0, le=1_000_000.0)
-    # Rows are written in one transaction per batch this often (a SIGKILL loses at most one batch).
-    batch_s: float = Field(1.0, ge=0.01, le=60.0)
+    path: str = Field(
+        "",
+        description='The database file; "" = no history; as a systemd service, "/var/lib/appliance/history.db" (its StateDirectory).',
+    )
+    retention_days: float = Field(30.0, gt=0.0, le=3650.0, description="Rows older than this many days are removed.")
+    max_mb: float = Field(
+        512.0, ge=1.0, le=1_000_000.0, description="While the file is larger than this (megabytes), the oldest rows are removed."
+    )
+    batch_s: float = Field(
+        1.0,
+        ge=0.01,
+        le=60.0,
+        description="Rows are written in one transaction this often, seconds: a power cut or SIGKILL loses at most one batch.",
+    )
+
+
+_ZONES_EXAMPLE = """\
+[[zones]]
+name = "door"
+yaw_deg = [170.0, -170.0]
+inertia = 3            # frames inside (outside) before someone counts as entered (left)
+loiter_s = 30.0        # a loiter event after 30 s inside (0: none)
+[[zones]]
+name = "desk"
+polygon_m = [[1.0, -1.0], [3.0, -1.0], [3.0, 1.0], [1.0, 1.0]]
+frame = "camera"
+"""
+
+_TRIPWIRES_EXAMPLE = """\
+[[tripwires]]
+name = "gate"
+yaw_deg = 90.0
+direction = "both"
+"""
 
 
 class ApplianceConfig(_Section):
-    models_dir: str | None = None
+    """Every value the pipeline uses, section by section; unknown keys, wrong types and out-of-range values are rejected
+    at start-up with the key's name."""
+
+    models_dir: str | None = Field(
+        None,
+        description="Folder with the ONNX model files. Unset: $APPLIANCE_MODELS, then ../shared/models.",
+        json_schema_extra={TOML_EXAMPLE: 'models_dir = "/var/lib/appliance/models"\n'},
+    )
     source: SourceConfig = SourceConfig()
     stitch: StitchConfig = StitchConfig()
     mount: MountConfig = MountConfig()
@@ -518,6 +897,7 @@ class ApplianceConfig(_Section):
     pipeline: PipelineConfig = PipelineConfig()
     server: ServerConfig = ServerConfig()
     views: ViewsConfig = ViewsConfig()
+    privacy: PrivacyConfig = PrivacyConfig()
     mqtt: MqttConfig = MqttConfig()
     history: HistoryConfig = HistoryConfig()
     detection: DetectionConfig = DetectionConfig()
@@ -525,9 +905,16 @@ class ApplianceConfig(_Section):
     tracker: TrackerConfig = TrackerConfig()
     reid: ReidConfig = ReidConfig()
     ground: GroundConfig = GroundConfig()
-    zones: list[ZoneConfig] = []
-    tripwires: list[TripwireConfig] = []
-    privacy: PrivacyConfig = PrivacyConfig()
+    zones: list[ZoneConfig] = Field(
+        [],
+        description='Zones (docs/deploy.md, "Places"): each [[zones]] table goes at the end of this file.',
+        json_schema_extra={TOML_EXAMPLE: _ZONES_EXAMPLE},
+    )
+    tripwires: list[TripwireConfig] = Field(
+        [],
+        description='Tripwires (docs/deploy.md, "Places"): each [[tripwires]] table goes at the end of this file.',
+        json_schema_extra={TOML_EXAMPLE: _TRIPWIRES_EXAMPLE},
+    )
 
     @model_validator(mode="after")
     def _check_places(self):
