@@ -25,15 +25,15 @@ def test_the_service_writes_what_it_tracks_and_the_api_pages_through_it(tmp_path
         assert first.status_code == 200
         body = first.json()
         assert len(body["events"]) == 1 and body["events"][0]["type"] == "new"
+        # the service goes on writing: the ids of the "new" events so far, read before what must hold them
+        new_ids = {e["id"] for e in c.get("/events", params={"type": "new"}).json()["events"]}
         rest = c.get("/events", params={"after": body["next"], "limit": 1000}).json()
         assert all(e["seq"] > body["events"][0]["seq"] for e in rest["events"]) and rest["next"] is None
         tracks = c.get("/history/tracks", params={"since": "1h"}).json()["tracks"]
         assert tracks and all(t["run"] == tracks[0]["run"] and t["last_seen"] >= t["first_seen"] for t in tracks)
         assert all(t["bearings"] and all(b % 10 == 0 and 0 <= b < 360 for b in t["bearings"]) for t in tracks)
         # the walkers of the synthetic scene: the ids the service published are in the history
-        assert {e["id"] for e in c.get("/events", params={"type": "new"}).json()["events"]} <= {t["id"] for t in tracks} | {
-            e["id"] for e in rest["events"]
-        }
+        assert new_ids <= {t["id"] for t in tracks} | {e["id"] for e in rest["events"]}
         assert c.get("/events", params={"since": "the day before yesterday"}).status_code == 422
         assert c.get("/events", params={"type": "teleported"}).status_code == 422
         assert c.get("/events", params={"limit": 0}).status_code == 422
