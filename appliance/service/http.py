@@ -105,102 +105,110 @@ def check_protocol(base: type = HttpToolsProtocol) -> None:
         )
 
 
+class BoundedHttpToolsProtocol(HttpToolsProtocol):
+    """uvicorn's httptools protocol with the module's bounds; ``bounded_protocol`` makes a subclass with their values."""
+
+    # set by bounded_protocol, from [server]
+    max_header_bytes: int
+    header_timeout_s: float
+    max_connections: int
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._header_bytes = 0
+        self._refused = False
+        self._busy = False  # a request is being answered
+        self._deadline: asyncio.TimerHandle | None = None
+        self._opened_at = 0.0
+
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+        super().connection_made(transport)
+        self._opened_at = self.loop.time()
+        if len(self.connections) > self.max_connections:
+            idle = [c for c in self.connections if isinstance(c, BoundedHttpToolsProtocol) and c is not self and not c._busy]
+            victim = min(idle, key=lambda c: c._opened_at) if idle else self
+            victim._refused = True
+            victim.transport.abort()  # the descriptor is freed now, not after a timeout
+            if victim is self:
+                return
+        self._arm()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._disarm()
+        super().connection_lost(exc)
+
+    def data_received(self, data: bytes) -> None:
+        if self._refused:
+            return
+        super().data_received(data)
+
+    def _arm(self) -> None:
+        self._disarm()
+        self._deadline = self.loop.call_later(self.header_timeout_s, self._too_slow)
+
+    def _disarm(self) -> None:
+        if self._deadline is not None:
+            self._deadline.cancel()
+            self._deadline = None
+
+    def _too_slow(self) -> None:
+        self._deadline = None
+        if not self._refused and not self.transport.is_closing():
+            self._refused = True
+            self.transport.close()
+
+    def _count(self, n: int) -> bool:
+        self._header_bytes += n
+        if self._header_bytes <= self.max_header_bytes:
+            return True
+        if not self._refused:
+            self._refused = True
+            self._disarm()
+            self.transport.write(b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\nconnection: close\r\n\r\n")
+            self.transport.close()
+        return False
+
+    def on_message_begin(self) -> None:
+        super().on_message_begin()
+        self._header_bytes = 0
+        if self._deadline is None:
+            self._arm()
+
+    def on_url(self, url: bytes) -> None:
+        if self._count(len(url)) and not self._refused:
+            super().on_url(url)
+
+    def on_header(self, name: bytes, value: bytes) -> None:
+        if self._count(len(name) + len(value) + 4) and not self._refused:
+            super().on_header(name, value)
+
+    def on_headers_complete(self) -> None:
+        self._disarm()
+        if self._refused:
+            return
+        self._busy = True
+        super().on_headers_complete()
+
+    # a refused request has no cycle to take its body or its end: uvicorn's would fail, and answer 400 after the 431
+    def on_body(self, body: bytes) -> None:
+        if not self._refused:
+            super().on_body(body)
+
+    def on_message_complete(self) -> None:
+        if not self._refused:
+            super().on_message_complete()
+
+    def on_response_complete(self) -> None:
+        self._busy = False
+        super().on_response_complete()
+        # between requests the keep-alive timeout governs; the next request re-arms the deadline
+
+
 def bounded_protocol(max_header_bytes: int, header_timeout_s: float, max_connections: int) -> type[HttpToolsProtocol]:
-    """An HttpToolsProtocol subclass with the given bounds (uvicorn takes the class as ``http=``).
+    """A ``BoundedHttpToolsProtocol`` with the given bounds (uvicorn takes the class as ``http=``).
 
     ApplianceError when the installed uvicorn's protocol lacks what the subclass relies on (:func:`check_protocol`).
     """
     check_protocol()
-
-    class BoundedHttpToolsProtocol(HttpToolsProtocol):
-        def __init__(self, *args: Any, **kwargs: Any) -> None:
-            super().__init__(*args, **kwargs)
-            self._header_bytes = 0
-            self._refused = False
-            self._busy = False  # a request is being answered
-            self._deadline: asyncio.TimerHandle | None = None
-            self._opened_at = 0.0
-
-        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-            super().connection_made(transport)
-            self._opened_at = self.loop.time()
-            if len(self.connections) > max_connections:
-                idle = [c for c in self.connections if isinstance(c, BoundedHttpToolsProtocol) and c is not self and not c._busy]
-                victim = min(idle, key=lambda c: c._opened_at) if idle else self
-                victim._refused = True
-                victim.transport.abort()  # the descriptor is freed now, not after a timeout
-                if victim is self:
-                    return
-            self._arm()
-
-        def connection_lost(self, exc: Exception | None) -> None:
-            self._disarm()
-            super().connection_lost(exc)
-
-        def data_received(self, data: bytes) -> None:
-            if self._refused:
-                return
-            super().data_received(data)
-
-        def _arm(self) -> None:
-            self._disarm()
-            self._deadline = self.loop.call_later(header_timeout_s, self._too_slow)
-
-        def _disarm(self) -> None:
-            if self._deadline is not None:
-                self._deadline.cancel()
-                self._deadline = None
-
-        def _too_slow(self) -> None:
-            self._deadline = None
-            if not self._refused and not self.transport.is_closing():
-                self._refused = True
-                self.transport.close()
-
-        def _count(self, n: int) -> bool:
-            self._header_bytes += n
-            if self._header_bytes <= max_header_bytes:
-                return True
-            if not self._refused:
-                self._refused = True
-                self._disarm()
-                self.transport.write(b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\nconnection: close\r\n\r\n")
-                self.transport.close()
-            return False
-
-        def on_message_begin(self) -> None:
-            super().on_message_begin()
-            self._header_bytes = 0
-            if self._deadline is None:
-                self._arm()
-
-        def on_url(self, url: bytes) -> None:
-            if self._count(len(url)) and not self._refused:
-                super().on_url(url)
-
-        def on_header(self, name: bytes, value: bytes) -> None:
-            if self._count(len(name) + len(value) + 4) and not self._refused:
-                super().on_header(name, value)
-
-        def on_headers_complete(self) -> None:
-            self._disarm()
-            if self._refused:
-                return
-            self._busy = True
-            super().on_headers_complete()
-
-        # a refused request has no cycle to take its body or its end: uvicorn's would fail, and answer 400 after the 431
-        def on_body(self, body: bytes) -> None:
-            if not self._refused:
-                super().on_body(body)
-
-        def on_message_complete(self) -> None:
-            if not self._refused:
-                super().on_message_complete()
-
-        def on_response_complete(self) -> None:
-            self._busy = False
-            super().on_response_complete()
-            # between requests the keep-alive timeout governs; the next request re-arms the deadline
-
-    return BoundedHttpToolsProtocol
+    bounds = {"max_header_bytes": max_header_bytes, "header_timeout_s": header_timeout_s, "max_connections": max_connections}
+    return type("BoundedHttpToolsProtocol", (BoundedHttpToolsProtocol,), bounds)
