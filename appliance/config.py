@@ -136,6 +136,32 @@ class DetectionConfig(_Section):
         ),
     )
     view_size: int = Field(416, ge=64, le=1280, multiple_of=32, description="The side of every view, pixels (square; a multiple of 32).")
+    person_rules: bool = Field(
+        True,
+        description=(
+            "Drop the views' boxes that cannot be a person (vision/plausibility.py): larger than a person can look in their "
+            "direction (with mount.height_m: at the distance their feet give), or scored below view_min_score. The band's "
+            "boxes, the paper's detection, are not judged."
+        ),
+    )
+    view_min_score: float = Field(
+        0.4,
+        ge=0.0,
+        le=1.0,
+        description=(
+            "With person_rules, the least score of a view's box (detector.score_threshold still applies to the band): "
+            "what a view sees from above (chair backs, a floor, a ceiling) scores like a person more often than the band's people do."
+        ),
+    )
+    max_pitch_deg: float = Field(
+        90.0,
+        ge=-90.0,
+        le=90.0,
+        description=(
+            "Nobody is centred above this pitch in the world frame, degrees (every box, band or view, judged with the camera's "
+            "orientation): 90 = anywhere; e.g. 30 for a drone that flies above people, not for a camera below a balcony."
+        ),
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -242,6 +268,15 @@ class TrackerConfig(_Section):
     )
     max_age: int = Field(30, ge=1, le=10000, description="Frames a confirmed track survives without a detection.")
     n_init: int = Field(3, ge=1, le=100, description="Hits before a track is confirmed.")
+    n_init_views: int = Field(
+        0,
+        ge=0,
+        le=100,
+        description=(
+            "Hits before a track that a perspective view started (beyond the band: detection.coverage below or sphere) is "
+            "confirmed, where the model's false boxes are likelier; 0 = n_init."
+        ),
+    )
     max_iou_distance: float = Field(0.7, gt=0.0, le=1.0, description="IoU stage: pairs with 1 - IoU above this are not matched.")
     max_cosine_distance: float = Field(
         0.2, gt=0.0, le=2.0, description="Appearance stage: pairs with cosine distance above this are not matched."

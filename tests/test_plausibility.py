@@ -157,47 +157,42 @@ def test_bad_size_bounds_say_what_is_wrong():
 def test_on_real_footage_the_ghost_goes_and_the_people_stay(yolox_path, meeting_frames):
     """The meeting clip's first frame turned 55 degrees about the axis at yaw 225 (as tools/coverage_check.py turns
     it): the ring's view at yaw 90 sees tables and floor and calls the whole view a person (about 68 x 69 deg at
-    pitch -40); the people the upright band finds, carried through the turn, are found by the views and kept."""
-    from appliance.charts import SphereBoxes, angles_to_directions, directions_to_angles
+    pitch -40). With detection.person_rules (the default) the detector publishes no such box, and every person
+    the views find without the rules is still found."""
     from appliance.config import ApplianceConfig, with_overrides
     from appliance.rotation import EquirectRotator, ypr_to_matrix
     from appliance.vision.factory import build_detector
 
     base = with_overrides(ApplianceConfig(), models_dir=str(yolox_path.parent))
-    band, below = (build_detector(with_overrides(base, detection={"coverage": c})) for c in ("band", "below"))
-    seen: list[np.ndarray] = []
-    inner = below.views_to_sphere
-
-    def noting(*args, **kwargs):  # the views' boxes, before the merge: their centres (yaw, pitch) are the fourth array
-        out = inner(*args, **kwargs)
-        seen.append(angles_to_directions(out[3][:, 0], out[3][:, 1]).reshape(-1, 3))
-        return out
-
-    below.views_to_sphere = noting
+    band = build_detector(with_overrides(base, detection={"coverage": "band"}))
+    ruled = build_detector(with_overrides(base, detection={"coverage": "below"}))
+    unruled = build_detector(with_overrides(base, detection={"coverage": "below", "person_rules": False}))
     frame = meeting_frames[0]
     h, w = frame.shape[:2]
-    rules = PlausibilityRules(max_pitch_deg=30.0)
     ghosts = people = 0
     try:
+        from appliance.charts import SphereBoxes
+
         ref = SphereBoxes.from_panorama(band.detect(frame).boxes, w, h)
         for axis in (225.0, 45.0):
             R = ypr_to_matrix(axis, 0.0, 0.0) @ ypr_to_matrix(0.0, -55.0, 0.0) @ ypr_to_matrix(axis, 0.0, 0.0).T
-            dets = below.detect(EquirectRotator().apply(frame, R))
-            centres, sizes = dets.sphere.centres, dets.sphere.sizes_deg
-            from_view = (np.abs(centres[:, None] - seen[-1][None]).max(axis=2) < 1e-9).any(axis=1)
-            _, world_pitch = directions_to_angles(centres @ R)  # the turn undone: the room level again
-            verdict = plausible(world_pitch, sizes[:, 0], sizes[:, 1], dets.scores, from_view, rules)
-            ghost = from_view & (sizes[:, 1] > 60.0)
-            ghosts += int(ghost.sum())
-            assert verdict.rejected_by["size"][ghost].all()
-            # each reference person, carried through the turn, on whom a view's box is centred (within 0.6 of their width)
-            angle = np.degrees(np.arccos(np.clip((ref.centres @ R.T) @ centres.T, -1.0, 1.0)))
-            for k, j in enumerate(np.argmin(angle, axis=1) if len(centres) else []):
-                if from_view[j] and angle[k, j] < 0.6 * ref.sizes_deg[k, 0]:
-                    people += 1
-                    assert not (verdict.rejected_by["size"][j] or verdict.rejected_by["max_pitch"][j]), (axis, sizes[j])
+            turned = EquirectRotator().apply(frame, R)
+            before, after = unruled.detect(turned), ruled.detect(turned)
+            ghosts += int((before.sphere.sizes_deg[:, 1] > 60.0).sum())
+            assert not (after.sphere.sizes_deg[:, 1] > 60.0).any(), after.sphere.sizes_deg
+            assert ruled.rejected["size"] >= 1 or not ghosts
+            # each reference person, carried through the turn, found (a box centred within 0.6 of their width) before
+            # the rules, is found after them
+            for found in (before, after):
+                angle = np.degrees(np.arccos(np.clip((ref.centres @ R.T) @ found.sphere.centres.T, -1.0, 1.0)))
+                hit = (angle < 0.6 * ref.sizes_deg[:, :1]).any(axis=1) if len(found) else np.zeros(len(ref), bool)
+                if found is before:
+                    was = hit
+                else:
+                    assert hit[was].all(), (axis, np.flatnonzero(was & ~hit))
+                    people += int(was.sum())
     finally:
-        band.close()
-        below.close()
+        for d in (band, ruled, unruled):
+            d.close()
     assert ghosts >= 1, "the view at yaw 90 no longer calls the whole view a person, as it did when this test was written"
     assert people >= 2

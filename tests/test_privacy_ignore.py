@@ -85,3 +85,30 @@ def test_a_camera_without_estimation_and_without_a_pushed_heading_stays_sure():
     for k in range(41, 60):
         out = p.process(frame.image, k, k / 15)
     assert out.ego.uncertainty_deg > 5.0
+
+
+def test_nobody_is_tracked_above_max_pitch_in_the_world_the_camera_s_orientation_applied():
+    """detection.max_pitch_deg judges each box's centre in the world: the overhead scene's people stand below the
+    camera's horizon, so with the camera level and max_pitch_deg = 0 all are kept; with the same pictures and a
+    pushed orientation 60 degrees nose up, those more than 60 degrees below the camera's horizon stay below the
+    world's and the rest are above it: dropped, and counted."""
+
+    def tracked(tilt_deg):
+        cfg = with_overrides(
+            ApplianceConfig(),
+            detection={"coverage": "below", "max_pitch_deg": 0.0},
+            ego={"enabled": True, "estimate": False},
+            reid={"enabled": False},
+        )
+        p = Pipeline(cfg, detector=red_detector(cfg), embedder=None, fps=15.0)
+        pitches = []
+        for frame in OverheadScene(frames=12):
+            out = p.process(frame.image, frame.index, frame.timestamp, external=ypr_to_matrix(0.0, tilt_deg, 0.0))
+            pitches += [t.world_pitch for t in out.tracks]
+        return pitches, p.detections_above
+
+    level, dropped_level = tracked(0.0)
+    assert level and dropped_level == 0
+    tilted, dropped_tilted = tracked(60.0)
+    assert dropped_tilted > 0 and len(tilted) < len(level)
+    assert all(pitch <= 0.0 for pitch in tilted)

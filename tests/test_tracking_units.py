@@ -185,3 +185,24 @@ def test_footprint_must_fit_the_tracks():
     tr = confirmed_tracker([[100, 100, 20, 50]])
     with pytest.raises(ValueError, match="footprint of 2 tracks for 1"):
         tr.predict(footprint=Footprint(np.ones(2, bool), np.ones(2, bool)))
+
+
+def test_a_track_a_view_started_needs_n_init_views_hits():
+    from appliance.tracking import Tracker
+
+    tr = Tracker(640.0, n_init=2, n_init_views=4)
+    boxes, scores = np.array([[100, 100, 20, 50.0], [400, 100, 20, 50.0]]), np.array([0.9, 0.9])
+    from_view = np.array([False, True])  # the second person only a perspective view saw
+    for hits in range(1, 5):
+        tr.predict()
+        tr.update(boxes, scores, from_view=from_view)
+        confirmed = [t.is_confirmed() for t in tr.tracks]
+        assert confirmed == [hits >= 2, hits >= 4], hits
+    # a miss before the fourth hit ends a view-born track, as any tentative one
+    tr2 = Tracker(640.0, n_init=2, n_init_views=4)
+    for _ in range(2):
+        tr2.predict()
+        tr2.update(boxes[1:], scores[1:], from_view=np.array([True]))
+    tr2.predict()
+    tr2.update(np.zeros((0, 4)), np.zeros(0))
+    assert tr2.tracks == []

@@ -10,7 +10,7 @@ frames. Reference: the people the band finds in the frame as filmed (upright), c
 same turn. A detection matches a reference person when its centre lies within 0.6 of the person's
 width of theirs (greedy, nearest first); unmatched detections count against precision (some may be
 people the upright band missed). Cost: the detector's median ms per frame, the coverages taking turns
-on each frame.
+on each frame. "no rules": the same coverage with ``detection.person_rules = false``.
 """
 
 from __future__ import annotations
@@ -32,6 +32,14 @@ from appliance.rotation import EquirectRotator, pixels_to_vectors, ypr_to_matrix
 from appliance.vision.factory import build_detector  # noqa: E402
 
 COVERAGES = ("band", "below", "sphere")
+#: each coverage beyond the band also without detection.person_rules: the rules' effect, measured in the same run
+VARIANTS = {
+    "band": {"coverage": "band"},
+    "below, no rules": {"coverage": "below", "person_rules": False},
+    "below": {"coverage": "below"},
+    "sphere, no rules": {"coverage": "sphere", "person_rules": False},
+    "sphere": {"coverage": "sphere"},
+}
 
 
 def centres_and_widths(boxes: np.ndarray, w: int, h: int) -> tuple[np.ndarray, np.ndarray]:
@@ -75,17 +83,13 @@ def main() -> int:
         return 2
     models = shared_dir() / "models"
     base = with_overrides(ApplianceConfig(), models_dir=str(models))
-    detectors = {
-        c: build_detector(
-            with_overrides(base, detection={"coverage": c, **({"pole_rotations": args.pole_rotations} if args.pole_rotations else {})})
-        )
-        for c in COVERAGES
-    }
+    poles = {"pole_rotations": args.pole_rotations} if args.pole_rotations else {}
+    detectors = {c: build_detector(with_overrides(base, detection={**v, **poles})) for c, v in VARIANTS.items()}
     rotator = EquirectRotator(cache_size=8)
     places = ("below", "level", "above")
     # per coverage and place: [reference people found, reference people, detections matched, detections]
-    tally = {c: {p: [0, 0, 0, 0] for p in places} for c in COVERAGES}
-    ms: dict[str, list[float]] = {c: [] for c in COVERAGES}
+    tally = {c: {p: [0, 0, 0, 0] for p in places} for c in VARIANTS}
+    ms: dict[str, list[float]] = {c: [] for c in VARIANTS}
     for i, frame in enumerate(sample_frames(clip, args.frames)):
         h, w = frame.shape[:2]
         yaw = 45.0 * (i % 8)
@@ -95,7 +99,7 @@ def main() -> int:
         ref_dirs, ref_w = centres_and_widths(ref.boxes, w, h)
         ref_dirs = ref_dirs @ R.T  # content at v appears at R v
         ref_place = [place(v) for v in np.degrees(np.arcsin(np.clip(ref_dirs[:, 1], -1, 1)))]
-        order = list(COVERAGES) if i % 2 == 0 else list(reversed(COVERAGES))
+        order = list(VARIANTS) if i % 2 == 0 else list(reversed(VARIANTS))
         for c in order:
             t = time.perf_counter()
             d = detectors[c].detect(turned)
@@ -113,12 +117,12 @@ def main() -> int:
     counts = {p: tally["band"][p][1] for p in places}
     print(f"meeting clip, {args.frames} frames, the sphere turned {args.tilt:g} deg; reference people (the upright band's): {counts}")
     print("recall / precision by where the person (the detection) lies: below pitch -40, level, above +40")
-    print(f"{'coverage':10s}" + "".join(f"{p:>14s}" for p in places) + f"{'det ms':>9s}{'vs band':>9s}")
+    print(f"{'coverage':18s}" + "".join(f"{p:>14s}" for p in places) + f"{'det ms':>9s}{'vs band':>9s}")
     band_ms = statistics.median(ms["band"])
-    for c in COVERAGES:
+    for c in VARIANTS:
         cells = "".join(f"{t[0] / max(1, t[1]):7.2f} /{t[2] / max(1, t[3]):5.2f}" for t in (tally[c][p] for p in places))
         med = statistics.median(ms[c])
-        print(f"{c:10s}{cells}{med:9.1f}{med / band_ms:8.2f}x")
+        print(f"{c:18s}{cells}{med:9.1f}{med / band_ms:8.2f}x")
     print("(level people lie across the turn's axis: the turn rolls them over by up to the tilt, as a tilted camera would)")
     for d in detectors.values():
         d.close()

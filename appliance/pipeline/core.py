@@ -137,6 +137,7 @@ def build_tracker(tc: TrackerConfig, width: float | None, height: float | None =
         width,
         max_age=tc.max_age,
         n_init=tc.n_init,
+        n_init_views=tc.n_init_views or None,
         max_iou_distance=tc.max_iou_distance,
         max_cosine_distance=tc.max_cosine_distance,
         nn_budget=tc.nn_budget,
@@ -185,6 +186,7 @@ class Pipeline:
         # Privacy sectors with ignore = true: the people inside are not tracked at all (the neighbour's window).
         self.ignore = PrivacyMask(cfg.privacy) if any(s.ignore for s in cfg.privacy.sectors) else None
         self.detections_ignored = 0
+        self.detections_above = 0  # centred above detection.max_pitch_deg in the world
 
     @property
     def tracker(self) -> Tracker | None:
@@ -371,8 +373,10 @@ class Pipeline:
             footprint = Footprint(seen, kept)
         else:
             dets = self.detector.detect(image)
-        if self.ignore is not None and len(dets):
-            dets = self._drop_ignored(dets, image.shape[1], image.shape[0], self.motion.orientation if orientation is None else orientation)
+        if (self.ignore is not None or self.cfg.detection.max_pitch_deg < 90.0) and len(dets):
+            dets = self._drop_unwanted(
+                dets, image.shape[1], image.shape[0], self.motion.orientation if orientation is None else orientation
+            )
         t1 = time.perf_counter()
         tracker.predict(footprint=footprint)
         features = None
@@ -384,19 +388,29 @@ class Pipeline:
                 features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder, sphere=sphere)
             times.crops = int(need.sum())
         t2 = time.perf_counter()
-        tracker.update(dets.boxes, dets.scores, features, frame_index=index, footprint=footprint, sphere=dets.sphere)
+        # the tiles are the band's sections, then the views: a view's box starts a track that must prove itself longer
+        from_view = dets.tiles >= self.cfg.detection.sections if len(dets.tiles) == len(dets) else None
+        tracker.update(dets.boxes, dets.scores, features, frame_index=index, footprint=footprint, sphere=dets.sphere, from_view=from_view)
         times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
         return dets, times
 
-    def _drop_ignored(self, dets: Detections, w: int, h: int, orientation: np.ndarray) -> Detections:
-        """``dets`` less the boxes centred in a privacy sector with ignore = true: nobody there is ever tracked."""
-        assert self.ignore is not None
+    def _drop_unwanted(self, dets: Detections, w: int, h: int, orientation: np.ndarray) -> Detections:
+        """``dets`` less the boxes centred in a privacy sector with ignore = true (nobody there is ever tracked) and
+        those centred above ``detection.max_pitch_deg`` in the world (the camera's ``orientation`` (3, 3) turns them)."""
         sphere = dets.sphere if dets.sphere is not None else SphereBoxes.from_panorama(dets.boxes, w, h)
-        yaw, pitch = directions_to_angles(sphere.centres)
-        keep = ~self.ignore.ignored(yaw, pitch, orientation)
+        keep = np.ones(len(dets), dtype=bool)
+        if self.ignore is not None:
+            yaw, pitch = directions_to_angles(sphere.centres)
+            ignored = self.ignore.ignored(yaw, pitch, orientation)
+            self.detections_ignored += int(ignored.sum())
+            keep &= ~ignored
+        if self.cfg.detection.max_pitch_deg < 90.0:
+            world_up = (sphere.centres @ np.asarray(orientation, dtype=np.float64).T)[:, 1]
+            above = keep & (np.degrees(np.arcsin(np.clip(world_up, -1.0, 1.0))) > self.cfg.detection.max_pitch_deg)
+            self.detections_above += int(above.sum())
+            keep &= ~above
         if keep.all():
             return dets
-        self.detections_ignored += int((~keep).sum())
         tiles = dets.tiles[keep] if len(dets.tiles) == len(keep) else dets.tiles
         return Detections(dets.boxes[keep], dets.scores[keep], tiles, None if dets.sphere is None else dets.sphere.take(keep))
 

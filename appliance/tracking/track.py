@@ -48,6 +48,7 @@ class Track:
         self.hits = 1
         self.age = 1
         self.time_since_update = 0
+        self.n_init = n_init  # hits that confirm it (stricter for a track born where only a view sees)
         self.state = TrackState.CONFIRMED if n_init <= 1 else TrackState.TENTATIVE
         #: the caller's frame index of the last detection (the tracker's own frame count when not given)
         self.last_seen = frame

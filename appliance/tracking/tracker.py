@@ -100,6 +100,7 @@ class Tracker:
         *,
         max_age: int = 30,
         n_init: int = 3,
+        n_init_views: int | None = None,
         max_iou_distance: float = 0.7,
         max_cosine_distance: float = 0.2,
         nn_budget: int = 100,
@@ -118,6 +119,7 @@ class Tracker:
         self._panorama: tuple[float, float] = (float(width or 0.0), float(height or 0.0))
         self.max_age = max_age
         self.n_init = n_init
+        self.n_init_views = n_init if n_init_views is None else n_init_views
         self.max_iou_distance = max_iou_distance
         self.max_cosine_distance = max_cosine_distance
         self.nn_budget = nn_budget
@@ -245,6 +247,7 @@ class Tracker:
         frame_index: int | None = None,
         footprint: Footprint | None = None,
         sphere: SphereBoxes | None = None,
+        from_view: np.ndarray | None = None,
     ) -> None:
         """Associate this frame's detections (M, 4) with the tracks, with features (M, D) or NaN rows where absent.
 
@@ -252,7 +255,9 @@ class Tracker:
         updated track's ``last_seen``; default the tracker's own frame count. ``footprint``: the
         one passed to ``predict`` (a detection on part of the panorama). ``sphere``: the same
         boxes on the sphere (where a detector found them in a view, its centre and angular size
-        there); default from the panorama boxes. Only tracks in charts use it.
+        there); default from the panorama boxes. Only tracks in charts use it. ``from_view`` (M,) bool: the
+        detections a perspective view found beyond the band, where the model's false boxes are likelier: a track
+        one of them starts needs ``n_init_views`` hits to be confirmed.
         """
         if footprint is not None:
             self._check_footprint(footprint)
@@ -297,7 +302,8 @@ class Tracker:
                     starts[k] = sphere_charts.measure_in_charts(chart, sphere.take([unmatched_d[k]]), *self._panorama)[0][0, 0]
             new_mean, new_cov = self.kf.initiate(starts)
             for k, d in enumerate(unmatched_d):
-                t = Track(self._next_id, new_mean[k], new_cov[k], float(scores[d]), seen, self.n_init, self.nn_budget)
+                n_init = self.n_init_views if from_view is not None and from_view[d] else self.n_init
+                t = Track(self._next_id, new_mean[k], new_cov[k], float(scores[d]), seen, n_init, self.nn_budget)
                 t.chart = start_charts[k]
                 self._next_id += 1
                 if has_feat[d]:
@@ -492,7 +498,7 @@ class Tracker:
         t.last_seen = seen
         if feature is not None:
             t.add_feature(feature, self.frame)
-        if t.state == TrackState.TENTATIVE and t.hits >= self.n_init:
+        if t.state == TrackState.TENTATIVE and t.hits >= t.n_init:
             t.state = TrackState.CONFIRMED
 
     def _mark_missed(self, t: Track) -> None:

@@ -40,6 +40,7 @@ from ..rotation import tangent_bases
 from .backends import DetectorBackend
 from .detect import SectionedDetector
 from .detections import Detections, StageTimes, finish_boxes
+from .plausibility import RULES, PlausibilityRules, plausible
 
 #: a box this much inside a larger one (intersection over its own area) is a part of that one
 CONTAINED = 0.7
@@ -154,8 +155,14 @@ class CoverageDetector:
     mode = "proposed"
     is_fallback = False
 
-    def __init__(self, band: SectionedDetector, backend: DetectorBackend, dc: DetectionConfig, threads: int):
+    def __init__(
+        self, band: SectionedDetector, backend: DetectorBackend, dc: DetectionConfig, threads: int, rules: PlausibilityRules | None = None
+    ):
+        """``rules``: the views' boxes that cannot be a person are dropped before the merge (None: none is)."""
         self.band = band
+        self.rules = rules
+        #: the views' boxes each rule dropped so far (``plausibility.RULES``)
+        self.rejected = dict.fromkeys(RULES, 0)
         self.backend = backend
         self.cfg = dc
         self.views = coverage_views(dc)
@@ -301,6 +308,12 @@ class CoverageDetector:
             raw = self._infer(batch)
             t3 = time.perf_counter()
             vb, vs, vi, vc, vsize, vtilt = self.views_to_sphere(raw, w, h, which)
+            if self.rules is not None and len(vs):  # before the merge: a ghost must not swallow a person
+                verdict = plausible(vc[:, 1], vsize[:, 0], vsize[:, 1], vs, np.ones(len(vs), bool), self.rules)
+                for rule, hit in verdict.rejected_by.items():
+                    self.rejected[rule] += int(hit.sum())
+                k = verdict.keep
+                vb, vs, vi, vc, vsize, vtilt = vb[k], vs[k], vi[k], vc[k], vsize[k], vtilt[k]
         # every box on the sphere (the band's read off the panorama); sources: 0 for the band, 1 + k for view k
         on_sphere = SphereBoxes.concatenate(
             [SphereBoxes.from_panorama(band.boxes, w, h), SphereBoxes(angles_to_directions(vc[:, 0], vc[:, 1]).reshape(-1, 3), vsize)]

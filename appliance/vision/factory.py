@@ -14,6 +14,7 @@ from .coverage import CoverageDetector
 from .detect import BandDetector, SectionedDetector, resolve_strategy
 from .detections import Detector
 from .motion import MotionDetector
+from .plausibility import PlausibilityRules
 from .sessions import available_cores
 
 
@@ -36,4 +37,13 @@ def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
     band = SectionedDetector(backend, cfg.detection, dc, resolve_strategy(cfg.detection.parallel), threads)
     if cfg.detection.coverage == "band":
         return band
-    return CoverageDetector(band, backend, cfg.detection, threads)
+    return CoverageDetector(band, backend, cfg.detection, threads, person_rules(cfg))
+
+
+def person_rules(cfg: ApplianceConfig) -> PlausibilityRules | None:
+    """The rules a view's box must pass to be a person (``detection.person_rules``), judged in the detector's frame
+    (``max_pitch_deg`` is the pipeline's: it needs the camera's orientation)."""
+    dc = cfg.detection
+    if not dc.person_rules:
+        return None
+    return PlausibilityRules(mount_height_m=cfg.mount.height_m or None, view_min_score=dc.view_min_score)
