@@ -1,0 +1,103 @@
+#!/usr/bin/env python3
+"""What looking beyond the band costs, and what it changes, with the tile scheduler: the meeting clip as filmed.
+
+    python tools/sphere_cost_check.py [--frames 300] [--per-call below:0,8,10 sphere:0,8,10]
+
+Each setting is a Pipeline that detects on every frame (``appliance track``'s way), taking turns frame by
+frame with the others so that they share the machine's noise. ``tiles_per_call`` 0 takes every tile (the
+band's sections and the views) on every call; k takes k, chosen by ``vision.schedule.TileScheduler`` (the
+occupied tiles first, every tile within ``scan_period_s``). Per setting: the detector's mean and median ms per
+frame and their ratio to the band's, the frames per second of the whole pipeline, MOTA / IDF1 against the
+band's own tracks (what the paper's detection gives: everybody here is within the band), and the false
+track-frames beyond the band (|pitch| > 40) per 1,000 frames. The scheduler's bound on the time from a
+person appearing in a tile to their first detection (``worst_case_scan_s``) is given for the calls measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from appliance.camera.sources import open_source  # noqa: E402
+from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
+from appliance.evaluation.metrics import evaluate_sequence, table_row  # noqa: E402
+from appliance.pipeline import Pipeline  # noqa: E402
+from appliance.resources import default_media, shared_dir  # noqa: E402
+
+
+def parse_per_call(spec: list[str]) -> list[tuple[str, int]]:
+    out = [("band", 0)]
+    for item in spec:
+        coverage, _, values = item.partition(":")
+        out += [(coverage, int(v)) for v in values.split(",")]
+    return out
+
+
+def mot_rows(frames: list[list]) -> np.ndarray:
+    rows = [[i + 1, t.id, *t.box, 1.0] for i, tracks in enumerate(frames) for t in tracks]
+    return np.array(rows, dtype=np.float64).reshape(-1, 7)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--per-call", nargs="+", default=["below:0,8,10", "sphere:0,8,10"])
+    args = ap.parse_args()
+    clip = default_media()
+    if clip is None:
+        print("error: the meeting clip is not in ../shared/media", file=sys.stderr)
+        return 2
+    base = with_overrides(ApplianceConfig(), models_dir=str(shared_dir() / "models"))
+    settings = parse_per_call(args.per_call)
+    pipes = {s: Pipeline(with_overrides(base, detection={"coverage": s[0], "tiles_per_call": s[1]}), fps=29.97) for s in settings}
+    detect_ms: dict = {s: [] for s in settings}
+    total_s: dict = dict.fromkeys(settings, 0.0)
+    tracks: dict = {s: [] for s in settings}
+    src = open_source(str(clip))
+    n = 0
+    for frame in src:
+        if n >= args.frames:
+            break
+        order = settings if n % 2 == 0 else list(reversed(settings))
+        for s in order:
+            t0 = time.perf_counter()
+            out = pipes[s].process(frame.image, n, n / 29.97)
+            total_s[s] += time.perf_counter() - t0
+            detect_ms[s].append(out.times.detect_ms)
+            tracks[s].append(out.tracks)
+        n += 1
+    src.close()
+    w = pipes[settings[0]].tracker.width if pipes[settings[0]].tracker else 1280.0
+    reference = mot_rows(tracks[settings[0]])
+    band_mean = statistics.fmean(detect_ms[settings[0]])
+    print(f"meeting clip as filmed, {n} frames, every frame detected; settings take turns frame by frame")
+    print(
+        f"{'coverage':9s}{'per call':>9s}{'tiles':>7s}{'det ms mean':>13s}{'median':>8s}{'vs band':>9s}{'fps':>7s}"
+        f"{'MOTA':>7s}{'IDF1':>7s}{'false/1000':>12s}{'scan bound s':>14s}"
+    )
+    for s in settings:
+        pipe = pipes[s]
+        mean = statistics.fmean(detect_ms[s])
+        row = table_row(evaluate_sequence("meeting", reference, mot_rows(tracks[s]), float(w or 1280.0), n))
+        false = sum(abs(t.pitch) > 40.0 for frame_tracks in tracks[s] for t in frame_tracks)
+        sched = pipe.scheduler
+        tiles = pipe.detector.tiles_per_frame
+        bound = sched.worst_case_scan_s(max(mean, 1.0) / 1e3) if sched is not None else float("nan")
+        print(
+            f"{s[0]:9s}{s[1] or tiles:>9d}{tiles:>7d}{mean:>13.1f}{statistics.median(detect_ms[s]):>8.1f}{mean / band_mean:>8.2f}x"
+            f"{n / total_s[s]:>7.1f}{row['MOTA']:>7.1f}{row['IDF1']:>7.1f}{1000.0 * false / n:>12.1f}{bound:>14.2f}"
+        )
+        pipe.close()
+    print("per call: tiles per detector call (all of them where tiles_per_call is 0); scan bound: the longest a person in")
+    print("a tile can wait for a detection, calls back to back at the mean ms (TileScheduler.worst_case_scan_s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
