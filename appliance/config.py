@@ -31,6 +31,10 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+#: tiles per detector call where ``tiles_per_call`` is 0, per coverage (0: all): beyond the band, about 1.7 times the
+#: band's cost on this machine, where every tile costs 4 ("below") and 7 ("sphere") times (tools/sphere_cost_check.py)
+DEFAULT_TILES_PER_CALL = {"band": 0, "below": 8, "sphere": 8}
+
 #: detection keys renamed, old name -> new: a file with the old one still loads, with a warning
 RENAMED_DETECTION_KEYS = {"sections_per_call": "tiles_per_call"}
 
@@ -89,11 +93,13 @@ class DetectionConfig(_Section):
         ge=0,
         le=64,
         description=(
-            "Tiles one detector call takes (0: all). A tile is one picture the detector is given: a section of the band or one "
-            'of coverage\'s views (the band\'s six, then the views: 20 in all with "below", 34 with "sphere"). Fewer: each call '
-            "is cheaper, and the detector's time goes first to the tiles with tracks (vision.schedule); every tile is still "
-            "detected at least every scan_period_s, those with tracks every track_period_s where the calls fit. /stats shows "
-            "each tile's detection age (tile_age_s). Formerly sections_per_call, which still loads, with a warning."
+            "Tiles one detector call takes. A tile is one picture the detector is given: a section of the band or one of "
+            'coverage\'s views (the band\'s six, then the views: 20 in all with "below", 34 with "sphere"). Fewer: each call is '
+            "cheaper, and the detector's time goes first to the tiles with tracks (vision.schedule); every tile is still "
+            "detected at least every scan_period_s, those with tracks every track_period_s where the calls fit. 0: the "
+            'coverage\'s default, all six with "band", 8 with "below" and "sphere" (about 1.7 times the band\'s cost, against '
+            "4 and 7 with every tile: tools/sphere_cost_check.py). /stats shows each tile's detection age (tile_age_s). "
+            "Formerly sections_per_call, which still loads, with a warning."
         ),
     )
     scan_period_s: float = Field(
@@ -175,6 +181,11 @@ class DetectionConfig(_Section):
                     log.warning("config: detection.%s is deprecated, it is now detection.%s", old, new)
                     data = {**{k: v for k, v in data.items() if k != old}, new: data[old]}
         return data
+
+    def tiles_per_call_for(self, tiles: int) -> int:
+        """How many of a frame's ``tiles`` one detector call takes: ``tiles_per_call``, or the coverage's default."""
+        per_call = self.tiles_per_call or DEFAULT_TILES_PER_CALL[self.coverage] or tiles
+        return max(1, min(per_call, tiles))
 
     def view_aims(self) -> list[ViewAim]:
         """Where the perspective views that the coverage adds to the band look (none for "band"), lowest first:
@@ -269,12 +280,13 @@ class TrackerConfig(_Section):
     max_age: int = Field(30, ge=1, le=10000, description="Frames a confirmed track survives without a detection.")
     n_init: int = Field(3, ge=1, le=100, description="Hits before a track is confirmed.")
     n_init_views: int = Field(
-        0,
+        5,
         ge=0,
         le=100,
         description=(
             "Hits before a track that a perspective view started (beyond the band: detection.coverage below or sphere) is "
-            "confirmed, where the model's false boxes are likelier; 0 = n_init."
+            "confirmed, where the model's false boxes are likelier (tools/beyond_band_check.py: on the meeting clip as "
+            "filmed, 5 leaves no false track beyond the band, 3 leaves 11 track-frames per 1,000); 0 = n_init."
         ),
     )
     max_iou_distance: float = Field(0.7, gt=0.0, le=1.0, description="IoU stage: pairs with 1 - IoU above this are not matched.")

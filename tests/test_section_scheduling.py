@@ -147,3 +147,13 @@ def test_stats_show_each_sections_detection_age_and_count():
     assert sum(st["tile_detections"]) % 3 == 0 and min(st["tile_detections"]) >= 1
     plain = fast_service(fast_config())  # the motion fallback has no sections
     assert plain.stats().as_dict()["tile_age_s"] == [] and plain.stats().as_dict()["tiles_per_call"] is None
+
+
+def test_beyond_the_band_a_call_takes_eight_tiles_unless_told():
+    from appliance.config import DetectionConfig
+
+    assert DetectionConfig().tiles_per_call_for(6) == 6  # the band: every section, as the paper
+    assert DetectionConfig(coverage="below").tiles_per_call_for(20) == 8
+    assert DetectionConfig(coverage="sphere").tiles_per_call_for(34) == 8
+    assert DetectionConfig(coverage="sphere", tiles_per_call=34).tiles_per_call_for(34) == 34  # every tile, asked for
+    assert DetectionConfig(coverage="below", tiles_per_call=3).tiles_per_call_for(20) == 3

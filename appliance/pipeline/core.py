@@ -254,7 +254,7 @@ class Pipeline:
         if not isinstance(self.detector, TileSelecting) or not self.cylinder:
             return None
         n, dc = self.detector.tile_count(*size), self.cfg.detection
-        per_call = min(dc.tiles_per_call, n) if dc.tiles_per_call else n
+        per_call = dc.tiles_per_call_for(n)
         return TileScheduler(n, per_call=per_call, scan_period_s=dc.scan_period_s, track_period_s=dc.track_period_s)
 
     def _plan(self, tracker: Tracker) -> tuple[int, ...] | None:
