@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 from typing import Annotated, Literal, NamedTuple, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
 from .resources import default_config_path
@@ -824,6 +824,85 @@ class ViewsConfig(_Section):
     )
 
 
+class MavlinkConfig(_Section):
+    """A flight controller's attitude over MAVLink (off by default): ATTITUDE and ATTITUDE_QUATERNION are read, their
+    time_boot_ms mapped to the frame clock (the offset estimated from arrival times), and the attitude slerped at each
+    frame's capture time is the camera's orientation (yaw 0 = north), ahead of a heading pushed to POST /ego and of the
+    image estimate. The frames are turned upright by [mount] first, so the vehicle's attitude is the panorama's. When
+    the stream goes stale the image estimate takes over; /stats (mavlink_*) and /health (attitude) say so."""
+
+    enabled: bool = Field(False, description="Listen for the flight controller's attitude.")
+    url: str = Field(
+        "udpin:0.0.0.0:14550",
+        description=(
+            'A pymavlink connection string: "udpin:0.0.0.0:14550" (listen), "udpout:HOST:PORT", "tcp:HOST:PORT", or a '
+            'serial port with its baud rate, "/dev/ttyACM0,57600".'
+        ),
+    )
+    source_system: int = Field(
+        1,
+        ge=1,
+        le=255,
+        description="The MAVLink system id of the appliance's heartbeat (once a second; the vehicle's, for a companion computer).",
+    )
+    source_component: int = Field(
+        191, ge=0, le=255, description="The MAVLink component id of the appliance's heartbeat (191: an onboard computer)."
+    )
+    target_system: int = Field(0, ge=0, le=255, description="Take the attitude of this system id only (0: of any that sends one).")
+    max_age_s: float = Field(
+        0.5,
+        gt=0.0,
+        le=10.0,
+        description="The stream is stale when its last attitude arrived longer ago than this, seconds: the image estimate takes over.",
+    )
+    max_extrapolation_s: float = Field(
+        0.1,
+        ge=0.0,
+        le=2.0,
+        description=(
+            "A frame captured after the newest attitude (or before the oldest kept) gets one extrapolated at the last rate up to "
+            "this many seconds; further out none (the next source is used)."
+        ),
+    )
+    clock_window_s: float = Field(
+        10.0,
+        ge=1.0,
+        le=600.0,
+        description="The clock offset is the lower envelope of (arrival - time_boot_ms) over this many seconds (it follows drift).",
+    )
+    reconnect_initial_s: float = Field(
+        1.0, gt=0.0, le=60.0, description="After a failed open or a lost port, the first wait before trying again, seconds."
+    )
+    reconnect_max_s: float = Field(30.0, gt=0.0, le=600.0, description="The longest wait between tries (it doubles up to this).")
+
+    @field_validator("url")
+    @classmethod
+    def _check_url(cls, url: str) -> str:
+        return check_mavlink_url(url)
+
+
+_MAVLINK_NETWORK = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:")
+
+
+def check_mavlink_url(url: str) -> str:
+    """``url`` if it is a pymavlink connection string the listener opens; a ValueError that says why otherwise."""
+    url = url.strip()
+    for prefix in _MAVLINK_NETWORK:
+        if url.startswith(prefix):
+            host, sep, port = url[len(prefix) :].rpartition(":")
+            if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+                raise ValueError(f"url {url!r}: expected {prefix}HOST:PORT with a port 1-65535")
+            return url
+    device, sep, baud = url.partition(",")
+    if device.startswith("/dev/") or device.upper().startswith("COM"):
+        if sep and not baud.isdigit():
+            raise ValueError(f"url {url!r}: expected DEVICE,BAUD with a number, e.g. /dev/ttyACM0,57600")
+        return url
+    raise ValueError(
+        f"url {url!r}: not a MAVLink connection: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device (/dev/ttyACM0,57600)"
+    )
+
+
 class MqttConfig(_Section):
     """Publishing to an MQTT broker (off by default). Topics: <topic_prefix>/<device>/tracks (every update, the /tracks
     JSON, tracks_qos), events (new, lost, crossed_seam, each once, with an event_id; events_qos), stats (every stats_s
@@ -941,6 +1020,7 @@ class ApplianceConfig(_Section):
     stitch: StitchConfig = StitchConfig()
     mount: MountConfig = MountConfig()
     ego: EgoConfig = EgoConfig()
+    mavlink: MavlinkConfig = MavlinkConfig()
     pipeline: PipelineConfig = PipelineConfig()
     server: ServerConfig = ServerConfig()
     views: ViewsConfig = ViewsConfig()

@@ -1,4 +1,8 @@
-"""A heading pushed by a client (odometry, IMU): the camera's orientation, used while it is fresh."""
+"""A heading pushed by a client (odometry, IMU): the camera's orientation, used while it is fresh.
+
+Pushed headings are kept on a timeline (``pipeline.attitude.AttitudeTimeline``, the one the
+MAVLink attitude uses): a frame gets the heading slerped at its capture time between the two
+pushed around it, or the newest held, while the newest is fresh."""
 
 from __future__ import annotations
 
@@ -7,7 +11,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..pipeline.attitude import AttitudeTimeline
 from ..rotation import ypr_to_matrix
+
+#: pushed headings kept for interpolation
+TIMELINE_SAMPLES = 64
 
 
 @dataclass(frozen=True)
@@ -28,6 +36,8 @@ class ExternalHeading:
         self._lock = threading.Lock()
         self._latest: PushedHeading | None = None
         self.pushed = 0
+        # held (not extrapolated) up to max_age_s beyond the pushed ones: a client pushes at its own rate, often slowly
+        self._timeline = AttitudeTimeline(TIMELINE_SAMPLES, max_extrapolation_s=max_age_s, extrapolate=False)
 
     def push(
         self, yaw_deg: float, pitch_deg: float, roll_deg: float, timestamp: float, now: float, position: tuple[float, float] | None = None
@@ -36,6 +46,7 @@ class ExternalHeading:
         with self._lock:
             if self._latest is None or timestamp >= self._latest.timestamp:  # an older sample arriving late changes nothing
                 self._latest = heading
+            self._timeline.add(timestamp, ypr_to_matrix(yaw_deg, pitch_deg, roll_deg))
             self.pushed += 1
         return heading
 
@@ -53,6 +64,15 @@ class ExternalHeading:
         if h is None or now - h.timestamp > self.max_age_s:  # a timestamp a little ahead (clock skew) is fresh
             return None
         return ypr_to_matrix(h.yaw_deg, h.pitch_deg, h.roll_deg)
+
+    def at(self, t: float, now: float) -> np.ndarray | None:
+        """The orientation (3, 3) at a frame's capture time ``t`` (wall clock): slerped between the pushed headings
+        around it, or the nearest held; None when the newest is stale at ``now`` or ``t`` lies too far from them."""
+        with self._lock:
+            if self.fresh(now) is None:
+                return None
+            found = self._timeline.at(t)
+        return None if found is None else found.matrix
 
     def position(self) -> np.ndarray | None:
         """(2,) the robot's position in the world from the latest heading, None when it carried none."""

@@ -45,6 +45,7 @@ from .detection import DetectionWorker
 from .fanout import FanOut
 from .heading import ExternalHeading
 from .history import HistoryWriter
+from .mavlink import MavlinkListener
 from .metrics import ServiceMetrics
 from .mqtt import MqttPublisher
 from .priority import lower_thread_priority
@@ -112,6 +113,8 @@ class Service:
         self.heartbeat = time.monotonic()  # the processing loop's last turn (the watchdog checks it)
         self.messages = FrameMessages(cfg)
         self.heading = ExternalHeading(cfg.ego.external_max_age_s)
+        self.mavlink = MavlinkListener(cfg.mavlink, self._stop) if cfg.mavlink.enabled else None
+        self.attitude_source: str | None = None  # where the last frame's external orientation came from
         self.runs = 1  # the run of the last frame processed (Pipeline.new_run)
         self.new_run_reason = ""  # why the last run began (a loop, a long gap, a new frame size)
         self._since_detect = math.inf
@@ -151,6 +154,8 @@ class Service:
         self._thread.start()
         self.seams.start()
         self.outlets.start()
+        if self.mavlink is not None:
+            self.mavlink.start()
 
     def stop(self, timeout: float = 3.0) -> None:
         self.notifier.stopping()
@@ -161,6 +166,8 @@ class Service:
             self.worker.stop(timeout)
         self.capture.join(timeout)
         self.seams.join(timeout)
+        if self.mavlink is not None:
+            self.mavlink.join(timeout)
         self.outlets.stop(timeout)
         self.pipeline.close()
         self.notifier.close()
@@ -202,7 +209,7 @@ class Service:
         if self._over_rate(now):
             self.figures.frames_over_rate += 1
             return None
-        external = self.heading.fresh(time.time())
+        external = self.external_orientation(captured_at, time.time())
         position = self.heading.position()
         if position is not None:  # where the robot is: people's world positions are translated by it
             self.pipeline.set_position(position)
@@ -228,6 +235,24 @@ class Service:
             self.ready = True
             self.notifier.status(f"tracking on {self.source_name}")
         return result
+
+    def external_orientation(self, captured_at: float, wall: float) -> np.ndarray | None:
+        """The camera's orientation at the frame's capture time (wall clock) from outside the images: the flight
+        controller's attitude while its stream is fresh, else a pushed heading while fresh, else None (the estimate)."""
+        if self.mavlink is not None:
+            found = self.mavlink.orientation_at(captured_at, wall)
+            if found is not None:
+                self.attitude_source = "mavlink"
+                return found
+        found = self.heading.at(captured_at, wall)
+        self.attitude_source = None if found is None else "pushed"
+        return found
+
+    def attitude_state(self, wall: float | None = None) -> str:
+        """/health's ``attitude``: ok (the MAVLink stream is fresh), stale (it is not: the image estimate serves), off."""
+        if self.mavlink is None:
+            return "off"
+        return self.mavlink.state(time.time() if wall is None else wall)
 
     def _over_rate(self, now: float) -> bool:
         """At most target_fps: a faster camera's extra frames are left out, so the CPU the loop does not need stays
@@ -335,9 +360,11 @@ class Service:
             frames_ego_unreliable=f.frames_ego_unreliable,
             external_heading_age_s=self.heading.age(time.time()),
             external_headings=self.heading.pushed,
+            attitude_source=self.attitude_source,
             seams=self.seams.stats(),
             mqtt=self.mqtt.stats() if self.mqtt is not None else None,
             history=self.history.stats() if self.history is not None else None,
+            mavlink=self.mavlink.stats(time.time()) if self.mavlink is not None else None,
         )
 
     def health(self) -> dict:
@@ -347,7 +374,16 @@ class Service:
         det = self.pipeline.detector
         status = "ok"
         seams_off = self.seams.misaligned()
-        if not self.capture.connected or stalled or det.is_fallback or self.synthetic or not self.running or seams_off:
+        attitude = self.attitude_state()
+        if (
+            not self.capture.connected
+            or stalled
+            or det.is_fallback
+            or self.synthetic
+            or not self.running
+            or seams_off
+            or attitude == "stale"
+        ):
             status = "degraded"
         embedder = self.pipeline.embedder
         return {
@@ -365,6 +401,7 @@ class Service:
             "reid_loaded": embedder is not None,
             "reid_provider": None if embedder is None else embedder.provider,
             "seams": None if seams_off is None else (self._misaligned_note() if seams_off else "ok"),
+            "attitude": attitude,
         }
 
     def _misaligned_note(self) -> str:

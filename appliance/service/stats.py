@@ -21,6 +21,7 @@ from prometheus_client import ProcessCollector
 
 from ..pipeline import TrackedFrame
 from .history import HistoryStats
+from .mavlink import MavlinkStats, off_stats
 from .mqtt import MqttStats
 from .rates import RateMeter
 from .seams import SeamStats
@@ -154,17 +155,20 @@ class ServiceStats:
     frames_ego_unreliable: int
     external_heading_age_s: float | None
     external_headings: int  # headings pushed so far
+    attitude_source: str | None  # the last frame's orientation from outside: mavlink, pushed, None (the image's)
     seams: SeamStats
     mqtt: MqttStats | None  # None: MQTT is off
     history: HistoryStats | None  # None: no history
+    mavlink: MavlinkStats | None = None  # None: [mavlink] is off
 
     def as_dict(self) -> dict[str, Any]:
         """The flat /stats object: every field, the outlets' figures under their own prefixed keys."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("seams", "mqtt", "history")}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("seams", "mqtt", "history", "mavlink")}
         out.update(self.seams.as_dict())
         out.update(self.mqtt.as_dict() if self.mqtt is not None else {"mqtt_connected": None})
         if self.history is not None:
             out.update(self.history.as_dict())
+        out.update(self.mavlink.as_dict() if self.mavlink is not None else off_stats())
         return out
 
 

@@ -52,6 +52,10 @@ class HealthOut(BaseModel):
         None,
         description="a dual-fisheye camera's seam agreement: ok, misaligned (recalibrate / recalibrating / why a fit was refused), or not measured yet",
     )
+    attitude: str = Field(
+        "off",
+        description="the flight controller's attitude ([mavlink]): ok (fresh: the camera's orientation), stale (the image estimate serves), off",
+    )
 
 
 class ZonePersonOut(BaseModel):
