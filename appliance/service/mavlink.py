@@ -185,7 +185,9 @@ class MavlinkListener:
         return found.matrix
 
     def rate(self, now: float, span_s: float = 5.0) -> float:
-        recent = [a for a in list(self._arrivals) if now - a <= span_s]
+        with self._lock:  # the thread appends meanwhile
+            arrivals = list(self._arrivals)
+        recent = [a for a in arrivals if now - a <= span_s]
         if len(recent) < 2:
             return 0.0
         return (len(recent) - 1) / max(recent[-1] - recent[0], 1e-6)
