@@ -881,6 +881,55 @@ class MavlinkConfig(_Section):
         return check_mavlink_url(url)
 
 
+class Ros2Config(_Section):
+    """ROS 2 over DDS (off by default): Eclipse Cyclone DDS, ROS 2's own middleware, publishes the tracks
+    (``appliance_msgs/msg/PersonTrackArray``), the masked panorama (``sensor_msgs/msg/CompressedImage``) and the camera's
+    orientation (``geometry_msgs/msg/QuaternionStamped``) under ROS 2's topic and type names, and takes the robot's
+    orientation from ``nav_msgs/msg/Odometry`` or ``sensor_msgs/msg/Imu`` as the pushed heading. No ROS installation is
+    needed; /stats (ros2_*) counts what was sent."""
+
+    enabled: bool = Field(False, description="Publish over DDS (and subscribe to heading_topic).")
+    domain_id: int = Field(0, ge=0, le=232, description="The DDS domain: ROS 2's ROS_DOMAIN_ID.")
+    namespace: str = Field(
+        "/appliance",
+        description='The topics\' namespace: "/appliance" gives /appliance/tracks, /appliance/image/compressed, /appliance/camera_orientation.',
+    )
+    frame_id: str = Field("appliance_camera", description="The header.frame_id of what is published: the camera's frame (REP-103 axes).")
+    world_frame_id: str = Field("appliance_world", description="The frame_id of the world the camera's orientation is given in.")
+    image_hz: float = Field(
+        1.0, ge=0.0, le=30.0, description="Panoramas published per second at most (JPEG of the privacy-masked picture); 0: none."
+    )
+    image_quality: int = Field(80, ge=1, le=100, description="The published panorama's JPEG quality.")
+    queue: int = Field(
+        32, ge=1, le=1024, description="Updates waiting for the publisher thread; beyond it the oldest is dropped and counted."
+    )
+    heading_topic: str = Field(
+        "", description='The robot\'s orientation to follow, e.g. "/odom" (a name without a leading / is taken from the root); empty: none.'
+    )
+    heading_type: Literal["odometry", "imu"] = Field(
+        "odometry",
+        description="What heading_topic carries: nav_msgs/msg/Odometry (orientation and position) or sensor_msgs/msg/Imu (orientation).",
+    )
+
+    @field_validator("namespace", "heading_topic")
+    @classmethod
+    def _check_topic(cls, name: str) -> str:
+        return check_ros2_name(name)
+
+
+def check_ros2_name(name: str) -> str:
+    """``name`` if it is a ROS 2 topic name or namespace (letters, digits, _ and /, no empty level); a ValueError else."""
+    name = name.strip()
+    if not name:
+        return name
+    body = name.strip("/")
+    if not body or any(not part or not (part[0].isalpha() or part[0] == "_") for part in body.split("/")):
+        raise ValueError(f"{name!r}: expected a ROS 2 name such as /appliance or /odom (levels start with a letter or _)")
+    if any(not (c.isalnum() or c in "_/") for c in body) or not body.isascii():
+        raise ValueError(f"{name!r}: a ROS 2 name holds letters, digits, _ and / only")
+    return "/" + body
+
+
 _MAVLINK_NETWORK = ("udpin:", "udpout:", "udp:", "udpbcast:", "tcp:", "tcpin:")
 
 
@@ -1021,6 +1070,7 @@ class ApplianceConfig(_Section):
     mount: MountConfig = MountConfig()
     ego: EgoConfig = EgoConfig()
     mavlink: MavlinkConfig = MavlinkConfig()
+    ros2: Ros2Config = Ros2Config()
     pipeline: PipelineConfig = PipelineConfig()
     server: ServerConfig = ServerConfig()
     views: ViewsConfig = ViewsConfig()
