@@ -1,4 +1,4 @@
-"""Each published update to everyone who takes it: WebSocket listeners, MQTT and the history.
+"""Each published update to everyone who takes it: WebSocket listeners, MQTT, ROS 2 and the history.
 
 Every outlet only enqueues on the loop's thread; its own thread (or the API's event
 loop, for WebSocket clients) does the I/O, so a slow client, an absent broker or a
@@ -11,21 +11,27 @@ import json
 import threading
 from collections.abc import Callable
 
+import numpy as np
+
 from ..config import ApplianceConfig
-from ..pipeline import TrackSnapshot
+from ..pipeline import TrackedFrame, TrackSnapshot
 from .credentials import resolve_mqtt_password
+from .heading import ExternalHeading
 from .history import HistoryStore, HistoryWriter
 from .mqtt import MqttPublisher
+from .ros2 import Ros2Bridge
 
 
 class FanOut:
-    """The outlets beside the API. ``stats_fn`` gives the figures MQTT publishes on its stats topic."""
+    """The outlets beside the API. ``stats_fn`` gives the figures MQTT publishes on its stats topic; ``heading`` takes
+    the orientation ROS 2 subscribes to."""
 
-    def __init__(self, cfg: ApplianceConfig, stats_fn: Callable[[], dict]):
+    def __init__(self, cfg: ApplianceConfig, stats_fn: Callable[[], dict], heading: ExternalHeading | None = None):
         self.with_zones = bool(cfg.zones)
         zones = [z.name for z in cfg.zones]
         self.mqtt = MqttPublisher(cfg.mqtt, resolve_mqtt_password(cfg.mqtt), stats_fn, zones=zones) if cfg.mqtt.enabled else None
         self.history = _history_writer(cfg) if cfg.history.path else None
+        self.ros2 = Ros2Bridge(cfg.ros2, cfg.privacy, heading) if cfg.ros2.enabled else None
         self._listeners: list[Callable[[bytes], None]] = []
         self._listener_clients: dict[Callable[[bytes], None], Callable[[], int]] = {}
         self._lock = threading.Lock()
@@ -35,12 +41,16 @@ class FanOut:
             self.mqtt.start()
         if self.history is not None:
             self.history.start()
+        if self.ros2 is not None:
+            self.ros2.start()
 
     def stop(self, timeout: float) -> None:
         if self.mqtt is not None:
             self.mqtt.stop(timeout)
         if self.history is not None:
             self.history.stop(timeout)
+        if self.ros2 is not None:
+            self.ros2.stop(timeout)
 
     # -- listeners (WebSocket) -----------------------------------------------------------------
     def add_listener(self, fn: Callable[[bytes], None], clients: Callable[[], int] | None = None) -> None:
@@ -63,8 +73,21 @@ class FanOut:
             return sum(self._listener_clients[fn]() if fn in self._listener_clients else 1 for fn in self._listeners)
 
     # -- one update ------------------------------------------------------------------------------
-    def publish(self, tracks_json: bytes, body: dict, events: list[dict], tracks: list[TrackSnapshot], wall: float) -> None:
-        """Hand one update to every outlet: ``tracks_json`` is GET /tracks' body serialised, ``body`` the same as a dict."""
+    def publish(
+        self,
+        tracks_json: bytes,
+        body: dict,
+        events: list[dict],
+        tracks: list[TrackSnapshot],
+        wall: float,
+        frame: tuple[TrackedFrame, np.ndarray, float, float] | None = None,
+    ) -> None:
+        """Hand one update to every outlet: ``tracks_json`` is GET /tracks' body serialised, ``body`` the same as a dict;
+        ``frame``: the tracked frame, its panorama, its capture time (wall) and the monotonic time now (for ROS 2)."""
+        if self.ros2 is not None and frame is not None:
+            result, image, captured_at, now = frame
+            ego = result.ego
+            self.ros2.offer(body["seq"], captured_at, result.size, tracks, ego.orientation, ego.uncertainty_deg, image, now)
         if self.mqtt is not None:
             self.mqtt.offer(tracks_json, events, len(tracks), wall, body["zones"] if self.with_zones else None)
         if self.history is not None:

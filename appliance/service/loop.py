@@ -13,7 +13,7 @@
   measured cost. Frames not detected are counted, never silent.
 * Each processed frame is published: a JSON snapshot for GET /tracks, and the
   same with its track events (new, lost, crossed the seam, zones) to the outlets
-  (``fanout.FanOut``: WebSocket listeners, MQTT, the history). The loop counts
+  (``fanout.FanOut``: WebSocket listeners, MQTT, ROS 2, the history). The loop counts
   and averages what it does (``stats.LoopFigures``); ``stats()`` is the typed
   ``stats.ServiceStats`` that /stats, /metrics and MQTT read. The loop pings the
   systemd watchdog and says READY after its first frame.
@@ -101,7 +101,8 @@ class Service:
         self.seams = SeamKeeper(cfg.stitch, self.capture, self._stop)
         self.metrics = ServiceMetrics(self)
         self._process = ProcessCollector(registry=None)
-        self.outlets = FanOut(cfg, lambda: self.stats().as_dict())
+        self.heading = ExternalHeading(cfg.ego.external_max_age_s)
+        self.outlets = FanOut(cfg, lambda: self.stats().as_dict(), self.heading)
         self.published: Published | None = None
         self.started_at = time.monotonic()
         async_detection = cfg.pipeline.detection == "async"
@@ -112,7 +113,6 @@ class Service:
         self.ready = False
         self.heartbeat = time.monotonic()  # the processing loop's last turn (the watchdog checks it)
         self.messages = FrameMessages(cfg)
-        self.heading = ExternalHeading(cfg.ego.external_max_age_s)
         self.mavlink = MavlinkListener(cfg.mavlink, self._stop) if cfg.mavlink.enabled else None
         self.attitude_source: str | None = None  # where the last frame's external orientation came from
         self.runs = 1  # the run of the last frame processed (Pipeline.new_run)
@@ -305,7 +305,7 @@ class Service:
         latency_s = time.time() - captured_at
         self.figures.published_one(latency_s * 1e3, now)
         self.metrics.observe(result.times, result.detected, latency_s)
-        self.outlets.publish(tracks_json, body, events, result.tracks, time.time())
+        self.outlets.publish(tracks_json, body, events, result.tracks, time.time(), (result, image, captured_at, now))
 
     # -- what the API reports ------------------------------------------------------------------------
     def stats(self) -> ServiceStats:
@@ -365,6 +365,7 @@ class Service:
             mqtt=self.mqtt.stats() if self.mqtt is not None else None,
             history=self.history.stats() if self.history is not None else None,
             mavlink=self.mavlink.stats(time.time()) if self.mavlink is not None else None,
+            ros2=self.outlets.ros2.stats() if self.outlets.ros2 is not None else None,
         )
 
     def health(self) -> dict:

@@ -4,7 +4,7 @@
 read by ``Service.stats``, which adds what the capture thread, the pipeline, the
 seams and the outlets know and returns a ``ServiceStats``. Its fields are the
 /stats keys; ``as_dict`` flattens the outlets' own figures (``MqttStats``,
-``HistoryStats``, ``SeamStats``) into the same flat object clients have always
+``HistoryStats``, ``SeamStats``, ``Ros2Stats``) into the same flat object clients have always
 read. A misspelt figure is then an attribute error in a test, not a KeyError
 when Prometheus first scrapes.
 """
@@ -24,6 +24,8 @@ from .history import HistoryStats
 from .mavlink import MavlinkStats, off_stats
 from .mqtt import MqttStats
 from .rates import RateMeter
+from .ros2 import Ros2Stats
+from .ros2 import off_stats as ros2_off_stats
 from .seams import SeamStats
 
 #: the weight of the newest frame in the running averages
@@ -160,15 +162,17 @@ class ServiceStats:
     mqtt: MqttStats | None  # None: MQTT is off
     history: HistoryStats | None  # None: no history
     mavlink: MavlinkStats | None = None  # None: [mavlink] is off
+    ros2: Ros2Stats | None = None  # None: [ros2] is off
 
     def as_dict(self) -> dict[str, Any]:
         """The flat /stats object: every field, the outlets' figures under their own prefixed keys."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("seams", "mqtt", "history", "mavlink")}
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("seams", "mqtt", "history", "mavlink", "ros2")}
         out.update(self.seams.as_dict())
         out.update(self.mqtt.as_dict() if self.mqtt is not None else {"mqtt_connected": None})
         if self.history is not None:
             out.update(self.history.as_dict())
         out.update(self.mavlink.as_dict() if self.mavlink is not None else off_stats())
+        out.update(self.ros2.as_dict() if self.ros2 is not None else ros2_off_stats())
         return out
 
 

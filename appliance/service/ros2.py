@@ -1,0 +1,350 @@
+"""ROS 2 over DDS (``[ros2]``, off by default): Eclipse Cyclone DDS publishes and subscribes as a ROS 2 node would.
+
+Topics, under ``ros2.namespace`` (``/appliance``), with ROS 2's DDS names (``rt/appliance/tracks``) and types
+(``appliance_msgs::msg::dds_::PersonTrackArray_``, plain CDR: ``service.ros2_msgs``):
+
+* ``tracks``: ``appliance_msgs/msg/PersonTrackArray``, every published update; reliable, keep last 10 (ROS 2's default).
+* ``image/compressed``: ``sensor_msgs/msg/CompressedImage``, the privacy-masked panorama as JPEG, at most ``image_hz``
+  a second; best effort, keep last 5 (ROS 2's sensor-data profile).
+* ``camera_orientation``: ``geometry_msgs/msg/QuaternionStamped``, the camera's orientation in the world with each
+  update; reliable, keep last 10.
+* ``heading_topic`` (subscribed, when set): ``nav_msgs/msg/Odometry`` or ``sensor_msgs/msg/Imu``; each message's
+  orientation (and Odometry's position) goes to ``ExternalHeading`` as POST /ego's do, stamped with its header's time,
+  so each frame gets the one slerped at its capture time. Best effort, keep last 10: it matches a reliable or a
+  best-effort publisher.
+
+Every header is stamped with the frame's capture time (wall clock); ``frame_id`` is ``ros2.frame_id`` (the camera)
+and the orientation's is ``ros2.world_frame_id``. Frames follow REP-103: x forward, y left, z up, for the camera and
+the world alike; ``FLU_TO_CAMERA`` turns them into ``appliance.rotation``'s axes (x right, y up, z forward), so a
+robot turning left (ROS yaw +) is a camera turning left (the appliance's yaw -).
+
+``offer`` (the loop's thread) only appends to a bounded deque, the oldest dropped and counted; the publisher thread
+masks and encodes the picture and writes. ``cyclonedds`` is imported in ``start``: a missing or broken DDS library
+stops only this outlet (``/stats``: ``ros2_state`` failed, ``ros2_error``), never the daemon.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import math
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..config import PrivacyConfig, Ros2Config
+from ..pipeline import TrackSnapshot
+from ..places.privacy import PrivacyMask
+from ..rotation import matrix_to_ypr
+from .heading import ExternalHeading
+
+log = logging.getLogger(__name__)
+
+#: REP-103 axes -> appliance axes: (right, up, forward) = (-y, z, x) of (forward, left, up); the same for the world
+FLU_TO_CAMERA = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+FLU_TO_CAMERA.setflags(write=False)
+#: a heading stamped further ahead than this is a wrong clock, not a fresh heading (as POST /ego)
+MAX_FUTURE_S = 5.0
+#: keep-last depths: ROS 2's default profile and its sensor-data profile
+DEPTH, IMAGE_DEPTH = 10, 5
+
+
+# -- frames and stamps ----------------------------------------------------------------------------------------------
+def ros_to_camera(quaternion_xyzw: Sequence[float]) -> np.ndarray:
+    """(3, 3) a REP-103 orientation (body-to-world quaternion x, y, z, w) as an appliance orientation (camera-to-world)."""
+    q = np.asarray(quaternion_xyzw, dtype=np.float64)
+    if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+        raise ValueError("not a rotation: the quaternion is zero or not finite")
+    return FLU_TO_CAMERA @ Rotation.from_quat(q).as_matrix() @ FLU_TO_CAMERA.T
+
+
+def camera_to_ros(orientation: np.ndarray) -> tuple[float, float, float, float]:
+    """The quaternion (x, y, z, w) in REP-103 axes of an appliance orientation (camera-to-world), w >= 0."""
+    R = FLU_TO_CAMERA.T @ np.asarray(orientation, dtype=np.float64) @ FLU_TO_CAMERA
+    q = Rotation.from_matrix(R).as_quat()
+    if q[3] < 0:
+        q = -q
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+
+
+def to_stamp(t: float) -> tuple[int, int]:
+    """builtin_interfaces/Time (sec, nanosec) of a wall-clock time in seconds."""
+    ns = round(t * 1e9)
+    return ns // 1_000_000_000, ns % 1_000_000_000
+
+
+def from_stamp(sec: int, nanosec: int) -> float:
+    return sec + nanosec * 1e-9
+
+
+def dds_topic(namespace: str, name: str) -> str:
+    """The DDS topic of a ROS 2 topic: ``rt`` and the fully qualified name (``rt/appliance/tracks``)."""
+    full = f"{namespace.rstrip('/')}/{name.strip('/')}" if name else namespace
+    return "rt/" + full.strip("/")
+
+
+# -- the figures --------------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Ros2Stats:
+    """The bridge's figures; /stats shows each as ``ros2_<name>``."""
+
+    state: str  # starting, running, failed (off: the section is disabled)
+    queue: int
+    tracks_sent: int
+    images_sent: int
+    orientations_sent: int
+    dropped: int  # updates dropped from a full queue, oldest first
+    headings_received: int
+    headings_refused: int  # a zero or non-finite orientation, a stamp too far ahead
+    error: str | None
+
+    def as_dict(self) -> dict:
+        return {f"ros2_{k}": v for k, v in asdict(self).items()}
+
+
+def off_stats() -> dict:
+    """/stats with [ros2] off."""
+    return {"ros2_state": "off"}
+
+
+@dataclass(frozen=True)
+class Ros2Update:
+    """What the bridge publishes of one update (taken on the loop's thread; the arrays are not changed afterwards)."""
+
+    seq: int
+    captured_at: float  # wall clock
+    size: tuple[int, int]  # panorama width, height
+    tracks: list[TrackSnapshot]
+    orientation: np.ndarray  # (3, 3) camera-to-world
+    uncertainty_deg: float
+    image: np.ndarray | None  # the unmasked panorama, only when a picture is due
+
+
+# -- the bridge ---------------------------------------------------------------------------------------------------------
+class Ros2Bridge:
+    """Publisher thread and heading subscriber on one DDS participant; ``offer`` never blocks."""
+
+    def __init__(self, cfg: Ros2Config, privacy: PrivacyConfig, heading: ExternalHeading | None = None):
+        self.cfg = cfg
+        self.heading = heading
+        self.privacy = PrivacyMask(privacy)
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._queue: collections.deque[Ros2Update] = collections.deque()
+        self._next_image = -math.inf
+        self.state = "starting"
+        self.error: str | None = None
+        self.tracks_sent = self.images_sent = self.orientations_sent = 0
+        self.dropped = self.headings_received = self.headings_refused = 0
+        self._thread = threading.Thread(target=self._run, name="ros2", daemon=True)
+        self._participant: Any = None
+        self._writers: dict[str, Any] = {}
+        self._reader: Any = None
+        self._msgs: Any = None
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """The DDS topic of each thing published."""
+        ns = self.cfg.namespace or "/"
+        return {k: dds_topic(ns, k) for k in ("tracks", "image/compressed", "camera_orientation")}
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def start(self) -> None:
+        try:
+            self._open()
+        except Exception as exc:  # a missing or broken DDS library, no usable interface: only [ros2] stops
+            self.state = "failed"
+            self.error = _describe(exc)
+            log.error("ros2: cannot start DDS (domain %d): %s; nothing is published over ROS 2", self.cfg.domain_id, self.error)
+            return
+        self.state = "running"
+        topics = ", ".join(self.topics.values())
+        log.info("ros2: publishing on domain %d: %s", self.cfg.domain_id, topics)
+        self._thread.start()
+
+    def _open(self) -> None:
+        from cyclonedds.core import Listener, Policy, Qos
+        from cyclonedds.domain import DomainParticipant
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.sub import DataReader
+        from cyclonedds.topic import Topic
+        from cyclonedds.util import duration
+
+        from . import ros2_msgs
+
+        self._msgs = ros2_msgs
+        xcdr1 = Policy.DataRepresentation(use_cdrv0_representation=True)
+        reliable = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(DEPTH), xcdr1)
+        best_effort = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(IMAGE_DEPTH), xcdr1)
+        dp = self._participant = DomainParticipant(self.cfg.domain_id)
+        kinds = {
+            "tracks": (ros2_msgs.PersonTrackArray, reliable),
+            "image/compressed": (ros2_msgs.CompressedImage, best_effort),
+            "camera_orientation": (ros2_msgs.QuaternionStamped, reliable),
+        }
+        for key, name in self.topics.items():
+            cls, qos = kinds[key]
+            self._writers[key] = DataWriter(dp, Topic(dp, name, cls), qos=qos)
+        if self.cfg.heading_topic and self.heading is not None:
+            cls = ros2_msgs.Odometry if self.cfg.heading_type == "odometry" else ros2_msgs.Imu
+            topic = Topic(dp, dds_topic(self.cfg.heading_topic, ""), cls)
+            qos = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(DEPTH))
+            self._reader = DataReader(dp, topic, qos=qos, listener=Listener(on_data_available=self._on_heading))
+            log.info("ros2: following the heading on %s (%s)", dds_topic(self.cfg.heading_topic, ""), ros2_msgs.ROS_NAMES[cls])
+
+    def stop(self, timeout: float = 3.0) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        self._reader = None
+        self._writers.clear()
+        self._participant = None  # the DDS entities are deleted with their last reference
+
+    # -- what the loop calls ---------------------------------------------------------------------
+    def offer(
+        self,
+        seq: int,
+        captured_at: float,
+        size: tuple[int, int],
+        tracks: list[TrackSnapshot],
+        orientation: np.ndarray,
+        uncertainty_deg: float,
+        image: np.ndarray,
+        now: float,
+    ) -> None:
+        """One published update (``now``: monotonic); the panorama is kept only when a picture is due."""
+        if self.state != "running":
+            return
+        picture = None
+        hz = self.cfg.image_hz
+        if hz > 0 and now >= self._next_image:
+            period = 1.0 / hz
+            late = now - self._next_image  # on time: the next one period after this one was due (the average rate holds)
+            self._next_image = (now if late > period else self._next_image) + period
+            picture = image
+        update = Ros2Update(seq, captured_at, size, list(tracks), np.array(orientation, dtype=np.float64), float(uncertainty_deg), picture)
+        with self._lock:
+            if len(self._queue) >= self.cfg.queue:
+                self._queue.popleft()
+                self.dropped += 1
+            self._queue.append(update)
+        self._wake.set()
+
+    # -- the publisher thread ---------------------------------------------------------------------
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(timeout=0.5)
+            self._wake.clear()
+            while True:
+                with self._lock:
+                    if not self._queue:
+                        break
+                    update = self._queue.popleft()
+                try:
+                    self._send(update)
+                except Exception as exc:  # one failed write must not end the thread
+                    self._fail_once(f"publishing failed: {_describe(exc)}")
+
+    def _send(self, u: Ros2Update) -> None:
+        m = self._msgs
+        sec, nanosec = to_stamp(u.captured_at)
+        header = m.Header(m.Time(sec, nanosec), self.cfg.frame_id)
+        tracks = m.PersonTrackArray(header, u.seq, u.size[0], u.size[1], [person_track(m, t) for t in u.tracks])
+        self._writers["tracks"].write(tracks)
+        self.tracks_sent += 1
+        x, y, z, w = camera_to_ros(u.orientation)
+        world = m.Header(m.Time(sec, nanosec), self.cfg.world_frame_id)
+        self._writers["camera_orientation"].write(m.QuaternionStamped(world, m.Quaternion(x, y, z, w)))
+        self.orientations_sent += 1
+        if u.image is not None:
+            boxes = [t.box for t in u.tracks]
+            picture = self.privacy.apply(u.image, u.orientation, u.uncertainty_deg, boxes)  # as service.pictures masks it
+            ok, buf = cv2.imencode(".jpg", picture, [cv2.IMWRITE_JPEG_QUALITY, self.cfg.image_quality])
+            if not ok:
+                raise RuntimeError("JPEG encoding failed")
+            self._writers["image/compressed"].write(m.CompressedImage(header, "jpeg", buf.tobytes()))
+            self.images_sent += 1
+
+    # -- the heading subscriber (Cyclone's listener thread) --------------------------------------------
+    def _on_heading(self, reader: Any) -> None:
+        for msg in reader.take(N=DEPTH):
+            if not isinstance(msg, self._msgs.Odometry | self._msgs.Imu):
+                continue  # an invalid sample (a writer gone) carries no data
+            try:
+                self._take_heading(msg, time.time())
+            except Exception as exc:  # a malformed message must not end Cyclone's thread
+                self.headings_refused += 1
+                self._fail_once(f"heading refused: {_describe(exc)}")
+
+    def _take_heading(self, msg: Any, now: float) -> None:
+        assert self.heading is not None
+        odometry = isinstance(msg, self._msgs.Odometry)
+        q = msg.pose.pose.orientation if odometry else msg.orientation
+        stamp = from_stamp(msg.header.stamp.sec, msg.header.stamp.nanosec) or now  # a zero stamp: now
+        if stamp > now + MAX_FUTURE_S:
+            raise ValueError(f"stamp {stamp:.3f} is {stamp - now:.1f} s in the future (the clocks disagree)")
+        yaw, pitch, roll = matrix_to_ypr(ros_to_camera((q.x, q.y, q.z, q.w)))
+        position = None
+        if odometry:
+            p = msg.pose.pose.position
+            if math.isfinite(p.x) and math.isfinite(p.y):
+                position = (float(p.x), float(p.y))  # REP-103's x forward, y left: the appliance's world position
+        self.heading.push(yaw, pitch, roll, stamp, now, position)
+        self.headings_received += 1
+
+    # -- figures ----------------------------------------------------------------------------------------
+    def stats(self) -> Ros2Stats:
+        with self._lock:
+            queue = len(self._queue)
+        return Ros2Stats(
+            self.state,
+            queue,
+            self.tracks_sent,
+            self.images_sent,
+            self.orientations_sent,
+            self.dropped,
+            self.headings_received,
+            self.headings_refused,
+            self.error,
+        )
+
+    def _fail_once(self, text: str) -> None:
+        if text != self.error:
+            log.warning("ros2: %s", text)
+        self.error = text
+
+
+def person_track(m: Any, t: TrackSnapshot) -> Any:
+    """``appliance_msgs/msg/PersonTrack`` of one track (``m``: the ``ros2_msgs`` module)."""
+    g = t.ground
+    return m.PersonTrack(
+        id=int(t.id),
+        yaw_deg=float(t.yaw),
+        pitch_deg=float(t.pitch),
+        world_yaw_deg=float(t.world_yaw),
+        world_pitch_deg=float(t.world_pitch),
+        width_deg=float(t.width_deg),
+        height_deg=float(t.height_deg),
+        box=[float(v) for v in t.box],
+        confidence=float(t.confidence),
+        age=int(t.age),
+        has_ground=g is not None,
+        x_m=0.0 if g is None else float(g.x_m),
+        y_m=0.0 if g is None else float(g.y_m),
+        world_x_m=0.0 if g is None else float(g.world_x_m),
+        world_y_m=0.0 if g is None else float(g.world_y_m),
+        ground_uncertainty_m=0.0 if g is None else float(g.uncertainty_m),
+    )
+
+
+def _describe(exc: BaseException) -> str:
+    text = str(exc).strip() or type(exc).__name__
+    return text.splitlines()[0]
