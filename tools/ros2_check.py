@@ -2,11 +2,12 @@
 """Measure ROS 2 over DDS: `appliance serve` on the meeting clip (paced at its 30 fps) with [ros2] on, a subscriber
 in a second process (tools/ros2_listen.py, Cyclone DDS), both on loopback.
 
-    python tools/ros2_check.py --seconds 60
+    python tools/ros2_check.py --seconds 60 [--baseline]
 
 Prints the track messages received against those published while the subscriber listened (from the updates'
 numbers: every update is one message, so a gap is a loss), the rate, the latency from the frame's capture stamp to
 the subscriber's receipt (p50 / p95 / max, one clock: the same host), and the pictures and orientations received.
+``--baseline`` runs the same first with [ros2] off, for the loop's figures without it on the same machine.
 """
 
 from __future__ import annotations
@@ -30,16 +31,49 @@ from appliance.resources import shared_dir  # noqa: E402
 LOOPBACK = '<CycloneDDS><Domain><General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces></General></Domain></CycloneDDS>'
 
 
+def cpu_s(pid: int) -> float:
+    """A process's CPU time so far (user + system, seconds), from /proc."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def loop_figures(before: dict, after: dict) -> str:
+    d = {k: after[k] - before[k] for k in ("frames_processed", "frames_skipped")}
+    p50, p95 = after["latency_ms_p50"], after["latency_ms_p95"]
+    late = "" if p50 is None or p95 is None else f"; capture -> publication in the loop p50 {p50:.1f}, p95 {p95:.1f} ms"
+    return f"{d['frames_processed']} frames processed, {d['frames_skipped']} skipped, {after['processed_fps']:.1f} fps{late}"
+
+
+def baseline(source: str, seconds: float) -> None:
+    """The same run with [ros2] off: the loop's figures over the same time."""
+    with tempfile.TemporaryDirectory() as tmp:
+        config = write_toml(Path(tmp) / "appliance.toml", {"source": {"paced": True, "loop": True}})
+        port = free_port()
+        server = start_server(source, port, config=config, log=Path(tmp) / "serve.log")
+        try:
+            time.sleep(3.0)
+            before, cpu0, t0 = http_get_json(port, "/stats"), cpu_s(server.pid), time.monotonic()
+            time.sleep(seconds)
+            after, cpu1, t1 = http_get_json(port, "/stats"), cpu_s(server.pid), time.monotonic()
+        finally:
+            stop_server(server)
+    print(f"baseline, [ros2] off, {seconds:.0f} s: {loop_figures(before, after)}; serve used {(cpu1 - cpu0) / (t1 - t0):.2f} cores")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="how long the subscriber listens")
     ap.add_argument("--source", default=None, help="footage (default: the shared meeting clip)")
     ap.add_argument("--domain", type=int, default=100 + os.getpid() % 100, help="the DDS domain (default: one of this run's own)")
     ap.add_argument("--image-hz", type=float, default=1.0)
+    ap.add_argument("--baseline", action="store_true", help="first the same run with [ros2] off (what the loop does without it)")
     args = ap.parse_args(argv)
     source = args.source or str(shared_dir() / "media" / "app360_meeting.mp4")
     if not Path(source).exists():
         raise SystemExit(f"{source}: not found (set APPLIANCE_SHARED or --source)")
+    if args.baseline:
+        baseline(source, args.seconds)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         (folder / "cyclonedds.xml").write_text(LOOPBACK)
@@ -64,9 +98,9 @@ def main(argv: list[str] | None = None) -> int:
             )
             assert listener.stdout is not None
             json.loads(listener.stdout.readline())  # ready
-            before = http_get_json(port, "/stats")
+            before, cpu0, t0 = http_get_json(port, "/stats"), cpu_s(server.pid), time.monotonic()
             out, _ = listener.communicate(timeout=args.seconds + 60)
-            after = http_get_json(port, "/stats")
+            after, cpu1, t1 = http_get_json(port, "/stats"), cpu_s(server.pid), time.monotonic()
             health = http_get_json(port, "/health")
         finally:
             stop_server(server)
@@ -93,15 +127,14 @@ def main(argv: list[str] | None = None) -> int:
         f"pictures: {len(images)} received ({len(images) / args.seconds:.2f}/s, image_hz {args.image_hz}), "
         f"JPEG {sum(sizes) / max(1, len(sizes)) / 1024:.0f} KiB on average; orientations: {len(turns)}"
     )
-    d = {k: after[k] - before[k] for k in ("ros2_tracks_sent", "ros2_images_sent", "ros2_dropped", "frames_processed", "frames_skipped")}
+    d = {k: after[k] - before[k] for k in ("ros2_tracks_sent", "ros2_images_sent", "ros2_dropped")}
     print(
         f"service over the same time (/stats): {d['ros2_tracks_sent']} track messages sent, {d['ros2_images_sent']} pictures, "
-        f"{d['ros2_dropped']} dropped from the queue; {d['frames_processed']} frames processed, {d['frames_skipped']} skipped; "
-        f"processed {after['processed_fps']:.1f} fps, ros2_state {after['ros2_state']}, error {after['ros2_error']}"
+        f"{d['ros2_dropped']} dropped from the queue, ros2_state {after['ros2_state']}, error {after['ros2_error']}; "
+        f"{loop_figures(before, after)}"
     )
-    p50, p95 = after["latency_ms_p50"], after["latency_ms_p95"]
-    if p50 is not None and p95 is not None:
-        print(f"for comparison, capture -> publication in the loop (/stats): p50 {p50:.1f}, p95 {p95:.1f} ms")
+    done = lines[-1]
+    print(f"CPU: serve used {(cpu1 - cpu0) / (t1 - t0):.2f} cores, the subscriber {done.get('cpu_s', float('nan')) / args.seconds:.2f}")
     return 0
 
 

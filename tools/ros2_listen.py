@@ -4,7 +4,7 @@
 
 Each line: ``{"topic", "seq", "stamp", "received", "tracks", "bytes"}`` (``stamp``: the header's time, ``received``:
 this process's wall clock). It prints ``{"ready": true}`` once its readers exist, and
-``{"done": true, "received": N}`` at the end. The reader's QoS is the publisher's (reliable for the tracks and the
+``{"done": true, "received": N, "cpu_s": S}`` at the end (S: this process's CPU time). The reader's QoS is the publisher's (reliable for the tracks and the
 orientation, best effort for the picture). What a ROS 2 node does with ``ros2 topic echo``, without ROS.
 """
 
@@ -15,7 +15,7 @@ import json
 import sys
 import time
 
-from cyclonedds.core import Policy, Qos, WaitSet
+from cyclonedds.core import InstanceState, Policy, Qos, ReadCondition, SampleState, ViewState, WaitSet
 from cyclonedds.domain import DomainParticipant
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     dp = DomainParticipant(args.domain)
     ws = WaitSet(dp)
-    readers = []
+    readers, conditions = [], []
     for name in args.topic:
         cls = type_of(name)
         if cls is ros2_msgs.CompressedImage:
@@ -54,7 +54,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             qos = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(100))
         reader = DataReader(dp, Topic(dp, name, cls), qos=qos)
-        ws.attach(reader)  # a reader is its own status condition
+        # data not yet read wakes the wait (a reader's own status condition would fire on every status change too)
+        condition = ReadCondition(reader, SampleState.NotRead | ViewState.Any | InstanceState.Any)
+        ws.attach(condition)
+        conditions.append(condition)  # kept alive while waited on
         readers.append((name, reader))
     print(json.dumps({"ready": True}), flush=True)
     received = 0
@@ -77,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
                     line.update(quaternion=[q.x, q.y, q.z, q.w])
                 print(json.dumps(line), flush=True)
                 received += 1
-    print(json.dumps({"done": True, "received": received}), flush=True)
+    print(json.dumps({"done": True, "received": received, "cpu_s": time.process_time()}), flush=True)
     return 0
 
 
