@@ -1,7 +1,8 @@
 """One way to open any source: ``open_source(uri, ...)``.
 
 A URI is a V4L2 device (``/dev/videoN[?size=WxH&fps=F&fourcc=MJPG]``), an MJPEG
-stream (``http://...``, ``osc://HOST``), a folder of images, a video file,
+stream (``http://...``, ``osc://HOST``), a folder of images, a video file, a
+recording (``run.mcap``: its ``/panorama`` pictures at their recorded times),
 ``synthetic`` (the built-in scene) or ``auto`` (the default footage if present,
 else the synthetic scene). Dual-fisheye input is stitched when a camera profile
 is given.
@@ -46,6 +47,7 @@ def open_raw(uri: str, paced: bool = False, synthetic_frames: int | None = None)
     """The source for an already resolved URI, as it comes from the camera (not stitched)."""
     from .files import ImageFolderSource, VideoFileSource
     from .live import MjpegHttpSource, V4L2Source, parse_camera_uri
+    from .mcap_source import McapSource, is_recording
     from .synthetic import SyntheticSource
 
     if uri == SYNTHETIC:
@@ -56,6 +58,8 @@ def open_raw(uri: str, paced: bool = False, synthetic_frames: int | None = None)
     if uri.startswith(("http://", "https://", "osc://")):
         return MjpegHttpSource(uri)
     path = Path(uri)
+    if is_recording(uri):
+        return McapSource(path, paced=paced)
     if path.is_dir():
         return ImageFolderSource(path, paced=paced)
     return VideoFileSource(path, paced=paced)
