@@ -1,4 +1,4 @@
-"""Command line: ``appliance serve | detect | track | view | eval | eval-suite | bench | stitch | calibrate | cameras | history | models``.
+"""Command line: ``appliance serve | detect | track | record | view | eval | eval-suite | bench | stitch | calibrate | cameras | history | models``.
 
 User errors (bad config, missing model, unreadable video) print one line
 ``error: ...`` and exit with status 2, never a traceback.
@@ -150,6 +150,50 @@ def cmd_track(args) -> int:
     for extra in (args.draw_video, args.ego_out, args.jsonl):
         if extra:
             print(f"-> {extra}")
+    return 0
+
+
+def cmd_record(args) -> int:
+    """Track a source as `track` does and write its frames (JPEG), tracks and events to MCAP (the Foxglove channels)."""
+    from .pipeline import Pipeline, config_for_mode
+    from .pipeline.message_log import alive_ids, frame_message
+    from .pipeline.messages import FrameMessages
+    from .pipeline.recording import ImageRate, encode_picture, open_recording
+    from .places.privacy import PrivacyMask, uncertainty_of
+
+    cfg = config_for_mode(load_config(args.config), args.mode)
+    if args.no_ego:
+        cfg = with_overrides(cfg, ego={"enabled": False})
+    hz = cfg.record.image_hz if args.image_hz is None else args.image_hz
+    quality = cfg.record.jpeg_quality if args.jpeg_quality is None else args.jpeg_quality
+    fmt = args.image_format or cfg.record.image_format
+    src = _open(cfg, args.source, args.max_frames, args.profile, args.equirect_size)
+    pipe = Pipeline(cfg, fps=src.fps)
+    messages, privacy, rate = FrameMessages(cfg), PrivacyMask(cfg.privacy), ImageRate(hz)
+    n_frames, ids = 0, set[int]()
+    start = time.perf_counter()
+    try:
+        with open_recording(args.output, cfg.mount.height_m) as channels:
+            for frame in src:
+                if args.max_frames and n_frames >= args.max_frames:
+                    break
+                result = pipe.process(frame.image, frame.index, frame.timestamp)
+                message = frame_message(messages, result, alive_ids(pipe))
+                picture = None
+                if rate.due(frame.timestamp):  # the picture that leaves the appliance is the masked one
+                    img = privacy.apply(frame.image, result.ego.orientation, uncertainty_of(result.ego), [t.box for t in result.tracks])
+                    picture = encode_picture(img, quality, fmt)
+                channels.log(message, frame.timestamp, picture, fmt=fmt)
+                ids.update(t.id for t in result.tracks)
+                n_frames += 1
+    finally:
+        pipe.close()
+    elapsed = time.perf_counter() - start
+    size_mb = Path(args.output).stat().st_size / 1e6
+    print(
+        f"{n_frames} frames, {channels.images} pictures ({'every frame' if hz <= 0 else f'{hz:g} Hz'}, {f'JPEG {quality}' if fmt == 'jpeg' else 'PNG'}), "
+        f"{len(ids)} track IDs, {size_mb:.1f} MB, {n_frames / max(elapsed, 1e-9):.1f} frames/s end to end -> {args.output}"
+    )
     return 0
 
 
@@ -623,7 +667,7 @@ def _add_video_commands(sub) -> None:
     d.set_defaults(func=cmd_detect)
 
     t = sub.add_parser("track", help="track people in a video, write MOTChallenge rows frame,id,x,y,w,h,conf,-1,-1,-1")
-    t.add_argument("--source", required=True, help="video file, image folder, or 'synthetic'")
+    t.add_argument("--source", required=True, help="video file, image folder, a recording (run.mcap) or 'synthetic'")
     t.add_argument("--output", required=True, help="RESULT.txt to write")
     t.add_argument("--mode", choices=["proposed", "baseline"], help="proposed: sections + cylinder; baseline: whole band + plain DeepSORT")
     t.add_argument("--config")
@@ -637,6 +681,22 @@ def _add_video_commands(sub) -> None:
     t.add_argument("--ego-out", metavar="EGO.csv", help="write the per-frame camera rotation (estimated or pushed) as CSV")
     t.add_argument("--no-ego", action="store_true", help="do not follow the camera's rotation (the static-camera baseline; ego.enabled)")
     t.set_defaults(func=cmd_track)
+
+    r = sub.add_parser("record", help="track like `track` and write frames (JPEG), tracks and events to MCAP (Foxglove's schemas)")
+    r.add_argument("--source", required=True, help="video file, image folder, camera URI, a recording or 'synthetic'")
+    r.add_argument("--output", required=True, metavar="RUN.mcap", help="the MCAP file to write (replaced)")
+    r.add_argument("--image-hz", type=float, help="panoramas per second of frame time, 0 = every frame (default: record.image_hz)")
+    r.add_argument(
+        "--image-format", choices=["jpeg", "png"], help="png: lossless, replays give the same tracks (default: record.image_format)"
+    )
+    r.add_argument("--jpeg-quality", type=int, choices=range(1, 101), metavar="1-100", help="default: record.jpeg_quality")
+    r.add_argument("--mode", choices=["proposed", "baseline"], help="override detection.mode")
+    r.add_argument("--config")
+    r.add_argument("--max-frames", type=int, default=None)
+    r.add_argument("--profile", help="camera profile of a dual-fisheye source (a shipped name or a .toml path); it is stitched first")
+    r.add_argument("--equirect-size", metavar="WxH", help="stitched size (default 2H x H of the input)")
+    r.add_argument("--no-ego", action="store_true", help="do not follow the camera's rotation (ego.enabled)")
+    r.set_defaults(func=cmd_record)
 
     v = sub.add_parser("view", help="render a perspective view of a video: following one person (--track) or fixed (--yaw --pitch --fov)")
     v.add_argument("--source", required=True, help="video file, image folder, or 'synthetic'")

@@ -365,7 +365,7 @@ class SourceConfig(_Section):
         "auto",
         description=(
             '"auto": $APPLIANCE_MEDIA or ../shared/media/app360_meeting.mp4 if present, else the built-in synthetic '
-            '360-degree scene; or a video file, an image folder, "synthetic".'
+            '360-degree scene; or a video file, an image folder, a recording (run.mcap), "synthetic".'
         ),
     )
     paced: bool = Field(True, description="Files: deliver frames at the file's frame rate, as a camera would.")
@@ -1036,6 +1036,40 @@ class HistoryConfig(_Section):
     )
 
 
+class FoxgloveConfig(_Section):
+    """The Foxglove WebSocket protocol (foxglove-sdk), for Foxglove's app: the panorama (JPEG) with the boxes, the
+    people around the camera as a 3-D scene, the tracks and the stats (docs/deploy.md, "Foxglove and MCAP")."""
+
+    enabled: bool = Field(False, description="Serve the Foxglove WebSocket protocol.")
+    host: str = Field("127.0.0.1", description='The address it listens on ("0.0.0.0": every interface; it has no authentication).')
+    port: int = Field(8765, ge=1, le=65535, description="Its TCP port (Foxglove's default is 8765).")
+    image_hz: float = Field(5.0, ge=0.0, le=120.0, description="Panoramas sent per second of frame time (0: every frame).")
+    jpeg_quality: int = Field(80, ge=1, le=100, description="JPEG quality of the panoramas sent.")
+
+
+class RecordConfig(_Section):
+    """The daemon's MCAP recording: the same channels as [foxglove], written to a file (`appliance record` does it
+    offline); `--source run.mcap` replays one through the pipeline."""
+
+    path: str = Field("", description='The MCAP file to write; "" = no recording. An existing file is replaced.')
+    image_hz: float = Field(5.0, ge=0.0, le=120.0, description="Panoramas recorded per second of frame time (0: every frame).")
+    image_format: Literal["jpeg", "png"] = Field(
+        "jpeg",
+        description=(
+            'How the panoramas are compressed: "jpeg" (small; its pixels differ a little, so a detection near '
+            'detector.score_threshold may come and go on replay) or "png" (lossless: a replay gives the same tracks; '
+            "about 6x larger than JPEG 90)."
+        ),
+    )
+    jpeg_quality: int = Field(90, ge=1, le=100, description="JPEG quality of the panoramas recorded.")
+    max_mb: float = Field(
+        1024.0,
+        ge=1.0,
+        le=1_000_000.0,
+        description="The recording stops (the file is closed, complete) when it reaches this many megabytes.",
+    )
+
+
 _ZONES_EXAMPLE = """\
 [[zones]]
 name = "door"
@@ -1077,6 +1111,8 @@ class ApplianceConfig(_Section):
     privacy: PrivacyConfig = PrivacyConfig()
     mqtt: MqttConfig = MqttConfig()
     history: HistoryConfig = HistoryConfig()
+    foxglove: FoxgloveConfig = FoxgloveConfig()
+    record: RecordConfig = RecordConfig()
     detection: DetectionConfig = DetectionConfig()
     detector: DetectorConfig = DetectorConfig()
     tracker: TrackerConfig = TrackerConfig()
