@@ -1,4 +1,4 @@
-"""Each published update to everyone who takes it: WebSocket listeners, MQTT, ROS 2 and the history.
+"""Each published update to everyone who takes it: WebSocket listeners, MQTT, ROS 2, the history, Foxglove and MCAP.
 
 Every outlet only enqueues on the loop's thread; its own thread (or the API's event
 loop, for WebSocket clients) does the I/O, so a slow client, an absent broker or a
@@ -16,6 +16,7 @@ import numpy as np
 from ..config import ApplianceConfig
 from ..pipeline import TrackedFrame, TrackSnapshot
 from .credentials import resolve_mqtt_password
+from .foxglove import FoxgloveOutlet, foxglove_server, mcap_recorder
 from .heading import ExternalHeading
 from .history import HistoryStore, HistoryWriter
 from .mqtt import MqttPublisher
@@ -32,6 +33,9 @@ class FanOut:
         self.mqtt = MqttPublisher(cfg.mqtt, resolve_mqtt_password(cfg.mqtt), stats_fn, zones=zones) if cfg.mqtt.enabled else None
         self.history = _history_writer(cfg) if cfg.history.path else None
         self.ros2 = Ros2Bridge(cfg.ros2, cfg.privacy, heading) if cfg.ros2.enabled else None
+        #: [foxglove]'s WebSocket server and [record]'s MCAP file (each None when off)
+        self.foxglove: FoxgloveOutlet | None = foxglove_server(cfg, stats_fn) if cfg.foxglove.enabled else None
+        self.recorder: FoxgloveOutlet | None = mcap_recorder(cfg, stats_fn) if cfg.record.path else None
         self._listeners: list[Callable[[bytes], None]] = []
         self._listener_clients: dict[Callable[[bytes], None], Callable[[], int]] = {}
         self._lock = threading.Lock()
@@ -43,6 +47,9 @@ class FanOut:
             self.history.start()
         if self.ros2 is not None:
             self.ros2.start()
+        for outlet in (self.foxglove, self.recorder):
+            if outlet is not None:
+                outlet.start()
 
     def stop(self, timeout: float) -> None:
         if self.mqtt is not None:
@@ -51,6 +58,9 @@ class FanOut:
             self.history.stop(timeout)
         if self.ros2 is not None:
             self.ros2.stop(timeout)
+        for outlet in (self.foxglove, self.recorder):
+            if outlet is not None:
+                outlet.stop(timeout)
 
     # -- listeners (WebSocket) -----------------------------------------------------------------
     def add_listener(self, fn: Callable[[bytes], None], clients: Callable[[], int] | None = None) -> None:
@@ -83,7 +93,9 @@ class FanOut:
         frame: tuple[TrackedFrame, np.ndarray, float, float] | None = None,
     ) -> None:
         """Hand one update to every outlet: ``tracks_json`` is GET /tracks' body serialised, ``body`` the same as a dict;
-        ``frame``: the tracked frame, its panorama, its capture time (wall) and the monotonic time now (for ROS 2)."""
+        ``frame``: the tracked frame, its panorama, its capture time (wall) and the monotonic time now (ROS 2, Foxglove
+        and MCAP)."""
+        result, image, captured_at = (None, None, None) if frame is None else frame[:3]
         if self.ros2 is not None and frame is not None:
             result, image, captured_at, now = frame
             ego = result.ego
@@ -94,11 +106,14 @@ class FanOut:
             self.history.offer(tracks, events, wall)
         with self._lock:
             listeners = list(self._listeners)
-        if listeners:
+        foxglove = [o for o in (self.foxglove, self.recorder) if o is not None]
+        if listeners or foxglove:
             # the tracks are serialised once: the WebSocket message is /tracks' JSON plus the events
             message = tracks_json[:-1] + b', "events": ' + json.dumps(events).encode() + b"}"
             for fn in listeners:
                 fn(message)  # each listener only enqueues: a slow client never blocks the loop
+            for outlet in foxglove:  # as do these: the picture is masked and encoded on the outlet's thread
+                outlet.offer(message, {**body, "events": events}, wall if captured_at is None else captured_at, image, result)
 
 
 def _history_writer(cfg: ApplianceConfig) -> HistoryWriter:

@@ -366,6 +366,8 @@ class Service:
             history=self.history.stats() if self.history is not None else None,
             mavlink=self.mavlink.stats(time.time()) if self.mavlink is not None else None,
             ros2=self.outlets.ros2.stats() if self.outlets.ros2 is not None else None,
+            foxglove=self.outlets.foxglove.stats() if self.outlets.foxglove is not None else None,
+            record=self.outlets.recorder.stats() if self.outlets.recorder is not None else None,
         )
 
     def health(self) -> dict:

@@ -20,6 +20,7 @@ import numpy as np
 from prometheus_client import ProcessCollector
 
 from ..pipeline import TrackedFrame
+from .foxglove import FoxgloveStats
 from .history import HistoryStats
 from .mavlink import MavlinkStats, off_stats
 from .mqtt import MqttStats
@@ -163,16 +164,22 @@ class ServiceStats:
     history: HistoryStats | None  # None: no history
     mavlink: MavlinkStats | None = None  # None: [mavlink] is off
     ros2: Ros2Stats | None = None  # None: [ros2] is off
+    foxglove: FoxgloveStats | None = None  # None: [foxglove] is off
+    record: FoxgloveStats | None = None  # None: no record.path
 
     def as_dict(self) -> dict[str, Any]:
         """The flat /stats object: every field, the outlets' figures under their own prefixed keys."""
-        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("seams", "mqtt", "history", "mavlink", "ros2")}
+        outlets = ("seams", "mqtt", "history", "mavlink", "ros2", "foxglove", "record")
+        out = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in outlets}
         out.update(self.seams.as_dict())
         out.update(self.mqtt.as_dict() if self.mqtt is not None else {"mqtt_connected": None})
         if self.history is not None:
             out.update(self.history.as_dict())
         out.update(self.mavlink.as_dict() if self.mavlink is not None else off_stats())
         out.update(self.ros2.as_dict() if self.ros2 is not None else ros2_off_stats())
+        for name, outlet in (("foxglove", self.foxglove), ("record", self.record)):
+            if outlet is not None:
+                out.update(outlet.as_dict(name))
         return out
 
 

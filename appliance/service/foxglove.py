@@ -1,0 +1,244 @@
+"""The Foxglove outlets: the WebSocket server of ``[foxglove]`` and the MCAP recording of ``[record]``.
+
+Each has a ``foxglove.Context`` of its own with the channels of ``appliance.pipeline.recording`` on it
+and one sink: the SDK's WebSocket server (``foxglove.start_server``) or its MCAP writer. On the loop's
+thread :meth:`FoxgloveOutlet.offer` only decides whether the frame's picture is due (frame time,
+``image_hz``) and enqueues references; the outlet's thread masks the picture (privacy), encodes it and
+logs the frame's messages. A full queue drops its oldest frame, counted, so a slow client or disk never
+holds the loop up. The recording stops, its file closed and complete, at ``record.max_mb``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from foxglove.websocket import ServerListener
+
+from ..config import ApplianceConfig
+from ..pipeline import TrackedFrame
+from ..pipeline.recording import FoxgloveChannels, ImageRate, encode_picture
+from ..places.privacy import PrivacyMask, uncertainty_of
+
+log = logging.getLogger(__name__)
+
+#: frames waiting for the outlet's thread at most; more drop the oldest
+QUEUE_FRAMES = 32
+#: the stats channel is logged this often (seconds)
+STATS_PERIOD_S = 1.0
+
+
+@dataclass
+class FoxgloveStats:
+    """An outlet's figures; /stats shows each as ``<prefix>_<name>`` (``foxglove_`` or ``record_``)."""
+
+    frames_sent: int  # frames whose messages were logged
+    pictures_sent: int
+    frames_dropped: int  # dropped from a full queue, oldest first
+    queue: int
+    clients: int | None  # the WebSocket server's (None for the recording)
+    bytes: int | None  # the recording's file size (None for the server)
+    error: str | None
+
+    def as_dict(self, prefix: str) -> dict:
+        return {f"{prefix}_{k}": v for k, v in asdict(self).items()}
+
+
+@dataclass
+class _Item:
+    message: bytes
+    body: dict
+    captured_at: float
+    image: np.ndarray | None  # the frame's panorama when its picture is due
+    result: TrackedFrame | None
+
+
+class FoxgloveOutlet:
+    """One sink of the Foxglove channels, fed from the loop by :meth:`offer`."""
+
+    def __init__(
+        self,
+        name: str,
+        open_sink: Callable[[object], object],
+        cfg: ApplianceConfig,
+        image_hz: float,
+        quality: int,
+        image_format: str = "jpeg",
+        stats_fn: Callable[[], dict] | None = None,
+        max_bytes: int | None = None,
+        path: str | None = None,
+    ):
+        self.name = name
+        self._open_sink = open_sink
+        self.rate = ImageRate(image_hz)
+        self.quality, self.format = quality, image_format
+        self.height_m = cfg.mount.height_m
+        self.privacy = PrivacyMask(cfg.privacy)
+        self.stats_fn = stats_fn
+        self.max_bytes, self.path = max_bytes, path
+        self.sink: object | None = None
+        #: the WebSocket clients subscribed to a channel (the server's; None for the recording)
+        self.subscribers: Subscribers | None = None
+        self.channels: FoxgloveChannels | None = None
+        self.dropped = 0
+        self.error: str | None = None
+        self._queue: deque[_Item] = deque()
+        self._cond = threading.Condition()
+        self._stop = False
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"foxglove-{name}", daemon=True)
+
+    # -- the loop's side -----------------------------------------------------------------------------
+    def offer(self, message: bytes, body: dict, captured_at: float, image: np.ndarray | None, result: TrackedFrame | None) -> None:
+        if self._closed:
+            return
+        due = image is not None and self.rate.due(captured_at)
+        item = _Item(message, body, captured_at, image if due else None, result if due else None)
+        with self._cond:
+            if len(self._queue) >= QUEUE_FRAMES:
+                self._queue.popleft()
+                self.dropped += 1
+            self._queue.append(item)
+            self._cond.notify()
+
+    # -- the outlet's thread ----------------------------------------------------------------------------
+    def start(self) -> None:
+        import foxglove
+
+        context = foxglove.Context()
+        self.sink = self._open_sink(context)
+        self.channels = FoxgloveChannels(context, self.height_m, stats=self.stats_fn is not None)
+        self._thread.start()
+
+    def stop(self, timeout: float) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        self._close_sink()
+
+    def _close_sink(self) -> None:
+        sink, self.sink = self.sink, None
+        if sink is not None:
+            try:
+                sink.close() if hasattr(sink, "close") else sink.stop()  # type: ignore[attr-defined]
+            except Exception as exc:  # the SDK's own errors: logged, the daemon goes on
+                log.warning("foxglove %s: closing failed: %s", self.name, exc)
+        self._closed = True
+
+    def _run(self) -> None:
+        next_stats = 0.0
+        while True:
+            with self._cond:
+                while not self._queue and not self._stop:
+                    self._cond.wait(0.5)
+                if self._stop and not self._queue:
+                    return
+                item = self._queue.popleft()
+            try:
+                self._log(item)
+                if self.stats_fn is not None and time.monotonic() >= next_stats and self.channels is not None:
+                    next_stats = time.monotonic() + STATS_PERIOD_S
+                    self.channels.log_stats(self.stats_fn(), item.captured_at)
+            except Exception as exc:  # one bad frame is logged and the outlet goes on
+                self.error = str(exc)
+                log.warning("foxglove %s: a frame could not be logged: %s", self.name, exc)
+            if self.max_bytes is not None and self.path and self._size() >= self.max_bytes:
+                log.warning("record: %s reached %d MB: the recording stops (record.max_mb)", self.path, self.max_bytes // 1_000_000)
+                self.error = "record.max_mb reached: stopped"
+                with self._cond:
+                    self._queue.clear()
+                self._close_sink()
+                return
+
+    def _log(self, item: _Item) -> None:
+        assert self.channels is not None
+        picture = None
+        if item.image is not None and item.result is not None:
+            r = item.result
+            img = self.privacy.apply(item.image, r.ego.orientation, uncertainty_of(r.ego), [t.box for t in r.tracks])
+            picture = encode_picture(img, self.quality, self.format)
+        self.channels.log(item.body, item.captured_at, picture, message_json=item.message, fmt=self.format)
+
+    def _size(self) -> int:
+        try:
+            return os.path.getsize(self.path) if self.path else 0
+        except OSError:
+            return 0
+
+    def stats(self) -> FoxgloveStats:
+        clients = self.subscribers.count() if self.subscribers is not None else None
+        with self._cond:
+            queue = len(self._queue)
+        ch = self.channels
+        return FoxgloveStats(
+            frames_sent=ch.messages if ch else 0,
+            pictures_sent=ch.images if ch else 0,
+            frames_dropped=self.dropped,
+            queue=queue,
+            clients=clients,
+            bytes=self._size() if self.name == "record" else None,
+            error=self.error,
+        )
+
+
+class Subscribers(ServerListener):
+    """Which WebSocket clients are subscribed to at least one channel (the SDK's ``ServerListener`` calls)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._channels: dict[int, int] = {}
+
+    def on_subscribe(self, client, channel) -> None:
+        with self._lock:
+            self._channels[client.id] = self._channels.get(client.id, 0) + 1
+
+    def on_unsubscribe(self, client, channel) -> None:
+        with self._lock:
+            n = self._channels.get(client.id, 0) - 1
+            if n > 0:
+                self._channels[client.id] = n
+            else:
+                self._channels.pop(client.id, None)
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self._channels)
+
+
+def foxglove_server(cfg: ApplianceConfig, stats_fn: Callable[[], dict]) -> FoxgloveOutlet:
+    """[foxglove]: the SDK's WebSocket server on ``host:port`` with the channels and /stats."""
+    f = cfg.foxglove
+    subscribers = Subscribers()
+
+    def open_sink(context):
+        import foxglove
+
+        return foxglove.start_server(name="appliance", host=f.host, port=f.port, context=context, server_listener=subscribers)
+
+    outlet = FoxgloveOutlet("server", open_sink, cfg, f.image_hz, f.jpeg_quality, stats_fn=stats_fn)
+    outlet.subscribers = subscribers
+    return outlet
+
+
+def mcap_recorder(cfg: ApplianceConfig, stats_fn: Callable[[], dict]) -> FoxgloveOutlet:
+    """[record]: the channels and /stats written to ``record.path`` (replaced), stopped at ``record.max_mb``."""
+    r = cfg.record
+
+    def open_sink(context):
+        import foxglove
+
+        Path(r.path).parent.mkdir(parents=True, exist_ok=True)
+        return foxglove.open_mcap(r.path, allow_overwrite=True, context=context)
+
+    return FoxgloveOutlet(
+        "record", open_sink, cfg, r.image_hz, r.jpeg_quality, r.image_format, stats_fn, max_bytes=int(r.max_mb * 1e6), path=r.path
+    )
