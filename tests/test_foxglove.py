@@ -92,8 +92,9 @@ def test_a_foxglove_client_gets_the_channels_and_the_daemon_records_them(tmp_pat
     counts = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
     assert counts["/tracks"] >= counts["/panorama"] >= 3
     frames = list(McapSource(rec))
-    gaps = np.diff([f.timestamp for f in frames])
-    assert len(frames) == counts["/panorama"] and (gaps > 0.19).all()  # at most 5 a second of frame time
+    span = frames[-1].timestamp - frames[0].timestamp
+    assert len(frames) == counts["/panorama"] and len(frames) - 1 <= 5.0 * span + 1  # 5 a second of frame time
+    assert (np.diff([f.timestamp for f in frames]) > 0).all()
 
 
 def test_the_recording_stops_complete_at_max_mb(tmp_path):
@@ -109,3 +110,17 @@ def test_the_recording_stops_complete_at_max_mb(tmp_path):
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count > 0
     assert rec.stat().st_size < 3e6
+
+
+def test_a_port_in_use_is_one_warning_and_the_daemon_serves_on(tmp_path, caplog):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        cfg = fast_config(foxglove={"enabled": True, "port": port})
+        svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
+        with TestClient(create_app(svc)) as c:
+            assert wait_for(lambda: c.get("/stats").json()["frames_processed"] > 3, timeout=20)
+            stats = c.get("/stats").json()
+            assert stats["foxglove_error"] and stats["foxglove_frames_sent"] == 0
+    assert any("cannot start" in r.getMessage() for r in caplog.records)

@@ -24,7 +24,7 @@ from foxglove.websocket import ServerListener
 
 from ..config import ApplianceConfig
 from ..pipeline import TrackedFrame
-from ..pipeline.recording import FoxgloveChannels, ImageRate, encode_picture
+from ..pipeline.recording import FoxgloveChannels, ImageRate, encode_picture, open_mcap
 from ..places.privacy import PrivacyMask, uncertainty_of
 
 log = logging.getLogger(__name__)
@@ -113,7 +113,13 @@ class FoxgloveOutlet:
         import foxglove
 
         context = foxglove.Context()
-        self.sink = self._open_sink(context)
+        try:
+            self.sink = self._open_sink(context)
+        except Exception as exc:  # a port in use, a folder not writable: one warning, the daemon serves on without it
+            self.error = str(exc)
+            self._closed = True
+            log.warning("foxglove %s: cannot start: %s", self.name, exc)
+            return
         self.channels = FoxgloveChannels(context, self.height_m, stats=self.stats_fn is not None)
         self._thread.start()
 
@@ -234,10 +240,8 @@ def mcap_recorder(cfg: ApplianceConfig, stats_fn: Callable[[], dict]) -> Foxglov
     r = cfg.record
 
     def open_sink(context):
-        import foxglove
-
         Path(r.path).parent.mkdir(parents=True, exist_ok=True)
-        return foxglove.open_mcap(r.path, allow_overwrite=True, context=context)
+        return open_mcap(r.path, context)
 
     return FoxgloveOutlet(
         "record", open_sink, cfg, r.image_hz, r.jpeg_quality, r.image_format, stats_fn, max_bytes=int(r.max_mb * 1e6), path=r.path
