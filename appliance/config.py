@@ -1058,7 +1058,7 @@ class RecordConfig(_Section):
         description=(
             'How the panoramas are compressed: "jpeg" (small; its pixels differ a little, so a detection near '
             'detector.score_threshold may come and go on replay) or "png" (lossless: a replay gives the same tracks; '
-            "about 6x larger than JPEG 90)."
+            "about 5x larger than JPEG 90)."
         ),
     )
     jpeg_quality: int = Field(90, ge=1, le=100, description="JPEG quality of the panoramas recorded.")

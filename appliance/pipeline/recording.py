@@ -204,8 +204,9 @@ class FoxgloveChannels:
 
 def open_mcap(path: str | os.PathLike[str], context):
     """foxglove-sdk's MCAP writer at ``path`` (replaced) as ``context``'s sink: lz4 chunks, compressed on the
-    logging thread. The pictures are JPEG or PNG already, which zstd would not shrink; its threads (one per
-    core by default) took the detector's time (daemon p95 39 ms against 21 ms without a recording)."""
+    logging thread. zstd made the meeting clip's JPEG 90 recording a fifth smaller (9.3 MB against 11.9 MB for
+    100 frames), but its threads (one per core by default) took the detector's time: the daemon's p95 was
+    39 ms with a recording against 21 ms without (tools/foxglove_check.py, one turn)."""
     import foxglove
     from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
