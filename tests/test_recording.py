@@ -152,3 +152,22 @@ def test_scene_positions_and_seam_boxes():
     assert np.allclose(person_position({"ground": None, "yaw": -90.0, "pitch": 0.0}, None), (0, 3.0, 0), atol=1e-9)
     parts = box_outlines([1270.0, 10.0, 20.0, 30.0], 1280)
     assert [(p[0][0], p[1][0]) for p in parts] == [(1270.0, 1280), (0.0, 10.0)]
+
+
+def test_the_daemon_replays_a_recording_as_its_source(tmp_path):
+    from service_helpers import fast_config, wait_for
+
+    from appliance.pipeline import Pipeline
+    from appliance.service.loop import Service
+    from appliance.vision.motion import MotionDetector
+
+    rec = _record(tmp_path, 20, "--image-hz", "0")
+    cfg = fast_config(source={"uri": str(rec), "paced": True, "loop": True})
+    svc = Service(cfg, pipeline=Pipeline(cfg, detector=MotionDetector(cfg.detection), embedder=None))
+    svc.start()
+    try:
+        assert svc.source_name == str(rec)
+        assert wait_for(lambda: svc.stats().frames_processed >= 25, timeout=20)  # past the end: it starts over
+        assert svc.stats().runs >= 2 and svc.stats().source_nominal_fps == pytest.approx(15.0, abs=0.01)
+    finally:
+        svc.stop()
