@@ -108,7 +108,8 @@ def test_calibration_never_returns_a_worse_profile():
     frame = rendered(truth, 3)
     result = calibrate(truth, [frame], refine=False)
     held = seam_figures([frame], result.profile, held_out_band).shift_deg
-    assert sum(held) <= sum(result.held_out_before_deg) + 1e-9
+    # measured again, on threads: the same figure to within float noise (1e-7 deg seen), far below any real change
+    assert sum(held) <= sum(result.held_out_before_deg) + 1e-5
     kept_ray = result.held_out_ray_after_deg if result.improved else result.held_out_ray_before_deg
     assert kept_ray <= result.held_out_ray_before_deg
     if not result.improved:
