@@ -21,9 +21,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from beyond_band_check import mot_rows  # noqa: E402  (a sibling in tools/)
+
 from appliance.camera.sources import open_source  # noqa: E402
 from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
 from appliance.evaluation.metrics import evaluate_sequence, table_row  # noqa: E402
@@ -37,11 +37,6 @@ def parse_per_call(spec: list[str]) -> list[tuple[str, int]]:
         coverage, _, values = item.partition(":")
         out += [(coverage, int(v)) for v in values.split(",")]
     return out
-
-
-def mot_rows(frames: list[list]) -> np.ndarray:
-    rows = [[i + 1, t.id, *t.box, 1.0] for i, tracks in enumerate(frames) for t in tracks]
-    return np.array(rows, dtype=np.float64).reshape(-1, 7)
 
 
 def main() -> int:
