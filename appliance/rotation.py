@@ -1,6 +1,6 @@
 """Rotations of the viewing sphere: conventions, fitting, re-rendering equirect frames, carrying track states.
 
-Pure functions (and one map cache); numpy and cv2 only.
+Pure functions (and one map cache); numpy, scipy and cv2.
 
 Conventions
 -----------
@@ -27,9 +27,11 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation as _Rotation
 
 # Beyond this |pitch| the pixel Jacobian's 1/cos(pitch) is clamped (the x scale is meaningless at a pole).
 POLE_CLAMP_DEG = 85.0
@@ -63,6 +65,28 @@ def matrix_to_ypr(R: np.ndarray) -> tuple[float, float, float]:
         roll = 0.0
         yaw = math.atan2(-R[2, 0], R[0, 0])  # first column = Ry x when roll = 0
     return math.degrees(yaw), math.degrees(pitch), math.degrees(roll)
+
+
+#: REP-103 (ROS, Foxglove) axes -> appliance axes: (right, up, forward) = (-y, z, x) of (forward, left, up); the same for the world
+FLU_TO_CAMERA = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+FLU_TO_CAMERA.setflags(write=False)
+
+
+def ros_to_camera(quaternion_xyzw: Sequence[float]) -> np.ndarray:
+    """(3, 3) a REP-103 orientation (body-to-world quaternion x, y, z, w) as an appliance orientation (camera-to-world)."""
+    q = np.asarray(quaternion_xyzw, dtype=np.float64)
+    if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
+        raise ValueError("not a rotation: the quaternion is zero or not finite")
+    return FLU_TO_CAMERA @ _Rotation.from_quat(q).as_matrix() @ FLU_TO_CAMERA.T
+
+
+def camera_to_ros(orientation: np.ndarray) -> tuple[float, float, float, float]:
+    """The quaternion (x, y, z, w) in REP-103 axes of an appliance orientation (camera-to-world), w >= 0."""
+    R = FLU_TO_CAMERA.T @ np.asarray(orientation, dtype=np.float64) @ FLU_TO_CAMERA
+    q = _Rotation.from_matrix(R).as_quat()
+    if q[3] < 0:
+        q = -q
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
 
 
 def nearest_rotation(M: np.ndarray) -> np.ndarray:

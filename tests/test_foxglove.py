@@ -20,6 +20,7 @@ TOPICS = {
     "/panorama": "foxglove.CompressedImage",
     "/panorama/annotations": "foxglove.ImageAnnotations",
     "/people": "foxglove.SceneUpdate",
+    "/tf": "foxglove.FrameTransforms",
     "/tracks": "appliance.Tracks",
     "/stats": "appliance.Stats",
 }

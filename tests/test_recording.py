@@ -30,6 +30,7 @@ TOPICS = {
     "/panorama": ("protobuf", "foxglove.CompressedImage"),
     "/panorama/annotations": ("protobuf", "foxglove.ImageAnnotations"),
     "/people": ("protobuf", "foxglove.SceneUpdate"),
+    "/tf": ("protobuf", "foxglove.FrameTransforms"),
     "/tracks": ("json", "appliance.Tracks"),
 }
 
@@ -68,7 +69,7 @@ def test_record_writes_the_channels_with_foxglove_schemas(tmp_path, capsys):
         assert c.message_encoding == encoding
         assert summary.schemas[c.schema_id].name == schema
     counts = {t: summary.statistics.channel_message_counts[channels[t].id] for t in TOPICS}
-    assert counts == {"/panorama": 10, "/panorama/annotations": 30, "/people": 30, "/tracks": 30}
+    assert counts == {"/panorama": 10, "/panorama/annotations": 30, "/people": 30, "/tf": 30, "/tracks": 30}
     # every message is stamped with its frame's capture time (the synthetic scene: 15 fps from 0)
     tracks = [(m.log_time, json.loads(m.data)) for t, _, m in msgs if t == "/tracks"]
     for log_time, body in tracks:
@@ -96,6 +97,42 @@ def test_the_pictures_decode_with_the_schemas_own_field_numbers(tmp_path):
     data, fmt = compressed_image_data(next(m for t, _, m in msgs if t == IMAGE_TOPIC).data)
     assert fmt == "jpeg"
     assert cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR).shape == (720, 1280, 3)
+
+
+def _decoder(summary, topic: str, name: str):
+    """A protobuf class for ``topic``'s messages built from the schema in the file (no generated code)."""
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    schema = next(summary.schemas[c.schema_id] for c in summary.channels.values() if c.topic == topic)
+    pool = descriptor_pool.DescriptorPool()
+    for f in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
+        pool.Add(f)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+
+
+def test_the_camera_frame_sits_in_the_world_at_the_mount_height(tmp_path):
+    out = _record(tmp_path, 3, "--image-hz", "0")
+    summary, msgs = _messages(out)
+    FrameTransforms = _decoder(summary, "/tf", "foxglove.FrameTransforms")
+    first = FrameTransforms.FromString(next(m for t, _, m in msgs if t == "/tf").data).transforms
+    assert len(first) == 1
+    tf = first[0]
+    assert (tf.parent_frame_id, tf.child_frame_id) == ("world", "camera")
+    assert (tf.translation.x, tf.translation.y, tf.translation.z) == pytest.approx((0.0, 0.0, 1.2))
+    assert (tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w) == pytest.approx((0.0, 0.0, 0.0, 1.0), abs=1e-9)
+
+
+def test_a_camera_turned_right_is_a_negative_yaw_in_the_world_frame():
+    """REP-103: z up, yaw counter-clockwise; the appliance's yaw +90 (to the right) is -90 about z."""
+    from scipy.spatial.transform import Rotation
+
+    from appliance.pipeline.recording import camera_pose
+
+    at, q = camera_pose({"yaw": 90.0, "pitch": 0.0, "roll": 0.0, "x_m": 2.0, "y_m": -1.0}, None)
+    assert Rotation.from_quat(q).as_euler("ZYX", degrees=True) == pytest.approx((-90.0, 0.0, 0.0), abs=1e-6)
+    assert at == pytest.approx((2.0, -1.0, 0.0))
+    _, q = camera_pose({"yaw": 0.0, "pitch": 20.0, "roll": 0.0}, 1.5)  # looking up: nose up is a negative pitch about y
+    assert Rotation.from_quat(q).as_euler("ZYX", degrees=True) == pytest.approx((0.0, -20.0, 0.0), abs=1e-6)
 
 
 def _track_rows(tmp_path, source: str, name: str) -> list[str]:

@@ -23,9 +23,9 @@ from service_helpers import fast_config, fast_service, track_view, wait_for
 
 from appliance.config import PrivacyConfig, PrivacySector, Ros2Config
 from appliance.places.ground import Ground
-from appliance.rotation import matrix_to_ypr, rotation_angle_deg, ypr_to_matrix
+from appliance.rotation import camera_to_ros, matrix_to_ypr, ros_to_camera, rotation_angle_deg, ypr_to_matrix
 from appliance.service import ros2_msgs as m
-from appliance.service.ros2 import Ros2Bridge, camera_to_ros, dds_topic, from_stamp, ros_to_camera, to_stamp
+from appliance.service.ros2 import Ros2Bridge, dds_topic, from_stamp, to_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 MSG_DIR = ROOT / "ros2" / "appliance_msgs" / "msg"

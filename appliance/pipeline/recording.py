@@ -11,6 +11,9 @@ at the times it was taken:
 * ``/people`` (``foxglove.SceneUpdate``): each person as a box on the floor where their position is
   known, else at :data:`UNPLACED_RANGE_M` in their direction, in the ``camera`` frame (x forward,
   y left, z up);
+* ``/tf`` (``foxglove.FrameTransforms``): the ``camera`` frame in the ``world`` frame (REP-103 axes, both): the
+  camera's orientation, at its pushed position (0, 0 without one) and ``mount.height_m`` up, so that a 3-D panel
+  in the world frame shows people staying put while the camera turns;
 * ``/tracks`` (JSON, the WebSocket's message: the ``/tracks`` body with its ``events``);
 * ``/stats`` (JSON, ``GET /stats``; the daemon only).
 """
@@ -28,13 +31,17 @@ import cv2
 import numpy as np
 
 from ..camera.mcap_source import IMAGE_TOPIC
+from ..rotation import camera_to_ros, ypr_to_matrix
 
 ANNOTATIONS_TOPIC = "/panorama/annotations"
 SCENE_TOPIC = "/people"
 TRACKS_TOPIC = "/tracks"
 STATS_TOPIC = "/stats"
+TF_TOPIC = "/tf"
 #: the coordinate frame of the images and the scene
 CAMERA_FRAME = "camera"
+#: the frame the camera turns in (the appliance's world: yaw 0 where the camera first looked, or north with MAVLink)
+WORLD_FRAME = "world"
 #: metres at which a person without a floor position is drawn, in their direction
 UNPLACED_RANGE_M = 3.0
 #: a person's box in the scene: across, across, tall (metres)
@@ -105,6 +112,27 @@ def person_position(track: dict, camera_height_m: float | None) -> tuple[float, 
     return (d[0] * UNPLACED_RANGE_M, d[1] * UNPLACED_RANGE_M, d[2] * UNPLACED_RANGE_M)
 
 
+def camera_pose(camera: dict, camera_height_m: float | None) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """The ``camera`` frame in the ``world`` frame (REP-103 axes) from a message's ``camera`` block (yaw, pitch, roll
+    in degrees; ``x_m``, ``y_m`` where pushed): translation (x, y, z) metres and rotation quaternion (x, y, z, w)."""
+    q = camera_to_ros(ypr_to_matrix(float(camera["yaw"]), float(camera["pitch"]), float(camera["roll"])))
+    return (float(camera.get("x_m") or 0.0), float(camera.get("y_m") or 0.0), float(camera_height_m or 0.0)), q
+
+
+def camera_transform(camera: dict, camera_height_m: float | None, stamp):
+    """:func:`camera_pose` as a ``foxglove.FrameTransform`` stamped ``stamp``."""
+    import foxglove.messages as fm
+
+    (tx, ty, tz), (x, y, z, w) = camera_pose(camera, camera_height_m)
+    return fm.FrameTransform(
+        timestamp=stamp,
+        parent_frame_id=WORLD_FRAME,
+        child_frame_id=CAMERA_FRAME,
+        translation=fm.Vector3(x=tx, y=ty, z=tz),
+        rotation=fm.Quaternion(x=x, y=y, z=z, w=w),
+    )
+
+
 def _colour(track_id: int):
     import foxglove.messages as fm
 
@@ -135,6 +163,7 @@ class FoxgloveChannels:
         self.image = fc.CompressedImageChannel(IMAGE_TOPIC, context=context)
         self.annotations = fc.ImageAnnotationsChannel(ANNOTATIONS_TOPIC, context=context)
         self.scene = fc.SceneUpdateChannel(SCENE_TOPIC, context=context)
+        self.tf = fc.FrameTransformsChannel(TF_TOPIC, context=context)
         self.tracks = foxglove.Channel(TRACKS_TOPIC, schema=TRACKS_SCHEMA, context=context)
         self.stats = foxglove.Channel(STATS_TOPIC, schema=STATS_SCHEMA, context=context) if stats else None
         self.messages = 0
@@ -194,6 +223,8 @@ class FoxgloveChannels:
         deletions = [fm.SceneEntityDeletion(timestamp=stamp, type=fm.SceneEntityDeletionType.MatchingId, id=i) for i in gone]
         self.annotations.log(fm.ImageAnnotations(points=points, texts=texts), log_time=t)
         self.scene.log(fm.SceneUpdate(deletions=deletions, entities=entities), log_time=t)
+        if message.get("camera") is not None:
+            self.tf.log(fm.FrameTransforms(transforms=[camera_transform(message["camera"], self.camera_height_m, stamp)]), log_time=t)
         self.tracks.log(message_json if message_json is not None else json.dumps(message).encode(), log_time=t)
         self.messages += 1
 

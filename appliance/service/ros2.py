@@ -15,7 +15,7 @@ Topics, under ``ros2.namespace`` (``/appliance``), with ROS 2's DDS names (``rt/
 
 Every header is stamped with the frame's capture time (wall clock); ``frame_id`` is ``ros2.frame_id`` (the camera)
 and the orientation's is ``ros2.world_frame_id``. Frames follow REP-103: x forward, y left, z up, for the camera and
-the world alike; ``FLU_TO_CAMERA`` turns them into ``appliance.rotation``'s axes (x right, y up, z forward), so a
+the world alike; ``rotation.FLU_TO_CAMERA`` turns them into ``appliance.rotation``'s axes (x right, y up, z forward), so a
 robot turning left (ROS yaw +) is a camera turning left (the appliance's yaw -).
 
 ``offer`` (the loop's thread) only appends to a bounded deque, the oldest dropped and counted; the publisher thread
@@ -30,25 +30,20 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..config import PrivacyConfig, Ros2Config
 from ..pipeline import TrackSnapshot
 from ..places.privacy import PrivacyMask
-from ..rotation import matrix_to_ypr
+from ..rotation import camera_to_ros, matrix_to_ypr, ros_to_camera
 from .heading import ExternalHeading
 
 log = logging.getLogger(__name__)
 
-#: REP-103 axes -> appliance axes: (right, up, forward) = (-y, z, x) of (forward, left, up); the same for the world
-FLU_TO_CAMERA = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
-FLU_TO_CAMERA.setflags(write=False)
 #: a heading stamped further ahead than this is a wrong clock, not a fresh heading (as POST /ego)
 MAX_FUTURE_S = 5.0
 #: keep-last depths: ROS 2's default profile and its sensor-data profile
@@ -56,23 +51,6 @@ DEPTH, IMAGE_DEPTH = 10, 5
 
 
 # -- frames and stamps ----------------------------------------------------------------------------------------------
-def ros_to_camera(quaternion_xyzw: Sequence[float]) -> np.ndarray:
-    """(3, 3) a REP-103 orientation (body-to-world quaternion x, y, z, w) as an appliance orientation (camera-to-world)."""
-    q = np.asarray(quaternion_xyzw, dtype=np.float64)
-    if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 1e-9:
-        raise ValueError("not a rotation: the quaternion is zero or not finite")
-    return FLU_TO_CAMERA @ Rotation.from_quat(q).as_matrix() @ FLU_TO_CAMERA.T
-
-
-def camera_to_ros(orientation: np.ndarray) -> tuple[float, float, float, float]:
-    """The quaternion (x, y, z, w) in REP-103 axes of an appliance orientation (camera-to-world), w >= 0."""
-    R = FLU_TO_CAMERA.T @ np.asarray(orientation, dtype=np.float64) @ FLU_TO_CAMERA
-    q = Rotation.from_matrix(R).as_quat()
-    if q[3] < 0:
-        q = -q
-    return float(q[0]), float(q[1]), float(q[2]), float(q[3])
-
-
 def to_stamp(t: float) -> tuple[int, int]:
     """builtin_interfaces/Time (sec, nanosec) of a wall-clock time in seconds."""
     ns = round(t * 1e9)
