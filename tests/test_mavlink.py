@@ -22,6 +22,7 @@ from appliance.service.mavlink import MavlinkListener
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 
 from mavlink_check import free_udp_port, measure  # noqa: E402
+from mavlink_tracking_check import CLIP_FPS, errors, stream  # noqa: E402
 
 
 def test_offset_recovered_and_slerp_beats_the_nearest_sample():
@@ -143,3 +144,43 @@ def test_pushed_headings_are_slerped_at_frame_time():
     assert svc.attitude_source == "pushed" and matrix_to_ypr(mid)[0] == pytest.approx(20.0, abs=1e-3)
     assert np.allclose(svc.external_orientation(now, now), ypr_to_matrix(30.0))  # the newest, held
     assert svc.external_orientation(now, now + 0.5) is None and svc.attitude_source is None  # stale
+
+
+def test_a_camera_profile_is_sent_as_the_attitude_whose_orientation_it_is():
+    from appliance.evaluation.autopilot import camera_motion
+    from appliance.evaluation.motion_profiles import camera_matrix
+    from appliance.pipeline.attitude import attitude_from_euler
+
+    motion = camera_motion("drone", clip_start_boot=100.0)
+    for t_boot in (100.0, 101.3, 104.9, 109.2):
+        sent = ned_to_camera(attitude_from_euler(*motion(t_boot)))
+        assert rotation_angle_deg(sent.T @ camera_matrix("drone", t_boot - 100.0)) < 1e-6
+    before = ned_to_camera(attitude_from_euler(*motion(50.0)))  # before the clip: held at its first orientation
+    assert rotation_angle_deg(before.T @ camera_matrix("drone", 0.0)) < 1e-6
+
+
+def test_a_link_that_drops_out_is_answered_with_nothing_within_a_second():
+    """tools/mavlink_tracking_check.py's stream: slerped beats the newest sample; the gap gives None, then it comes back."""
+    rec = stream("drone", frames=60, rate_hz=50.0, jitter_s=0.004, gap=(0.8, 1.4), delay_s=0.033)
+    in_gap = [rec.slerped[i] is None for i in range(60) if 1.0 <= i / CLIP_FPS < 1.4]
+    assert rec.fallback_s is not None and rec.fallback_s < 1.0
+    assert any(in_gap)  # stale (or too far from the newest sample) before the gap ends
+    assert all(m is not None for m in rec.slerped[:20])  # before the gap, every frame has its attitude
+    assert rec.slerped[-1] is not None  # after the gap the stream serves again
+    slerped, newest = errors(rec.slerped, rec.truth, 1), errors(rec.newest, rec.truth, 1)
+    assert np.median(slerped) < np.median(newest)  # the drone turns up to 113 deg/s: the newest sample lags the frame
+
+
+def test_moving_footage_tracked_with_an_external_orientation(meeting_clip):
+    """evaluation.moving takes an orientation per frame, as the daemon passes the flight controller's."""
+    from appliance.config import load_config
+    from appliance.evaluation import moving
+    from appliance.evaluation.motion_profiles import camera_matrix
+
+    frames = 8
+    truth: list[np.ndarray | None] = [camera_matrix("drone", i / 29.97) for i in range(frames)]
+    truth[5] = None  # a frame without a fresh attitude
+    cfg = with_overrides(load_config(None), ego={"estimate": False})
+    run = moving.track(cfg, moving.clip_frames(meeting_clip, 1, frames), 29.97, "drone", external=truth)
+    assert run.sources == ["external"] * 5 + ["none"] + ["external"] * 2
+    assert len(run.rows) > 0

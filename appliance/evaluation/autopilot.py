@@ -17,10 +17,28 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ..pipeline.attitude import FRD_TO_CAMERA
+from .motion_profiles import camera_matrix
+
 
 def default_motion(t: float) -> tuple[float, float, float]:
     """(roll, pitch, yaw) radians at ``t`` seconds: 90 deg/s of yaw, a 10 deg pitch and a 6 deg roll wobble."""
     return 0.1 * math.sin(2.3 * t), 0.17 * math.sin(1.7 * t + 0.5), (math.radians(90.0) * t + math.pi) % (2 * math.pi) - math.pi
+
+
+def camera_motion(profile: str, clip_start_boot: float):
+    """A ``motion`` for ``SimulatedAutopilot``: the attitude of a camera moving as ``profile``
+    (``motion_profiles``), whose clip starts at ``clip_start_boot`` on the controller's clock (held before it).
+
+    The attitude is the one whose ``ned_to_camera`` is the profile's orientation C: body-to-NED = F^T C F.
+    """
+
+    def motion(t_boot: float) -> tuple[float, float, float]:
+        C = camera_matrix(profile, max(0.0, t_boot - clip_start_boot))
+        yaw, pitch, roll = Rotation.from_matrix(FRD_TO_CAMERA.T @ C @ FRD_TO_CAMERA).as_euler("ZYX")
+        return float(roll), float(pitch), float(yaw)
+
+    return motion
 
 
 class SimulatedAutopilot:
@@ -35,6 +53,7 @@ class SimulatedAutopilot:
         seed: int = 0,
         motion=default_motion,
         quaternion: bool = False,
+        silent=None,
     ):
         from pymavlink import mavutil
 
@@ -44,6 +63,8 @@ class SimulatedAutopilot:
         self.jitter_s = jitter_s
         self.motion = motion
         self.quaternion = quaternion
+        #: ``silent(t_boot)`` True: nothing is sent then (a link that drops out); None: always sending
+        self.silent = silent
         self.sent = 0
         self._rng = np.random.default_rng(seed)
         self._stop = threading.Event()
@@ -81,7 +102,8 @@ class SimulatedAutopilot:
             delay = float(self._rng.exponential(self.jitter_s)) if self.jitter_s > 0 else 0.0
             if delay > 0:
                 time.sleep(delay)
-            self.send_at(sampled)
+            if self.silent is None or not self.silent(sampled):
+                self.send_at(sampled)
             next_at += period
             wait = next_at - time.time()
             if wait > 0:

@@ -9,7 +9,7 @@ the pipeline tracks on the static clip, each box moved to where the rotation put
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,6 +38,7 @@ class Run:
     estimate_ms: list[float] = field(default_factory=list)
     times: list[float] = field(default_factory=list)  # media time of each frame, seconds
     detections: int = 0  # detector calls ("async": fewer than frames)
+    sources: list[str] = field(default_factory=list)  # where each frame's rotation came from (EgoMotion.source)
 
 
 def clip_frames(path: Path, divisor: int = 1, max_frames: int | None = None) -> Iterator[tuple[int, float, np.ndarray]]:
@@ -70,6 +71,7 @@ def track(
     profile: str = "static",
     mounted_inverted: bool = False,
     detection: str = "every",
+    external: Sequence[np.ndarray | None] | None = None,
 ) -> Run:
     """Track the clip as the moving camera of ``profile`` delivers it (the static clip for ``static``).
 
@@ -77,6 +79,9 @@ def track(
     detection worker does in real time: a detection starts when the previous one
     is done, and its result is applied as many frames later as it took (measured,
     at ``fps``), as a delayed measurement.
+
+    ``external``: the camera's orientation (3, 3) from outside the images (a flight controller's
+    attitude), or None, for each source index of the clip: given to the pipeline as the daemon gives it.
     """
     import math
     import time
@@ -87,18 +92,19 @@ def track(
     run = Run(np.zeros((0, 7)), 0)
     start = time.perf_counter()
     try:
-        for k, (_, t, world) in enumerate(frames):
+        for k, (src, t, world) in enumerate(frames):
+            outside = None if external is None else external[src]
             C = camera_matrix(profile, t)
             image = world if profile == "static" else rotator.apply(world, C.T)  # what the camera sees: v = C^T w
             if mounted_inverted:
                 image = rotator.apply(image, INVERTED)  # the mount correction of camera.mount.MountedSource
             if detection == "every":
-                result = pipe.process(image, k, t)
+                result = pipe.process(image, k, t, external=outside)
             else:
                 if pending is not None and k >= pending[0]:
                     pipe.apply_detection(pending[1])
                     pending = None
-                result, job = pipe.track(image, k, t, start_detection=pending is None)
+                result, job = pipe.track(image, k, t, outside, start_detection=pending is None)
                 if job is not None:
                     t0 = time.perf_counter()
                     done = pipe.run_detection(job)
@@ -114,6 +120,7 @@ def track(
                 run.estimate_ms.append(result.ego.estimate_ms)
             prev_C = C_eff
             run.times.append(t)
+            run.sources.append(result.ego.source)
             rows += [(k + 1, tr.id, *tr.box, tr.confidence) for tr in result.tracks]
     finally:
         pipe.close()
