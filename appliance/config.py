@@ -1051,7 +1051,7 @@ class RecordConfig(_Section):
     """The daemon's MCAP recording: the same channels as [foxglove], written to a file (`appliance record` does it
     offline); `--source run.mcap` replays one through the pipeline."""
 
-    path: str = Field("", description='The MCAP file to write; "" = no recording. An existing file is replaced.')
+    path: str = Field("", description='The MCAP file to write; "" = no recording. An existing file is kept as NAME.1.mcap (record.keep).')
     image_hz: float = Field(5.0, ge=0.0, le=120.0, description="Panoramas recorded per second of frame time (0: every frame).")
     image_format: Literal["jpeg", "png"] = Field(
         "jpeg",
@@ -1066,7 +1066,20 @@ class RecordConfig(_Section):
         1024.0,
         ge=1.0,
         le=1_000_000.0,
-        description="The recording stops (the file is closed, complete) when it reaches this many megabytes.",
+        description=(
+            "A file is closed, complete, when it reaches this many megabytes: the next one starts (record.keep > 0) or "
+            "the recording stops (record.keep = 0)."
+        ),
+    )
+    keep: int = Field(
+        4,
+        ge=0,
+        le=1000,
+        description=(
+            "Earlier recordings kept beside path: at start-up and when the file reaches max_mb it is moved to NAME.1.mcap "
+            "(NAME.1 to NAME.2, and so on; the one beyond keep is deleted), so a restart never overwrites a recording and "
+            "the disk holds at most (keep + 1) x max_mb. 0: an existing file is replaced and the recording stops at max_mb."
+        ),
     )
 
 

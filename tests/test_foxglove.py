@@ -15,6 +15,7 @@ from websockets.sync.client import connect
 
 from appliance.camera.mcap_source import McapSource, compressed_image_data
 from appliance.service.api import create_app
+from appliance.service.foxglove import rotate_recordings
 
 TOPICS = {
     "/panorama": "foxglove.CompressedImage",
@@ -100,7 +101,7 @@ def test_a_foxglove_client_gets_the_channels_and_the_daemon_records_them(tmp_pat
 
 def test_the_recording_stops_complete_at_max_mb(tmp_path):
     rec = tmp_path / "small.mcap"
-    cfg = fast_config(record={"path": str(rec), "image_hz": 0.0, "max_mb": 1.0, "image_format": "png"})
+    cfg = fast_config(record={"path": str(rec), "image_hz": 0.0, "max_mb": 1.0, "image_format": "png", "keep": 0})
     svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
     with TestClient(create_app(svc)) as c:
         assert wait_for(lambda: (c.get("/stats").json().get("record_error") or "").startswith("record.max_mb"), timeout=30, step=0.2)
@@ -111,6 +112,60 @@ def test_the_recording_stops_complete_at_max_mb(tmp_path):
         summary = make_reader(f).get_summary()
     assert summary is not None and summary.statistics.message_count > 0
     assert rec.stat().st_size < 3e6
+
+
+def _complete(path) -> int:
+    """The messages of a finished MCAP file (its summary is written when it is closed)."""
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None, f"{path} has no summary: not closed"
+    return summary.statistics.message_count
+
+
+def test_rotate_recordings_keeps_the_newest_earlier_files(tmp_path):
+    rec = tmp_path / "run.mcap"
+    assert rotate_recordings(rec, 2) == []  # nothing there: nothing moved
+    for text in ("a", "b", "c"):
+        rec.write_text(text)
+        kept = rotate_recordings(rec, 2)
+        assert not rec.exists()
+    assert [p.name for p in kept] == ["run.1.mcap", "run.2.mcap"]
+    assert [p.read_text() for p in kept] == ["c", "b"]  # "a", beyond keep, is gone
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.1.mcap", "run.2.mcap"]
+    rec.write_text("d")
+    assert rotate_recordings(rec, 0) == [] and rec.read_text() == "d"  # keep 0: left to be replaced
+
+
+def test_a_restart_keeps_the_earlier_recording(tmp_path):
+    rec = tmp_path / "run.mcap"
+    rec.write_bytes(b"the run before the restart")
+    cfg = fast_config(record={"path": str(rec), "image_hz": 0.0})
+    svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
+    with TestClient(create_app(svc)) as c:
+        assert wait_for(lambda: c.get("/stats").json()["record_frames_sent"] > 5, timeout=30)
+    assert (tmp_path / "run.1.mcap").read_bytes() == b"the run before the restart"
+    assert _complete(rec) > 0
+
+
+def test_a_full_recording_is_kept_and_the_next_file_starts(tmp_path):
+    """At max_mb the file is moved aside, complete, and a new one starts; no more than record.keep earlier files stay."""
+    rec = tmp_path / "run.mcap"
+    cfg = fast_config(record={"path": str(rec), "image_hz": 0.0, "max_mb": 1.0, "image_format": "png", "keep": 2})
+    svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
+    recorder = svc.outlets.recorder
+    assert recorder is not None
+    with TestClient(create_app(svc)) as c:
+        assert wait_for(lambda: recorder.files >= 4, timeout=90, step=0.2)  # the first file and three more
+        stats = c.get("/stats").json()
+        assert stats["record_error"] is None
+        sent = stats["record_frames_sent"]
+        assert wait_for(lambda: c.get("/stats").json()["record_frames_sent"] > sent, timeout=10)  # it goes on
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["run.1.mcap", "run.2.mcap", "run.mcap"]
+    earlier = [_complete(tmp_path / n) for n in ("run.1.mcap", "run.2.mcap")]
+    assert all(n > 0 for n in earlier)
+    assert (tmp_path / "run.1.mcap").stat().st_size >= 1e6  # each was closed at max_mb, not before
+    assert _complete(rec) > 0  # the last one, closed at the stop
 
 
 def test_a_port_in_use_is_one_warning_and_the_daemon_serves_on(tmp_path, caplog):

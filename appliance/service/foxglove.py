@@ -74,6 +74,7 @@ class FoxgloveOutlet:
         stats_fn: Callable[[], dict] | None = None,
         max_bytes: int | None = None,
         path: str | None = None,
+        roll: bool = False,
     ):
         self.name = name
         self._open_sink = open_sink
@@ -83,6 +84,10 @@ class FoxgloveOutlet:
         self.privacy = PrivacyMask(cfg.privacy)
         self.stats_fn = stats_fn
         self.max_bytes, self.path = max_bytes, path
+        #: at max_bytes a new file starts (``open_sink`` again) rather than the recording stopping
+        self.roll = roll
+        self.files = 0  # files started (the recording's)
+        self._sent_before = (0, 0)  # frames and pictures in the files already closed
         self.sink: object | None = None
         #: the WebSocket clients subscribed to a channel (the server's; None for the recording)
         self.subscribers: Subscribers | None = None
@@ -110,6 +115,10 @@ class FoxgloveOutlet:
 
     # -- the outlet's thread ----------------------------------------------------------------------------
     def start(self) -> None:
+        if self._open():
+            self._thread.start()
+
+    def _open(self) -> bool:
         import foxglove
 
         context = foxglove.Context()
@@ -119,9 +128,10 @@ class FoxgloveOutlet:
             self.error = str(exc)
             self._closed = True
             log.warning("foxglove %s: cannot start: %s", self.name, exc)
-            return
+            return False
         self.channels = FoxgloveChannels(context, self.height_m, stats=self.stats_fn is not None)
-        self._thread.start()
+        self.files += 1
+        return True
 
     def stop(self, timeout: float) -> None:
         with self._cond:
@@ -131,14 +141,14 @@ class FoxgloveOutlet:
             self._thread.join(timeout)
         self._close_sink()
 
-    def _close_sink(self) -> None:
+    def _close_sink(self, final: bool = True) -> None:
         sink, self.sink = self.sink, None
         if sink is not None:
             try:
                 sink.close() if hasattr(sink, "close") else sink.stop()  # type: ignore[attr-defined]
             except Exception as exc:  # the SDK's own errors: logged, the daemon goes on
                 log.warning("foxglove %s: closing failed: %s", self.name, exc)
-        self._closed = True
+        self._closed = self._closed or final
 
     def _run(self) -> None:
         next_stats = 0.0
@@ -157,7 +167,18 @@ class FoxgloveOutlet:
             except Exception as exc:  # one bad frame is logged and the outlet goes on
                 self.error = str(exc)
                 log.warning("foxglove %s: a frame could not be logged: %s", self.name, exc)
-            if self.max_bytes is not None and self.path and self._size() >= self.max_bytes:
+            if self.max_bytes is not None and self.path and self._size() >= self.max_bytes and self.roll:
+                log.info("record: %s reached %d MB: it is kept, a new file starts (record.keep)", self.path, self.max_bytes // 1_000_000)
+                with self._cond:  # stats() reads both under it
+                    ch, self.channels = self.channels, None
+                    if ch is not None:
+                        self._sent_before = (self._sent_before[0] + ch.messages, self._sent_before[1] + ch.images)
+                self._close_sink(final=False)
+                if not self._open():
+                    with self._cond:
+                        self._queue.clear()
+                    return
+            elif self.max_bytes is not None and self.path and self._size() >= self.max_bytes:
                 log.warning("record: %s reached %d MB: the recording stops (record.max_mb)", self.path, self.max_bytes // 1_000_000)
                 self.error = "record.max_mb reached: stopped"
                 with self._cond:
@@ -184,10 +205,10 @@ class FoxgloveOutlet:
         clients = self.subscribers.count() if self.subscribers is not None else None
         with self._cond:
             queue = len(self._queue)
-        ch = self.channels
+            ch, before = self.channels, self._sent_before
         return FoxgloveStats(
-            frames_sent=ch.messages if ch else 0,
-            pictures_sent=ch.images if ch else 0,
+            frames_sent=before[0] + (ch.messages if ch else 0),
+            pictures_sent=before[1] + (ch.images if ch else 0),
             frames_dropped=self.dropped,
             queue=queue,
             clients=clients,
@@ -235,14 +256,43 @@ def foxglove_server(cfg: ApplianceConfig, stats_fn: Callable[[], dict]) -> Foxgl
     return outlet
 
 
+def rotate_recordings(path: Path, keep: int) -> list[Path]:
+    """Move an existing ``path`` aside as NAME.1.SUFFIX (NAME.1 to NAME.2, and so on; the one beyond ``keep`` is
+    deleted), so that a new file there never overwrites a recording; ``keep`` 0 leaves it to be replaced.
+    Returns the earlier recordings kept, newest first."""
+
+    def nth(n: int) -> Path:
+        return path.with_name(f"{path.stem}.{n}{path.suffix}")
+
+    if keep > 0 and path.exists():
+        nth(keep).unlink(missing_ok=True)
+        for n in range(keep - 1, 0, -1):
+            if nth(n).exists():
+                nth(n).replace(nth(n + 1))
+        path.replace(nth(1))
+    return [nth(n) for n in range(1, keep + 1) if nth(n).exists()]
+
+
 def mcap_recorder(cfg: ApplianceConfig, stats_fn: Callable[[], dict]) -> FoxgloveOutlet:
-    """[record]: the channels and /stats written to ``record.path`` (replaced), stopped at ``record.max_mb``."""
+    """[record]: the channels and /stats written to ``record.path``; an earlier file there, and each file that
+    reaches ``record.max_mb``, is moved aside (``rotate_recordings``, ``record.keep``)."""
     r = cfg.record
 
     def open_sink(context):
-        Path(r.path).parent.mkdir(parents=True, exist_ok=True)
-        return open_mcap(r.path, context)
+        path = Path(r.path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rotate_recordings(path, r.keep)
+        return open_mcap(path, context)
 
     return FoxgloveOutlet(
-        "record", open_sink, cfg, r.image_hz, r.jpeg_quality, r.image_format, stats_fn, max_bytes=int(r.max_mb * 1e6), path=r.path
+        "record",
+        open_sink,
+        cfg,
+        r.image_hz,
+        r.jpeg_quality,
+        r.image_format,
+        stats_fn,
+        max_bytes=int(r.max_mb * 1e6),
+        path=r.path,
+        roll=r.keep > 0,
     )
