@@ -12,7 +12,9 @@ listener is asked, ``--delay-ms`` after the frame's capture as the daemon asks i
 the capture time: slerped between the samples around it (what the appliance uses), and, for the
 comparison, the sample nearest in time and the newest sample (an attitude used as it arrives). Printed:
 the attitude error against the truth at frame times (median, p95, degrees) of each, and how soon after
-the last message before the gap the listener said stale.
+the last message before the gap the listener had no attitude for a frame (the frame's capture time
+further past the newest sample than ``mavlink.max_extrapolation_s``, or the stream stale), so that
+the image estimate takes over.
 
 Then the clip, re-rendered as the moving camera sees it (``evaluation.moving``), is tracked offline
 with each ``--modes``: ``image`` (the estimate alone, today's default), ``mavlink`` (the attitude alone,
@@ -64,7 +66,7 @@ class AttitudeRecord:
     truth: list[np.ndarray] = field(default_factory=list)
     messages: int = 0
     offset_error_ms: float = 0.0
-    fallback_s: float | None = None  # stale this long after the last message before the gap
+    fallback_s: float | None = None  # no attitude for a frame this long after the last message before the gap
 
 
 def stream(profile: str, frames: int, rate_hz: float, jitter_s: float, gap: tuple[float, float], delay_s: float) -> AttitudeRecord:
@@ -164,7 +166,7 @@ def main() -> int:
         fallback = "never" if rec.fallback_s is None else f"{rec.fallback_s:.3f} s"
         print(
             f"{profile:<8}       {rec.messages} messages; clock offset error {rec.offset_error_ms:+.2f} ms; "
-            f"stale {fallback} after the last message before the gap"
+            f"no attitude for the frame {fallback} after the last message before the gap (the estimate takes over)"
         )
     print()
     print("people as 'static id: distinct ids / switches'; MOTA, IDF1 against the static run rotated")
