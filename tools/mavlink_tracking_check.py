@@ -43,13 +43,12 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 from mavlink_check import angle, free_udp_port, summary  # noqa: E402
-from moving_platform import people_summary, write_rows  # noqa: E402
+from moving_platform import people_summary, world_clip, write_rows  # noqa: E402
 
 from appliance.config import MavlinkConfig, load_config, with_overrides  # noqa: E402
 from appliance.evaluation import moving  # noqa: E402
 from appliance.evaluation.autopilot import SimulatedAutopilot, camera_motion  # noqa: E402
 from appliance.evaluation.motion_profiles import camera_matrix  # noqa: E402
-from appliance.resources import default_media  # noqa: E402
 from appliance.service.mavlink import MavlinkListener  # noqa: E402
 
 CLIP_FPS = 29.97
@@ -137,9 +136,8 @@ def main() -> int:
     ap.add_argument("--out", default="out/mavlink-tracking")
     ap.add_argument("--config")
     args = ap.parse_args()
-    clip = Path(args.source) if args.source else default_media()
-    if clip is None or not clip.is_file():
-        print("error: no clip (give --source or put the meeting clip in ../shared/media)", file=sys.stderr)
+    clip = world_clip(args.source)
+    if clip is None:
         return 2
     modes = args.modes.split(",")
     if unknown := set(modes) - set(MODES):

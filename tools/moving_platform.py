@@ -25,6 +25,15 @@ from appliance.evaluation.mot import format_row  # noqa: E402
 from appliance.resources import default_media  # noqa: E402
 
 
+def world_clip(source: str | None) -> Path | None:
+    """The world-aligned clip (``--source``, else the shared meeting clip), or None with the error printed."""
+    clip = Path(source) if source else default_media()
+    if clip is None or not clip.is_file():
+        print("error: no clip (give --source or put the meeting clip in ../shared/media)", file=sys.stderr)
+        return None
+    return clip
+
+
 def write_rows(path: Path, rows: np.ndarray) -> None:
     with path.open("w") as f:
         for r in rows:
@@ -50,9 +59,8 @@ def main() -> int:
     )
     ap.add_argument("--config")
     args = ap.parse_args()
-    clip = Path(args.source) if args.source else default_media()
-    if clip is None or not clip.is_file():
-        print("error: no clip (give --source or put the meeting clip in ../shared/media)", file=sys.stderr)
+    clip = world_clip(args.source)
+    if clip is None:
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
