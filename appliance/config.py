@@ -159,6 +159,26 @@ class DetectionConfig(_Section):
             "what a view sees from above (chair backs, a floor, a ceiling) scores like a person more often than the band's people do."
         ),
     )
+    zoom_below_deg: float = Field(
+        12.0,
+        ge=0.0,
+        le=90.0,
+        description=(
+            "With person_rules, a view's box less than this many degrees high is looked at again (vision/verify.py): the "
+            "view rendered anew centred on it, zoomed in until it fills zoom_fill of the side, and the box kept only where "
+            "the detector finds a person there (backs of chairs seen from above are the size of distant seated people; "
+            "zoomed in, they are not found again). 0: no second look."
+        ),
+    )
+    zoom_fill: float = Field(
+        0.4, ge=0.05, le=0.9, description="The share of the zoomed view's side that the box's larger side fills (zoom_below_deg)."
+    )
+    zoom_size: int = Field(
+        256, ge=64, le=1280, multiple_of=32, description="The side of a zoomed view, pixels (square; a multiple of 32): zoom_below_deg."
+    )
+    zoom_min_score: float = Field(
+        0.4, ge=0.0, le=1.0, description="The least score of the person a zoomed view must find where the box is (zoom_below_deg)."
+    )
     max_pitch_deg: float = Field(
         90.0,
         ge=-90.0,

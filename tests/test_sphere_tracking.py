@@ -198,7 +198,8 @@ def test_the_scheduler_spends_detector_calls_on_views_as_on_sections():
     backend = p.detector.backend  # type: ignore[attr-defined]
     scene = OverheadScene(W, H, camera_height_m=4.0, frames=150)
     ids, seen = ids_of_people(p, scene)
-    assert backend.images == 6 * 150  # six model inputs per call, views included
+    # six model inputs per call, views included, and the zoomed views of the small boxes looked at again
+    assert p.detector.zoomed > 0 and backend.images == 6 * 150 + p.detector.zoomed  # type: ignore[attr-defined]
     assert all(len(v) == 1 for v in ids.values()) and min(seen.values()) >= 140, (ids, seen)
     counts = p.scheduler.counts
     # the source that keeps the person standing 7 m away is taken every call, the empty ones at their scan's pace

@@ -41,6 +41,7 @@ from .backends import DetectorBackend
 from .detect import SectionedDetector
 from .detections import Detections, StageTimes, finish_boxes
 from .plausibility import RULES, PlausibilityRules, plausible
+from .verify import ZoomCheck, verify
 
 #: a box this much inside a larger one (intersection over its own area) is a part of that one
 CONTAINED = 0.7
@@ -156,19 +157,30 @@ class CoverageDetector:
     is_fallback = False
 
     def __init__(
-        self, band: SectionedDetector, backend: DetectorBackend, dc: DetectionConfig, threads: int, rules: PlausibilityRules | None = None
+        self,
+        band: SectionedDetector,
+        backend: DetectorBackend,
+        dc: DetectionConfig,
+        threads: int,
+        rules: PlausibilityRules | None = None,
+        zoom: ZoomCheck | None = None,
     ):
-        """``rules``: the views' boxes that cannot be a person are dropped before the merge (None: none is)."""
+        """``rules``: the views' boxes that cannot be a person are dropped before the merge (None: none is); ``zoom``:
+        then the small ones are looked at again, zoomed in, and dropped where no person is found (``verify``; None: not)."""
         self.band = band
         self.rules = rules
-        #: the views' boxes each rule dropped so far (``plausibility.RULES``)
-        self.rejected = dict.fromkeys(RULES, 0)
+        self.zoom = zoom
+        #: the views' boxes each rule dropped so far (``plausibility.RULES``), and the second look ("zoom")
+        self.rejected = dict.fromkeys((*RULES, "zoom"), 0)
+        #: the views' boxes looked at again so far (one zoomed view, one detector run each)
+        self.zoomed = 0
         self.backend = backend
         self.cfg = dc
         self.views = coverage_views(dc)
         self.threads = max(1, threads)
         self.timing = StageTimes()
         self.renderer = ViewRenderer(cache_size=max(8, len(self.views)))
+        self._zoom_renderer = ViewRenderer(cache_size=4)  # the zoomed views change every frame: not in the views' cache
         top, bottom = dc.band_pitch_top, dc.band_pitch_bottom
         self._sources = _Sources(
             np.array([v.matrix[:, 2] for v in self.views]).reshape(-1, 3),  # each view's optical axis
@@ -314,6 +326,17 @@ class CoverageDetector:
                     self.rejected[rule] += int(hit.sum())
                 k = verdict.keep
                 vb, vs, vi, vc, vsize, vtilt = vb[k], vs[k], vi[k], vc[k], vsize[k], vtilt[k]
+            if self.zoom is not None and len(vs):  # the small ones looked at again, beyond the band's own part
+                tz = time.perf_counter()
+                k = np.ones(len(vs), dtype=bool)
+                out = np.flatnonzero(np.abs(vc[:, 1] - self._sources.band_mid) >= BAND_INNER * self._sources.band_half)
+                ups = np.array([self.views[j].matrix[:, 1] for j in vi[out]]).reshape(-1, 3)
+                dirs = angles_to_directions(vc[out, 0], vc[out, 1]).reshape(-1, 3)
+                k[out], looked = verify(frame, dirs, vsize[out], ups, self.zoom, self._zoom_renderer.render, self._infer)
+                self.zoomed += looked
+                self.rejected["zoom"] += int((~k).sum())
+                vb, vs, vi, vc, vsize, vtilt = vb[k], vs[k], vi[k], vc[k], vsize[k], vtilt[k]
+                t3 += time.perf_counter() - tz  # the second look counts as inference (its renders are small)
         # every box on the sphere (the band's read off the panorama); sources: 0 for the band, 1 + k for view k
         on_sphere = SphereBoxes.concatenate(
             [SphereBoxes.from_panorama(band.boxes, w, h), SphereBoxes(angles_to_directions(vc[:, 0], vc[:, 1]).reshape(-1, 3), vsize)]

@@ -16,6 +16,7 @@ from .detections import Detector
 from .motion import MotionDetector
 from .plausibility import PlausibilityRules
 from .sessions import available_cores
+from .verify import ZoomCheck
 
 
 def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
@@ -37,7 +38,7 @@ def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
     band = SectionedDetector(backend, cfg.detection, dc, resolve_strategy(cfg.detection.parallel), threads)
     if cfg.detection.coverage == "band":
         return band
-    return CoverageDetector(band, backend, cfg.detection, threads, person_rules(cfg))
+    return CoverageDetector(band, backend, cfg.detection, threads, person_rules(cfg), zoom_check(cfg))
 
 
 def person_rules(cfg: ApplianceConfig) -> PlausibilityRules | None:
@@ -47,3 +48,11 @@ def person_rules(cfg: ApplianceConfig) -> PlausibilityRules | None:
     if not dc.person_rules:
         return None
     return PlausibilityRules(mount_height_m=cfg.mount.height_m or None, view_min_score=dc.view_min_score)
+
+
+def zoom_check(cfg: ApplianceConfig) -> ZoomCheck | None:
+    """The second look at a view's small boxes (``detection.zoom_below_deg``, with ``person_rules``); None: none."""
+    dc = cfg.detection
+    if not dc.person_rules or dc.zoom_below_deg <= 0.0:
+        return None
+    return ZoomCheck(below_deg=dc.zoom_below_deg, fill=dc.zoom_fill, size=dc.zoom_size, min_score=dc.zoom_min_score)
