@@ -10,7 +10,8 @@ frames. Reference: the people the band finds in the frame as filmed (upright), c
 same turn. A detection matches a reference person when its centre lies within 0.6 of the person's
 width of theirs (greedy, nearest first); unmatched detections count against precision (some may be
 people the upright band missed). Cost: the detector's median ms per frame, the coverages taking turns
-on each frame. "no rules": the same coverage with ``detection.person_rules = false``.
+on each frame. "no rules": the same coverage with ``detection.person_rules = false``; "no zoom": with
+the rules but ``detection.zoom_below_deg = 0`` (no second look at the views' small boxes).
 """
 
 from __future__ import annotations
@@ -32,12 +33,15 @@ from appliance.rotation import EquirectRotator, pixels_to_vectors, ypr_to_matrix
 from appliance.vision.factory import build_detector  # noqa: E402
 
 COVERAGES = ("band", "below", "sphere")
-#: each coverage beyond the band also without detection.person_rules: the rules' effect, measured in the same run
+#: each coverage beyond the band also without detection.person_rules, and with them but without the second look at small
+#: boxes (detection.zoom_below_deg = 0): the effect of each, measured in the same run
 VARIANTS = {
     "band": {"coverage": "band"},
     "below, no rules": {"coverage": "below", "person_rules": False},
+    "below, no zoom": {"coverage": "below", "zoom_below_deg": 0.0},
     "below": {"coverage": "below"},
     "sphere, no rules": {"coverage": "sphere", "person_rules": False},
+    "sphere, no zoom": {"coverage": "sphere", "zoom_below_deg": 0.0},
     "sphere": {"coverage": "sphere"},
 }
 
@@ -124,6 +128,12 @@ def main() -> int:
         med = statistics.median(ms[c])
         print(f"{c:18s}{cells}{med:9.1f}{med / band_ms:8.2f}x")
     print("(level people lie across the turn's axis: the turn rolls them over by up to the tilt, as a tilted camera would)")
+    print("counts, people found / people and detections matched / detections:")
+    for c in VARIANTS:
+        print(f"  {c:18s}" + "".join(f"{p}: {t[0]}/{t[1]}, {t[2]}/{t[3]}   " for p, t in ((p, tally[c][p]) for p in places)))
+    for c, d in detectors.items():
+        if getattr(d, "zoom", None) is not None:
+            print(f"{c}: {d.zoomed / args.frames:.2f} boxes looked at again per frame, {d.rejected['zoom']} of them dropped")
     for d in detectors.values():
         d.close()
     return 0

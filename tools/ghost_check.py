@@ -4,11 +4,14 @@
     python tools/ghost_check.py [--frames 48] [--negative-frames 150] [--overhead-frames 60] [--json out.json]
 
 The rules are applied to the published output of the coverage detector (``detection.coverage =
-"sphere"``), post hoc, one at a time and all together; "all, before the merge" also drops the views'
-boxes that fail them before the detector merges its boxes on the sphere (a ghost that fills a view
-can swallow the person inside it there), by wrapping the detector's ``views_to_sphere``. A published
-box came from a view when its centre is one that ``views_to_sphere`` gave (the band's are read off the
-panorama).
+"sphere"``, built without ``detection.person_rules`` so that it applies none itself), post hoc, one at
+a time and all together; "all, before the merge" also drops the views' boxes that fail them before the
+detector merges its boxes on the sphere (a ghost that fills a view can swallow the person inside it
+there), by wrapping the detector's ``views_to_sphere``. A published box came from a view when its centre
+is one that ``views_to_sphere`` gave (the band's are read off the panorama). "the detector's own" rows are
+a second detector as configured: its rules (the camera's frame) before the merge, then the second look at
+the views' small boxes (``detection.zoom_below_deg``, ``vision/verify.py``), and "... no zoom" the same
+without the second look.
 
 (a) The turned meeting clip, as ``tools/coverage_check.py`` builds it (frame i turned ``--tilt``
     degrees about the horizontal axis at yaw 45 * (i mod 8); reference: the upright band's people,
@@ -55,6 +58,8 @@ from appliance.vision.factory import build_detector  # noqa: E402
 from appliance.vision.plausibility import RULES, PlausibilityRules, plausible  # noqa: E402
 
 PLACES = ("below", "level", "above")
+#: the detector as configured (its own rules, camera frame), with and without the second look at small boxes
+OWN = {"the detector's own: rules, zoom": {}, "the detector's own: rules, no zoom": {"zoom_below_deg": 0.0}}
 
 
 class ViewBoxes:
@@ -188,9 +193,10 @@ def turned_clip(clip: Path, frames: int, tilt: float, rules: PlausibilityRules, 
     """(a): the rules on the turned meeting clip; and the view score's trade-off. Returns (rules, score sweep, notes)."""
     base = with_overrides(ApplianceConfig(), models_dir=str(shared_dir() / "models"))
     band = build_detector(with_overrides(base, detection={"coverage": "band"}))
-    det = build_detector(with_overrides(base, detection={"coverage": "sphere"}))
+    det = build_detector(with_overrides(base, detection={"coverage": "sphere", "person_rules": False}))
     if not isinstance(det, CoverageDetector):
         raise SystemExit("error: the shared detector model is missing")
+    own = {name: build_detector(with_overrides(base, detection={"coverage": "sphere", **extra})) for name, extra in OWN.items()}
     boxes = ViewBoxes(det)
     rotator = EquirectRotator(cache_size=8)
     tally, sweep = Tally(), Tally()
@@ -220,9 +226,13 @@ def turned_clip(clip: Path, frames: int, tilt: float, rules: PlausibilityRules, 
             sweep.add(f"world: size, max_pitch, score >= {s:.2f}", ref_dirs, ref_w, p["centres"], with_rest, before)
         q = boxes.detect_before_merge(det, turned, p, w, h)
         tally.add("world: all, before the merge", ref_dirs, ref_w, q["centres"], verdict(q, rules, "all", "world"))
-    band.close()
-    det.close()
-    return tally, sweep, [f"reference people: {people}"]
+        for name, d in own.items():
+            c = d.detect(turned).sphere.centres
+            tally.add(name, ref_dirs, ref_w, c, np.ones(len(c), dtype=bool))
+    notes = [f"reference people: {people}"] + [f"{name}: {d.zoomed} boxes looked at again, {d.rejected['zoom']} dropped" for name, d in own.items()]
+    for d in (band, det, *own.values()):
+        d.close()
+    return tally, sweep, notes
 
 
 def overhead(heights: list[float], frames: int, rules: PlausibilityRules) -> tuple[dict, list[str]]:
@@ -230,11 +240,12 @@ def overhead(heights: list[float], frames: int, rules: PlausibilityRules) -> tup
     out: dict = {}
     lines = [
         f"(b) overhead scene, {frames} frames, three red people, one passing under the camera; the red stand-in model",
-        f"{'height':>7s} {'rules':30s} {'recall':>7s} {'precision':>10s} {'dets':>6s} {'removed true/false':>19s}",
+        f"{'height':>7s} {'rules':36s} {'recall':>7s} {'precision':>10s} {'dets':>6s} {'removed true/false':>19s}",
     ]
     for hm in heights:
-        cfg = with_overrides(ApplianceConfig(), detection={"coverage": "sphere"})
+        cfg = with_overrides(ApplianceConfig(), detection={"coverage": "sphere", "person_rules": False})
         det = red_detector(cfg)
+        own = {name: red_detector(with_overrides(cfg, detection={"person_rules": True, **extra})) for name, extra in OWN.items()}
         assert isinstance(det, CoverageDetector)
         boxes = ViewBoxes(det)
         scene = OverheadScene(camera_height_m=hm, frames=frames)
@@ -247,7 +258,7 @@ def overhead(heights: list[float], frames: int, rules: PlausibilityRules) -> tup
             "all, height unknown": rules,
             f"all, mount height {hm:g} m": known,
         }
-        tally = {k: [0, 0, 0, 0, 0, 0] for k in variants}  # found, people, matched, dets, removed true, removed false
+        tally = {k: [0, 0, 0, 0, 0, 0] for k in (*variants, *own)}  # found, people, matched, dets, removed true, removed false
         for frame in scene:
             p = published(det.detect(frame.image), w, h, boxes, np.eye(3))
             truth = scene.truth(frame.timestamp)
@@ -269,23 +280,30 @@ def overhead(heights: list[float], frames: int, rules: PlausibilityRules) -> tup
                 t[3] += len(kept)
                 t[4] += sum(int(i in before) for i in gone)
                 t[5] += sum(int(i not in before) for i in gone)
-        det.close()
+            for name, d in own.items():
+                c = published(d.detect(frame.image), w, h, boxes, np.eye(3))["centres"]
+                got_r, got_d = match(ref, reach / 0.6, c)
+                t = tally[name]
+                t[0], t[1], t[2], t[3] = t[0] + len(got_r), t[1] + len(ref), t[2] + len(got_d), t[3] + len(c)
+        for d in (det, *own.values()):
+            d.close()
         out[f"{hm:g}"] = tally
         for name, t in tally.items():
-            lines.append(f"{hm:6.0f}m {name:30s} {t[0] / max(1, t[1]):7.2f} {t[2] / max(1, t[3]):10.2f} {t[3]:6d} {t[4]:>11d}/{t[5]}")
+            lines.append(f"{hm:6.0f}m {name:36s} {t[0] / max(1, t[1]):7.2f} {t[2] / max(1, t[3]):10.2f} {t[3]:6d} {t[4]:>11d}/{t[5]}")
     return out, lines
 
 
 def negative(clip: Path, frames: int, rules: PlausibilityRules, scores: list[float]) -> tuple[dict, list[str]]:
     """(c): view boxes beyond the band's own part on the clip as filmed, per 1,000 frames, before and after."""
-    base = with_overrides(ApplianceConfig(), models_dir=str(shared_dir() / "models"), detection={"coverage": "sphere"})
+    base = with_overrides(ApplianceConfig(), models_dir=str(shared_dir() / "models"), detection={"coverage": "sphere", "person_rules": False})
     det = build_detector(base)
     if not isinstance(det, CoverageDetector):
         raise SystemExit("error: the shared detector model is missing")
+    own = {name: build_detector(with_overrides(base, detection={"person_rules": True, **extra})) for name, extra in OWN.items()}
     boxes = ViewBoxes(det)
     dc = base.detection
     mid, half = (dc.band_pitch_top + dc.band_pitch_bottom) / 2.0, (dc.band_pitch_top - dc.band_pitch_bottom) / 2.0
-    names = ["none", *RULES, "all", "all, before the merge"]
+    names = ["none", *RULES, "all", "all, before the merge", *OWN]
     names += [f"views' score >= {s:.2f} alone" for s in scores] + [f"size, max_pitch, score >= {s:.2f}" for s in scores]
     beyond = dict.fromkeys(names, 0)
     band_lost = dict.fromkeys(names, 0)
@@ -320,7 +338,12 @@ def negative(clip: Path, frames: int, rules: PlausibilityRules, scores: list[flo
             band_lost[name] += int((~p["view"] & ~keep).sum())
         beyond["all, before the merge"] += int((q["view"] & (np.abs(q["pitch"] - mid) > BAND_INNER * half) & q_keep).sum())
         band_lost["all, before the merge"] += max(0, int((~p["view"]).sum() - (~q["view"] & q_keep).sum()))
-    det.close()
+        for name, d in own.items():
+            o = d.detect(frame)
+            pitch = directions_to_angles(o.sphere.centres)[1] if len(o) else np.zeros(0)
+            beyond[name] += int(((o.tiles >= d.band.tiles_per_frame) & (np.abs(pitch - mid) > BAND_INNER * half)).sum())
+    for d in (det, *own.values()):
+        d.close()
     lines = [
         f"(c) the meeting clip as filmed (everyone within the band), {n} frames: view boxes centred beyond |pitch| {BAND_INNER * half:g}",
         f"{'rules':38s} {'boxes':>6s} {'per 1,000 frames':>17s} {'band boxes removed':>19s}",
@@ -357,7 +380,7 @@ def main() -> int:
     if args.frames > 0:
         tally, sweep, notes = turned_clip(clip, args.frames, args.tilt, rules, scores)
         title = f"(a) turned meeting clip, {args.frames} frames, the sphere turned {args.tilt:g} deg; {notes[0]}"
-        print("\n".join(tally.table(title)), flush=True)
+        print("\n".join([*tally.table(title), *notes[1:]]), flush=True)
         print("\n".join(sweep.table("    the views' score threshold, alone and with the other rules (post hoc):")), flush=True)
         report["turned"] = {"rules": tally.as_json(), "scores": sweep.as_json()}
     if args.overhead_frames > 0:

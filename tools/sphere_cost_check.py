@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """What looking beyond the band costs, and what it changes, with the tile scheduler: the meeting clip as filmed.
 
-    python tools/sphere_cost_check.py [--frames 300] [--per-call below:0,8,10 sphere:0,8,10]
+    python tools/sphere_cost_check.py [--frames 300] [--per-call below:0,8,10 sphere:0,8,10] [--without-zoom]
 
 Each setting is a Pipeline that detects on every frame (``appliance track``'s way), taking turns frame by
 frame with the others so that they share the machine's noise. ``tiles_per_call`` 0 takes every tile (the
@@ -9,8 +9,10 @@ band's sections and the views) on every call; k takes k, chosen by ``vision.sche
 occupied tiles first, every tile within ``scan_period_s``). Per setting: the detector's mean and median ms per
 frame and their ratio to the band's, the frames per second of the whole pipeline, MOTA / IDF1 against the
 band's own tracks (what the paper's detection gives: everybody here is within the band), and the false
-track-frames beyond the band (|pitch| > 40) per 1,000 frames. The scheduler's bound on the time from a
-person appearing in a tile to their first detection (``worst_case_scan_s``) is given for the calls measured.
+track-frames beyond the band (|pitch| > 40) per 1,000 frames, and the views' small boxes looked at again
+per frame (``detection.zoom_below_deg``). The scheduler's bound on the time from a person appearing in a
+tile to their first detection (``worst_case_scan_s``) is given for the calls measured. ``--without-zoom``:
+each setting beyond the band also with ``zoom_below_deg = 0`` ("-zoom"), in the same run.
 """
 
 from __future__ import annotations
@@ -31,11 +33,12 @@ from appliance.pipeline import Pipeline  # noqa: E402
 from appliance.resources import default_media, shared_dir  # noqa: E402
 
 
-def parse_per_call(spec: list[str]) -> list[tuple[str, int]]:
-    out = [("band", 0)]
+def parse_per_call(spec: list[str], without_zoom: bool = False) -> list[tuple[str, int, bool]]:
+    """(coverage, tiles_per_call, the second look on) per setting, the band's first."""
+    out = [("band", 0, True)]
     for item in spec:
         coverage, _, values = item.partition(":")
-        out += [(coverage, int(v)) for v in values.split(",")]
+        out += [(coverage, int(v), zoom) for v in values.split(",") for zoom in ((True, False) if without_zoom else (True,))]
     return out
 
 
@@ -43,14 +46,21 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--per-call", nargs="+", default=["below:0,8,10", "sphere:0,8,10"])
+    ap.add_argument("--without-zoom", action="store_true", help="each setting also with detection.zoom_below_deg = 0")
     args = ap.parse_args()
     clip = default_media()
     if clip is None:
         print("error: the meeting clip is not in ../shared/media", file=sys.stderr)
         return 2
     base = with_overrides(ApplianceConfig(), models_dir=str(shared_dir() / "models"))
-    settings = parse_per_call(args.per_call)
-    pipes = {s: Pipeline(with_overrides(base, detection={"coverage": s[0], "tiles_per_call": s[1]}), fps=29.97) for s in settings}
+    settings = parse_per_call(args.per_call, args.without_zoom)
+    pipes = {
+        s: Pipeline(
+            with_overrides(base, detection={"coverage": s[0], "tiles_per_call": s[1], **({} if s[2] else {"zoom_below_deg": 0.0})}),
+            fps=29.97,
+        )
+        for s in settings
+    }
     detect_ms: dict = {s: [] for s in settings}
     total_s: dict = dict.fromkeys(settings, 0.0)
     tracks: dict = {s: [] for s in settings}
@@ -73,8 +83,8 @@ def main() -> int:
     band_mean = statistics.fmean(detect_ms[settings[0]])
     print(f"meeting clip as filmed, {n} frames, every frame detected; settings take turns frame by frame")
     print(
-        f"{'coverage':9s}{'per call':>9s}{'tiles':>7s}{'det ms mean':>13s}{'median':>8s}{'vs band':>9s}{'fps':>7s}"
-        f"{'MOTA':>7s}{'IDF1':>7s}{'false/1000':>12s}{'scan bound s':>14s}"
+        f"{'coverage':13s}{'per call':>9s}{'tiles':>7s}{'det ms mean':>13s}{'median':>8s}{'vs band':>9s}{'fps':>7s}"
+        f"{'MOTA':>7s}{'IDF1':>7s}{'false/1000':>12s}{'scan bound s':>14s}{'zoom/frame':>12s}"
     )
     for s in settings:
         pipe = pipes[s]
@@ -84,9 +94,11 @@ def main() -> int:
         sched = pipe.scheduler
         tiles = pipe.detector.tiles_per_frame
         bound = sched.worst_case_scan_s(max(mean, 1.0) / 1e3) if sched is not None else float("nan")
+        zoomed = getattr(pipe.detector, "zoomed", 0) / n
         print(
-            f"{s[0]:9s}{s[1] or tiles:>9d}{tiles:>7d}{mean:>13.1f}{statistics.median(detect_ms[s]):>8.1f}{mean / band_mean:>8.2f}x"
-            f"{n / total_s[s]:>7.1f}{row['MOTA']:>7.1f}{row['IDF1']:>7.1f}{1000.0 * false / n:>12.1f}{bound:>14.2f}"
+            f"{s[0] + ('' if s[2] else ' -zoom'):13s}{s[1] or tiles:>9d}{tiles:>7d}{mean:>13.1f}{statistics.median(detect_ms[s]):>8.1f}"
+            f"{mean / band_mean:>8.2f}x{n / total_s[s]:>7.1f}{row['MOTA']:>7.1f}{row['IDF1']:>7.1f}{1000.0 * false / n:>12.1f}"
+            f"{bound:>14.2f}{zoomed:>12.2f}"
         )
         pipe.close()
     print("per call: tiles per detector call (all of them where tiles_per_call is 0); scan bound: the longest a person in")
