@@ -48,7 +48,9 @@ def red_detector(cfg: ApplianceConfig) -> SectionedDetector | CoverageDetector:
     """The config's detection (the band's sections, and coverage's views beyond "band") on the red stand-in, one thread."""
     backend = RedBlobBackend()
     band = SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1)
-    return band if cfg.detection.coverage == "band" else CoverageDetector(band, backend, cfg.detection, 1, person_rules(cfg), zoom_check(cfg))
+    return (
+        band if cfg.detection.coverage == "band" else CoverageDetector(band, backend, cfg.detection, 1, person_rules(cfg), zoom_check(cfg))
+    )
 
 
 def overhead_pipeline(coverage: str = "below", chart_beyond_deg: float = 50.0, per_call: int = 0) -> Pipeline:

@@ -133,7 +133,9 @@ def main() -> int:
         print(f"  {c:18s}" + "".join(f"{p}: {t[0]}/{t[1]}, {t[2]}/{t[3]}   " for p, t in ((p, tally[c][p]) for p in places)))
     for c, d in detectors.items():
         if getattr(d, "zoom", None) is not None:
-            print(f"{c}: {d.zoomed / args.frames:.2f} boxes looked at again per frame, {d.rejected['zoom']} of them dropped")
+            print(
+                f"{c}: {d.zoomed / args.frames:.2f} zoomed views per frame (small boxes looked at again), {d.rejected['zoom']} view boxes dropped"
+            )
     for d in detectors.values():
         d.close()
     return 0

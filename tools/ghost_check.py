@@ -229,7 +229,10 @@ def turned_clip(clip: Path, frames: int, tilt: float, rules: PlausibilityRules, 
         for name, d in own.items():
             c = d.detect(turned).sphere.centres
             tally.add(name, ref_dirs, ref_w, c, np.ones(len(c), dtype=bool))
-    notes = [f"reference people: {people}"] + [f"{name}: {d.zoomed} boxes looked at again, {d.rejected['zoom']} dropped" for name, d in own.items()]
+    notes = [f"reference people: {people}"]
+    notes += [
+        f"{name}: {d.zoomed} zoomed views (small boxes looked at again), {d.rejected['zoom']} view boxes dropped" for name, d in own.items()
+    ]
     for d in (band, det, *own.values()):
         d.close()
     return tally, sweep, notes
@@ -295,7 +298,9 @@ def overhead(heights: list[float], frames: int, rules: PlausibilityRules) -> tup
 
 def negative(clip: Path, frames: int, rules: PlausibilityRules, scores: list[float]) -> tuple[dict, list[str]]:
     """(c): view boxes beyond the band's own part on the clip as filmed, per 1,000 frames, before and after."""
-    base = with_overrides(ApplianceConfig(), models_dir=str(shared_dir() / "models"), detection={"coverage": "sphere", "person_rules": False})
+    base = with_overrides(
+        ApplianceConfig(), models_dir=str(shared_dir() / "models"), detection={"coverage": "sphere", "person_rules": False}
+    )
     det = build_detector(base)
     if not isinstance(det, CoverageDetector):
         raise SystemExit("error: the shared detector model is missing")

@@ -9,8 +9,8 @@ band's sections and the views) on every call; k takes k, chosen by ``vision.sche
 occupied tiles first, every tile within ``scan_period_s``). Per setting: the detector's mean and median ms per
 frame and their ratio to the band's, the frames per second of the whole pipeline, MOTA / IDF1 against the
 band's own tracks (what the paper's detection gives: everybody here is within the band), and the false
-track-frames beyond the band (|pitch| > 40) per 1,000 frames, and the views' small boxes looked at again
-per frame (``detection.zoom_below_deg``). The scheduler's bound on the time from a person appearing in a
+track-frames beyond the band (|pitch| > 40) per 1,000 frames, and the zoomed views per frame (the views'
+small boxes looked at again, ``detection.zoom_below_deg``). The scheduler's bound on the time from a person appearing in a
 tile to their first detection (``worst_case_scan_s``) is given for the calls measured. ``--without-zoom``:
 each setting beyond the band also with ``zoom_below_deg = 0`` ("-zoom"), in the same run.
 """
