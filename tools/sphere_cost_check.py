@@ -96,12 +96,12 @@ def main() -> int:
         bound = sched.worst_case_scan_s(max(mean, 1.0) / 1e3) if sched is not None else float("nan")
         zoomed = getattr(pipe.detector, "zoomed", 0) / n
         print(
-            f"{s[0] + ('' if s[2] else ' -zoom'):13s}{s[1] or tiles:>9d}{tiles:>7d}{mean:>13.1f}{statistics.median(detect_ms[s]):>8.1f}"
+            f"{s[0] + ('' if s[2] else ' -zoom'):13s}{pipe.cfg.detection.tiles_per_call_for(tiles):>9d}{tiles:>7d}{mean:>13.1f}{statistics.median(detect_ms[s]):>8.1f}"
             f"{mean / band_mean:>8.2f}x{n / total_s[s]:>7.1f}{row['MOTA']:>7.1f}{row['IDF1']:>7.1f}{1000.0 * false / n:>12.1f}"
             f"{bound:>14.2f}{zoomed:>12.2f}"
         )
         pipe.close()
-    print("per call: tiles per detector call (all of them where tiles_per_call is 0); scan bound: the longest a person in")
+    print("per call: tiles per detector call (the coverage's default where tiles_per_call is 0); scan bound: the longest a person in")
     print("a tile can wait for a detection, calls back to back at the mean ms (TileScheduler.worst_case_scan_s)")
     return 0
 
