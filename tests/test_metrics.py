@@ -41,3 +41,29 @@ def test_metrics_need_the_token():
     with TestClient(create_app(svc, token="s3cret")) as c:
         assert c.get("/metrics").status_code == 401
         assert "appliance_up" in scrape(c, headers={"Authorization": "Bearer s3cret"})
+
+
+def test_what_the_views_drop_is_counted_in_stats_and_metrics():
+    """coverage "below" with the red stand-in: a red floor fills the nadir's views, boxes no person can be."""
+    from blob_detector import frame_with_red, red_detector
+    from service_helpers import fast_config
+
+    cfg = fast_config(detection={"coverage": "below"})
+    det = red_detector(cfg)
+    svc = fast_service(cfg, detector=det)
+    floor = frame_with_red([(0, 610, 1280, 110)])  # below pitch -65: every nadir view is red from edge to edge
+    for k in range(3):
+        svc.pipeline.process(floor, k, k / 15.0)
+    st = svc.stats()
+    assert st.view_boxes_dropped["size"] > 0 and st.view_boxes_dropped == det.rejected
+    body = svc.stats().as_dict()
+    assert body["view_boxes_dropped"]["size"] == st.view_boxes_dropped["size"] and body["zoomed_views"] == det.zoomed
+    with TestClient(create_app(svc)) as c:
+        m = scrape(c)
+    assert m["appliance_view_boxes_dropped_total{rule=size}"] >= st.view_boxes_dropped["size"]
+    assert "appliance_zoomed_views_total" in m and "appliance_detections_above_total" in m
+
+
+def test_the_band_reports_no_view_boxes():
+    st = fast_service().stats()
+    assert st.view_boxes_dropped == {} and st.zoomed_views == 0

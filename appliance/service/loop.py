@@ -40,6 +40,7 @@ from ..camera.sources import SYNTHETIC, describe_source
 from ..config import ApplianceConfig
 from ..pipeline import DetectionResult, Pipeline, TrackedFrame
 from ..pipeline.messages import FrameMessages
+from ..vision.coverage import CoverageDetector
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
 from .detection import DetectionWorker
 from .fanout import FanOut
@@ -312,6 +313,7 @@ class Service:
         f = self.figures
         tiles = self.pipeline.detector.tiles_per_frame
         scheduler = self.pipeline.scheduler
+        coverage = self.pipeline.detector if isinstance(self.pipeline.detector, CoverageDetector) else None
         p50, p95 = f.latency_percentiles()
         pub = self.published
         return ServiceStats(
@@ -361,6 +363,9 @@ class Service:
             external_heading_age_s=self.heading.age(time.time()),
             external_headings=self.heading.pushed,
             attitude_source=self.attitude_source,
+            view_boxes_dropped=dict(coverage.rejected) if coverage is not None else {},
+            zoomed_views=coverage.zoomed if coverage is not None else 0,
+            detections_above=self.pipeline.detections_above,
             seams=self.seams.stats(),
             mqtt=self.mqtt.stats() if self.mqtt is not None else None,
             history=self.history.stats() if self.history is not None else None,

@@ -35,6 +35,7 @@ COUNTERS = {
     "frames_skipped": "frames left out (loop busy or over the target rate)",
     "frames_not_detected": "frames carried on the prediction without detection",
     "frames_corrupt": "frames that could not be decoded",
+    "detections_above": "boxes dropped for lying above detection.max_pitch_deg in the world",
     "reconnects": "times the camera was reopened",
     "runs": "continuous stretches of input: a loop, a camera back after a long gap or a new frame size begins the next",
     "updates_published": "updates published",
@@ -108,6 +109,14 @@ class ServiceMetrics(Collector):
                     yield GaugeMetricFamily(f"appliance_{name}", doc, value=float(value))
             for name, (field, doc) in counters.items():
                 yield CounterMetricFamily(f"appliance_{name}", doc, value=float(getattr(outlet, field)))
+        if st.view_boxes_dropped:  # beyond the band: what the rules and the second look dropped, by rule
+            dropped = CounterMetricFamily(
+                "appliance_view_boxes_dropped", "view boxes beyond the band dropped as no person, by rule", labels=["rule"]
+            )
+            for rule, n in st.view_boxes_dropped.items():
+                dropped.add_metric([rule], float(n))
+            yield dropped
+            yield CounterMetricFamily("appliance_zoomed_views", "view boxes looked at again, zoomed in", value=float(st.zoomed_views))
         health = self.service.health()
         yield GaugeMetricFamily("appliance_up", "1 when healthy, 0 when degraded", value=1.0 if health["status"] == "ok" else 0.0)
         yield GaugeMetricFamily("appliance_camera_connected", "1 while frames come", value=1.0 if health["camera_connected"] else 0.0)

@@ -159,6 +159,11 @@ class ServiceStats:
     external_heading_age_s: float | None
     external_headings: int  # headings pushed so far
     attitude_source: str | None  # the last frame's orientation from outside: mavlink, pushed, None (the image's)
+    #: beyond the band (detection.coverage below / sphere): the views' boxes dropped so far, by rule (size, max_pitch,
+    #: view_score: vision/plausibility.py; zoom: the second look, vision/verify.py); {} with "band"
+    view_boxes_dropped: dict[str, int]
+    zoomed_views: int  # the views' small boxes looked at again so far (a detector run each)
+    detections_above: int  # boxes dropped so far for lying above detection.max_pitch_deg in the world
     seams: SeamStats
     mqtt: MqttStats | None  # None: MQTT is off
     history: HistoryStats | None  # None: no history
