@@ -41,6 +41,7 @@ class ScriptedPipeline:
         self.detector, self.embedder, self.tracker, self.scheduler = FakeDetector(), None, None, None
         self.script = script or (lambda n: [])
         self.calls = []
+        self.detections_above = 0  # Pipeline's counter, read by /stats
 
     def process(self, image, index, timestamp, detect=True, external=None):
         self.calls.append(detect)
