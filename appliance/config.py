@@ -142,6 +142,17 @@ class DetectionConfig(_Section):
         ),
     )
     view_size: int = Field(416, ge=64, le=1280, multiple_of=32, description="The side of every view, pixels (square; a multiple of 32).")
+    pole_view_size: int = Field(
+        320,
+        ge=0,
+        le=1280,
+        multiple_of=32,
+        description=(
+            "The side of the poles' views (the nadir's, the zenith's), pixels (square; a multiple of 32, at least 64; 0: "
+            "view_size). People there are near the camera, large in angle: at 320 they are found as at 416, for 0.6 of "
+            "the cost of a view (docs/benchmarks.md)."
+        ),
+    )
     person_rules: bool = Field(
         True,
         description=(
@@ -221,6 +232,13 @@ class DetectionConfig(_Section):
         if self.coverage == "sphere":
             aims.extend(ViewAim(0.0, 90.0, roll, self.pole_fov_deg) for roll in rolls)
         return aims
+
+    @field_validator("pole_view_size")
+    @classmethod
+    def _pole_view_size(cls, v: int) -> int:
+        if 0 < v < 64:
+            raise ValueError(f"pole_view_size {v}: 0 (view_size) or at least 64 pixels")
+        return v
 
     @model_validator(mode="after")
     def _check_layout(self):

@@ -70,6 +70,34 @@ def test_the_layouts():
         with_overrides(ApplianceConfig(), detection={"view_size": 400})
 
 
+def test_the_poles_views_have_their_own_size():
+    dc = with_overrides(ApplianceConfig(), detection={"coverage": "sphere", "pole_view_size": 256}).detection
+    views = coverage_views(dc)
+    poles = [(v.width, v.height) for v in views if abs(v.pitch_deg) == 90.0]
+    rings = [(v.width, v.height) for v in views if abs(v.pitch_deg) != 90.0]
+    assert len(poles) == 12 and set(poles) == {(256, 256)}
+    assert len(rings) == 16 and set(rings) == {(416, 416)}
+    # 0: the rings' size; by default 320
+    assert {v.width for v in coverage_views(dc.model_copy(update={"pole_view_size": 0}))} == {416}
+    below = coverage_views(with_overrides(ApplianceConfig(), detection={"coverage": "below"}).detection)
+    assert sorted({(v.pitch_deg, v.width) for v in below}) == [(-90.0, 320), (-40.0, 416)]
+    for bad in (32, 48, 100, -32, 1312):
+        with pytest.raises(ConfigError, match="pole_view_size"):
+            with_overrides(ApplianceConfig(), detection={"pole_view_size": bad})
+
+
+def test_the_detector_gets_each_view_at_its_size_and_finds_a_person_under_the_camera():
+    img = np.full((H, W, 3), 90, np.uint8)
+    red_person(img, 30.0, -80.0)
+    det = detector("below", pole_view_size=288)
+    sizes = []
+    infer = det.backend.infer
+    det.backend.infer = lambda images, threads: sizes.extend(im.shape[:2] for im in images) or infer(images, threads)
+    dets = det.detect(img)
+    assert sizes.count((288, 288)) == 6 and sizes.count((416, 416)) == 8  # the band's sections are 320 x 416
+    assert len(dets) == 1 and contains(dets.boxes, 30.0, -80.0), dets.boxes
+
+
 def test_a_person_below_the_band_is_found_by_the_views_once():
     img = np.full((H, W, 3), 90, np.uint8)
     red_person(img, 30.0, -60.0)

@@ -4,7 +4,8 @@
 
 * ``"band"``: the band's sections only (the paper; ``detect.SectionedDetector``);
 * ``"below"``: the band, a ring of ``views`` perspective views looking down at ``view_pitch_deg`` (evenly
-  spaced in yaw, ``view_fov_deg`` wide, ``view_size`` pixels square) and ``pole_rotations`` views of the nadir;
+  spaced in yaw, ``view_fov_deg`` wide, ``view_size`` pixels square) and ``pole_rotations`` views of the nadir
+  (``pole_fov_deg`` wide, ``pole_view_size`` pixels square);
 * ``"sphere"``: also the mirror ring looking up and the zenith's views.
 
 Views are gnomonic (``appliance.perspective``), rendered with cached maps. The rings are upright (roll
@@ -55,8 +56,11 @@ BAND_INNER = 0.75
 
 
 def coverage_views(dc: DetectionConfig) -> list[View]:
-    """The perspective views the coverage setting adds to the band (``DetectionConfig.view_aims``), lowest first."""
-    return [View(a.yaw_deg, a.pitch_deg, a.roll_deg, a.fov_deg, dc.view_size, dc.view_size) for a in dc.view_aims()]
+    """The perspective views the coverage setting adds to the band (``DetectionConfig.view_aims``), lowest first: the
+    rings' ``view_size`` pixels square, the poles' ``pole_view_size`` (0: ``view_size``)."""
+    pole = dc.pole_view_size or dc.view_size
+    sizes = [pole if abs(a.pitch_deg) == 90.0 else dc.view_size for a in dc.view_aims()]
+    return [View(a.yaw_deg, a.pitch_deg, a.roll_deg, a.fov_deg, n, n) for a, n in zip(dc.view_aims(), sizes)]
 
 
 @dataclass(frozen=True)
@@ -203,15 +207,16 @@ class CoverageDetector:
         if self._pool:
             self._pool.shutdown(wait=False)
 
-    def render_views(self, frame: np.ndarray, which: Sequence[int] | None = None) -> np.ndarray:
-        """(V, size, size, 3) uint8: the views ``which`` (indices into ``views``; default all) of the panorama."""
+    def render_views(self, frame: np.ndarray, which: Sequence[int] | None = None) -> list[np.ndarray]:
+        """(size, size, 3) uint8 each: the views ``which`` (indices into ``views``; default all) of the panorama
+        (the poles' may be of another size than the rings', ``detection.pole_view_size``)."""
         chosen = range(len(self.views)) if which is None else which
-        return np.stack([self.renderer.render(frame, self.views[k]) for k in chosen])
+        return [self.renderer.render(frame, self.views[k]) for k in chosen]
 
-    def _infer(self, batch: np.ndarray) -> list[np.ndarray]:
+    def _infer(self, batch: Sequence[np.ndarray]) -> list[np.ndarray]:
         if self._pool is None:
-            return [self.backend.infer(batch[k : k + 1], 1)[0] for k in range(len(batch))]
-        futures = [self._pool.submit(self.backend.infer, batch[k : k + 1], 1) for k in range(len(batch))]
+            return [self.backend.infer(image[None], 1)[0] for image in batch]
+        futures = [self._pool.submit(self.backend.infer, image[None], 1) for image in batch]
         return [f.result()[0] for f in futures]
 
     def views_to_sphere(
