@@ -53,11 +53,12 @@ def red_detector(cfg: ApplianceConfig) -> SectionedDetector | CoverageDetector:
     )
 
 
-def overhead_pipeline(coverage: str = "below", chart_beyond_deg: float = 50.0, per_call: int = 0) -> Pipeline:
-    """A static camera at 15 fps tracking with the red stand-in, no re-id: the overhead scene's tests and tools."""
+def overhead_pipeline(coverage: str = "below", chart_beyond_deg: float = 50.0, per_call: int = 0, **detection) -> Pipeline:
+    """A static camera at 15 fps tracking with the red stand-in, no re-id: the overhead scene's tests and tools
+    (``detection``: more of the detection settings)."""
     cfg = with_overrides(
         ApplianceConfig(),
-        detection={"coverage": coverage, "tiles_per_call": per_call},
+        detection={"coverage": coverage, "tiles_per_call": per_call, **detection},
         tracker={"chart_beyond_deg": chart_beyond_deg},
         ego={"enabled": False},
         reid={"enabled": False},

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """People below (and above) the band: recall, precision and cost of each detection.coverage on real footage.
 
-    python tools/coverage_check.py [--frames 45] [--tilt 55] [--pole-rotations K]
+    python tools/coverage_check.py [--frames 45] [--tilt 55] [--pole-rotations K] [--pole-view-size N]
 
 Footage: frames of the shared meeting clip with the sphere turned so that part of the room sits
 ``--tilt`` degrees below the horizon (and the opposite part as far above): frame i is turned about
@@ -80,6 +80,9 @@ def main() -> int:
     ap.add_argument(
         "--pole-rotations", type=int, default=None, help="detection.pole_rotations for below and sphere (default: the config's)"
     )
+    ap.add_argument(
+        "--pole-view-size", type=int, default=None, help="detection.pole_view_size for below and sphere (default: the config's)"
+    )
     args = ap.parse_args()
     clip = default_media()
     if clip is None:
@@ -88,6 +91,8 @@ def main() -> int:
     models = shared_dir() / "models"
     base = with_overrides(ApplianceConfig(), models_dir=str(models))
     poles = {"pole_rotations": args.pole_rotations} if args.pole_rotations else {}
+    if args.pole_view_size is not None:
+        poles["pole_view_size"] = args.pole_view_size
     detectors = {c: build_detector(with_overrides(base, detection={**v, **poles})) for c, v in VARIANTS.items()}
     rotator = EquirectRotator(cache_size=8)
     places = ("below", "level", "above")

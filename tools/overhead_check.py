@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """People on the ground seen from above: detection recall and precision, and IDs, per detection.coverage.
 
-    python tools/overhead_check.py [--heights 3,6,10] [--frames 150] [--charts 50,90]
+    python tools/overhead_check.py [--heights 3,6,10] [--frames 150] [--charts 50,90] [--pole-view-size N]
 
 Footage: ``camera.synthetic.OverheadScene``, a camera 3 to 10 m above a tiled floor (a drone, a mast, a
 ceiling) with three people: one walks straight under the camera (0.2 m beside the point below it), one
@@ -12,7 +12,8 @@ and merged, how tracks live near the nadir), not a model's skill. Truth: each pe
 height up) and angular size. A detection matches a person when its centre (on the sphere) lies within
 half the person's larger angular size of theirs (greedy, nearest first); a track follows a person in a
 frame where it is the nearest within their larger size. ``--charts``: ``tracker.chart_beyond_deg``
-values to compare (90: tracks stay in panorama pixels everywhere).
+values to compare (90: tracks stay in panorama pixels everywhere). ``--pole-view-size``: ``detection.pole_view_size``
+(default: the config's).
 """
 
 from __future__ import annotations
@@ -36,9 +37,9 @@ from appliance.charts import angles_to_directions as direction  # noqa: E402
 COVERAGES = ("band", "below", "sphere")
 
 
-def run(coverage: str, height_m: float, frames: int, charts: float) -> dict:
+def run(coverage: str, height_m: float, frames: int, charts: float, pole_view_size: int | None = None) -> dict:
     scene = OverheadScene(camera_height_m=height_m, frames=frames)
-    p = overhead_pipeline(coverage, charts)
+    p = overhead_pipeline(coverage, charts, **({} if pole_view_size is None else {"pole_view_size": pole_view_size}))
     w, h = scene.size
     found = people = matched = dets = 0
     ids: dict[int, set[int]] = {}
@@ -79,6 +80,7 @@ def main() -> int:
     ap.add_argument("--heights", default="3,6,10")
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--charts", default="50,90")
+    ap.add_argument("--pole-view-size", type=int, default=None)
     args = ap.parse_args()
     heights = [float(v) for v in args.heights.split(",")]
     charts = [float(v) for v in args.charts.split(",")]
@@ -89,7 +91,7 @@ def main() -> int:
     for hm in heights:
         for c in COVERAGES:
             for ch in charts if c != "band" else charts[:1]:
-                r = run(c, hm, args.frames, ch)
+                r = run(c, hm, args.frames, ch, args.pole_view_size)
                 print(
                     f"{hm:6.0f}m {c:9s} {ch:7.0f} {r['recall']:7.2f} {r['precision']:10.2f} {r['walker_ids']:11d} "
                     f"{r['walker_tracked']:15.2f}  {r['ids']}"

@@ -12,7 +12,8 @@ band's own tracks (what the paper's detection gives: everybody here is within th
 track-frames beyond the band (|pitch| > 40) per 1,000 frames, and the zoomed views per frame (the views'
 small boxes looked at again, ``detection.zoom_below_deg``). The scheduler's bound on the time from a person appearing in a
 tile to their first detection (``worst_case_scan_s``) is given for the calls measured. ``--without-zoom``:
-each setting beyond the band also with ``zoom_below_deg = 0`` ("-zoom"), in the same run.
+each setting beyond the band also with ``zoom_below_deg = 0`` ("-zoom"), in the same run. A coverage written
+``below@320`` has ``detection.pole_view_size = 320`` (the poles' views 320 pixels square).
 """
 
 from __future__ import annotations
@@ -42,6 +43,17 @@ def parse_per_call(spec: list[str], without_zoom: bool = False) -> list[tuple[st
     return out
 
 
+def detection_of(setting: tuple[str, int, bool]) -> dict:
+    """The ``detection`` overrides of a setting: ``coverage@size`` sets ``pole_view_size`` too."""
+    coverage, _, size = setting[0].partition("@")
+    return {
+        "coverage": coverage,
+        "tiles_per_call": setting[1],
+        **({"pole_view_size": int(size)} if size else {}),
+        **({} if setting[2] else {"zoom_below_deg": 0.0}),
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=300)
@@ -54,13 +66,7 @@ def main() -> int:
         return 2
     base = with_overrides(ApplianceConfig(), models_dir=str(shared_dir() / "models"))
     settings = parse_per_call(args.per_call, args.without_zoom)
-    pipes = {
-        s: Pipeline(
-            with_overrides(base, detection={"coverage": s[0], "tiles_per_call": s[1], **({} if s[2] else {"zoom_below_deg": 0.0})}),
-            fps=29.97,
-        )
-        for s in settings
-    }
+    pipes = {s: Pipeline(with_overrides(base, detection=detection_of(s)), fps=29.97) for s in settings}
     detect_ms: dict = {s: [] for s in settings}
     total_s: dict = dict.fromkeys(settings, 0.0)
     tracks: dict = {s: [] for s in settings}
