@@ -90,3 +90,23 @@ def test_real_yolox_batched_equals_single(yolox_path, meeting_frames):
     assert sum(len(b) for b in batched) >= 3
     for a, b in zip(batched, singles):
         np.testing.assert_allclose(a, b, atol=1e-2)
+
+
+def test_a_model_of_one_fixed_input_size_takes_the_views_fitted_to_it(tmp_path):
+    """An export with a static input (64 x 64 here, 640 x 640 for a typical Ultralytics one) and coverage "below": the
+    views (416 px, the poles' 320) and the second look's (256) are letterboxed into it, their boxes scaled back."""
+    from appliance.vision.coverage import CoverageDetector, fit_to_input
+
+    path = tmp_path / "fixed.onnx"
+    ultralytics_model(path, [[20, 30, 10, 20]], [[0.9, 0.1]])  # a person box at (15, 20, 10, 20) in every input
+    cfg = parse_config({"detector": {"backend": "ultralytics", "model": str(path)}, "detection": {"coverage": "below"}})
+    det = build_detector(cfg)
+    assert isinstance(det, CoverageDetector)
+    out = det.detect(np.zeros((720, 1280, 3), np.uint8))  # before: the model refused a 416-pixel view
+    assert len(out.boxes) > 0
+    per_view = det._infer([np.zeros((320, 320, 3), np.uint8), np.zeros((64, 64, 3), np.uint8), np.zeros((128, 96, 3), np.uint8)])
+    np.testing.assert_allclose(per_view[0][:, :4], [[75, 100, 50, 100]], rtol=1e-5)  # 320 / 64 = 5 times the model's box
+    np.testing.assert_allclose(per_view[1][:, :4], [[15, 20, 10, 20]], rtol=1e-5)  # its own size: as it is
+    np.testing.assert_allclose(per_view[2][:, :4], [[30, 40, 20, 40]], rtol=1e-5)  # 96 x 128 fitted at 0.5, top-left
+    fitted, scale = fit_to_input(np.full((128, 96, 3), 200, np.uint8), (64, 64))
+    assert scale == 0.5 and fitted.shape == (64, 64, 3) and (fitted[:, 48:] == 114).all() and (fitted[:, :48] == 200).all()

@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from .. import geometry
@@ -39,7 +40,7 @@ from ..config import DetectionConfig
 from ..perspective import View, ViewRenderer, box_to_panorama, view_vectors_to_pixels
 from ..rotation import tangent_bases
 from .backends import DetectorBackend
-from .detect import SectionedDetector
+from .detect import PAD_VALUE, SectionedDetector
 from .detections import Detections, StageTimes, finish_boxes
 from .plausibility import RULES, PlausibilityRules, plausible
 from .verify import ZoomCheck, verify
@@ -53,6 +54,18 @@ POLE_SECTOR_MARGIN_DEG = 10.0
 #: the band's own part, as a fraction of its half-height about its middle: a person centred there is the
 #: band's (the paper's detection, as with coverage "band"); views only add the people beyond it
 BAND_INNER = 0.75
+
+
+def fit_to_input(image: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, float]:
+    """``image`` letterboxed into a model's fixed input ``size`` (width, height): scaled to fit, top-left, padded as the
+    band's sections are; and the scale (a box found in it, divided by the scale, is in ``image``'s pixels)."""
+    in_w, in_h = size
+    h, w = image.shape[:2]
+    scale = min(in_w / w, in_h / h)
+    rw, rh = max(1, round(w * scale)), max(1, round(h * scale))
+    out = np.full((in_h, in_w, 3), PAD_VALUE, dtype=np.uint8)
+    out[:rh, :rw] = cv2.resize(image, (rw, rh), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+    return out, scale
 
 
 def coverage_views(dc: DetectionConfig) -> list[View]:
@@ -214,10 +227,20 @@ class CoverageDetector:
         return [self.renderer.render(frame, self.views[k]) for k in chosen]
 
     def _infer(self, batch: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Each view's boxes (N, 5) in its own pixels; a model of one fixed input size gets each view fitted to it."""
         if self._pool is None:
-            return [self.backend.infer(image[None], 1)[0] for image in batch]
-        futures = [self._pool.submit(self.backend.infer, image[None], 1) for image in batch]
-        return [f.result()[0] for f in futures]
+            return [self._infer_one(image) for image in batch]
+        futures = [self._pool.submit(self._infer_one, image) for image in batch]
+        return [f.result() for f in futures]
+
+    def _infer_one(self, image: np.ndarray) -> np.ndarray:
+        fixed = self.backend.fixed_input_size
+        if fixed is None or (image.shape[1], image.shape[0]) == tuple(fixed):
+            return self.backend.infer(image[None], 1)[0]
+        fitted, scale = fit_to_input(image, fixed)
+        boxes = self.backend.infer(fitted[None], 1)[0].copy()
+        boxes[:, :4] /= scale
+        return boxes
 
     def views_to_sphere(
         self, per_view: list[np.ndarray], width: int, height: int, which: Sequence[int] | None = None

@@ -113,14 +113,14 @@ def verify(
     ups: np.ndarray,
     check: ZoomCheck,
     render: Callable[[np.ndarray, View], np.ndarray],
-    infer: Callable[[np.ndarray], Sequence[np.ndarray]],
+    infer: Callable[[Sequence[np.ndarray]], Sequence[np.ndarray]],
 ) -> tuple[np.ndarray, int]:
     """(keep (N,) bool, how many zoomed views were looked at) for boxes centred at ``directions`` (N, 3), of angular
     size ``sizes_deg`` (N, 2), found in views whose image's up is ``ups`` (N, 3): a box ``needs_zoom`` picks is
     kept only where ``found_in_zoom``; the others are kept. Copies of one box from overlapping views (a centre
     within half the larger height of a box looked at already) share its look and its verdict.
-    ``render(frame, view)`` gives a view's picture, ``infer(batch)`` the detections (K, 5) of each picture of
-    a batch (V, size, size, 3)."""
+    ``render(frame, view)`` gives a view's picture, ``infer(pictures)`` the detections (K, 5) of each of a
+    list of pictures (size, size, 3)."""
     sizes = np.asarray(sizes_deg, dtype=np.float64).reshape(-1, 2)
     d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
     keep = np.ones(len(sizes), dtype=bool)
@@ -139,7 +139,7 @@ def verify(
             leaders.append(int(i))
             leader_of[i] = int(i)
     views = [zoom_view(d[i], ups[i], sizes[i, 0], sizes[i, 1], check) for i in leaders]
-    found = infer(np.stack([render(frame, v) for v in views]))
+    found = infer([render(frame, v) for v in views])
     verdict = {i: found_in_zoom(dets, v, sizes[i, 0], sizes[i, 1], check.min_score) for i, v, dets in zip(leaders, views, found)}
     for i in picked:
         keep[i] = verdict[leader_of[i]]
