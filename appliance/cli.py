@@ -640,6 +640,13 @@ def add_bench_parser(sub) -> None:
     s.set_defaults(func=cmd_bench_stitch)
 
 
+def _add_clip_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of the commands that run a clip through the pipeline (detect, track, record)."""
+    p.add_argument("--max-frames", type=int, default=None)
+    p.add_argument("--profile", help="camera profile of a dual-fisheye source (a shipped name or a .toml path); it is stitched first")
+    p.add_argument("--equirect-size", metavar="WxH", help="stitched size (default 2H x H of the input)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="appliance", description="360-degree people-tracking appliance")
     p.add_argument("--log-level", default=os.environ.get("APPLIANCE_LOG_LEVEL", "INFO"))
@@ -659,9 +666,7 @@ def _add_video_commands(sub) -> None:
     d.add_argument("--output", required=True, help="DETS.txt to write")
     d.add_argument("--mode", choices=["proposed", "baseline"], help="override detection.mode")
     d.add_argument("--config", help="TOML config (default: config/appliance.toml)")
-    d.add_argument("--max-frames", type=int, default=None)
-    d.add_argument("--profile", help="camera profile of a dual-fisheye source (a shipped name or a .toml path); it is stitched first")
-    d.add_argument("--equirect-size", metavar="WxH", help="stitched size (default 2H x H of the input)")
+    _add_clip_arguments(d)
     d.add_argument("--draw", type=int, metavar="N", help="draw frame N (from 1)")
     d.add_argument("--draw-out", default="out/detections.png", metavar="FILE.png")
     d.set_defaults(func=cmd_detect)
@@ -671,9 +676,7 @@ def _add_video_commands(sub) -> None:
     t.add_argument("--output", required=True, help="RESULT.txt to write")
     t.add_argument("--mode", choices=["proposed", "baseline"], help="proposed: sections + cylinder; baseline: whole band + plain DeepSORT")
     t.add_argument("--config")
-    t.add_argument("--max-frames", type=int, default=None)
-    t.add_argument("--profile", help="camera profile of a dual-fisheye source (a shipped name or a .toml path); it is stitched first")
-    t.add_argument("--equirect-size", metavar="WxH", help="stitched size (default 2H x H of the input)")
+    _add_clip_arguments(t)
     t.add_argument("--draw-video", metavar="OUT.mp4", help="render boxes and IDs into a video")
     t.add_argument(
         "--jsonl", metavar="FILE", help="per frame, the WebSocket's message: tracks (with ground and zones) and events, one JSON per line"
@@ -692,9 +695,7 @@ def _add_video_commands(sub) -> None:
     r.add_argument("--jpeg-quality", type=int, choices=range(1, 101), metavar="1-100", help="default: record.jpeg_quality")
     r.add_argument("--mode", choices=["proposed", "baseline"], help="override detection.mode")
     r.add_argument("--config")
-    r.add_argument("--max-frames", type=int, default=None)
-    r.add_argument("--profile", help="camera profile of a dual-fisheye source (a shipped name or a .toml path); it is stitched first")
-    r.add_argument("--equirect-size", metavar="WxH", help="stitched size (default 2H x H of the input)")
+    _add_clip_arguments(r)
     r.add_argument("--no-ego", action="store_true", help="do not follow the camera's rotation (ego.enabled)")
     r.set_defaults(func=cmd_record)
 

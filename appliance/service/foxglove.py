@@ -167,8 +167,11 @@ class FoxgloveOutlet:
             except Exception as exc:  # one bad frame is logged and the outlet goes on
                 self.error = str(exc)
                 log.warning("foxglove %s: a frame could not be logged: %s", self.name, exc)
-            if self.max_bytes is not None and self.path and self._size() >= self.max_bytes and self.roll:
-                log.info("record: %s reached %d MB: it is kept, a new file starts (record.keep)", self.path, self.max_bytes // 1_000_000)
+            if self.max_bytes is None or not self.path or self._size() < self.max_bytes:
+                continue
+            mb = self.max_bytes // 1_000_000
+            if self.roll:
+                log.info("record: %s reached %d MB: it is kept, a new file starts (record.keep)", self.path, mb)
                 with self._cond:  # stats() reads both under it
                     ch, self.channels = self.channels, None
                     if ch is not None:
@@ -178,8 +181,8 @@ class FoxgloveOutlet:
                     with self._cond:
                         self._queue.clear()
                     return
-            elif self.max_bytes is not None and self.path and self._size() >= self.max_bytes:
-                log.warning("record: %s reached %d MB: the recording stops (record.max_mb)", self.path, self.max_bytes // 1_000_000)
+            else:
+                log.warning("record: %s reached %d MB: the recording stops (record.max_mb)", self.path, mb)
                 self.error = "record.max_mb reached: stopped"
                 with self._cond:
                     self._queue.clear()
