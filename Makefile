@@ -38,6 +38,7 @@ bench: install
 	$(BIN)/appliance bench detect
 	$(BIN)/appliance bench track
 	$(BIN)/appliance bench stitch
+	$(BIN)/appliance eval-footage --coverage band,below,sphere
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

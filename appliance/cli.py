@@ -1,4 +1,4 @@
-"""Command line: ``appliance serve | detect | track | record | view | eval | eval-suite | bench | stitch | calibrate | cameras | history | models``.
+"""Command line: ``appliance serve | detect | track | record | view | eval | eval-suite | eval-footage | bench | stitch | calibrate | cameras | history | models``.
 
 User errors (bad config, missing model, unreadable video) print one line
 ``error: ...`` and exit with status 2, never a traceback.
@@ -316,6 +316,36 @@ def cmd_eval_suite(args) -> int:
         suite.write_chart(baseline, proposed, Path(args.chart))
         if not args.json:
             print(f"\nchart -> {args.chart}")
+    return 0
+
+
+def cmd_eval_footage(args) -> int:
+    """Track every annotated real clip and score it per region and distance (evaluation/footage.py)."""
+    from .evaluation import footage
+    from .resources import shared_dir
+
+    media = Path(args.media) if args.media else shared_dir() / "media"
+    clips = footage.find_clips(media)
+    if args.clip:
+        unknown = sorted(set(args.clip) - {c.name for c in clips})
+        if unknown:
+            raise ApplianceError(f"--clip {', '.join(unknown)}: no annotated clip of that name in {media}")
+        clips = [c for c in clips if c.name in args.clip]
+    if not clips:
+        raise ApplianceError(f"{media}: no annotated clip (a folder with gt.txt and video.mp4)")
+    base = load_config(args.config)
+    coverages = [c.strip() for c in args.coverage.split(",") if c.strip()]
+    report = {}
+    for coverage in coverages:
+        cfg = with_overrides(base, detection={"coverage": coverage})
+        results = footage.run_footage(cfg, clips, args.max_frames, None if args.json else (lambda m: print(m, file=sys.stderr)))
+        report[coverage] = footage.summary(results)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        for coverage, s in report.items():
+            print(f"== coverage {coverage} ==")
+            print(footage.format_summary(s))
     return 0
 
 
@@ -736,6 +766,17 @@ def _add_evaluation_commands(sub) -> None:
     es.add_argument("--config")
     es.add_argument("--json", action="store_true")
     es.set_defaults(func=cmd_eval_suite)
+
+    ef = sub.add_parser(
+        "eval-footage", help="track every annotated real clip (gt.txt) and score it per region (below/level/above) and distance"
+    )
+    ef.add_argument("--media", help="folder of clip folders (default: $APPLIANCE_SHARED/media, ../shared/media)")
+    ef.add_argument("--clip", action="append", help="only this clip (a folder name; repeatable)")
+    ef.add_argument("--coverage", default="band", help="comma-separated detection.coverage values to run, e.g. band,below,sphere")
+    ef.add_argument("--max-frames", type=int, default=None, help="the first N frames of each clip")
+    ef.add_argument("--config")
+    ef.add_argument("--json", action="store_true")
+    ef.set_defaults(func=cmd_eval_footage)
 
 
 def _add_camera_and_service_commands(sub) -> None:
