@@ -157,3 +157,20 @@ def test_a_bearing_tripwire_counts_yaw_crossing_it_but_not_its_opposite():
 def test_bad_zone_and_tripwire_config_is_a_clear_error(data, message):
     with pytest.raises(ConfigError, match=message):
         parse_config(data)
+
+
+def test_a_track_coasting_unseen_is_not_counted_but_keeps_its_stay():
+    m = ZoneMonitor([ZoneConfig(name="desk", yaw_deg=(-10.0, 10.0), inertia=1)], [])
+    assert [e["type"] for e in m.update([T(7, 0.0)], 0.0, {7})] == ["zone_enter"]
+    (zone,) = m.occupancy(0.0)
+    assert zone["count"] == 1 and zone["people"] == [{"id": 7, "dwell_s": 0.0}]
+    # frame 2: the tracker still holds track 7 but does not show it
+    assert m.update([], 1.0, {7}) == []
+    (zone,) = m.occupancy(1.0)
+    assert zone["count"] == 0 and zone["people"] == []
+    # frame 3: shown again: counted, no second entry, the dwell runs from the first entry
+    back = T(7, 0.0)
+    assert m.update([back], 2.0, {7}) == []
+    (zone,) = m.occupancy(2.0)
+    assert zone["count"] == 1 and zone["people"] == [{"id": 7, "dwell_s": 2.0}]
+    assert back.zones == {"desk": pytest.approx(2.0)}

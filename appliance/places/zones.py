@@ -13,6 +13,10 @@ segment itself (not the line it lies on).
 Events (dicts, as the other track events): ``zone_enter`` / ``zone_leave`` (with ``dwell_s``; a
 lost track leaves every zone it was in) / ``loiter`` (once per stay, when the dwell passes
 ``loiter_s``) with ``zone``; ``tripwire`` with ``tripwire`` and ``direction``.
+
+A zone counts the people shown: a track the tracker still holds but does not show (coasting unseen)
+keeps its stay, so that, seen again, it enters no second time and its dwell goes on from its entry,
+but it is neither counted nor listed in the zone's occupancy until it is shown again.
 """
 
 from __future__ import annotations
@@ -139,6 +143,8 @@ class ZoneMonitor:
         self.tripwires = [Tripwire(t) for t in tripwires]
         self._stays: dict[tuple[str, int], _Stay] = {}
         self._sides: dict[tuple[str, int], _Side] = {}
+        #: the ids shown in the last update: the only ones a zone counts
+        self._shown: set[int] = set()
         self.events_total = 0
         #: crossings counted per tripwire and direction since the start
         self.crossings = {w.name: {"left_to_right": 0, "right_to_left": 0} for w in self.tripwires}
@@ -150,11 +156,14 @@ class ZoneMonitor:
     def reset(self) -> None:
         self._stays.clear()
         self._sides.clear()
+        self._shown.clear()
 
     def update(self, tracks: Sequence[Placed], now: float, alive: set[int]) -> list[dict]:
         """One frame at time ``now`` (seconds): sets each track's ``zones`` (name -> dwell seconds) and returns the
-        events; ``alive``: the ids the tracker still holds (a track gone leaves its zones)."""
+        events. ``tracks``: the tracks shown this frame, the only ones ``occupancy`` counts; ``alive``: the ids the
+        tracker still holds (a track gone leaves its zones; one held but not shown keeps its stays)."""
         events: list[dict] = []
+        self._shown = {t.id for t in tracks}
         for t in tracks:
             t.zones = {}
             for zone in self.zones:
@@ -225,14 +234,17 @@ class ZoneMonitor:
         return [{"type": "tripwire", "id": t.id, "tripwire": wire.name, "direction": direction}]
 
     def occupancy(self, now: float) -> list[dict]:
-        """Each zone: how many are inside and who, with their dwell seconds (``GET /zones``)."""
+        """Each zone: how many are inside and who, with their dwell seconds (``GET /zones``).
+
+        Only the tracks shown in the last ``update`` are counted, and ``people`` lists exactly those counted: a track
+        coasting unseen is in neither until it is shown again (its dwell then still runs from its entry)."""
         out = []
         for zone in self.zones:
             people = sorted(
                 (
                     {"id": tid, "dwell_s": round(now - s.entered_at, 2)}
                     for (name, tid), s in self._stays.items()
-                    if name == zone.name and s.inside
+                    if name == zone.name and s.inside and tid in self._shown
                 ),
                 key=lambda p: p["id"],
             )

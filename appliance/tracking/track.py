@@ -57,6 +57,11 @@ class Track:
         self.last_cx = float(mean[0])
         #: (3, 3) the chart its state lives in near a pole (``appliance.charts``), chart-to-camera; None: the panorama
         self.chart: np.ndarray | None = None
+        #: where and when it was last hit (its birth until then): the unit direction (3,) of its centre in the
+        #: panorama's frame (turned with the camera), its angular width in degrees and the time in seconds
+        self.hit_direction = np.array([0.0, 0.0, 1.0])
+        self.hit_width_deg = 0.0
+        self.hit_time_s = 0.0
         self._budget = budget
         self._gallery: np.ndarray | None = None
         self._gallery_len = 0
@@ -80,6 +85,12 @@ class Track:
         self._gallery_pos = (self._gallery_pos + 1) % self._budget
         self._gallery_len = min(self._gallery_len + 1, self._budget)
         self.last_feature_frame = frame
+
+    def remember_hit(self, direction: np.ndarray, width_deg: float, time_s: float) -> None:
+        """Where (a unit direction (3,)), how wide (degrees) and when (seconds) it was hit: what bounds its reach."""
+        self.hit_direction = np.asarray(direction, dtype=np.float64).reshape(3).copy()
+        self.hit_width_deg = float(width_deg)
+        self.hit_time_s = float(time_s)
 
     def is_confirmed(self) -> bool:
         return self.state == TrackState.CONFIRMED

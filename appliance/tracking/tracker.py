@@ -8,9 +8,22 @@ Per frame: ``predict()`` every track with the Kalman filter, then
    tracks seen most recently first;
 2. IoU matching for tentative tracks and tracks missed for one frame only
    (and, beyond DeepSORT, tracks that have no appearance feature at all);
+   both stages within each track's reach (below);
 3. matched tracks are corrected, unmatched ones marked missed (a tentative
    track dies at its first miss, a confirmed one after ``max_age`` misses),
    unmatched detections start tentative tracks, confirmed after ``n_init`` hits.
+
+Beyond DeepSORT, on the cylinder, a pair is matched only within the track's reach:
+the angle its person could have moved since the track was last hit. The Kalman
+gate alone does not bound it: the covariance grows while a track is unseen, so
+after a few seconds the gate holds most of the panorama, and a lost track would
+be taken up by anyone who looks alike. The reach is
+``reach_margin_deg + degrees(max_speed_mps * gap / distance)``, at most 180, with
+``gap`` the seconds since the last hit (``update``'s ``time_s``; default the
+frame count over ``fps``) and ``distance`` the person's, estimated from the track's
+angular width at that hit for a person ``person_width_m`` across (``reach_deg``).
+Each track remembers the direction of its centre at its last hit (its birth until
+then), turned with the camera by ``rotate``.
 
 A detection that looked at part of the panorama only (some of its sections)
 passes a ``Footprint``: tracks outside what it saw are neither matched nor
@@ -57,6 +70,20 @@ from .track import Track, TrackState, boxes_to_xyah, xyah_to_boxes
 CHART_HYSTERESIS_DEG = 5.0
 
 
+def reach_deg(width_deg, gap_s, max_speed_mps: float, person_width_m: float, margin_deg: float) -> np.ndarray:
+    """Degrees a person can have moved in ``gap_s`` seconds, seen ``width_deg`` wide when last hit (arrays broadcast).
+
+    Their distance is that at which a person ``person_width_m`` across is ``width_deg`` wide,
+    ``person_width_m / (2 tan(width / 2))``; walking at most ``max_speed_mps`` along the circle around the camera
+    (the way that changes their direction most at that distance), they turn ``max_speed_mps * gap / distance``
+    radians; ``margin_deg`` on top for the box's own jitter. At most 180: anywhere.
+    """
+    half = np.radians(np.clip(np.asarray(width_deg, dtype=np.float64), 1e-6, 179.0)) / 2.0
+    distance = person_width_m / (2.0 * np.tan(half))
+    turn = np.degrees(max_speed_mps * np.maximum(np.asarray(gap_s, dtype=np.float64), 0.0) / distance)
+    return np.minimum(margin_deg + turn, 180.0)
+
+
 def box_area(boxes: np.ndarray) -> np.ndarray:
     """Box area: among equally ambiguous detections the larger (nearer) person is embedded first."""
     return boxes[:, 2] * boxes[:, 3]
@@ -92,6 +119,10 @@ class Tracker:
     ``reid_refresh_frames``. ``kalman`` is the motion model (default: a
     KalmanFilter on the same cylinder). ``height``: the panorama's, which
     turns on charts for tracks beyond ``chart_beyond_deg`` of pitch (90: never).
+    On the cylinder a pair is matched only within the track's reach (``reach_deg``:
+    ``max_speed_mps``, ``person_width_m``, ``reach_margin_deg``); ``fps`` turns the frame
+    count into seconds where ``update`` is given no time, and a panorama with no
+    ``height`` given is taken to be an equirectangular ``width`` x ``width / 2``.
     """
 
     def __init__(
@@ -111,6 +142,10 @@ class Tracker:
         height: float | None = None,
         chart_beyond_deg: float = 90.0,
         first_id: int = 1,
+        fps: float = 30.0,
+        max_speed_mps: float = 1.5,
+        person_width_m: float = 0.5,
+        reach_margin_deg: float = 10.0,
     ):
         self.width = width
         self.height = height
@@ -130,6 +165,14 @@ class Tracker:
         if (self.kf.width or None) != (width or None):
             raise ValueError("the Kalman filter and the tracker must agree on the cylinder width")
         self.gating_threshold = CHI2INV95[2 if gate_position_only else 4]
+        if fps <= 0 or max_speed_mps <= 0 or person_width_m <= 0 or reach_margin_deg < 0:
+            raise ValueError("fps, max_speed_mps and person_width_m must be positive, reach_margin_deg not negative")
+        self.fps = fps
+        self.max_speed_mps = max_speed_mps
+        self.person_width_m = person_width_m
+        self.reach_margin_deg = reach_margin_deg
+        #: the sphere the reach is measured on: the panorama (2:1 where no height is given); None on a plain image
+        self._reach_size: tuple[float, float] | None = (float(width), float(height or width / 2.0)) if width else None
         self.tracks: list[Track] = []
         self.frame = 0
         self._next_id = first_id
@@ -203,30 +246,41 @@ class Tracker:
             mean, cov = carry_states_through_rotation(mean, cov, R, *self._panorama)
             for i, m, c in zip(plain, mean, cov):
                 self.tracks[i].mean, self.tracks[i].cov = m, c  # last_cx stays: a turn that carries a person over the seam counts
+        R = np.asarray(R, dtype=np.float64)
         for t in self.tracks:
+            t.hit_direction = R @ t.hit_direction  # where it was last hit, in the turned camera's frame
             if t.chart is not None:
-                t.chart = np.asarray(R, dtype=np.float64) @ t.chart
+                t.chart = R @ t.chart
         self._settle_charts()
         self._ctx_cache = None
 
-    def step(self, boxes: np.ndarray, scores: np.ndarray, features: np.ndarray | None = None, frame_index: int | None = None) -> None:
+    def step(
+        self,
+        boxes: np.ndarray,
+        scores: np.ndarray,
+        features: np.ndarray | None = None,
+        frame_index: int | None = None,
+        time_s: float | None = None,
+    ) -> None:
         """One frame with detections: predict, then update."""
         self.predict()
-        self.update(boxes, scores, features, frame_index)
+        self.update(boxes, scores, features, frame_index, time_s=time_s)
 
-    def needs_embedding(self, boxes: np.ndarray, limit: int = 0, sphere: SphereBoxes | None = None) -> np.ndarray:
+    def needs_embedding(
+        self, boxes: np.ndarray, limit: int = 0, sphere: SphereBoxes | None = None, time_s: float | None = None
+    ) -> np.ndarray:
         """(M,) bool: which detections of this frame need an appearance feature (call after predict).
 
         ``limit`` > 0 caps how many: the most ambiguous first (near the most
         tracks), so re-id cost stays bounded however many people there are.
         A detection left out is matched on motion and IoU alone this frame.
-        ``sphere``: the boxes on the sphere, as for ``update``.
+        ``sphere`` and ``time_s``: the boxes on the sphere and the frame's time, as for ``update``.
         """
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         need = np.ones(len(boxes), dtype=bool)
         if not self.tracks or not len(boxes):
             return need if not limit else need & (np.arange(len(boxes)) < limit)
-        ctx = self._context(boxes, sphere)
+        ctx = self._context(boxes, sphere, self._now(time_s))
         if self.reid_skip_unambiguous:
             for ti, di in self._unambiguous_pairs(ctx, self.tracks):
                 if self.frame - self.tracks[ti].last_feature_frame < self.reid_refresh_frames:
@@ -248,6 +302,7 @@ class Tracker:
         footprint: Footprint | None = None,
         sphere: SphereBoxes | None = None,
         from_view: np.ndarray | None = None,
+        time_s: float | None = None,
     ) -> None:
         """Associate this frame's detections (M, 4) with the tracks, with features (M, D) or NaN rows where absent.
 
@@ -257,11 +312,15 @@ class Tracker:
         boxes on the sphere (where a detector found them in a view, its centre and angular size
         there); default from the panorama boxes. Only tracks in charts use it. ``from_view`` (M,) bool: the
         detections a perspective view found beyond the band, where the model's false boxes are likelier: a track
-        one of them starts needs ``n_init_views`` hits to be confirmed.
+        one of them starts needs ``n_init_views`` hits to be confirmed. ``time_s``: the frame's time in seconds, on
+        any clock that never goes back (default the frame count over ``fps``; give it every frame or never), what a
+        track's reach grows with while it is unseen.
         """
         if footprint is not None:
             self._check_footprint(footprint)
         seen = self.frame if frame_index is None else int(frame_index)
+        now = self._now(time_s)
+        given = sphere  # the reach takes the detections' centres from it
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         m = len(boxes)
@@ -275,13 +334,14 @@ class Tracker:
         unmatched_t = [int(i) for i in candidates]
         unmatched_d = list(range(m))
         if len(candidates) and m:
-            ctx = self._context(boxes, sphere)
+            ctx = self._context(boxes, given, now)
             sub_m, sub_t, unmatched_d = self._associate(_rows(ctx, candidates), feats, has_feat, [self.tracks[i] for i in candidates])
             matches = [(int(candidates[t]), d) for t, d in sub_m]
             unmatched_t = [int(candidates[t]) for t in sub_t]
         if footprint is not None:
             unmatched_t = [i for i in unmatched_t if footprint.expected[i]]
 
+        hit: list[Track] = []
         if matches:
             ti = np.array([t for t, _ in matches])
             di = np.array([d for _, d in matches])
@@ -289,6 +349,7 @@ class Tracker:
             new_mean, new_cov = self.kf.update(ctx["mean"][ti], ctx["cov"][ti], z, ctx["S_inv"][ti])
             for k, (i, d) in enumerate(zip(ti, di)):
                 self._mark_hit(self.tracks[i], new_mean[k], new_cov[k], scores[d], feats[d] if has_feat[d] else None, seen)
+                hit.append(self.tracks[i])
         for i in unmatched_t:
             self._mark_missed(self.tracks[i])
         if unmatched_d:
@@ -309,6 +370,8 @@ class Tracker:
                 if has_feat[d]:
                     t.add_feature(feats[d], self.frame)
                 self.tracks.append(t)
+                hit.append(t)
+        self._remember_hits(hit, now)
         self.tracks = [t for t in self.tracks if t.state != TrackState.DELETED]
         self._settle_charts()
 
@@ -380,13 +443,14 @@ class Tracker:
         return [t for t in self.tracks if t.is_confirmed() and t.time_since_update <= 1]
 
     # -- internals ----------------------------------------------------------------------------
-    def _context(self, boxes: np.ndarray, sphere: SphereBoxes | None = None) -> dict:
+    def _context(self, boxes: np.ndarray, sphere: SphereBoxes | None, now: float) -> dict:
         """Gate and IoU of all tracks x detections, computed once per frame (needs_embedding and update share it).
 
         ``meas``: the detections in each track's pixels, (M, 4) where all tracks are in the panorama, else
-        (N, M, 4), a chart's rows measured in that chart (``appliance.charts``)."""
+        (N, M, 4), a chart's rows measured in that chart (``appliance.charts``). A pair beyond the track's reach
+        at time ``now`` is outside the gate and costs ``INFTY_COST`` in the IoU stage."""
         cached = self._ctx_cache
-        if cached is not None and cached["frame"] == self.frame and np.array_equal(cached["boxes"], boxes):
+        if cached is not None and cached["frame"] == self.frame and cached["now"] == now and np.array_equal(cached["boxes"], boxes):
             return cached
         mean = np.stack([t.mean for t in self.tracks])
         cov = np.stack([t.cov for t in self.tracks])
@@ -414,8 +478,13 @@ class Tracker:
                 pos = self.kf.gating_distance(mean[rows], cov[rows], meas[rows], True)
                 gating[rows] = pos * (CHI2INV95[4] / CHI2INV95[2])
             gating[far] = np.inf
+        if self._reach_size is not None:
+            beyond = ~self._within_reach(self._detection_directions(boxes, sphere), now)
+            gating[beyond] = np.inf
+            iou_cost[beyond] = matching.INFTY_COST
         ctx = {
             "frame": self.frame,
+            "now": now,
             "boxes": boxes.copy(),
             "mean": mean,
             "cov": cov,
@@ -426,6 +495,46 @@ class Tracker:
         }
         self._ctx_cache = ctx
         return ctx
+
+    def _now(self, time_s: float | None) -> float:
+        """The frame's time in seconds: the caller's, else the frame count over ``fps``."""
+        return self.frame / self.fps if time_s is None else float(time_s)
+
+    def _detection_directions(self, boxes: np.ndarray, sphere: SphereBoxes | None) -> np.ndarray:
+        """(M, 3) unit directions of the detections' centres: the sphere's where given, else the panorama boxes'."""
+        if sphere is not None:
+            if len(sphere) != len(boxes):
+                raise ValueError(f"{len(sphere)} sphere boxes for {len(boxes)} boxes")
+            return np.asarray(sphere.centres, dtype=np.float64)
+        assert self._reach_size is not None
+        W, H = self._reach_size
+        return pixels_to_vectors(np.mod(boxes[:, 0] + boxes[:, 2] / 2.0, W), boxes[:, 1] + boxes[:, 3] / 2.0, W, H).reshape(-1, 3)
+
+    def _within_reach(self, centres: np.ndarray, now: float) -> np.ndarray:
+        """(N, M) bool: whether each detection centre (M, 3) lies within each track's reach of where it was last hit."""
+        last = np.stack([t.hit_direction for t in self.tracks])
+        width = np.array([t.hit_width_deg for t in self.tracks])
+        gap = now - np.array([t.hit_time_s for t in self.tracks])
+        reach = reach_deg(width, gap, self.max_speed_mps, self.person_width_m, self.reach_margin_deg)
+        cos = np.clip(last @ centres.T, -1.0, 1.0)
+        return cos >= np.cos(np.radians(reach))[:, None] - 1e-12
+
+    def _remember_hits(self, tracks: list[Track], now: float) -> None:
+        """Each of ``tracks`` (hit or born this frame) remembers its centre's direction and angular width, and ``now``."""
+        if self._reach_size is None or not tracks:
+            return
+        W, H = self._reach_size
+        mean = np.stack([t.mean for t in tracks])
+        dirs = pixels_to_vectors(mean[:, 0], mean[:, 1], W, H).reshape(-1, 3)
+        # a panorama box's width in arc: its yaw extent times cos(pitch); a chart measures arc already
+        width = mean[:, 2] * mean[:, 3] * 360.0 / W * np.hypot(dirs[:, 0], dirs[:, 2])
+        charted = [k for k, t in enumerate(tracks) if t.chart is not None]
+        if charted:
+            charts = np.stack([c for c in (tracks[k].chart for k in charted) if c is not None])
+            dirs[charted] = sphere_charts.chart_centres(mean[charted, :2], charts, W, H)
+            width[charted] = mean[charted, 2] * mean[charted, 3] * 360.0 / W
+        for t, d, w in zip(tracks, dirs, width):
+            t.remember_hit(d, float(w), now)
 
     def _associate(
         self, ctx: dict, feats: np.ndarray, has_feat: np.ndarray, tracks: list[Track]
