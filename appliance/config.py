@@ -31,8 +31,8 @@ class _Section(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-#: tiles per detector call where ``tiles_per_call`` is 0, per coverage (0: all): beyond the band, about 1.7 times the
-#: band's cost on this machine, where every tile costs 4 ("below") and 7 ("sphere") times (tools/sphere_cost_check.py)
+#: the floor share per coverage where ``tiles_per_call`` is 0 (0: all): a call takes as many tiles as fit into a frame's
+#: time (pipeline.core.TILE_BUDGET_SHARE of it), never fewer than this (tools/sphere_cost_check.py: what a share costs)
 DEFAULT_TILES_PER_CALL = {"band": 0, "below": 8, "sphere": 8}
 
 #: detection keys renamed, old name -> new: a file with the old one still loads, with a warning
@@ -96,10 +96,14 @@ class DetectionConfig(_Section):
             "Tiles one detector call takes. A tile is one picture the detector is given: a section of the band or one of "
             'coverage\'s views (the band\'s six, then the views: 20 in all with "below", 34 with "sphere"). Fewer: each call is '
             "cheaper, and the detector's time goes first to the tiles with tracks (vision.schedule); every tile is still "
-            "detected at least every scan_period_s, those with tracks every track_period_s where the calls fit. 0: the "
-            'coverage\'s default, all six with "band", 8 with "below" and "sphere" (about 1.7 times the band\'s cost, against '
-            "4 and 7 with every tile: tools/sphere_cost_check.py). /stats shows each tile's detection age (tile_age_s). "
-            "Formerly sections_per_call, which still loads, with a warning."
+            "detected at least every scan_period_s, those with tracks every track_period_s where the calls fit. 0: as many "
+            "as fit into 0.8 of a frame's time (1 / the source's frame rate, measured from the frames' timestamps) at the "
+            "measured cost per tile (a call's wall-clock time, detection, re-id and update, over its tiles; the largest of "
+            'the last few calls): every tile on a slow source, never fewer than the coverage\'s share (all six with "band", '
+            '8 with "below" and "sphere"), every tile on the first call and for a source that does not say its rate. The '
+            "count then depends on the machine, in `appliance track` too: a faster one takes more tiles of the same file. "
+            "/stats shows the count (tiles_per_call), the time and cost it follows (tile_budget_ms, tile_cost_ms) and each "
+            "tile's detection age (tile_age_s). Formerly sections_per_call, which still loads, with a warning."
         ),
     )
     scan_period_s: float = Field(
@@ -214,7 +218,8 @@ class DetectionConfig(_Section):
         return data
 
     def tiles_per_call_for(self, tiles: int) -> int:
-        """How many of a frame's ``tiles`` one detector call takes: ``tiles_per_call``, or the coverage's default."""
+        """How many of a frame's ``tiles`` one detector call takes: ``tiles_per_call``; where it is 0, the fewest (the
+        coverage's floor share: the pipeline's scheduler takes as many more as fit into a frame's time)."""
         per_call = self.tiles_per_call or DEFAULT_TILES_PER_CALL[self.coverage] or tiles
         return max(1, min(per_call, tiles))
 
@@ -359,6 +364,44 @@ class TrackerConfig(_Section):
             "the track at its centre, where a person walking under the camera moves smoothly instead of crossing every yaw "
             "of the panorama, whose pixels stretch without bound toward a pole (90: never). Back in the panorama 5 degrees "
             "inside."
+        ),
+    )
+    # The reach's defaults, by reach_deg: a person 60 degrees wide (0.43 m away) unseen for 0.5 s reaches 109 degrees, so
+    # a near person who swung round is taken up again; one 11 degrees wide (2.6 m away, seated across a table) unseen for
+    # 4 s reaches 142, not the far side. At 2.0 m/s the second would reach 186, capped at 180: anywhere, no gate at all;
+    # both hold from 1.21 to 1.81 m/s, and 1.5 (a walk) is between. The margin is the reach of a track seen last frame.
+    max_speed_mps: float = Field(
+        1.5,
+        gt=0.0,
+        le=20.0,
+        description=(
+            "The fastest a person is taken to move (metres per second): a track unseen for a while is matched only within "
+            "the angle its person could have walked since its last hit, all of it along the circle around the camera, so "
+            "however alike the appearance, a lost track is not taken up by someone on the far side. The reach in degrees: "
+            "reach_margin_deg + degrees(max_speed_mps * seconds unseen / distance), at most 180, the distance estimated "
+            "from the track's angular width (person_width_m). 1.5, a walk, lets a person 60 degrees wide (about 0.45 m "
+            "away) be taken up again within 109 degrees after half a second, and keeps one 11 degrees wide (about 2.6 m "
+            "away) unseen for 4 s within 142 degrees of where they were; a brisk 2.0 would let that one be taken up "
+            "anywhere. On the cylinder only (the plain baseline has no directions)."
+        ),
+    )
+    person_width_m: float = Field(
+        0.5,
+        gt=0.05,
+        le=3.0,
+        description=(
+            "How wide a person's box is in metres (about the shoulders), to estimate their distance from its angular "
+            "width for the reach (max_speed_mps): person_width_m / (2 tan(width / 2)). Smaller makes everyone nearer, "
+            "so their reach wider."
+        ),
+    )
+    reach_margin_deg: float = Field(
+        10.0,
+        ge=0.0,
+        le=180.0,
+        description=(
+            "Degrees added to every track's reach (max_speed_mps) for the jitter of the boxes themselves: the reach of a "
+            "track seen in the last frame; 180 turns the reach off."
         ),
     )
 

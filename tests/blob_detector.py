@@ -63,4 +63,7 @@ def overhead_pipeline(coverage: str = "below", chart_beyond_deg: float = 50.0, p
         ego={"enabled": False},
         reid={"enabled": False},
     )
-    return Pipeline(cfg, detector=red_detector(cfg), embedder=None, fps=15.0)
+    pipe = Pipeline(cfg, detector=red_detector(cfg), embedder=None, fps=15.0)
+    # the real model's cost per tile here (about 12 ms), not the stand-in's: the tile count does not hang on the machine
+    pipe.call_cost_s = lambda tiles, times: 0.012 * len(tiles)
+    return pipe

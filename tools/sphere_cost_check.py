@@ -4,8 +4,9 @@
     python tools/sphere_cost_check.py [--frames 300] [--per-call below:0,8,10 sphere:0,8,10] [--without-zoom]
 
 Each setting is a Pipeline that detects on every frame (``appliance track``'s way), taking turns frame by
-frame with the others so that they share the machine's noise. ``tiles_per_call`` 0 takes every tile (the
-band's sections and the views) on every call; k takes k, chosen by ``vision.schedule.TileScheduler`` (the
+frame with the others so that they share the machine's noise. ``tiles_per_call`` 0 takes as many tiles (the
+band's sections and the views) as the measured cost per tile fits into the frame's time, never fewer than the
+coverage's share; k takes k; either chosen by ``vision.schedule.TileScheduler`` (the
 occupied tiles first, every tile within ``scan_period_s``). Per setting: the detector's mean and median ms per
 frame and their ratio to the band's, the frames per second of the whole pipeline, MOTA / IDF1 against the
 band's own tracks (what the paper's detection gives: everybody here is within the band), and the false
@@ -102,12 +103,14 @@ def main() -> int:
         bound = sched.worst_case_scan_s(max(mean, 1.0) / 1e3) if sched is not None else float("nan")
         zoomed = getattr(pipe.detector, "zoomed", 0) / n
         print(
-            f"{s[0] + ('' if s[2] else ' -zoom'):13s}{pipe.cfg.detection.tiles_per_call_for(tiles):>9d}{tiles:>7d}{mean:>13.1f}{statistics.median(detect_ms[s]):>8.1f}"
+            f"{s[0] + ('' if s[2] else ' -zoom'):13s}{pipe.scheduler.tiles_now() if pipe.scheduler else tiles:>9d}{tiles:>7d}{mean:>13.1f}{statistics.median(detect_ms[s]):>8.1f}"
             f"{mean / band_mean:>8.2f}x{n / total_s[s]:>7.1f}{row['MOTA']:>7.1f}{row['IDF1']:>7.1f}{1000.0 * false / n:>12.1f}"
             f"{bound:>14.2f}{zoomed:>12.2f}"
         )
         pipe.close()
-    print("per call: tiles per detector call (the coverage's default where tiles_per_call is 0); scan bound: the longest a person in")
+    print(
+        "per call: tiles the next detector call takes (where tiles_per_call is 0, what fits the frame's time at the end); scan bound: the longest a person in"
+    )
     print("a tile can wait for a detection, calls back to back at the mean ms (TileScheduler.worst_case_scan_s)")
     return 0
 

@@ -108,6 +108,8 @@ class DetectionJob:
     run: int = 1  # the pipeline's run when the job was made: a result from an earlier run has nothing to apply to
     #: the camera's world orientation at the frame (3, 3): where its privacy sectors with ignore = true lie
     orientation: np.ndarray | None = None
+    #: the pipeline's clock at the frame (seconds): the time its update is made at; None: the tracker's frame count
+    clock: float | None = None
 
 
 @dataclass
@@ -148,7 +150,16 @@ def build_tracker(tc: TrackerConfig, width: float | None, height: float | None =
         height=height if width else None,
         first_id=first_id,
         chart_beyond_deg=tc.chart_beyond_deg,
+        max_speed_mps=tc.max_speed_mps,
+        person_width_m=tc.person_width_m,
+        reach_margin_deg=tc.reach_margin_deg,
     )
+
+
+#: the share of a frame's time a detector call may fill where ``tiles_per_call`` is 0: the rest is the margin for the
+#: calls' jitter and the frame's own work, so that the detection worker, which takes a frame only when idle, is idle
+#: again by the next one
+TILE_BUDGET_SHARE = 0.8
 
 
 class Pipeline:
@@ -167,7 +178,8 @@ class Pipeline:
         self._tracker: Tracker | None = None
         self._size: tuple[int, int] | None = None
         self._last_timestamp: float | None = None
-        self.frame_interval = 1.0 / fps  # seconds between processed frames, from their timestamps
+        # seconds between processed frames, from their timestamps (fps 0 or None, a source that does not say: 1/30 until then)
+        self.frame_interval = 1.0 / (fps or 30.0)
         # Seconds of frame time since the first frame, never going back (a looping file, a clock step): the scheduler's clock.
         self.clock = 0.0
         self._interval_measured = False
@@ -177,6 +189,9 @@ class Pipeline:
         self._replay: list[np.ndarray | None] = []
         # Which tiles (sections and views) each detection takes (a tile-selecting detector only); built with the tracker.
         self.scheduler: TileScheduler | None = None
+        # What one detector call cost, seconds, from its tiles and its stages' times: the tile count follows it
+        # (tiles_per_call 0). The wall clock's by default; a model of a detector's cost makes a run repeatable.
+        self.call_cost_s = wall_clock_cost_s
         # A continuous stretch of input; a loop, a long gap or a new frame size begins the next (see _begin_frame).
         self.run = 1
         # Where people stand, with the lens's height known; the camera's position in the world (pushed, else the origin).
@@ -254,8 +269,15 @@ class Pipeline:
         if not isinstance(self.detector, TileSelecting) or not self.cylinder:
             return None
         n, dc = self.detector.tile_count(*size), self.cfg.detection
-        per_call = dc.tiles_per_call_for(n)
-        return TileScheduler(n, per_call=per_call, scan_period_s=dc.scan_period_s, track_period_s=dc.track_period_s)
+        per_call = dc.tiles_per_call_for(n)  # tiles_per_call, or where it is 0 the coverage's floor share
+        budget = None if dc.tiles_per_call else self._tile_budget_s()  # 0: as many as fit into a frame's time
+        return TileScheduler(n, per_call=per_call, budget_s=budget, scan_period_s=dc.scan_period_s, track_period_s=dc.track_period_s)
+
+    def _tile_budget_s(self) -> float:
+        """The seconds one detector call (detection, re-id and the update) may take where ``tiles_per_call`` is 0:
+        ``TILE_BUDGET_SHARE`` of a frame's time, measured from the timestamps; unbounded (every tile on every call) for
+        a source that does not say its rate (``fps`` 0 or None)."""
+        return TILE_BUDGET_SHARE * self.frame_interval if self.fps else float("inf")
 
     def _plan(self, tracker: Tracker) -> tuple[int, ...] | None:
         """The tiles the detection of this frame takes (None: no scheduler, all of them)."""
@@ -268,6 +290,8 @@ class Pipeline:
             for t, k in zip(tracker.tracks, owners):
                 box_w = max(float(t.mean[2] * t.mean[3]), 1.0)
                 occupied[int(k)] = occupied.get(int(k), 0.0) + 1.0 + float(np.sqrt(max(t.cov[0, 0], 0.0))) / box_w
+        if self.scheduler.budget_s is not None:  # the frame's time as measured now
+            self.scheduler.budget_s = self._tile_budget_s()
         return self.scheduler.plan(self.clock, occupied).tiles
 
     def tile_ages(self) -> list[float | None]:
@@ -324,7 +348,7 @@ class Pipeline:
         job = None
         if start_detection:
             job = DetectionJob(
-                index, timestamp, image, copy.deepcopy(tracker), self._plan(tracker), self.run, self.motion.orientation.copy()
+                index, timestamp, image, copy.deepcopy(tracker), self._plan(tracker), self.run, self.motion.orientation.copy(), self.clock
             )
             self._replay_from, self._replay = index, []
         elif self._replay_from is not None:
@@ -349,7 +373,7 @@ class Pipeline:
 
     def run_detection(self, job: DetectionJob) -> DetectionResult:
         """Detect, embed and update on the job's own copy of the tracks (the worker's thread; the live tracks are not touched)."""
-        dets, times = self._detect_and_update(job.tracker, job.image, job.index, job.tiles, job.orientation)
+        dets, times = self._detect_and_update(job.tracker, job.image, job.index, job.tiles, job.orientation, job.clock)
         return DetectionResult(job.index, job.tracker, dets, times, job.tiles, job.run)
 
     def _detect_and_update(
@@ -359,9 +383,10 @@ class Pipeline:
         index: int,
         tiles: tuple[int, ...] | None = None,
         orientation: np.ndarray | None = None,
+        time_s: float | None = None,
     ) -> tuple[Detections, FrameTimes]:
         """One frame's detection (of ``tiles`` only, where given), the prediction, re-id where needed and the
-        update of ``tracker``; the stages' times."""
+        update of ``tracker`` at the frame's time ``time_s`` (the pipeline's clock then); the stages' times."""
         times = FrameTimes()
         t0 = time.perf_counter()
         footprint = None
@@ -381,7 +406,7 @@ class Pipeline:
         tracker.predict(footprint=footprint)
         features = None
         if self.embedder is not None and len(dets):
-            need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame, dets.sphere)
+            need = tracker.needs_embedding(dets.boxes, self.cfg.reid.max_crops_per_frame, dets.sphere, time_s=time_s)
             features = np.full((len(dets), self.embedder.dim), np.nan, np.float32)
             if need.any():
                 sphere = None if dets.sphere is None else dets.sphere.take(need)
@@ -390,7 +415,16 @@ class Pipeline:
         t2 = time.perf_counter()
         # the tiles are the band's sections, then the views: a view's box starts a track that must prove itself longer
         from_view = dets.tiles >= self.cfg.detection.sections if len(dets.tiles) == len(dets) else None
-        tracker.update(dets.boxes, dets.scores, features, frame_index=index, footprint=footprint, sphere=dets.sphere, from_view=from_view)
+        tracker.update(
+            dets.boxes,
+            dets.scores,
+            features,
+            frame_index=index,
+            footprint=footprint,
+            sphere=dets.sphere,
+            from_view=from_view,
+            time_s=time_s,
+        )
         times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
         return dets, times
 
@@ -423,6 +457,7 @@ class Pipeline:
         the job in flight (superseded, or the frame size changed) and is dropped.
         """
         if result.index != self._replay_from or result.run != self.run or self._size is None:
+            self.detection_unused(result)
             return None
         tracker = result.tracker
         for rotation in self._replay:
@@ -432,8 +467,15 @@ class Pipeline:
         lag = len(self._replay)
         self._tracker, self._replay_from, self._replay = tracker, None, []
         if self.scheduler is not None and result.tiles is not None:
-            self.scheduler.done(result.tiles, self.clock)  # in use from now: that is its age's start
+            # in use from now: that is its age's start
+            self.scheduler.done(result.tiles, self.clock, cost_s=self.call_cost_s(result.tiles, result.times))
         return lag
+
+    def detection_unused(self, result: DetectionResult) -> None:
+        """``result`` is not applied (too late, superseded): what its call cost still sets the tiles per call, so a
+        machine too slow for a first call on every tile takes fewer next time."""
+        if self.scheduler is not None and result.tiles:
+            self.scheduler.measured(len(result.tiles), self.call_cost_s(result.tiles, result.times))
 
     def process(
         self, image: np.ndarray, index: int, timestamp: float, detect: bool = True, external: np.ndarray | None = None
@@ -454,9 +496,9 @@ class Pipeline:
         ego = self._follow_camera(tracker, image, external)
         ego_ms = (time.perf_counter() - t_ego) * 1e3
         tiles = self._plan(tracker)
-        dets, times = self._detect_and_update(tracker, image, index, tiles)
+        dets, times = self._detect_and_update(tracker, image, index, tiles, time_s=self.clock)
         if self.scheduler is not None and tiles is not None:
-            self.scheduler.done(tiles, self.clock)
+            self.scheduler.done(tiles, self.clock, cost_s=self.call_cost_s(tiles, times))
         t0 = time.perf_counter()
         snapshots = self.snapshots(tracker, w, h)
         times.track_ms += (time.perf_counter() - t0) * 1e3 + ego_ms
@@ -553,6 +595,11 @@ class Pipeline:
         self.detector.close()
         if self.embedder is not None:
             self.embedder.close()
+
+
+def wall_clock_cost_s(tiles: tuple[int, ...], times: FrameTimes) -> float:
+    """What a detector call on ``tiles`` cost: its wall-clock time, detection, re-id and the update (``Pipeline.call_cost_s``)."""
+    return times.total_ms / 1e3
 
 
 def _direction(yaw_deg: float, pitch_deg: float) -> np.ndarray:

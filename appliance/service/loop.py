@@ -279,7 +279,11 @@ class Service:
         done = self.worker.take()
         applied: DetectionResult | None = None
         if done is not None:
-            lag = self.pipeline.apply_detection(done) if frame.index - done.index <= self.cfg.pipeline.max_detection_lag else None
+            if frame.index - done.index <= self.cfg.pipeline.max_detection_lag:
+                lag = self.pipeline.apply_detection(done)
+            else:
+                lag = None
+                self.pipeline.detection_unused(done)  # too late to apply; what it cost still sets the tiles per call
             if lag is None:
                 self.figures.detections_late += 1
             else:
@@ -339,7 +343,9 @@ class Service:
             detections_failed=self.worker.failed if self.worker is not None else 0,
             tiles_per_frame=tiles,
             tiles_skipped=f.frames_coasted * tiles,
-            tiles_per_call=None if scheduler is None else scheduler.per_call,
+            tiles_per_call=None if scheduler is None else scheduler.tiles_now(),
+            tile_budget_ms=_ms(None if scheduler is None else scheduler.budget_s),
+            tile_cost_ms=_ms(None if scheduler is None else scheduler.tile_cost_s()),
             tile_age_s=[] if scheduler is None else [None if a is None else round(a, 3) for a in self.pipeline.tile_ages()],
             tile_detections=[] if scheduler is None else list(scheduler.counts),
             budget_ms=self.budget_ms,
@@ -417,3 +423,8 @@ class Service:
             return "misaligned: recalibrate"
         err = self.seams.recalibration_error
         return "misaligned: recalibrating" if err is None else f"misaligned: {err}"
+
+
+def _ms(seconds: float | None) -> float | None:
+    """Seconds as /stats's milliseconds; None for none or an unbounded time (JSON has no infinity)."""
+    return None if seconds is None or not math.isfinite(seconds) else round(seconds * 1e3, 3)

@@ -135,7 +135,11 @@ class ServiceStats:
     detections_failed: int
     tiles_per_frame: int
     tiles_skipped: int
-    tiles_per_call: int | None  # None: no tile scheduler
+    #: the tiles the next call takes: detection.tiles_per_call, or where it is 0 what fits into tile_budget_ms; None: no scheduler
+    tiles_per_call: int | None
+    #: the frame's time the count fits into (tiles_per_call 0); None: a fixed count, an unbounded budget or no scheduler
+    tile_budget_ms: float | None
+    tile_cost_ms: float | None  # what one tile costs the detector, the largest of the recent calls'; None: no call yet
     tile_age_s: list[float | None]
     tile_detections: list[int]
     budget_ms: float

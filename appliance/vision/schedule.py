@@ -3,12 +3,21 @@
 A tile is one picture the detector is given: one of the ``n`` overlapping sections
 the sectioned detector cuts the band into (detect.py), or one of the perspective
 views that ``detection.coverage`` adds (coverage.py). When one call cannot take
-all of them in a frame's time, ``TileScheduler``
-picks ``per_call`` of them per call, so that detector time goes where the people
-are while every tile is still looked at regularly. Pure: no threads, no I/O,
-no clock of its own (the caller passes ``now``, in seconds on any monotonic clock).
+all of them in a frame's time, ``TileScheduler`` picks ``k`` of them per call, so
+that detector time goes where the people are while every tile is still looked at
+regularly. Pure: no threads, no I/O, no clock of its own (the caller passes ``now``,
+in seconds on any monotonic clock, and what each call cost).
 
-Policy, in order, until ``per_call`` tiles are taken (ties by tile index):
+How many (``k``, ``tiles_now``): ``per_call`` on every call, or, given a frame budget
+(``budget_s``), as many as the measured cost per tile fits into it:
+``clamp(floor(budget_s / cost), per_call, n)``, ``per_call`` then being the floor share.
+The cost per tile is the largest of the last few calls' (a call's seconds over its
+tiles), so one slow call lowers the count at the next plan and a faster machine
+raises it within a few calls. The first call, before any cost is known, and every call
+of an unbounded budget (``math.inf``) take every tile: the first frame is looked at
+everywhere.
+
+Policy, in order, until ``k`` tiles are taken (ties by tile index):
 
 1. "scan", due: a tile that would be older than ``scan_period_s`` by the time
    the next call could take it (its age + the recent interval between calls + the
@@ -22,20 +31,31 @@ Policy, in order, until ``per_call`` tiles are taken (ties by tile index):
 4. "scan", round robin: the empty tiles, oldest first, so none waits on
    its deadline alone.
 
-``per_call == n`` takes every tile every call (reason "all").
+``k == n`` takes every tile that call (reason "all").
 
 The bound (``worst_case_gap_s``, ``worst_case_scan_s``): with calls started every
 ``q`` seconds (``q = call_s`` when they run back to back) and each taking
 ``call_s``, the time between two detections of any tile is at most
 
-    max(scan_period_s, ceil(n / per_call) * q)          (q when per_call == n)
+    max(scan_period_s, ceil(n / k) * q)          (q when k == n)
 
-The first term holds when the scan fits (``ceil(n / per_call) * q <= scan_period_s``):
+for a fixed ``k``. The first term holds when the scan fits (``ceil(n / k) * q <= scan_period_s``):
 a tile then becomes due a fixed number of calls after its last detection, so
-at most ``per_call`` tiles (those one call finished) become due at once, and each
+at most ``k`` tiles (those one call finished) become due at once, and each
 is taken the call it becomes due. When the scan does not fit, due tiles queue and
-are taken oldest first, which is a round robin of ``ceil(n / per_call)`` calls. A
-person who appears in an empty tile is detected at most that gap + ``call_s``
+are taken oldest first, which is a round robin of ``ceil(n / k)`` calls.
+
+With a budget, ``k`` changes from call to call, but never below ``per_call``: while it
+holds, the bound above holds for it, and the floor share's is the largest of them. When
+it falls, the tiles that one larger call finished become due together and queue: a
+due tile waits only behind tiles at least as old (each of them, once taken, is younger),
+at most ``n - 1``, ``per_call`` or more a call, so that the bound is
+
+    max(scan_period_s, q) + (ceil(n / per_call) - 1) * q          (q when per_call == n)
+
+in every case; ``worst_case_gap_s`` gives it for a scheduler with a budget.
+
+A person who appears in an empty tile is detected at most that gap + ``call_s``
 later: a call already under way when they appear works on an earlier frame.
 The interval and duration come from the times passed to ``plan`` and ``done`` (the
 longest of the last few calls), so for calls of fixed length the bound holds from
@@ -58,8 +78,8 @@ import numpy as np
 from .. import geometry
 from ..geometry import Section
 
-# The recent calls the due test looks back on: the longest of them is taken, so a
-# slower call than usual makes tiles due early rather than late.
+# The recent calls the due test and the count look back on: the longest (the costliest per tile) of them is taken,
+# so a slower call than usual makes tiles due early rather than late, and lowers the count at the next plan.
 _RECENT_CALLS = 4
 
 
@@ -72,9 +92,18 @@ class TilePlan:
 
 
 class TileScheduler:
-    """Chooses ``per_call`` of ``n_tiles`` tiles per detector call (module docstring)."""
+    """Chooses ``per_call`` of ``n_tiles`` tiles per detector call, or with ``budget_s`` as many as fit into it, at least
+    ``per_call`` (module docstring)."""
 
-    def __init__(self, n_tiles: int, *, per_call: int, scan_period_s: float = 0.5, track_period_s: float = 0.2):
+    def __init__(
+        self,
+        n_tiles: int,
+        *,
+        per_call: int,
+        budget_s: float | None = None,
+        scan_period_s: float = 0.5,
+        track_period_s: float = 0.2,
+    ):
         if n_tiles < 1:
             raise ValueError(f"n_tiles must be at least 1, got {n_tiles}")
         if not 1 <= per_call <= n_tiles:
@@ -83,7 +112,8 @@ class TileScheduler:
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number of seconds, got {value}")
         self.n_tiles = n_tiles
-        self.per_call = per_call
+        self.per_call = per_call  # the fixed count, or with a budget the floor share
+        self.budget_s = budget_s
         self.scan_period_s = float(scan_period_s)
         self.track_period_s = float(track_period_s)
         self._last: list[float | None] = [None] * n_tiles
@@ -91,15 +121,43 @@ class TileScheduler:
         self._pending_since: float | None = None  # the plan whose call has not reported done yet
         self._intervals: deque[float] = deque(maxlen=_RECENT_CALLS)
         self._durations: deque[float] = deque(maxlen=_RECENT_CALLS)
+        self._costs: deque[float] = deque(maxlen=_RECENT_CALLS)  # seconds per tile of the recent calls
         #: detector calls that took each tile so far
         self.counts = [0] * n_tiles
+
+    @property
+    def budget_s(self) -> float | None:
+        """The seconds one call may take (a frame's time; ``math.inf``: unbounded); None: ``per_call`` tiles, fixed."""
+        return self._budget_s
+
+    @budget_s.setter
+    def budget_s(self, value: float | None) -> None:
+        if value is not None and not value > 0:  # inf is allowed, nan is not
+            raise ValueError(f"budget_s must be a positive number of seconds (or inf), got {value}")
+        self._budget_s = None if value is None else float(value)
+
+    def tile_cost_s(self) -> float | None:
+        """The seconds one tile costs: the largest of the recent calls' (a call's cost over its tiles); None before any."""
+        return max(self._costs) if self._costs else None
+
+    def tiles_now(self) -> int:
+        """How many tiles a plan now takes: ``per_call``; with a budget, as many as the cost per tile fits into it,
+        never fewer than ``per_call``, every tile while no cost is known or the budget is unbounded."""
+        n, budget = self.n_tiles, self._budget_s
+        if budget is None:
+            return self.per_call
+        cost = self.tile_cost_s()
+        if cost is None or cost <= 0.0 or math.isinf(budget):
+            return n
+        fits = math.floor(budget / cost + 1e-9)  # 1e-9: 0.1 s at 0.1 / 12 s a tile is 12 tiles, whatever the rounding
+        return max(self.per_call, min(n, fits))
 
     def horizon_s(self) -> float:
         """How much older a tile skipped now will be when the next call finishes: recent interval + duration."""
         return (max(self._intervals) if self._intervals else 0.0) + (max(self._durations) if self._durations else 0.0)
 
     def plan(self, now: float, occupied: Mapping[int, float]) -> TilePlan:
-        """The tiles to detect in the call starting at ``now``.
+        """The tiles to detect in the call starting at ``now`` (``tiles_now`` of them).
 
         ``occupied``: tile index -> priority weight (>= 0) of the live tracks whose
         predicted centre lies in that tile's kept middle; absent means empty.
@@ -109,8 +167,8 @@ class TileScheduler:
             self._intervals.append(now - self._last_plan)
         self._last_plan = now
         self._pending_since = now
-        n = self.n_tiles
-        if self.per_call == n:
+        n, k = self.n_tiles, self.tiles_now()
+        if k == n:
             return TilePlan(tuple(range(n)), dict.fromkeys(range(n), "all"))
 
         horizon = self.horizon_s()
@@ -129,20 +187,37 @@ class TileScheduler:
             else:
                 ranked.append(((3, -age, 0.0, i), "scan"))
         ranked.sort(key=lambda r: r[0])
-        chosen = {r[0][3]: r[1] for r in ranked[: self.per_call]}
+        chosen = {r[0][3]: r[1] for r in ranked[:k]}
         order = tuple(sorted(chosen))
         return TilePlan(order, {i: chosen[i] for i in order})
 
-    def done(self, tiles: Iterable[int], now: float) -> None:
-        """The detector finished ``tiles`` at ``now`` (the call planned last, normally)."""
+    def done(self, tiles: Iterable[int], now: float, cost_s: float | None = None) -> None:
+        """The detector finished ``tiles`` at ``now`` (the call planned last, normally).
+
+        ``cost_s``: the seconds the call cost, where the caller's clock is not the detector's (a frame clock);
+        None: the time since its plan, on this clock."""
         picked = [self._check_index(i) for i in tiles]
+        duration = None
         if self._pending_since is not None:
-            self._durations.append(max(0.0, now - self._pending_since))
+            duration = max(0.0, now - self._pending_since)
+            self._durations.append(duration)
             self._pending_since = None
+        spent = duration if cost_s is None else cost_s
+        if spent is not None and picked:
+            self.measured(len(picked), spent)
         for i in picked:
             self.counts[i] += 1
             last = self._last[i]
             self._last[i] = now if last is None else max(last, now)  # a late report never makes a tile look older
+
+    def measured(self, tiles: int, seconds: float) -> None:
+        """A call on ``tiles`` tiles cost ``seconds`` (``done`` records its own; this one, a call whose result was
+        not used): the cost per tile the count follows."""
+        if tiles < 1:
+            raise ValueError(f"a call takes at least one tile, got {tiles}")
+        if not (math.isfinite(seconds) and seconds >= 0):
+            raise ValueError(f"a call's cost must be a finite number of seconds >= 0, got {seconds}")
+        self._costs.append(seconds / tiles)
 
     def ages(self, now: float) -> list[float | None]:
         """Seconds since each tile was last detected; None: never."""
@@ -150,11 +225,15 @@ class TileScheduler:
 
     def worst_case_gap_s(self, call_s: float, interval_s: float | None = None) -> float:
         """The longest time between two detections of any tile (module docstring), calls starting
-        every ``interval_s`` (default ``call_s``: back to back) and each taking ``call_s``."""
+        every ``interval_s`` (default ``call_s``: back to back) and each taking ``call_s``; with a budget, for any
+        count the calls take (at least ``per_call``)."""
         q = self._interval(call_s, interval_s)
         if self.per_call == self.n_tiles:
             return q
-        return max(self.scan_period_s, math.ceil(self.n_tiles / self.per_call) * q)
+        rounds = math.ceil(self.n_tiles / self.per_call)
+        if self._budget_s is not None:  # the count changes from call to call, never below per_call
+            return max(self.scan_period_s, q) + (rounds - 1) * q
+        return max(self.scan_period_s, rounds * q)
 
     def worst_case_scan_s(self, call_s: float, interval_s: float | None = None) -> float:
         """The longest time from a person appearing in an empty tile to the end of the call that first detects them."""
