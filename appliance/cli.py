@@ -20,6 +20,7 @@ from . import geometry
 from .camera.frames import FrameSource
 from .config import load_config, with_overrides
 from .errors import ApplianceError
+from .event_types import EVENT_TYPES
 
 log = logging.getLogger("appliance")
 
@@ -811,7 +812,7 @@ def _add_camera_and_service_commands(sub) -> None:
     hi.add_argument("--db", help="the history file, instead of the config's history.path")
     hi.add_argument("--since", help="unix seconds, ISO 8601 (UTC unless it says) or an age: 90s, 15m, 2h, 7d")
     hi.add_argument("--until", help="as --since")
-    hi.add_argument("--type", choices=["new", "lost", "crossed_seam"], help="events of one type")
+    hi.add_argument("--type", choices=list(EVENT_TYPES), help="events of one type")
     hi.add_argument("--limit", type=int, default=100, help="rows at most (default 100)")
     hi.add_argument("--json", action="store_true", help="JSON instead of a table")
     hi.set_defaults(func=cmd_history)

@@ -604,6 +604,19 @@ class EgoConfig(_Section):
             "A heading pushed to POST /ego (yaw/pitch/roll) replaces the image estimate while it is at most this many seconds old."
         ),
     )
+    max_rate_deg_s: float = Field(
+        720.0,
+        ge=0.0,
+        le=100000.0,
+        description=(
+            "A pushed heading (POST /ego, ros2.heading_topic) that turns faster than this from the latest accepted one, "
+            "degrees a second (the whole 3D rotation over the two timestamps' difference, at least 10 ms), is refused "
+            "and counted (/stats external_heading_jumps_refused): a wheeled robot turns at most a few hundred degrees a "
+            "second and a camera drone less, so 720 leaves room for a fast turn while a flipped sign or a wrapped angle "
+            "(180 degrees within a few samples) is refused. Once the latest accepted is more than external_max_age_s "
+            "older, the next is taken whatever its turn (a new start). 0: no limit."
+        ),
+    )
     work_width: int = Field(
         320, ge=64, le=2048, description="The width of the estimator's grey work image, pixels (cost against accuracy)."
     )
@@ -834,7 +847,11 @@ class ServerConfig(_Section):
         ),
     )
     allowed_origins: list[str] = Field(
-        [], description='Web origins ("http://host:port") whose pages may open the WebSocket, besides the API\'s own.'
+        [],
+        description=(
+            'Web origins ("http://host:port") whose pages may open the WebSocket and send requests that change state '
+            "(POST /ego), besides the API's own."
+        ),
     )
     docs: bool = Field(
         False,
@@ -861,6 +878,24 @@ class ServerConfig(_Section):
         description=(
             "A request's headers must be complete within this many seconds, or the connection is closed (trickled "
             "headers, slowloris, cost sockets)."
+        ),
+    )
+    body_timeout_s: float = Field(
+        10.0,
+        gt=0.0,
+        le=300.0,
+        description=(
+            "A request's body must have arrived within this many seconds of its headers, or the connection is closed "
+            "(a half-sent body holds a connection slot)."
+        ),
+    )
+    max_body_bytes: int = Field(
+        65536,
+        ge=1024,
+        le=64 * 1048576,
+        description=(
+            "A request's body: at most this many bytes. A larger Content-Length is answered 413 before anything is read; "
+            "a chunked body is cut at the cap with 413."
         ),
     )
 
@@ -910,14 +945,18 @@ class MavlinkConfig(_Section):
     time_boot_ms mapped to the frame clock (the offset estimated from arrival times), and the attitude slerped at each
     frame's capture time is the camera's orientation (yaw 0 = north), ahead of a heading pushed to POST /ego and of the
     image estimate. The frames are turned upright by [mount] first, so the vehicle's attitude is the panorama's. When
-    the stream goes stale the image estimate takes over; /stats (mavlink_*) and /health (attitude) say so."""
+    the stream goes stale the image estimate takes over; /stats (mavlink_*) and /health (attitude) say so. Only the
+    vehicle's attitude is taken (system_id, component_id; with signing_key_file, only signed messages); one refused, or
+    not a finite rotation, is counted in /stats (mavlink_refused)."""
 
     enabled: bool = Field(False, description="Listen for the flight controller's attitude.")
     url: str = Field(
-        "udpin:0.0.0.0:14550",
+        "udpin:127.0.0.1:14550",
         description=(
-            'A pymavlink connection string: "udpin:0.0.0.0:14550" (listen), "udpout:HOST:PORT", "tcp:HOST:PORT", or a '
-            'serial port with its baud rate, "/dev/ttyACM0,57600".'
+            "A pymavlink connection string. The default listens on loopback only, where a router on this computer "
+            "(mavlink-router, MAVProxy's \"--out udp:127.0.0.1:14550\") forwards the vehicle's messages; "
+            '"udpin:0.0.0.0:14550" listens on every interface (a LAN: set signing_key_file too), "udpout:HOST:PORT", '
+            '"tcp:HOST:PORT", or a serial port with its baud rate, "/dev/ttyACM0,57600".'
         ),
     )
     source_system: int = Field(
@@ -929,7 +968,32 @@ class MavlinkConfig(_Section):
     source_component: int = Field(
         191, ge=0, le=255, description="The MAVLink component id of the appliance's heartbeat (191: an onboard computer)."
     )
-    target_system: int = Field(0, ge=0, le=255, description="Take the attitude of this system id only (0: of any that sends one).")
+    system_id: int = Field(
+        1,
+        ge=1,
+        le=255,
+        description=(
+            "Take the attitude of this MAVLink system only, the vehicle's (1 unless its autopilot's SYSID_THISMAV or "
+            "MAV_SYS_ID says otherwise); another's is refused and counted (mavlink_refused). Formerly target_system, which "
+            "still loads, with a warning; its 0 (any system) loads as 1."
+        ),
+    )
+    component_id: int = Field(
+        1,
+        ge=0,
+        le=255,
+        description="And of this component of it only (1: the autopilot, MAV_COMP_ID_AUTOPILOT1; 0: any of its components).",
+    )
+    signing_key_file: str = Field(
+        "",
+        description=(
+            "MAVLink 2 signing: a file, readable by the service only, with the key the vehicle signs with: 64 hex digits "
+            '(the 32 bytes), or else a passphrase whose SHA-256 is the key (as MAVProxy\'s "signing setup PASSPHRASE" '
+            "makes it). With a key, a message unsigned or badly signed is refused and counted, and the heartbeat is signed. "
+            "Empty: the systemd credential mavlink_key ($CREDENTIALS_DIRECTORY/mavlink_key) when there is one, else no "
+            "signing, and whoever reaches url can send an attitude."
+        ),
+    )
     max_age_s: float = Field(
         0.5,
         gt=0.0,
@@ -956,6 +1020,26 @@ class MavlinkConfig(_Section):
     )
     reconnect_max_s: float = Field(30.0, gt=0.0, le=600.0, description="The longest wait between tries (it doubles up to this).")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data):
+        """target_system is now system_id: the old name still works, with a warning; its 0 (any system) is not offered
+        any more, since any sender on the link could then turn the camera, and loads as the autopilot's 1."""
+        if isinstance(data, dict) and "target_system" in data:
+            if "system_id" in data:
+                raise ValueError("target_system is the old name of system_id: give only system_id")
+            old = data["target_system"]
+            data = {k: v for k, v in data.items() if k != "target_system"}
+            if old == 0:
+                log.warning(
+                    "config: mavlink.target_system is deprecated, it is now mavlink.system_id; its 0 (any system) is no "
+                    "longer taken: mavlink.system_id = 1 (the autopilot) is used, give another if the vehicle has one"
+                )
+            else:
+                log.warning("config: mavlink.target_system is deprecated, it is now mavlink.system_id")
+                data["system_id"] = old
+        return data
+
     @field_validator("url")
     @classmethod
     def _check_url(cls, url: str) -> str:
@@ -967,7 +1051,8 @@ class Ros2Config(_Section):
     (``appliance_msgs/msg/PersonTrackArray``), the masked panorama (``sensor_msgs/msg/CompressedImage``) and the camera's
     orientation (``geometry_msgs/msg/QuaternionStamped``) under ROS 2's topic and type names, and takes the robot's
     orientation from ``nav_msgs/msg/Odometry`` or ``sensor_msgs/msg/Imu`` as the pushed heading. No ROS installation is
-    needed; /stats (ros2_*) counts what was sent."""
+    needed. DDS has no authentication of its own, so by default it runs on the loopback interface only (network);
+    /stats (ros2_*) counts what was sent."""
 
     enabled: bool = Field(False, description="Publish over DDS (and subscribe to heading_topic).")
     domain_id: int = Field(0, ge=0, le=232, description="The DDS domain: ROS 2's ROS_DOMAIN_ID.")
@@ -990,6 +1075,22 @@ class Ros2Config(_Section):
     heading_type: Literal["odometry", "imu"] = Field(
         "odometry",
         description="What heading_topic carries: nav_msgs/msg/Odometry (orientation and position) or sensor_msgs/msg/Imu (orientation).",
+    )
+    network: Literal["loopback", "lan"] = Field(
+        "loopback",
+        description=(
+            'Where DDS is reachable: "loopback" (this computer only: a ROS 2 node or bridge here, on loopback as well, '
+            'relays to the robot) or "lan" (Cyclone DDS\'s own choice of interface: any participant on the network '
+            "reads the tracks and pictures and can push a heading, with no authentication). Not used when dds_config or "
+            "the CYCLONEDDS_URI environment variable gives a Cyclone DDS configuration."
+        ),
+    )
+    dds_config: str = Field(
+        "",
+        description=(
+            "A Cyclone DDS configuration file (XML) of your own, e.g. with interfaces, peers or DDS Security "
+            '(SROS 2); it is used instead of network and of CYCLONEDDS_URI. "": none.'
+        ),
     )
 
     @field_validator("namespace", "heading_topic")
@@ -1035,7 +1136,7 @@ def check_mavlink_url(url: str) -> str:
 
 class MqttConfig(_Section):
     """Publishing to an MQTT broker (off by default). Topics: <topic_prefix>/<device>/tracks (every update, the /tracks
-    JSON, tracks_qos), events (new, lost, crossed_seam, each once, with an event_id; events_qos), stats (every stats_s
+    JSON, tracks_qos), events (every track event: new, lost, crossed_seam, zone_enter, zone_leave, loiter, tripwire, each once, with an event_id; events_qos), stats (every stats_s
     seconds), occupancy (the number of people, retained, on change) and available ("online"; "offline" retained, also as
     the last will); and Home Assistant discovery. Publishing never waits on the broker: while it is away the loop goes on,
     events are kept (at most max_pending_events, the oldest dropped and counted) and sent after reconnecting."""
@@ -1122,10 +1223,26 @@ class FoxgloveConfig(_Section):
     people around the camera as a 3-D scene, the tracks and the stats (docs/deploy.md, "Foxglove and MCAP")."""
 
     enabled: bool = Field(False, description="Serve the Foxglove WebSocket protocol.")
-    host: str = Field("127.0.0.1", description='The address it listens on ("0.0.0.0": every interface; it has no authentication).')
+    host: str = Field(
+        "127.0.0.1",
+        description=(
+            'The address it listens on: loopback only by default; "0.0.0.0" serves the network. Each client\'s handshake '
+            "is checked as the API's WebSocket is: server.allowed_origins (and server.allowed_hosts) and server.token."
+        ),
+    )
     port: int = Field(8765, ge=1, le=65535, description="Its TCP port (Foxglove's default is 8765).")
     image_hz: float = Field(5.0, ge=0.0, le=120.0, description="Panoramas sent per second of frame time (0: every frame).")
     jpeg_quality: int = Field(80, ge=1, le=100, description="JPEG quality of the panoramas sent.")
+    max_clients: int = Field(8, ge=1, le=1000, description="Clients connected at once; one more is refused (HTTP 503).")
+    message_backlog: int = Field(
+        256,
+        ge=16,
+        le=100_000,
+        description=(
+            "Messages queued per client (the SDK's message_backlog_size; about 125 a second with every channel "
+            "subscribed): a client that falls further behind loses the oldest."
+        ),
+    )
 
 
 class RecordConfig(_Section):

@@ -91,3 +91,81 @@ def test_cli_detect_bad_video_is_one_line(tmp_path, content):
     assert r.returncode == 2
     assert r.stderr.strip().splitlines()[-1].startswith("error: video")
     assert "Traceback" not in r.stderr
+
+
+def write_empty_recording(path):
+    """An MCAP file with a /panorama channel and no message in it (a recording stopped before its first frame)."""
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema(name="foxglove.CompressedImage", encoding="protobuf", data=b"")
+        w.register_channel(topic="/panorama", message_encoding="protobuf", schema_id=schema)
+        w.finish()
+    return path
+
+
+def test_an_empty_recording_is_a_source_error(tmp_path):
+    src = open_source(str(write_empty_recording(tmp_path / "empty.mcap")))
+    with pytest.raises(SourceError, match="holds no picture"):
+        list(src)
+
+
+class _Empty:
+    """A source that opens and ends at once: an empty file, folder or recording as the capture thread sees it."""
+
+    fps, skipped, opened = 30.0, 0, 0
+
+    def __init__(self):
+        _Empty.opened += 1
+
+    def __iter__(self):
+        return iter(())
+
+    def close(self):
+        pass
+
+
+def test_a_looping_source_that_gives_no_frame_backs_off_instead_of_spinning():
+    import threading
+    import time
+
+    from appliance.service.capture import CaptureThread, LatestFrame
+
+    _Empty.opened = 0
+    stop = threading.Event()
+    cap = CaptureThread(_Empty, LatestFrame(), loop_files=True, backoff=(0.05, 0.4), stop=stop)
+    t0 = time.monotonic()
+    cap.start()
+    time.sleep(1.5)
+    stop.set()
+    cap.join(5)
+    assert "gave no frame" in cap.last_error and not cap.connected
+    assert _Empty.opened <= 8, f"reopened {_Empty.opened} times in 1.5 s: the wait doubles (0.05, 0.1, 0.2, 0.4, ...)"
+    assert cap.reconnects == _Empty.opened or cap.reconnects == _Empty.opened - 1
+    assert time.monotonic() - t0 < 5
+
+
+def test_an_empty_recording_in_the_service_costs_no_core(tmp_path):
+    """The capture thread spun at 100% of a core on it: now under 5%, with the reason in /health."""
+    import time
+
+    from service_helpers import fast_config, fast_service
+
+    from appliance.service.capture import SourceOpener
+
+    path = write_empty_recording(tmp_path / "empty.mcap")
+    cfg = fast_config(source={"uri": str(path), "loop": True, "reconnect_initial_s": 0.1, "reconnect_max_s": 1.0})
+    svc = fast_service(cfg, factory=SourceOpener.from_config(cfg))
+    svc.start()
+    try:
+        time.sleep(0.3)
+        cpu0, t0 = time.process_time(), time.monotonic()
+        time.sleep(2.0)
+        share = (time.process_time() - cpu0) / (time.monotonic() - t0)
+        assert share < 0.05, f"the service took {share:.0%} of a core on an empty recording"
+        health = svc.health()
+        assert not health["camera_connected"] and "holds no picture" in health["source_error"]
+    finally:
+        svc.stop()

@@ -176,6 +176,7 @@ class MjpegHandler(http.server.BaseHTTPRequestHandler):
     parts: list[bytes] = []
     with_length = True
     posted: list[bytes] = []
+    requests: list[tuple[str, str | None]] = []
 
     def log_message(self, *args):
         pass
@@ -192,6 +193,7 @@ class MjpegHandler(http.server.BaseHTTPRequestHandler):
             self.wfile.flush()
 
     def do_GET(self):
+        MjpegHandler.requests.append((self.path, self.headers.get("Authorization")))
         if self.path == "/plain":
             self.send_response(200)
             self.send_header("Content-Type", "text/html")
@@ -247,6 +249,23 @@ def test_http_not_a_stream_or_unreachable(mjpeg_server):
         MjpegHttpSource(f"http://{mjpeg_server}/plain")
     with pytest.raises(SourceError, match="cannot connect"):
         MjpegHttpSource("http://127.0.0.1:9/none", timeout=2)
+
+
+def test_a_password_in_the_url_is_sent_as_basic_auth_and_never_shown(mjpeg_server):
+    """An IP camera's http://user:secret@host/...: the request carries it as HTTP Basic, no message names it."""
+    import base64
+
+    MjpegHandler.with_length = True
+    MjpegHandler.requests.clear()
+    src = open_source(f"http://viewer:s%3Acret@{mjpeg_server}/stream")
+    assert next(iter(src)).image.shape == (32, 64, 3)
+    src.close()
+    path, auth = MjpegHandler.requests[-1]
+    assert path == "/stream" and auth == "Basic " + base64.b64encode(b"viewer:s:cret").decode()
+    assert "cret" not in src.url and src.url == f"http://viewer:***@{mjpeg_server}/stream"
+    with pytest.raises(SourceError) as refused:
+        MjpegHttpSource("http://viewer:s3cret@127.0.0.1:9/none", timeout=2)
+    assert "s3cret" not in str(refused.value) and "viewer:***@" in str(refused.value)
 
 
 def make_sysfs(root, nodes):

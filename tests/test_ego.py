@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from appliance.errors import ConfigError
 from appliance.pipeline import CameraMotion, Pipeline
 from appliance.rotation import matrix_to_ypr, ypr_to_matrix
 from appliance.service.api import create_app
-from appliance.service.heading import ExternalHeading
+from appliance.service.heading import ExternalHeading, HeadingJump
 from appliance.vision.detections import Detections, StageTimes
 from appliance.vision.egomotion import RotationEstimate
 
@@ -158,3 +159,52 @@ def test_post_ego_validates_and_changes_nothing_on_bad_input():
         assert wait_for(lambda: "camera" in c.get("/tracks").json())
         st = c.get("/stats").json()
         assert st["external_headings"] == 2 and st["ego_source"] in ("external", "none", "image")
+
+
+def test_post_ego_refuses_a_heading_that_jumps_and_counts_it():
+    svc = fast_service()  # ego.max_rate_deg_s 720, external_max_age_s 0.5
+    t0 = time.time() - 3.0
+    with TestClient(create_app(svc)) as c:
+        assert c.post("/ego", json={"yaw": 0.0, "timestamp": t0}).status_code == 200
+        flipped = c.post("/ego", json={"yaw": 180.0, "timestamp": t0 + 0.01})  # half a turn in 10 ms: 18,000 deg/s
+        assert flipped.status_code == 409
+        assert "max_rate_deg_s" in flipped.json()["detail"] and "180.0 deg" in flipped.json()["detail"]
+        assert svc.heading.latest.yaw_deg == 0.0 and svc.heading.pushed == 1 and svc.heading.refused_jumps == 1
+        st = c.get("/stats").json()
+        assert st["external_heading_jumps_refused"] == 1 and st["external_headings"] == 1
+        # stamped at the same instant: the pair counts as 10 ms apart, so 90 deg at once is refused too
+        assert c.post("/ego", json={"yaw": 90.0, "timestamp": t0}).status_code == 409
+        # the full rotation counts, not the yaw alone: rolled over in 20 ms
+        assert c.post("/ego", json={"yaw": 0.0, "roll": 170.0, "timestamp": t0 + 0.02}).status_code == 409
+        assert svc.heading.refused_jumps == 3 and svc.heading.latest.yaw_deg == 0.0
+        # a plausible turn: 30 deg over 0.4 s (75 deg/s)
+        assert c.post("/ego", json={"yaw": 30.0, "timestamp": t0 + 0.4}).status_code == 200
+        assert svc.heading.latest.yaw_deg == 30.0
+        # more than external_max_age_s after the latest accepted: a new start, whatever the turn
+        anchor = c.post("/ego", json={"yaw": -150.0, "timestamp": t0 + 1.0})
+        assert anchor.status_code == 200 and anchor.json()["accepted"]
+        assert svc.heading.latest.yaw_deg == -150.0 and svc.heading.pushed == 3
+        assert c.get("/stats").json()["external_heading_jumps_refused"] == 3
+
+
+def test_the_rate_limit_of_pushed_headings():
+    heading = ExternalHeading(max_age_s=0.5, max_rate_deg_s=720.0)
+    heading.push(179.0, 0.0, 0.0, timestamp=100.0, now=100.0)
+    heading.push(-179.0, 0.0, 0.0, timestamp=100.005, now=100.0)  # across +-180: a 2 deg turn
+    heading.push(-176.0, 0.0, 0.0, timestamp=100.005, now=100.0)  # 3 deg at once: within the 10 ms floor's 7.2
+    with pytest.raises(HeadingJump):
+        heading.push(-160.0, 0.0, 0.0, timestamp=100.015, now=100.0)  # 16 deg in 10 ms: 1,600 deg/s
+    heading.push(150.0, 0.0, 0.0, timestamp=99.95, now=100.1)  # a late sample, 34 deg over 55 ms before the latest: 618 deg/s
+    assert heading.latest.yaw_deg == -176.0 and heading.refused_jumps == 1 and heading.pushed == 4
+    with pytest.raises(HeadingJump):
+        heading.push(0.0, 0.0, 0.0, timestamp=100.2, now=100.2)  # 176 deg in 195 ms: 903 deg/s
+    assert heading.refused_jumps == 2
+    heading.push(0.0, 0.0, 0.0, timestamp=100.506, now=100.506)  # 0.501 s after the latest accepted: a new start
+    assert heading.latest.yaw_deg == 0.0
+    with pytest.raises(ValueError, match="finite"):
+        heading.push(float("nan"), 0.0, 0.0, timestamp=101.0, now=101.0)
+    unlimited = ExternalHeading(max_age_s=0.5, max_rate_deg_s=0.0)
+    unlimited.push(0.0, 0.0, 0.0, timestamp=1.0, now=1.0)
+    unlimited.push(180.0, 0.0, 0.0, timestamp=1.0, now=1.0)
+    assert unlimited.latest.yaw_deg == 180.0 and unlimited.refused_jumps == 0
+    assert EgoConfig().max_rate_deg_s == 720.0

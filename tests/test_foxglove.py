@@ -8,14 +8,17 @@ import struct
 import time
 
 import numpy as np
+import pytest
 from fastapi.testclient import TestClient
 from mcap.reader import make_reader
 from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from appliance.camera.mcap_source import McapSource, compressed_image_data
 from appliance.service.api import create_app
 from appliance.service.foxglove import rotate_recordings
+from appliance.service.foxglove_guard import REFUSALS, handshake_scope
 
 TOPICS = {
     "/panorama": "foxglove.CompressedImage",
@@ -85,6 +88,7 @@ def test_a_foxglove_client_gets_the_channels_and_the_daemon_records_them(tmp_pat
         assert stats["foxglove_frames_sent"] > 0 and stats["foxglove_pictures_sent"] > 0
         assert wait_for(lambda: c.get("/stats").json()["record_pictures_sent"] >= 3, timeout=20)
         assert c.get("/stats").json()["record_frames_dropped"] == 0
+        assert stats["foxglove_refused_origin"] == 0 and not any(k.startswith("record_refused") for k in stats)  # no clients
     # the service stopped: the recording is complete and reads back
     with rec.open("rb") as f:
         summary = make_reader(f).get_summary()
@@ -180,3 +184,124 @@ def test_a_port_in_use_is_one_warning_and_the_daemon_serves_on(tmp_path, caplog)
             stats = c.get("/stats").json()
             assert stats["foxglove_error"] and stats["foxglove_frames_sent"] == 0
     assert any("cannot start" in r.getMessage() for r in caplog.records)
+
+
+# -- who may connect: the Origin, the token, the client cap -------------------------------------------------
+
+
+@pytest.fixture
+def no_token_env(monkeypatch):
+    """The token comes from the config alone (resolve_token reads these first)."""
+    monkeypatch.delenv("APPLIANCE_TOKEN", raising=False)
+    monkeypatch.delenv("CREDENTIALS_DIRECTORY", raising=False)
+
+
+def _open(port: int, host: str | None = None, **kw):
+    """A client of the protocol; ``host``: the name in the URL (its Host header), the socket still to loopback."""
+    uri = f"ws://{host or '127.0.0.1'}:{port}/" + kw.pop("query", "")
+    sock = socket.create_connection(("127.0.0.1", port), timeout=10) if host else None
+    return connect(uri, sock=sock, subprotocols=["foxglove.sdk.v1"], open_timeout=10, proxy=None, **kw)
+
+
+def _channel_data(ws, timeout: float = 20.0) -> list[bytes]:
+    """Subscribe to every channel advertised; the data messages (opcode 1) that arrive, once one has."""
+    text = _receive_until(ws, lambda got: any(isinstance(m, str) and json.loads(m).get("channels") for m in got), timeout)
+    channels = [ch for m in text if isinstance(m, str) for ch in json.loads(m).get("channels", [])]
+    if not channels:
+        return []
+    ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": i, "channelId": ch["id"]} for i, ch in enumerate(channels)]}))
+    got = _receive_until(ws, lambda got: any(isinstance(m, bytes) and m[:1] == b"\x01" for m in got), timeout)
+    return [m for m in got if isinstance(m, bytes) and m[:1] == b"\x01"]
+
+
+def _data_or_status(port: int, **kw) -> list[bytes] | int:
+    """What a client gets: the channels' data, or the HTTP status its handshake was refused with."""
+    try:
+        with _open(port, **kw) as ws:
+            return _channel_data(ws)
+    except InvalidStatus as exc:
+        return exc.response.status_code
+
+
+def test_a_foreign_origin_or_a_wrong_token_gets_no_channel_data(no_token_env):
+    """With a token set, only a client with it and an allowed Origin (or none: not a browser) gets the channels."""
+    port = _free_port()
+    cfg = fast_config(
+        foxglove={"enabled": True, "port": port, "image_hz": 2.0},
+        server={"token": "s3cret", "allowed_origins": ["http://dash.example:8080"]},
+    )
+    svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
+    bearer = {"Authorization": "Bearer s3cret"}
+    with TestClient(create_app(svc, token="s3cret")) as c:
+        assert _data_or_status(port, origin="http://evil.example", additional_headers=bearer) == 403
+        assert _data_or_status(port, origin="null", query="?token=s3cret") == 403
+        # a DNS-rebinding page: its own origin, on a host name the appliance does not answer to
+        assert _data_or_status(port, host="evil.example", origin=f"http://evil.example:{port}", additional_headers=bearer) == 403
+        assert _data_or_status(port) == 401
+        assert _data_or_status(port, additional_headers={"Authorization": "Bearer wrong"}) == 401
+        assert _data_or_status(port, query="?token=wrong", origin="http://dash.example:8080") == 401
+        # the allowed: a listed origin with ?token= (what a browser can send), no Origin with the bearer header
+        got = _data_or_status(port, origin="http://dash.example:8080", query="?token=s3cret")
+        assert isinstance(got, list) and got
+        got = _data_or_status(port, additional_headers=bearer)
+        assert isinstance(got, list) and got
+        stats = c.get("/stats", headers=bearer).json()
+    refused = {k.removeprefix("foxglove_refused_"): v for k, v in stats.items() if k.startswith("foxglove_refused_")}
+    assert refused == {"origin": 2, "host": 1, "token": 3, "full": 0, "handshake": 0}
+    assert set(refused) == set(REFUSALS)
+    assert stats["foxglove_frames_sent"] > 0
+
+
+def test_the_client_beyond_max_clients_is_refused_until_one_leaves(no_token_env):
+    port = _free_port()
+    cfg = fast_config(foxglove={"enabled": True, "port": port, "image_hz": 1.0, "max_clients": 2})
+    svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
+    outlet = svc.outlets.foxglove
+    assert outlet is not None
+    with TestClient(create_app(svc)), _open(port) as first:
+        with _open(port) as second:
+            assert _channel_data(first) and _channel_data(second)
+            assert _data_or_status(port) == 503  # the third
+            assert outlet.stats().connections == 2 and outlet.stats().refused["full"] == 1
+        # the slot frees when the guard sees the connection end: poll for it
+        assert wait_for(lambda: outlet.stats().connections == 1, timeout=10)
+        got = _data_or_status(port)
+        assert isinstance(got, list) and got
+    assert outlet.stats().refused["full"] == 1
+
+
+def test_the_backlog_bound_reaches_the_sdk(monkeypatch, no_token_env):
+    import foxglove
+
+    seen = {}
+    real = foxglove.start_server
+
+    def spy(**kw):
+        seen.update(kw)
+        return real(**kw)
+
+    monkeypatch.setattr(foxglove, "start_server", spy)
+    port = _free_port()
+    cfg = fast_config(foxglove={"enabled": True, "port": port, "message_backlog": 64})
+    svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
+    with TestClient(create_app(svc)):
+        assert wait_for(lambda: "message_backlog_size" in seen, timeout=10)
+    assert seen["message_backlog_size"] == 64
+    assert seen["host"] == "127.0.0.1" and seen["port"] != port  # the SDK's own port is the guard's alone
+
+
+def test_a_request_that_is_no_websocket_handshake_is_refused(no_token_env):
+    assert handshake_scope(b"GET / HTTP/1.1\r\nHost: x\r\n\r\n") is None
+    assert handshake_scope(b"POST / HTTP/1.1\r\nUpgrade: websocket\r\n\r\n") is None
+    scope = handshake_scope(b"GET /?token=a%2Bb HTTP/1.1\r\nHost: x:1\r\nUpgrade: WebSocket\r\nOrigin: http://x:1\r\n\r\n")
+    assert scope is not None and scope["query_string"] == b"token=a%2Bb" and (b"origin", b"http://x:1") in scope["headers"]
+    port = _free_port()
+    cfg = fast_config(foxglove={"enabled": True, "port": port})
+    svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
+    outlet = svc.outlets.foxglove
+    assert outlet is not None
+    with TestClient(create_app(svc)):
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+            s.sendall(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+            assert s.recv(64).startswith(b"HTTP/1.1 400")
+        assert outlet.stats().refused["handshake"] == 1

@@ -105,3 +105,57 @@ def test_parse_when():
     assert parse_when("2026-12-13T00:00:00") == parse_when("2026-12-13T01:00:00+01:00")
     with pytest.raises(ValueError, match="not a time"):
         parse_when("yesterday")
+
+
+def test_every_query_parameter_is_bounded_and_every_event_type_is_served(tmp_path):
+    """`after` past SQLite's 64 bits and non-finite times are 422, never a 500; each type the docs name is accepted."""
+    from appliance.event_types import EVENT_TYPES
+
+    db = tmp_path / "history.db"
+    now = time.time()
+    with HistoryStore(db) as store:
+        store.write_batch(
+            [TrackRow(1, now - 5, now, 0, (3,))],
+            [
+                EventRow(now - 5, "new", 1),
+                EventRow(now - 4, "zone_enter", 1, place="door"),
+                EventRow(now - 3, "tripwire", 1, place="line", direction="left_to_right"),
+            ],
+        )
+    cfg = fast_config(history={"path": str(db)})
+    with TestClient(create_app(fast_service(cfg), manage_service=False), raise_server_exceptions=False) as c:
+        for path in ("/events", "/history/tracks"):
+            for params in (
+                {"after": "1e20"},
+                {"after": str(2**63)},
+                {"after": "-1"},
+                {"since": "nan"},
+                {"until": "1e400"},
+                {"since": "inf"},
+            ):
+                r = c.get(path, params=params)
+                assert r.status_code == 422, (path, params, r.status_code, r.text)
+            assert c.get(path, params={"after": str(2**63 - 1)}).status_code == 200
+        for kind in EVENT_TYPES:
+            r = c.get("/events", params={"type": kind})
+            assert r.status_code == 200, (kind, r.text)
+        zone = c.get("/events", params={"type": "zone_enter"}).json()["events"]
+        assert [e["place"] for e in zone] == ["door"]
+
+
+def test_the_event_types_are_one_list_named_everywhere():
+    """The history, the API's filter, MQTT and the docs name the same types as appliance.event_types."""
+    import typing
+    from pathlib import Path
+
+    from appliance.event_types import EVENT_TYPES
+    from appliance.service.api import history as api_history
+
+    root = Path(__file__).resolve().parent.parent
+    literal, _none = typing.get_args(typing.get_type_hints(api_history.get_events)["type"])
+    assert set(typing.get_args(literal)) == set(EVENT_TYPES)
+    api_md = (root / "docs" / "api.md").read_text()
+    deploy_md = (root / "docs" / "deploy.md").read_text()
+    for name in EVENT_TYPES:
+        assert f'"{name}"' in api_md, f"docs/api.md: the /events type filter does not name {name}"
+        assert f"`{name}`" in deploy_md, f"docs/deploy.md does not name the event type {name}"

@@ -165,3 +165,93 @@ def test_the_connection_cap_keeps_descriptors_in_reserve():
     assert http.connection_cap(1000, 1024) == 1024 - http.FD_RESERVE
     assert http.connection_cap(100, 100_000) == 100
     assert http.connection_cap(100, 10) == 8  # never fewer than a handful
+
+
+async def echo_length_app(scope, receive, send):
+    """Reads the whole body, answers its length: what a JSON endpoint does before it parses."""
+    size, more = 0, True
+    while more:
+        message = await receive()
+        if message["type"] == "http.disconnect":
+            return
+        size += len(message.get("body", b""))
+        more = message.get("more_body", False)
+    body = str(size).encode()
+    await send({"type": "http.response.start", "status": 200, "headers": [(b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
+
+
+def connect_app(cls, app, state: ServerState):
+    config = uvicorn.Config(app, log_level="warning", lifespan="off")
+    proto = cls(config=config, server_state=state, app_state={}, _loop=asyncio.get_running_loop())
+    transport = FakeTransport()
+    proto.connection_made(transport)
+    return proto, transport
+
+
+async def written(transport: FakeTransport, needle: bytes, timeout_s: float = 2.0) -> None:
+    deadline = asyncio.get_running_loop().time() + timeout_s
+    while needle not in transport.written and asyncio.get_running_loop().time() < deadline:
+        await asyncio.sleep(0.01)
+
+
+def test_a_content_length_past_the_cap_gets_413_before_the_body_is_read():
+    async def go():
+        cls = http.bounded_protocol(4096, 5.0, 16, max_body_bytes=1024, body_timeout_s=5.0)
+        proto, transport = connect_app(cls, echo_length_app, ServerState())
+        proto.data_received(b"POST /ego HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\nContent-Length: 67108864\r\n\r\n")
+        assert transport.written.startswith(b"HTTP/1.1 413") and transport.closed
+        proto.data_received(b"x" * 65536)  # what the client goes on sending is not read, nor answered again
+        await asyncio.sleep(0.05)
+        assert transport.written.count(b"HTTP/1.1") == 1
+
+    run(go())
+
+
+def test_a_body_within_the_cap_reaches_the_app():
+    async def go():
+        cls = http.bounded_protocol(4096, 5.0, 16, max_body_bytes=1024, body_timeout_s=5.0)
+        proto, transport = connect_app(cls, echo_length_app, ServerState())
+        proto.data_received(b"POST /ego HTTP/1.1\r\nHost: x\r\nContent-Length: 1000\r\n\r\n" + b"x" * 1000)
+        await written(transport, b"1000")
+        assert transport.written.startswith(b"HTTP/1.1 200") and transport.written.endswith(b"1000")
+
+    run(go())
+
+
+def test_a_chunked_body_is_cut_at_the_cap_with_413():
+    async def go():
+        cls = http.bounded_protocol(4096, 5.0, 16, max_body_bytes=1024, body_timeout_s=5.0)
+        proto, transport = connect_app(cls, echo_length_app, ServerState())
+        proto.data_received(b"POST /ego HTTP/1.1\r\nHost: x\r\nTransfer-Encoding: chunked\r\n\r\n")
+        for _ in range(3):
+            proto.data_received(b"200\r\n" + b"x" * 512 + b"\r\n")
+        await asyncio.sleep(0.05)
+        assert transport.written.startswith(b"HTTP/1.1 413") and transport.closed
+        assert transport.written.count(b"HTTP/1.1") == 1  # the app, told of the disconnect, answers nothing after it
+
+    run(go())
+
+
+def test_a_body_not_complete_by_its_deadline_closes_the_connection():
+    async def go():
+        state = ServerState()
+        cls = http.bounded_protocol(4096, 5.0, 16, max_body_bytes=1024, body_timeout_s=0.05)
+        proto, transport = connect_app(cls, echo_length_app, state)
+        proto.data_received(b"POST /ego HTTP/1.1\r\nHost: x\r\nContent-Length: 100\r\n\r\n" + b"x" * 10)
+        await asyncio.sleep(0.2)
+        assert transport.closed and transport.written == b""
+
+    run(go())
+
+
+def test_a_body_complete_in_time_disarms_its_deadline():
+    async def go():
+        cls = http.bounded_protocol(4096, 5.0, 16, max_body_bytes=1024, body_timeout_s=0.05)
+        proto, transport = connect_app(cls, echo_length_app, ServerState())
+        proto.data_received(b"POST /ego HTTP/1.1\r\nHost: x\r\nContent-Length: 3\r\n\r\nabc")
+        await written(transport, b"\r\n\r\n3")
+        await asyncio.sleep(0.15)  # past the body's deadline: the answered keep-alive connection stays open
+        assert transport.written.endswith(b"\r\n\r\n3") and not transport.closed
+
+    run(go())

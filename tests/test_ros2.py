@@ -1,7 +1,9 @@
 """ROS 2 over DDS: the messages' CDR against rosbags' own, a subscriber in another process, a heading over DDS.
 
-Everything runs on the loopback interface (a CYCLONEDDS_URI of this module's own) in a DDS domain of this test
-run's own. What is not tested here: a ROS 2 node itself (rclpy, rmw_cyclonedds): there is no ROS installation.
+Everything runs in a DDS domain of this test run's own, the service on its default configuration (the loopback
+interface only: CYCLONEDDS_URI is cleared for this module) and the subscribers in other processes with the same
+loopback configuration in their CYCLONEDDS_URI. What is not tested here: a ROS 2 node itself (rclpy,
+rmw_cyclonedds): there is no ROS installation.
 """
 
 from __future__ import annotations
@@ -10,9 +12,11 @@ import dataclasses
 import json
 import math
 import os
+import socket
 import subprocess
 import sys
 import time
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import cv2
@@ -25,27 +29,44 @@ from appliance.config import PrivacyConfig, PrivacySector, Ros2Config
 from appliance.places.ground import Ground
 from appliance.rotation import camera_to_ros, matrix_to_ypr, ros_to_camera, rotation_angle_deg, ypr_to_matrix
 from appliance.service import ros2_msgs as m
-from appliance.service.ros2 import Ros2Bridge, dds_topic, from_stamp, to_stamp
+from appliance.service.heading import ExternalHeading
+from appliance.service.ros2 import LOOPBACK_CONFIG, Ros2Bridge, dds_network, dds_settings, dds_topic, from_stamp, to_stamp
 
 ROOT = Path(__file__).resolve().parents[1]
 MSG_DIR = ROOT / "ros2" / "appliance_msgs" / "msg"
 LISTENER = ROOT / "tools" / "ros2_listen.py"
 #: a DDS domain unlikely to be anyone else's: 100..199 by process
 DOMAIN = 100 + os.getpid() % 100
-LOOPBACK = '<CycloneDDS><Domain><General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces></General></Domain></CycloneDDS>'
 
 
 @pytest.fixture(scope="module", autouse=True)
-def loopback_only(tmp_path_factory):
-    path = tmp_path_factory.mktemp("dds") / "cyclonedds.xml"
-    path.write_text(LOOPBACK, encoding="utf-8")
-    old = os.environ.get("CYCLONEDDS_URI")
-    os.environ["CYCLONEDDS_URI"] = path.as_uri()
-    yield path.as_uri()
-    if old is None:
-        os.environ.pop("CYCLONEDDS_URI", None)
-    else:
+def service_on_its_default():
+    """No CYCLONEDDS_URI in this process: the service chooses its own configuration (ros2.network)."""
+    old = os.environ.pop("CYCLONEDDS_URI", None)
+    yield
+    if old is not None:
         os.environ["CYCLONEDDS_URI"] = old
+
+
+def lan_address() -> str | None:
+    """This host's address on the interface its default route leaves by (no packet is sent); None: no such route."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.connect(("192.0.2.1", 9))
+        except OSError:
+            return None
+        address = s.getsockname()[0]
+    return None if address.startswith("127.") else address
+
+
+def lan_config(address: str) -> str:
+    """A participant on the LAN interface (multicast discovery, as Cyclone's default) that also sends its discovery to
+    this host's LAN address: one trying hard to find the appliance."""
+    return (
+        f'<CycloneDDS><Domain id="any"><General><Interfaces><NetworkInterface address="{address}"/></Interfaces></General>'
+        f'<Discovery><ParticipantIndex>auto</ParticipantIndex><Peers><Peer address="{address}"/></Peers></Discovery>'
+        "</Domain></CycloneDDS>"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -275,27 +296,39 @@ def test_a_full_queue_drops_the_oldest_and_counts():
 
 
 # -- (b) a subscriber in another process --------------------------------------------------------------------------------
-def listener(topics, seconds=20.0, count=0):
+def listener(topics, seconds=20.0, count=0, dds=LOOPBACK_CONFIG):
+    """tools/ros2_listen.py in a process of its own, with ``dds`` as its Cyclone DDS configuration (CYCLONEDDS_URI)."""
     cmd = [sys.executable, str(LISTENER), "--domain", str(DOMAIN), "--seconds", str(seconds), "--count", str(count)]
     for t in topics:
         cmd += ["--topic", t]
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]), "CYCLONEDDS_URI": dds}
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     assert json.loads(proc.stdout.readline()) == {"ready": True}, proc.stderr.read()
     return proc
 
 
 def test_a_second_process_receives_the_tracks_while_the_service_runs():
+    """The service on its default (loopback only); a subscriber on loopback gets every update, one on the LAN none."""
     ns = f"/appliance_test_{os.getpid()}"
-    proc = listener([f"rt{ns}/tracks", f"rt{ns}/image/compressed", f"rt{ns}/camera_orientation"], seconds=30.0, count=400)
+    topics = [f"rt{ns}/tracks", f"rt{ns}/image/compressed", f"rt{ns}/camera_orientation"]
+    proc = listener(topics, seconds=30.0, count=400)
+    lan = lan_address()
+    outsider = listener([f"rt{ns}/tracks"], seconds=8.0, dds=lan_config(lan)) if lan else None
     cfg = fast_config(ros2={"enabled": True, "domain_id": DOMAIN, "namespace": ns, "image_hz": 5.0})
+    assert cfg.ros2.network == "loopback" and cfg.ros2.dds_config == ""
     svc = fast_service(cfg)
     svc.start()
     try:
         out, err = proc.communicate(timeout=40)
+        outside = outsider.communicate(timeout=30) if outsider else None
         st = svc.stats().as_dict()
     finally:
         svc.stop()
+    if outside is not None:
+        # the whole while the service published: nothing reached a participant on the LAN interface
+        got = [json.loads(line) for line in outside[0].splitlines()]
+        assert got[-1]["done"] and got[-1]["received"] == 0, (lan, outside[1])
+    assert st["ros2_network"] == "loopback"
     lines = [json.loads(line) for line in out.splitlines()]
     assert lines[-1]["done"], err
     tracks = [x for x in lines if x.get("topic", "").endswith("/tracks")]
@@ -311,6 +344,29 @@ def test_a_second_process_receives_the_tracks_while_the_service_runs():
     assert any(x["tracks"] > 0 for x in tracks)  # the synthetic scene's walkers
     assert images[0]["format"] == "jpeg" and images[0]["bytes"] > 1000
     assert st["ros2_state"] == "running" and st["ros2_tracks_sent"] >= len(tracks) and st["ros2_images_sent"] >= len(images)
+
+
+def test_opened_to_the_lan_by_its_own_dds_config_the_same_participant_on_the_lan_receives_the_tracks(tmp_path):
+    """The other side of the test above: that LAN participant does find a service on the LAN interface (given by
+    ros2.dds_config, which wins over ros2.network and CYCLONEDDS_URI)."""
+    lan = lan_address()
+    if lan is None:
+        pytest.skip("no interface besides loopback")
+    own = tmp_path / "cyclonedds.xml"
+    own.write_text(lan_config(lan), encoding="utf-8")
+    ns = f"/appliance_lan_{os.getpid()}"
+    proc = listener([f"rt{ns}/tracks"], seconds=20.0, count=20, dds=lan_config(lan))
+    ros2 = {"enabled": True, "domain_id": DOMAIN, "namespace": ns, "image_hz": 0.0, "dds_config": str(own)}
+    svc = fast_service(fast_config(ros2=ros2))
+    svc.start()
+    try:
+        out, err = proc.communicate(timeout=30)
+        st = svc.stats().as_dict()
+    finally:
+        svc.stop()
+    lines = [json.loads(line) for line in out.splitlines()]
+    assert lines[-1]["done"] and lines[-1]["received"] >= 20, err
+    assert st["ros2_network"] == "dds_config" and st["ros2_state"] == "running"
 
 
 # -- (c) a heading over DDS --------------------------------------------------------------------------------------------------
@@ -382,6 +438,83 @@ def test_an_imu_heading_and_bad_ones(monkeypatch):
 
     bridge._on_heading(Reader())
     assert bridge.headings_refused == 2 and bridge.headings_received == 2 and "heading refused" in bridge.error
+
+
+def test_a_heading_over_ros2_that_jumps_is_refused_and_counted_as_post_ego_does():
+    heading = ExternalHeading(max_age_s=0.5, max_rate_deg_s=720.0)
+    bridge = Ros2Bridge(Ros2Config(enabled=True, heading_topic="/odom"), PrivacyConfig(), heading)
+    bridge._msgs = m
+    now = time.time()
+
+    def odom(t, yaw_left_deg):
+        pose = m.Pose(m.Point(1.0, 2.0, 0.0), m.Quaternion(*quat_z(yaw_left_deg)))
+        return m.Odometry(m.Header(m.Time(*to_stamp(t)), "odom"), "base_link", m.PoseWithCovariance(pose))
+
+    class Reader:
+        def __init__(self, msgs):
+            self.msgs = msgs
+
+        def take(self, N):
+            return self.msgs
+
+    # 10 deg in 50 ms (200 deg/s), then 170 deg in 10 ms: the second refused; then 20 deg in 0.1 s from the first
+    bridge._on_heading(Reader([odom(now - 0.3, 0.0), odom(now - 0.25, 10.0), odom(now - 0.24, 180.0), odom(now - 0.15, 30.0)]))
+    assert bridge.headings_received == 3 and bridge.headings_refused == 1 and heading.refused_jumps == 1
+    assert "max_rate_deg_s" in bridge.error and heading.latest.yaw_deg == pytest.approx(-30.0)
+    # a robot re-localised after more than ego.external_max_age_s: its new heading is taken as it is
+    bridge._on_heading(Reader([odom(now + 0.5, -150.0)]))
+    assert heading.latest.yaw_deg == pytest.approx(150.0) and heading.refused_jumps == 1 and bridge.headings_received == 4
+
+
+# -- where DDS is reachable ----------------------------------------------------------------------------------------------------
+def test_the_default_dds_configuration_names_only_the_loopback_interface(tmp_path):
+    settings = dds_settings(Ros2Config(), environ={})
+    assert (settings.network, settings.xml) == ("loopback", LOOPBACK_CONFIG)
+    domain = ET.fromstring(settings.xml).find("Domain")
+    assert [dict(e.attrib) for e in domain.iter("NetworkInterface")] == [{"address": "127.0.0.1"}]
+    assert [e.get("address") for e in domain.iter("Peer")] == ["127.0.0.1"]
+    assert domain.get("id") == "any"  # whatever ros2.domain_id is
+    # the environment's configuration, then ros2.dds_config, override the choice; "lan" is Cyclone's own default
+    assert dds_settings(Ros2Config(), environ={"CYCLONEDDS_URI": "file:///etc/dds.xml"}).xml is None
+    assert dds_network(Ros2Config(), environ={"CYCLONEDDS_URI": "file:///etc/dds.xml"}) == "CYCLONEDDS_URI"
+    assert dds_settings(Ros2Config(), environ={"CYCLONEDDS_URI": " "}).network == "loopback"
+    lan = dds_settings(Ros2Config(network="lan"), environ={})
+    assert (lan.network, lan.xml) == ("lan", None)
+    own = tmp_path / "cyclonedds.xml"
+    own.write_text(
+        '<CycloneDDS><Domain><General><Interfaces><NetworkInterface name="wlan0"/></Interfaces></General></Domain><!-- é --></CycloneDDS>'
+    )
+    mine = dds_settings(Ros2Config(network="lan", dds_config=str(own)), environ={"CYCLONEDDS_URI": "file:///etc/dds.xml"})
+    assert mine.network == "dds_config" and 'name="wlan0"' in mine.xml and "&#233;" in mine.xml
+    with pytest.raises(ValueError, match="'loopback' or 'lan'"):
+        Ros2Config(network="wifi")
+
+
+def test_a_dds_configuration_that_cannot_be_applied_stops_only_ros2(tmp_path):
+    missing = Ros2Bridge(Ros2Config(enabled=True, domain_id=DOMAIN, dds_config=str(tmp_path / "nope.xml")), PrivacyConfig())
+    missing.start()
+    assert missing.stats().state == "failed" and "nope.xml" in missing.error and missing.stats().network == "dds_config"
+    # one Cyclone DDS refuses (here DDS Security, which the bundled library is built without, or its files missing)
+    secure = tmp_path / "secure.xml"
+    secure.write_text(
+        '<CycloneDDS><Domain id="any"><Security><Authentication><IdentityCA>file:ca.pem</IdentityCA>'
+        "<IdentityCertificate>file:me.pem</IdentityCertificate><PrivateKey>file:me.key</PrivateKey></Authentication>"
+        "</Security></Domain></CycloneDDS>"
+    )
+    refused = Ros2Bridge(Ros2Config(enabled=True, domain_id=DOMAIN, dds_config=str(secure)), PrivacyConfig())
+    refused.start()
+    assert refused.state == "failed" and "secure.xml" in refused.error and refused._participant is None
+    from cyclonedds.domain import DomainParticipant
+
+    # a domain already open in this process keeps its own configuration: refused, not joined on it
+    other = 200 + os.getpid() % 30
+    held = DomainParticipant(other)
+    try:
+        bridge = Ros2Bridge(Ros2Config(enabled=True, domain_id=other), PrivacyConfig())
+        bridge.start()
+        assert bridge.state == "failed" and "already open" in bridge.error and bridge._participant is None
+    finally:
+        del held
 
 
 # -- (d) off, and a broken DDS -------------------------------------------------------------------------------------------------

@@ -72,6 +72,57 @@ def test_a_websocket_from_another_origin_is_refused():
         assert c.get("/stats").json()["ws_refused"] == 1
 
 
+def test_a_post_from_another_origin_is_refused_and_changes_nothing():
+    """Any page the operator opens could POST /ego with fetch(); the token is off by default."""
+    svc = fast_service(fast_config(server={"allowed_origins": ["http://dashboard.lan:3000"]}))
+    with TestClient(create_app(svc)) as c:
+        for origin in ("http://evil.example", "null", "http://testserver.evil.example"):
+            r = c.post("/ego", json={"yaw": 180.0}, headers={"Origin": origin})
+            assert r.status_code == 403 and "another origin" in r.json()["detail"], origin
+        assert svc.heading.latest is None and svc.heading.pushed == 0
+        assert c.get("/stats").json()["http_refused_origin"] == 3
+        for headers in (
+            {},
+            {"Origin": "http://testserver"},
+            {"Origin": "http://dashboard.lan:3000"},
+        ):  # a robot, the API's own page, an allowed one
+            assert c.post("/ego", json={"yaw": 10.0}, headers=headers).status_code == 200, headers
+        assert svc.heading.pushed == 3
+        assert c.get("/tracks", headers={"Origin": "http://evil.example"}).status_code == 200  # reading is the token's business
+
+
+def test_a_json_body_without_a_json_content_type_is_refused():
+    """A browser sends text/plain (or no type) cross-origin without a preflight: such a body is never parsed."""
+    svc = fast_service()
+    with TestClient(create_app(svc)) as c:
+        for headers in ({"Content-Type": "text/plain"}, {}):
+            r = c.post("/ego", content=b'{"yaw": 180.0}', headers=headers)
+            assert r.status_code == 422, (headers, r.status_code)
+        assert svc.heading.pushed == 0
+        assert c.post("/ego", content=b'{"yaw": 1.0}', headers={"Content-Type": "application/json"}).status_code == 200
+
+
+def test_a_password_in_the_source_uri_is_never_shown(caplog):
+    """/config, /health, /stats and the log name the camera's URI with its password as ***."""
+    from appliance.service.capture import SourceOpener
+
+    uri = "http://viewer:s3cret@127.0.0.1:9/live.mjpg"  # nothing listens: the capture thread retries and logs why
+    cfg = fast_config(source={"uri": uri, "reconnect_initial_s": 0.05, "reconnect_max_s": 0.2})
+    svc = fast_service(cfg, factory=SourceOpener.from_config(cfg))
+    handler_filter = RedactTokens()
+    caplog.handler.addFilter(handler_filter)  # what logs.install puts on the daemon's handlers
+    try:
+        with caplog.at_level(logging.INFO), TestClient(create_app(svc)) as c:
+            assert wait_for(lambda: svc.capture.reconnects >= 2, timeout=20)
+            shown = [c.get(path).text for path in ("/config", "/health", "/stats")]
+            logging.getLogger("appliance.test").warning("opening %s failed", uri)
+    finally:
+        caplog.handler.removeFilter(handler_filter)
+    assert all("viewer:***@127.0.0.1:9" in text for text in shown[:2])
+    text = "\n".join(shown) + "\n".join(caplog.messages)
+    assert "s3cret" not in text and "viewer:***@" in "\n".join(caplog.messages)
+
+
 def test_a_binary_frame_is_closed_with_1003():
     svc = fast_service()
     with TestClient(create_app(svc)) as c, c.websocket_connect("/ws/tracks") as ws:
@@ -177,7 +228,16 @@ def bounded_server():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cfg = fast_config(server={"port": port, "max_header_bytes": 4096, "header_timeout_s": 0.5, "limit_concurrency": 16})
+    cfg = fast_config(
+        server={
+            "port": port,
+            "max_header_bytes": 4096,
+            "header_timeout_s": 0.5,
+            "body_timeout_s": 0.5,
+            "max_body_bytes": 65536,
+            "limit_concurrency": 16,
+        }
+    )
     svc = fast_service(cfg)
     server = uvicorn.Server(uvicorn_config(create_app(svc), cfg, "warning"))
     thread = threading.Thread(target=server.run, daemon=True)
@@ -233,6 +293,68 @@ def test_connections_beyond_the_cap_are_closed_at_once(bounded_server):
             s.close()
     time.sleep(0.6)  # the header deadline frees the rest
     assert _request(bounded_server, b"GET /health HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n").startswith(b"HTTP/1.1 200")
+
+
+def _rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+HEALTH = b"GET /health HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n"
+
+
+def test_half_sent_bodies_are_cut_off_at_the_body_deadline(bounded_server):
+    """20 POSTs that never finish their body, against a cap of 16: /health answers again once the deadline cuts them."""
+    held = []
+    try:
+        for _ in range(20):
+            s = socket.create_connection(("127.0.0.1", bounded_server), timeout=5)
+            s.sendall(b"POST /ego HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{")
+            held.append(s)
+        closed, answers = 0, []
+        for s in held:  # each is closed by the server: past the cap at once (with 503), the rest at the body's deadline
+            answer = b""
+            try:
+                while chunk := s.recv(4096):
+                    answer += chunk
+                closed += 1
+            except ConnectionResetError:
+                closed += 1
+            except TimeoutError:
+                pass
+            if answer:
+                answers.append(answer[:12])
+        assert closed == 20 and all(a == b"HTTP/1.1 503" for a in answers), answers
+        assert _request(bounded_server, HEALTH).startswith(b"HTTP/1.1 200")
+    finally:
+        for s in held:
+            s.close()
+
+
+def test_a_body_past_the_cap_gets_413_unread(bounded_server):
+    """A 64 MiB POST /ego: refused on its Content-Length, nothing of it kept."""
+    before = _rss_bytes()
+    chunk = b"x" * (1 << 20)
+    with socket.create_connection(("127.0.0.1", bounded_server), timeout=5) as s:
+        s.sendall(b"POST /ego HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: %d\r\n\r\n" % (64 << 20))
+        sent = 0
+        try:
+            while sent < 64:
+                s.sendall(chunk)
+                sent += 1
+        except (BrokenPipeError, ConnectionResetError):
+            pass
+        try:
+            answer = s.recv(200)
+        except ConnectionResetError:  # the reset of the unread body can overtake the answer: ask again, small
+            answer = b""
+    if not answer:
+        with socket.create_connection(("127.0.0.1", bounded_server), timeout=5) as s:
+            s.sendall(b"POST /ego HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: %d\r\n\r\n" % (64 << 20))
+            answer = s.recv(200)
+    assert answer.startswith(b"HTTP/1.1 413"), answer
+    assert _rss_bytes() - before < 16 << 20  # the server shares this process: its memory stayed flat
+    assert _request(bounded_server, HEALTH).startswith(b"HTTP/1.1 200")
 
 
 def test_the_unit_passes_a_security_review():

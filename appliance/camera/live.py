@@ -12,6 +12,7 @@ import numpy as np
 
 from ..errors import SourceError
 from .frames import Frame
+from .uris import mask_credentials, split_credentials
 
 log = logging.getLogger(__name__)
 
@@ -103,10 +104,11 @@ class MjpegHttpSource:
     """
 
     def __init__(self, url: str, timeout: float = 10.0, max_part: int = 16 * 2**20):
+        import base64
         import urllib.request
 
-        self.url = url
-        self.path = url
+        self.url = mask_credentials(url)  # what messages name: never the password
+        self.path = self.url
         self.skipped = 0
         self.fps = 0.0
         self.max_part = max_part
@@ -119,15 +121,18 @@ class MjpegHttpSource:
                 method="POST",
             )
         else:
-            req = urllib.request.Request(url)
+            plain, credentials = split_credentials(url)
+            req = urllib.request.Request(plain)
+            if credentials is not None:  # an IP camera's user:password@, sent as HTTP Basic
+                req.add_header("Authorization", "Basic " + base64.b64encode(":".join(credentials).encode()).decode("ascii"))
         try:
             self._resp = urllib.request.urlopen(req, timeout=timeout)
         except OSError as exc:
-            raise SourceError(f"MJPEG stream {url}: cannot connect ({exc})") from None
+            raise SourceError(mask_credentials(f"MJPEG stream {self.url}: cannot connect ({exc})")) from None
         ctype = self._resp.headers.get("Content-Type", "")
         if "multipart" not in ctype:
             self._resp.close()
-            raise SourceError(f"MJPEG stream {url}: not a multipart stream (Content-Type {ctype!r})")
+            raise SourceError(f"MJPEG stream {self.url}: not a multipart stream (Content-Type {ctype!r})")
         self.boundary = ctype.split("boundary=", 1)[1].strip().strip('"') if "boundary=" in ctype else None
 
     def close(self) -> None:

@@ -117,3 +117,5 @@ class McapSource:
                 index += 1
         if index == 0 and self.skipped:
             raise SourceError(f"recording {self.path}: none of its {self.skipped} pictures could be decoded")
+        if index == 0:
+            raise SourceError(f"recording {self.path}: its {IMAGE_TOPIC} channel holds no picture")

@@ -21,6 +21,7 @@ from .frames import FrameSource
 from .mount import MountedSource
 from .profiles import Profile, load_profile
 from .stitch import StitchedSource, parse_size
+from .uris import mask_credentials
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +41,8 @@ def resolve_uri(uri: str | os.PathLike | None) -> str:
 
 
 def describe_source(uri: str) -> str:
-    return "built-in synthetic scene" if uri == SYNTHETIC else uri
+    """What /health, /stats and the log call the source: its URI with any password masked."""
+    return "built-in synthetic scene" if uri == SYNTHETIC else mask_credentials(uri)
 
 
 def open_raw(uri: str, paced: bool = False, synthetic_frames: int | None = None) -> FrameSource:

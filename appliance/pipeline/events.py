@@ -1,4 +1,4 @@
-"""Track events for clients: a track is new, crossed the seam, or is lost; each said once."""
+"""Track events for clients: a track is new, crossed the seam, or is lost; each said once (``appliance.event_types``)."""
 
 from __future__ import annotations
 

@@ -22,8 +22,9 @@ from ..camera.mount import mount_matrix
 from ..camera.profiles import Profile, load_profile
 from ..camera.sources import open_source, resolve_uri
 from ..camera.stitch import parse_size
+from ..camera.uris import mask_credentials
 from ..config import ApplianceConfig
-from ..errors import ApplianceError
+from ..errors import ApplianceError, SourceError
 from .rates import RateMeter
 
 log = logging.getLogger(__name__)
@@ -149,9 +150,12 @@ class CaptureThread(threading.Thread):
                 self.connected = True
                 self.source_fps = float(src.fps or 0.0)
                 self.last_error = ""
-                delay = self.backoff_initial
+                frames_before = self.frames
                 if self._read(src):
                     return
+                if self.frames == frames_before:  # started over at once, an empty file would spin a core
+                    raise SourceError("the source gave no frame (an empty file, folder or recording?)")
+                delay = self.backoff_initial  # only a source that gave frames resets the wait
                 if self.loop_files:
                     continue  # a file ended: start over at once
                 self.connected = False
@@ -159,9 +163,9 @@ class CaptureThread(threading.Thread):
                 log.info("source ended")
                 return
             except ApplianceError as exc:
-                self.last_error = str(exc)
+                self.last_error = mask_credentials(str(exc))
             except Exception as exc:  # a driver or decoder failure must not end the service
-                self.last_error = f"{type(exc).__name__}: {exc}"
+                self.last_error = mask_credentials(f"{type(exc).__name__}: {exc}")
                 log.exception("capture failed")
             finally:
                 if src is not None:

@@ -47,3 +47,18 @@ def resolve_mqtt_password(mqtt: MqttConfig, environ: Mapping[str, str] | None = 
     if creds and (Path(creds) / MQTT_CREDENTIAL_NAME).is_file():
         return _read(Path(creds) / MQTT_CREDENTIAL_NAME, "the systemd credential", "the MQTT password")
     return env.get("APPLIANCE_MQTT_PASSWORD") or mqtt.password
+
+
+#: the systemd credential with the MAVLink signing key (LoadCredential=mavlink_key:/etc/appliance/mavlink_key)
+MAVLINK_CREDENTIAL_NAME = "mavlink_key"
+
+
+def mavlink_key_path(signing_key_file: str, environ: Mapping[str, str] | None = None) -> str:
+    """``mavlink.signing_key_file``, else ``$CREDENTIALS_DIRECTORY/mavlink_key`` when there is one, else "" (no signing)."""
+    env = os.environ if environ is None else environ
+    if signing_key_file:
+        return signing_key_file
+    creds = env.get("CREDENTIALS_DIRECTORY")
+    if creds and (Path(creds) / MAVLINK_CREDENTIAL_NAME).is_file():
+        return str(Path(creds) / MAVLINK_CREDENTIAL_NAME)
+    return ""

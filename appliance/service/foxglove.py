@@ -6,6 +6,11 @@ thread :meth:`FoxgloveOutlet.offer` only decides whether the frame's picture is 
 ``image_hz``) and enqueues references; the outlet's thread masks the picture (privacy), encodes it and
 logs the frame's messages. A full queue drops its oldest frame, counted, so a slow client or disk never
 holds the loop up. The recording stops, its file closed and complete, at ``record.max_mb``.
+
+The SDK's server shows its listener neither a client's handshake nor its address, and cannot refuse or
+disconnect one; so it listens on a loopback port of the kernel's choosing and :class:`HandshakeGuard`, on
+``foxglove.host:port``, checks each handshake as the API checks its WebSocket (the Origin, the Host, the
+token) and the client cap, then relays the connection's bytes untouched.
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ from ..config import ApplianceConfig
 from ..pipeline import TrackedFrame
 from ..pipeline.recording import FoxgloveChannels, ImageRate, encode_picture, open_mcap
 from ..places.privacy import PrivacyMask, uncertainty_of
+from .access import allowed_host_names
+from .credentials import resolve_token
+from .foxglove_guard import STOP_GRACE_S, HandshakeGuard
 
 log = logging.getLogger(__name__)
 
@@ -46,9 +54,14 @@ class FoxgloveStats:
     clients: int | None  # the WebSocket server's (None for the recording)
     bytes: int | None  # the recording's file size (None for the server)
     error: str | None
+    connections: int | None = None  # the server's clients connected through the guard, subscribed or not
+    refused: dict[str, int] | None = None  # the server's clients refused at the handshake, by reason (REFUSALS)
 
     def as_dict(self, prefix: str) -> dict:
-        return {f"{prefix}_{k}": v for k, v in asdict(self).items()}
+        out = {f"{prefix}_{k}": v for k, v in asdict(self).items() if k != "refused"}
+        # flat, as the API's http_refused_<reason>: foxglove_refused_origin, ... (none for the recording)
+        out.update({f"{prefix}_refused_{reason}": n for reason, n in (self.refused or {}).items()})
+        return out
 
 
 @dataclass
@@ -91,6 +104,8 @@ class FoxgloveOutlet:
         self.sink: object | None = None
         #: the WebSocket clients subscribed to a channel (the server's; None for the recording)
         self.subscribers: Subscribers | None = None
+        #: the handshake check in front of the server (the server's; None for the recording)
+        self.guard: HandshakeGuard | None = None
         self.channels: FoxgloveChannels | None = None
         self.dropped = 0
         self.error: str | None = None
@@ -217,6 +232,8 @@ class FoxgloveOutlet:
             clients=clients,
             bytes=self._size() if self.name == "record" else None,
             error=self.error,
+            connections=self.guard.active if self.guard is not None else None,
+            refused=dict(self.guard.refused) if self.guard is not None else None,
         )
 
 
@@ -244,19 +261,68 @@ class Subscribers(ServerListener):
             return len(self._channels)
 
 
-def foxglove_server(cfg: ApplianceConfig, stats_fn: Callable[[], dict]) -> FoxgloveOutlet:
-    """[foxglove]: the SDK's WebSocket server on ``host:port`` with the channels and /stats."""
-    f = cfg.foxglove
+def foxglove_server(cfg: ApplianceConfig, stats_fn: Callable[[], dict], token: str | None = None) -> FoxgloveOutlet:
+    """[foxglove]: the SDK's WebSocket server behind :class:`HandshakeGuard` on ``host:port``, with the channels and
+    /stats. ``token``: the API's (None: resolved from ``server`` as the API resolves it)."""
+    f, server = cfg.foxglove, cfg.server
+    token = resolve_token(server) if token is None else token
     subscribers = Subscribers()
+    outlet: FoxgloveOutlet
 
     def open_sink(context):
         import foxglove
 
-        return foxglove.start_server(name="appliance", host=f.host, port=f.port, context=context, server_listener=subscribers)
+        guard = HandshakeGuard(
+            f.host,
+            f.port,
+            token=token,
+            allowed_origins=server.allowed_origins,
+            allowed_hosts=allowed_host_names(f.host, server.allowed_hosts),
+            max_clients=f.max_clients,
+        )  # binds the port first: one in use fails here, before the SDK starts
+        try:
+            sdk = foxglove.start_server(
+                name="appliance",
+                host="127.0.0.1",
+                port=0,
+                context=context,
+                server_listener=subscribers,
+                message_backlog_size=f.message_backlog,
+            )
+        except Exception:
+            guard.close()
+            raise
+        try:
+            guard.start(sdk.port)
+        except Exception:
+            sdk.stop()
+            raise
+        outlet.guard = guard
+        return _GuardedServer(sdk, guard)
 
     outlet = FoxgloveOutlet("server", open_sink, cfg, f.image_hz, f.jpeg_quality, stats_fn=stats_fn)
     outlet.subscribers = subscribers
     return outlet
+
+
+class _GuardedServer:
+    """The SDK's server and its guard, stopped together (the outlet's sink)."""
+
+    def __init__(self, sdk, guard: HandshakeGuard):
+        self.sdk, self.guard = sdk, guard
+
+    @property
+    def port(self) -> int:
+        return self.guard.port
+
+    def stop(self) -> None:
+        # the SDK first: it closes its clients' connections and the relays end with them. A client that reads
+        # nothing holds the SDK's close handshake up (about 30 s): after STOP_GRACE_S the guard cuts the relays.
+        stopping = threading.Thread(target=self.sdk.stop, name="foxglove-stop", daemon=True)
+        stopping.start()
+        stopping.join(STOP_GRACE_S)
+        self.guard.close()
+        stopping.join(5.0)
 
 
 def rotate_recordings(path: Path, keep: int) -> list[Path]:

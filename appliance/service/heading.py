@@ -2,20 +2,35 @@
 
 Pushed headings are kept on a timeline (``pipeline.attitude.AttitudeTimeline``, the one the
 MAVLink attitude uses): a frame gets the heading slerped at its capture time between the two
-pushed around it, or the newest held, while the newest is fresh."""
+pushed around it, or the newest held, while the newest is fresh.
+
+A push that turns away from the latest accepted heading faster than ``max_rate_deg_s`` (the full
+3D rotation angle between the two over their timestamps' difference) is refused and counted: a
+flipped sign, a wrapped angle or another robot's frame would otherwise turn every track at once.
+Once the latest accepted is more than ``max_age_s`` from the new one's timestamp the new one is
+taken as it is, a fresh anchor: a robot re-localised after a gap, or one whose heading really
+jumped, is followed again after at most that long."""
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..pipeline.attitude import AttitudeTimeline
-from ..rotation import ypr_to_matrix
+from ..rotation import rotation_angle_deg, ypr_to_matrix
 
 #: pushed headings kept for interpolation
 TIMELINE_SAMPLES = 64
+#: the shortest time a turn is taken over: two samples stamped (nearly) at once still have a finite rate, so a
+#: second heading 90 deg from the first at the same instant is refused while a few degrees of jitter are not
+MIN_DT_S = 0.01
+
+
+class HeadingJump(ValueError):
+    """A pushed heading that turns faster from the latest accepted than the limit allows; nothing was changed."""
 
 
 @dataclass(frozen=True)
@@ -29,26 +44,55 @@ class PushedHeading:
 
 
 class ExternalHeading:
-    """The latest pushed heading; ``fresh(now)`` gives its rotation matrix while it is at most ``max_age_s`` old."""
+    """The latest pushed heading; ``fresh(now)`` gives its rotation matrix while it is at most ``max_age_s`` old.
 
-    def __init__(self, max_age_s: float):
+    ``max_rate_deg_s``: a push turning faster than this from the latest accepted is refused (``HeadingJump``) and
+    counted in ``refused_jumps``; None or 0: no limit."""
+
+    def __init__(self, max_age_s: float, max_rate_deg_s: float | None = None):
         self.max_age_s = max_age_s
+        self.max_rate_deg_s = max_rate_deg_s
         self._lock = threading.Lock()
         self._latest: PushedHeading | None = None
+        self._latest_matrix: np.ndarray | None = None
         self.pushed = 0
+        self.refused_jumps = 0
         # held (not extrapolated) up to max_age_s beyond the pushed ones: a client pushes at its own rate, often slowly
         self._timeline = AttitudeTimeline(TIMELINE_SAMPLES, max_extrapolation_s=max_age_s, extrapolate=False)
 
     def push(
         self, yaw_deg: float, pitch_deg: float, roll_deg: float, timestamp: float, now: float, position: tuple[float, float] | None = None
     ) -> PushedHeading:
+        """Take a heading; a ValueError (``HeadingJump`` for a turn too fast) when it is refused, nothing changed."""
+        if not all(math.isfinite(v) for v in (yaw_deg, pitch_deg, roll_deg, timestamp)):
+            raise ValueError("yaw, pitch, roll and timestamp must be finite numbers")
         heading = PushedHeading(yaw_deg, pitch_deg, roll_deg, timestamp, now, position)
+        matrix = ypr_to_matrix(yaw_deg, pitch_deg, roll_deg)
         with self._lock:
+            self._check_rate(matrix, timestamp)
             if self._latest is None or timestamp >= self._latest.timestamp:  # an older sample arriving late changes nothing
                 self._latest = heading
-            self._timeline.add(timestamp, ypr_to_matrix(yaw_deg, pitch_deg, roll_deg))
+                self._latest_matrix = matrix
+            self._timeline.add(timestamp, matrix)
             self.pushed += 1
         return heading
+
+    def _check_rate(self, matrix: np.ndarray, timestamp: float) -> None:
+        latest, before = self._latest, self._latest_matrix
+        if not self.max_rate_deg_s or latest is None or before is None:
+            return
+        dt = abs(timestamp - latest.timestamp)
+        if dt > self.max_age_s:
+            return  # the latest accepted is stale beside this one: a new anchor
+        angle = rotation_angle_deg(before.T @ matrix)
+        rate = angle / max(dt, MIN_DT_S)
+        if rate > self.max_rate_deg_s:
+            self.refused_jumps += 1
+            raise HeadingJump(
+                f"a turn of {angle:.1f} deg in {dt * 1e3:.0f} ms from the latest accepted heading ({rate:.0f} deg/s) is "
+                f"faster than ego.max_rate_deg_s ({self.max_rate_deg_s:g}); refused (taken as a new heading once the "
+                f"latest accepted is more than {self.max_age_s:g} s older)"
+            )
 
     @property
     def latest(self) -> PushedHeading | None:

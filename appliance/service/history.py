@@ -28,11 +28,11 @@ from pathlib import Path
 
 from .. import __version__
 from ..errors import ApplianceError
+from ..event_types import EVENT_TYPES
 from ..pipeline import TrackSnapshot
 
 log = logging.getLogger(__name__)
 
-EVENT_TYPES = ("new", "lost", "crossed_seam", "zone_enter", "zone_leave", "loiter", "tripwire")
 #: the most rows one page returns
 MAX_LIMIT = 1000
 #: events kept in memory while the database cannot be written; the oldest go first
@@ -112,15 +112,14 @@ def parse_when(text: str, now: float | None = None) -> float:
     """A point in time as unix seconds: ``1765650000.5``, an ISO 8601 date or time (UTC unless it says), or an age: ``90s``, ``15m``, ``2h``, ``7d`` ago."""
     value = text.strip()
     now = time.time() if now is None else now
-    try:
-        return float(value)
-    except ValueError:
-        pass
-    if len(value) > 1 and value[-1] in _UNITS:
-        try:
-            return now - float(value[:-1]) * _UNITS[value[-1]]
-        except ValueError:
-            pass
+    seconds = _number(value)
+    if seconds is None and len(value) > 1 and value[-1] in _UNITS:
+        age = _number(value[:-1])
+        seconds = None if age is None else now - age * _UNITS[value[-1]]
+    if seconds is not None:
+        if not math.isfinite(seconds):  # nan, inf, 1e400: no row has such a time
+            raise ValueError(f"{text!r} is not a finite time")
+        return seconds
     try:
         when = datetime.fromisoformat(value)
     except ValueError:
@@ -130,6 +129,13 @@ def parse_when(text: str, now: float | None = None) -> float:
     if when.tzinfo is None:
         when = when.replace(tzinfo=timezone.utc)
     return when.timestamp()
+
+
+def _number(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
 
 
 def _mask(bins: Sequence[int]) -> int:

@@ -1,4 +1,4 @@
-"""uvicorn's HTTP protocol with bounds: header size, a deadline for the headers, a cap on open connections.
+"""uvicorn's HTTP protocol with bounds: header and body size, deadlines for both, a cap on open connections.
 
 uvicorn's httptools protocol keeps every header a client sends and waits for
 them as long as the client likes; a flood of huge or trickled headers then costs
@@ -7,7 +7,11 @@ passes ``max_header_bytes`` gets 431 and the connection is closed, one whose hea
 are not complete within ``header_timeout_s`` is closed, and beyond ``max_connections``
 the oldest idle connection (no request in progress) is closed to make room, so
 descriptors stay free for the camera and a flood of idle sockets cannot lock out
-a client that sends its request.
+a client that sends its request. A body gets the same two bounds: a ``Content-Length``
+over ``max_body_bytes`` is answered 413 before a byte of it is read, a chunked body is
+cut with 413 where it passes the cap, and a body not complete within ``body_timeout_s``
+of its headers closes the connection (a half-sent body holds a slot that counts against
+``limit_concurrency`` for as long as the client likes).
 
 The bounds subclass uvicorn's ``httptools_impl.HttpToolsProtocol``, which is not
 public API. This module is the one place that names it; ``PROTOCOL_HOOKS`` and
@@ -112,6 +116,8 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
     max_header_bytes: int
     header_timeout_s: float
     max_connections: int
+    max_body_bytes: int
+    body_timeout_s: float
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -120,6 +126,9 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
         self._busy = False  # a request is being answered
         self._deadline: asyncio.TimerHandle | None = None
         self._opened_at = 0.0
+        self._declared_length: int | None = None  # the request's Content-Length
+        self._chunked = False
+        self._body_bytes = 0
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         super().connection_made(transport)
@@ -142,9 +151,9 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
             return
         super().data_received(data)
 
-    def _arm(self) -> None:
+    def _arm(self, timeout_s: float | None = None) -> None:
         self._disarm()
-        self._deadline = self.loop.call_later(self.header_timeout_s, self._too_slow)
+        self._deadline = self.loop.call_later(self.header_timeout_s if timeout_s is None else timeout_s, self._too_slow)
 
     def _disarm(self) -> None:
         if self._deadline is not None:
@@ -157,20 +166,29 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
             self._refused = True
             self.transport.close()
 
+    def _refuse(self, status_line: bytes, answer: bool = True) -> None:
+        """Answer ``status_line`` with no body (unless ``answer`` is false) and close: what follows is not read."""
+        if self._refused:
+            return
+        self._refused = True
+        self._disarm()
+        if answer:
+            self.transport.write(b"HTTP/1.1 " + status_line + b"\r\ncontent-length: 0\r\nconnection: close\r\n\r\n")
+        self.transport.close()
+
     def _count(self, n: int) -> bool:
         self._header_bytes += n
         if self._header_bytes <= self.max_header_bytes:
             return True
-        if not self._refused:
-            self._refused = True
-            self._disarm()
-            self.transport.write(b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\nconnection: close\r\n\r\n")
-            self.transport.close()
+        self._refuse(b"431 Request Header Fields Too Large")
         return False
 
     def on_message_begin(self) -> None:
         super().on_message_begin()
         self._header_bytes = 0
+        self._declared_length = None
+        self._chunked = False
+        self._body_bytes = 0
         if self._deadline is None:
             self._arm()
 
@@ -180,22 +198,40 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
 
     def on_header(self, name: bytes, value: bytes) -> None:
         if self._count(len(name) + len(value) + 4) and not self._refused:
+            lower = name.lower()
+            if lower == b"content-length" and value.strip().isdigit():  # httptools refuses a malformed one itself
+                self._declared_length = int(value)
+            elif lower == b"transfer-encoding" and b"chunked" in value.lower():
+                self._chunked = True
             super().on_header(name, value)
 
     def on_headers_complete(self) -> None:
         self._disarm()
         if self._refused:
             return
+        if self._declared_length is not None and self._declared_length > self.max_body_bytes:
+            self._refuse(b"413 Content Too Large")  # before the app sees it, and before any of the body is read
+            return
         self._busy = True
         super().on_headers_complete()
+        if self._chunked or (self._declared_length or 0) > 0:
+            self._arm(self.body_timeout_s)  # the body's deadline: on_message_complete disarms it
 
     # a refused request has no cycle to take its body or its end: uvicorn's would fail, and answer 400 after the 431
     def on_body(self, body: bytes) -> None:
-        if not self._refused:
-            super().on_body(body)
+        if self._refused:
+            return
+        self._body_bytes += len(body)
+        if self._body_bytes > self.max_body_bytes:  # a chunked body past the cap (a Content-Length one was refused above)
+            cycle = getattr(self, "cycle", None)
+            # the app has not answered yet (it waits for the body): 413; otherwise only the close
+            self._refuse(b"413 Content Too Large", answer=not getattr(cycle, "response_started", False))
+            return
+        super().on_body(body)
 
     def on_message_complete(self) -> None:
         if not self._refused:
+            self._disarm()
             super().on_message_complete()
 
     def on_response_complete(self) -> None:
@@ -204,11 +240,23 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
         # between requests the keep-alive timeout governs; the next request re-arms the deadline
 
 
-def bounded_protocol(max_header_bytes: int, header_timeout_s: float, max_connections: int) -> type[HttpToolsProtocol]:
+def bounded_protocol(
+    max_header_bytes: int,
+    header_timeout_s: float,
+    max_connections: int,
+    max_body_bytes: int = 65536,
+    body_timeout_s: float = 10.0,
+) -> type[HttpToolsProtocol]:
     """A ``BoundedHttpToolsProtocol`` with the given bounds (uvicorn takes the class as ``http=``).
 
     ApplianceError when the installed uvicorn's protocol lacks what the subclass relies on (:func:`check_protocol`).
     """
     check_protocol()
-    bounds = {"max_header_bytes": max_header_bytes, "header_timeout_s": header_timeout_s, "max_connections": max_connections}
+    bounds = {
+        "max_header_bytes": max_header_bytes,
+        "header_timeout_s": header_timeout_s,
+        "max_connections": max_connections,
+        "max_body_bytes": max_body_bytes,
+        "body_timeout_s": body_timeout_s,
+    }
     return type("BoundedHttpToolsProtocol", (BoundedHttpToolsProtocol,), bounds)

@@ -102,7 +102,7 @@ class Service:
         self.seams = SeamKeeper(cfg.stitch, self.capture, self._stop)
         self.metrics = ServiceMetrics(self)
         self._process = ProcessCollector(registry=None)
-        self.heading = ExternalHeading(cfg.ego.external_max_age_s)
+        self.heading = ExternalHeading(cfg.ego.external_max_age_s, cfg.ego.max_rate_deg_s)
         self.outlets = FanOut(cfg, lambda: self.stats().as_dict(), self.heading)
         self.published: Published | None = None
         self.started_at = time.monotonic()
@@ -368,6 +368,7 @@ class Service:
             frames_ego_unreliable=f.frames_ego_unreliable,
             external_heading_age_s=self.heading.age(time.time()),
             external_headings=self.heading.pushed,
+            external_heading_jumps_refused=self.heading.refused_jumps,
             attitude_source=self.attitude_source,
             view_boxes_dropped=dict(coverage.rejected) if coverage is not None else {},
             zoomed_views=coverage.zoomed if coverage is not None else 0,

@@ -4,7 +4,8 @@ Topics, under ``<prefix>/<device>/``:
 
 * ``tracks``: every update, the /tracks JSON (QoS ``tracks_qos``, 0 by default), only
   while connected: a position that could not be sent is stale by the next frame.
-* ``events``: new, lost and crossed_seam, each once, with an ``event_id`` unique across
+* ``events``: every track event (``appliance.event_types``: new, lost, crossed_seam
+  and the places' zone_enter, zone_leave, loiter, tripwire), each once, with an ``event_id`` unique across
   restarts (QoS ``events_qos``, 1 by default). Kept while the broker is away, at most
   ``max_pending_events`` (the oldest dropped and counted), and sent after reconnecting.
 * ``stats``: the /stats figures every ``stats_s`` seconds.

@@ -18,6 +18,12 @@ and the orientation's is ``ros2.world_frame_id``. Frames follow REP-103: x forwa
 the world alike; ``rotation.FLU_TO_CAMERA`` turns them into ``appliance.rotation``'s axes (x right, y up, z forward), so a
 robot turning left (ROS yaw +) is a camera turning left (the appliance's yaw -).
 
+Where DDS is reachable (``dds_settings``): ``ros2.dds_config`` (a Cyclone DDS XML file of the user's own), else the
+``CYCLONEDDS_URI`` environment variable (Cyclone's own way), else ``ros2.network``: ``loopback`` (the default,
+``LOOPBACK_CONFIG``) or ``lan`` (Cyclone's default interface). DDS authenticates no one: on the LAN any participant in
+the domain reads the tracks and pictures and can push a heading; the appliance does not set up DDS Security.
+The configuration goes to this process's ``Domain`` of ``domain_id``, never to the environment.
+
 ``offer`` (the loop's thread) only appends to a bounded deque, the oldest dropped and counted; the publisher thread
 masks and encodes the picture and writes. ``cyclonedds`` is imported in ``start``: a missing or broken DDS library
 stops only this outlet (``/stats``: ``ros2_state`` failed, ``ros2_error``), never the daemon.
@@ -28,9 +34,12 @@ from __future__ import annotations
 import collections
 import logging
 import math
+import os
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import cv2
@@ -48,6 +57,18 @@ log = logging.getLogger(__name__)
 MAX_FUTURE_S = 5.0
 #: keep-last depths: ROS 2's default profile and its sensor-data profile
 DEPTH, IMAGE_DEPTH = 10, 5
+
+#: Cyclone DDS on the loopback interface only (ros2.network "loopback"). Discovery is multicast on loopback where the
+#: kernel loops it back (a participant configured with just the loopback interface finds it) and unicast to
+#: 127.0.0.1 besides, at the well-known port of each participant index (ParticipantIndex auto), which finds a
+#: participant that has multicast off (as a localhost-only ROS 2 node); data goes by unicast. A participant on
+#: another interface is neither announced to nor answered: the locators announced are 127.0.0.1's.
+LOOPBACK_CONFIG = (
+    '<CycloneDDS><Domain id="any">'
+    '<General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces><AllowMulticast>spdp</AllowMulticast></General>'
+    '<Discovery><ParticipantIndex>auto</ParticipantIndex><Peers><Peer address="127.0.0.1"/></Peers></Discovery>'
+    "</Domain></CycloneDDS>"
+)
 
 
 # -- frames and stamps ----------------------------------------------------------------------------------------------
@@ -67,19 +88,59 @@ def dds_topic(namespace: str, name: str) -> str:
     return "rt/" + full.strip("/")
 
 
+# -- where DDS is reachable ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DdsSettings:
+    """How the bridge's DDS domain is configured."""
+
+    network: str  # /stats ros2_network: loopback, lan, dds_config, CYCLONEDDS_URI
+    xml: str | None  # the Cyclone DDS configuration given to the domain; None: Cyclone's own (CYCLONEDDS_URI, defaults)
+    description: str  # for the log
+
+
+def dds_network(cfg: Ros2Config, environ: Mapping[str, str] | None = None) -> str:
+    """Which configuration the bridge's domain gets: dds_config (ros2.dds_config), else CYCLONEDDS_URI (the
+    environment's), else ros2.network (loopback, lan). /stats shows it as ros2_network."""
+    env = os.environ if environ is None else environ
+    if cfg.dds_config:
+        return "dds_config"
+    if env.get("CYCLONEDDS_URI", "").strip():
+        return "CYCLONEDDS_URI"
+    return cfg.network
+
+
+def dds_settings(cfg: Ros2Config, environ: Mapping[str, str] | None = None) -> DdsSettings:
+    """The configuration the bridge's domain gets (``dds_network``), ros2.dds_config's file read."""
+    network = dds_network(cfg, environ)
+    if network == "dds_config":
+        path = Path(cfg.dds_config).expanduser()
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ValueError(f"ros2.dds_config {path}: {getattr(exc, 'strerror', None) or exc}") from None
+        # the configuration crosses into Cyclone as ASCII: anything else as XML character references
+        return DdsSettings(network, text.encode("ascii", "xmlcharrefreplace").decode("ascii"), f"ros2.dds_config {path}")
+    if network == "CYCLONEDDS_URI":
+        return DdsSettings(network, None, "the configuration in CYCLONEDDS_URI")
+    if network == "lan":
+        return DdsSettings(network, None, "Cyclone DDS's default interface (the LAN, no authentication)")
+    return DdsSettings(network, LOOPBACK_CONFIG, "the loopback interface only")
+
+
 # -- the figures --------------------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Ros2Stats:
     """The bridge's figures; /stats shows each as ``ros2_<name>``."""
 
     state: str  # starting, running, failed (off: the section is disabled)
+    network: str  # where DDS is reachable: loopback, lan, dds_config (ros2.dds_config), CYCLONEDDS_URI
     queue: int
     tracks_sent: int
     images_sent: int
     orientations_sent: int
     dropped: int  # updates dropped from a full queue, oldest first
     headings_received: int
-    headings_refused: int  # a zero or non-finite orientation, a stamp too far ahead
+    headings_refused: int  # a zero or non-finite orientation, a stamp too far ahead, a turn beyond ego.max_rate_deg_s
     error: str | None
 
     def as_dict(self) -> dict:
@@ -122,6 +183,9 @@ class Ros2Bridge:
         self.tracks_sent = self.images_sent = self.orientations_sent = 0
         self.dropped = self.headings_received = self.headings_refused = 0
         self._thread = threading.Thread(target=self._run, name="ros2", daemon=True)
+        self.network = dds_network(cfg)
+        self._where = self.network
+        self._domain: Any = None  # this process's domain with the chosen configuration; None: Cyclone's own
         self._participant: Any = None
         self._writers: dict[str, Any] = {}
         self._reader: Any = None
@@ -144,12 +208,14 @@ class Ros2Bridge:
             return
         self.state = "running"
         topics = ", ".join(self.topics.values())
-        log.info("ros2: publishing on domain %d: %s", self.cfg.domain_id, topics)
+        log.info("ros2: publishing on domain %d over %s: %s", self.cfg.domain_id, self._where, topics)
+        if self.network == "lan":
+            log.warning("ros2: DDS is open to the network with no authentication: anyone there reads the tracks and may push a heading")
         self._thread.start()
 
     def _open(self) -> None:
-        from cyclonedds.core import Listener, Policy, Qos
-        from cyclonedds.domain import DomainParticipant
+        from cyclonedds.core import DDSException, Listener, Policy, Qos
+        from cyclonedds.domain import Domain, DomainParticipant
         from cyclonedds.pub import DataWriter
         from cyclonedds.sub import DataReader
         from cyclonedds.topic import Topic
@@ -161,6 +227,18 @@ class Ros2Bridge:
         xcdr1 = Policy.DataRepresentation(use_cdrv0_representation=True)
         reliable = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(DEPTH), xcdr1)
         best_effort = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(IMAGE_DEPTH), xcdr1)
+        settings = dds_settings(self.cfg)
+        self.network, self._where = settings.network, settings.description
+        if settings.xml is not None:
+            try:
+                self._domain = Domain(self.cfg.domain_id, config=settings.xml)
+            except DDSException as exc:
+                # never fall back to another configuration: that could be the LAN
+                if exc.code == DDSException.DDS_RETCODE_PRECONDITION_NOT_MET:
+                    why = "the domain is already open in this process, with a configuration of its own"
+                else:
+                    why = f"Cyclone DDS refused the configuration (its log says why): {exc}"
+                raise RuntimeError(f"cannot open DDS domain {self.cfg.domain_id} with {settings.description}: {why}") from None
         dp = self._participant = DomainParticipant(self.cfg.domain_id)
         kinds = {
             "tracks": (ros2_msgs.PersonTrackArray, reliable),
@@ -185,6 +263,7 @@ class Ros2Bridge:
         self._reader = None
         self._writers.clear()
         self._participant = None  # the DDS entities are deleted with their last reference
+        self._domain = None  # and the domain after them (with anything else of this process still in it)
 
     # -- what the loop calls ---------------------------------------------------------------------
     def offer(
@@ -284,6 +363,7 @@ class Ros2Bridge:
             queue = len(self._queue)
         return Ros2Stats(
             self.state,
+            self.network,
             queue,
             self.tracks_sent,
             self.images_sent,

@@ -73,7 +73,7 @@ def uvicorn_config(app, cfg: ApplianceConfig, log_level: str) -> uvicorn.Config:
         host=s.host,
         port=s.port,
         log_level=log_level.lower(),
-        http=bounded_protocol(s.max_header_bytes, s.header_timeout_s, cap),
+        http=bounded_protocol(s.max_header_bytes, s.header_timeout_s, cap, s.max_body_bytes, s.body_timeout_s),
         # the websockets library's sans-I/O protocol: a third of the cost per message of uvicorn's older websockets
         # implementation (50 clients at 30 updates/s left GET /tracks 190 requests/s, now 496); it validates text
         # frames itself (invalid UTF-8 is closed with 1007; logs.quiet_client_errors keeps that to one line)

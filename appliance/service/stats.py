@@ -162,6 +162,7 @@ class ServiceStats:
     frames_ego_unreliable: int
     external_heading_age_s: float | None
     external_headings: int  # headings pushed so far
+    external_heading_jumps_refused: int  # pushed headings refused for turning faster than ego.max_rate_deg_s
     attitude_source: str | None  # the last frame's orientation from outside: mavlink, pushed, None (the image's)
     #: beyond the band (detection.coverage below / sphere): the views' boxes dropped so far, by rule (size, max_pitch,
     #: view_score: vision/plausibility.py; zoom: the second look, vision/verify.py); {} with "band"

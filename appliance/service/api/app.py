@@ -23,10 +23,11 @@ from starlette.routing import BaseRoute, Mount
 from ... import __version__
 from ...perspective import ViewRenderer
 from ...resources import static_dir
+from ..access import allowed_host_names
 from ..loop import Service
 from ..renders import RenderPool
 from . import ego, errors, history, live, places, status, tracks, views
-from .security import AccessGuard, HeadAsGet, allowed_host_names
+from .security import AccessGuard, HeadAsGet
 
 
 def create_app(service: Service, token: str = "", manage_service: bool = True, ready_at_startup: bool = True) -> FastAPI:
@@ -56,6 +57,8 @@ def create_app(service: Service, token: str = "", manage_service: bool = True, r
         version=__version__,
         lifespan=lifespan,
         docs_url="/docs" if server.docs else None,
+        # a JSON body needs a JSON Content-Type (FastAPI's default since 0.132, said here so that no default moves it)
+        strict_content_type=True,
         redoc_url="/redoc" if server.docs else None,
     )
     errors.install(app)
@@ -70,7 +73,14 @@ def create_app(service: Service, token: str = "", manage_service: bool = True, r
     app.state.view_renderer = ViewRenderer()
     app.state.stream_slots = views.StreamSlots(views_cfg.max_streams)
     # the last added runs first: HEAD becomes GET, then the host and the token are checked
-    app.add_middleware(AccessGuard, token=token, hosts=allowed_host_names(server.host, server.allowed_hosts))
+    app.state.http_refused = {}  # by reason: host, token, origin (the guard counts; /stats shows)
+    app.add_middleware(
+        AccessGuard,
+        token=token,
+        hosts=allowed_host_names(server.host, server.allowed_hosts),
+        allowed_origins=server.allowed_origins,
+        refused=app.state.http_refused,
+    )
     app.add_middleware(HeadAsGet)
     for area in (tracks, status, live, ego, views, history, places):
         app.include_router(area.router)

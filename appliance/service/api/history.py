@@ -7,10 +7,10 @@ pool, so a slow query never holds up the event loop and never takes the writer's
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query
 
+from ...event_types import EventType
 from ..history import HistoryError, HistoryStore, Page, parse_when
 from ..loop import Service
 from .deps import get_service
@@ -20,8 +20,10 @@ router = APIRouter(tags=["history"])
 
 SINCE = Query(None, description="unix seconds, an ISO 8601 time (UTC unless it says) or an age: 90s, 15m, 2h, 7d")
 UNTIL = Query(None, description="as since")
+#: SQLite's integers are 64-bit: a larger `after` would overflow the query (500); it is a 422 instead
+MAX_ROW_ID = 2**63 - 1
 LIMIT = Query(100, ge=1, le=1000, description="rows per page")
-AFTER = Query(None, ge=0, description="the `next` of the previous page")
+AFTER = Query(None, ge=0, le=MAX_ROW_ID, description="the `next` of the previous page")
 
 
 def _read(service: Service, query: Callable[[HistoryStore], Page]) -> Page:
@@ -44,11 +46,15 @@ def _when(value: str | None, name: str) -> float | None:
         raise HTTPException(422, f"{name}: {exc}") from None
 
 
-@router.get("/events", summary="Track events (new, lost, crossed_seam) from the history, oldest first", response_model=EventsPage)
+@router.get(
+    "/events",
+    summary="Track events (new, lost, crossed_seam, zone_enter, zone_leave, loiter, tripwire) from the history, oldest first",
+    response_model=EventsPage,
+)
 def get_events(
     since: str | None = SINCE,
     until: str | None = UNTIL,
-    type: Literal["new", "lost", "crossed_seam"] | None = None,
+    type: EventType | None = None,
     limit: int = LIMIT,
     after: int | None = AFTER,
     service: Service = Depends(get_service),

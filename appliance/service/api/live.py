@@ -8,8 +8,8 @@ from collections.abc import Callable
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
+from ..access import authorized, origin_allowed
 from ..loop import Service
-from .security import authorized, origin_allowed
 
 log = logging.getLogger(__name__)
 
