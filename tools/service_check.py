@@ -6,6 +6,7 @@
     python tools/service_check.py load --rps 500 --ws 50    # GET /tracks load + WebSocket clients
     python tools/service_check.py load --rps 500 --ws 50 --outlets
     python tools/service_check.py views --clients 40 --rounds 5   # big /view.jpg requests at once
+    python tools/service_check.py load --rps 500 --ws 50 --outlets --profile /tmp/load.txt  # ... sampled by py-spy
 
 Each starts `appliance serve` on 127.0.0.1 with the given source (default: the
 shared meeting clip), talks to it only over loopback, and stops it at the end.
@@ -750,6 +751,65 @@ class CpuShare:
         )
 
 
+def cpu_account_line(stats: dict) -> str:
+    """The daemon's own CPU account (/stats cpu_ms_per_frame, service/cpu.py): ms of CPU per processed frame by part."""
+    per_frame = stats.get("cpu_ms_per_frame") or {}
+    if not per_frame:
+        return "CPU per frame: not reported"
+    parts = ", ".join(f"{part} {ms:.1f}" for part, ms in per_frame.items() if part != "total" and ms >= 0.05)
+    return f"CPU per processed frame (ms, last 10 s): {parts}; total {per_frame.get('total', float('nan')):.1f}"
+
+
+class Profiler:
+    """py-spy sampling the daemon (it reads the process from outside: nothing in it changes) for ``seconds``,
+    its raw collapsed stacks written to ``path``; ``summary`` the functions with the most samples on top.
+
+    py-spy needs ptrace rights over the daemon (root, or kernel.yama.ptrace_scope = 0 for the same user)."""
+
+    def __init__(self, pid: int, seconds: float, path: Path, rate: int = 100):
+        exe = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
+        self.path = path
+        self.cmd = [exe, "record", "--pid", str(pid), "--duration", str(int(seconds)), "--rate", str(rate)]
+        self.cmd += ["--format", "raw", "--threads", "--nonblocking", "--output", str(path)]
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    def wait(self) -> str:
+        assert self.proc is not None
+        try:
+            _, err = self.proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return "py-spy did not finish"
+        if self.proc.returncode != 0:
+            return f"py-spy failed: {err.decode(errors='replace').strip()[-300:]}"
+        return self.summary()
+
+    def summary(self, top: int = 15) -> str:
+        """The leaf functions (self time) and the threads with the most samples, as shares of all samples."""
+        leaves: dict[str, int] = {}
+        threads: dict[str, int] = {}
+        total = 0
+        for line in self.path.read_text().splitlines():
+            stack, _, count = line.rpartition(" ")
+            if not count.isdigit():
+                continue
+            n = int(count)
+            frames = stack.split(";")
+            total += n
+            threads[frames[0]] = threads.get(frames[0], 0) + n
+            leaves[frames[-1]] = leaves.get(frames[-1], 0) + n
+        if not total:
+            return "py-spy: no samples"
+        rows = [f"py-spy: {total} samples ({self.path}); self time, % of samples:"]
+        rows += [f"  {100 * n / total:5.1f}%  {name}" for name, n in sorted(leaves.items(), key=lambda kv: -kv[1])[:top]]
+        rows.append("by thread:")
+        rows += [f"  {100 * n / total:5.1f}%  {name}" for name, n in sorted(threads.items(), key=lambda kv: -kv[1])[:8]]
+        return "\n".join(rows)
+
+
 # -- soak --------------------------------------------------------------------------------------------
 
 
@@ -1017,6 +1077,7 @@ def load(args) -> None:
             f"(server dropped {b['ws_dropped'] - a['ws_dropped']} for slow clients)"
         )
     print(f"processed fps: {quiet_fps:.2f} without load, {loaded_fps:.2f} under load ({100 * (loaded_fps / quiet_fps - 1):+.1f}%)")
+    print(f"under load: {cpu_account_line(b)}")
 
 
 def load_outlets(args) -> None:
@@ -1033,9 +1094,13 @@ def load_outlets(args) -> None:
             time.sleep(args.duration)
             b = http_get_json(port, "/stats")
             cpu = CpuShare(proc.pid)
+            profiler = Profiler(proc.pid, args.duration, args.profile) if args.profile else None
+            if profiler is not None:
+                profiler.start()
             latencies, errors, _, _ = asyncio.run(load_phase(port, args.duration, args.rps, args.connections, 0))
             c = http_get_json(port, "/stats")
             cpu_line = cpu.report()
+            profile = profiler.wait() if profiler is not None else None
             out.detach()
             tail = http_get_json(port, "/stats")
         finally:
@@ -1059,6 +1124,10 @@ def load_outlets(args) -> None:
         )
         report_outlets(out, a, c, tail, c["uptime_s"] - a["uptime_s"], [], (float("nan"), 0))
         print(f"under load: {cpu_line}")
+        print(f"without load: {cpu_account_line(b)}")
+        print(f"under load: {cpu_account_line(c)}")
+        if profile is not None:
+            print(profile)
 
 
 # -- views ---------------------------------------------------------------------------------------------
@@ -1204,6 +1273,7 @@ def main() -> None:
     ld.add_argument("--connections", type=int, default=8)
     ld.add_argument("--ws", type=int, default=50)
     add_outlet_options(ld, ws=False)
+    ld.add_argument("--profile", type=Path, help="with --outlets: sample the daemon with py-spy under load, raw stacks to this file")
     ld.set_defaults(func=load)
     vw = sub.add_parser("views")
     vw.add_argument("--source", default=default_source)

@@ -42,6 +42,7 @@ from ..pipeline import DetectionResult, Pipeline, TrackedFrame
 from ..pipeline.messages import FrameMessages
 from ..vision.coverage import CoverageDetector
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
+from .cpu import CpuAccount
 from .detection import DetectionWorker
 from .fanout import FanOut
 from .heading import ExternalHeading
@@ -102,6 +103,7 @@ class Service:
         self.seams = SeamKeeper(cfg.stitch, self.capture, self._stop)
         self.metrics = ServiceMetrics(self)
         self._process = ProcessCollector(registry=None)
+        self.cpu = CpuAccount()
         self.heading = ExternalHeading(cfg.ego.external_max_age_s, cfg.ego.max_rate_deg_s)
         self.outlets = FanOut(cfg, lambda: self.stats().as_dict(), self.heading)
         self.published: Published | None = None
@@ -199,6 +201,7 @@ class Service:
             self.heartbeat = time.monotonic()
             if item is not None:
                 self.step(item, time.monotonic())
+            self.cpu.sample(self.figures.frames_processed)  # reads the threads' counters about once a second
 
     def step(self, item: tuple[Frame, float], now: float) -> TrackedFrame | None:
         """One frame from the slot at monotonic time ``now``: rate cap, track (and detect or coast), account, publish.
@@ -362,6 +365,8 @@ class Service:
             new_run_reason=self.new_run_reason or None,
             ws_clients=self.outlets.listener_count,
             rss_mb=resident_memory_mb(self._process),
+            cpu_ms_per_frame=self.cpu.per_frame_ms(),
+            cpu_cores=self.cpu.cores(),
             ego_source=pub.result.ego.source if pub else ("off" if not self.cfg.ego.enabled else "none"),
             camera_rotation_dps=pub.result.ego.rate_dps if pub else 0.0,
             ego_estimate_ms=f.ego_ms,
@@ -381,6 +386,11 @@ class Service:
             foxglove=self.outlets.foxglove.stats() if self.outlets.foxglove is not None else None,
             record=self.outlets.recorder.stats() if self.outlets.recorder is not None else None,
         )
+
+    def cpu_totals(self) -> dict[str, float]:
+        """CPU seconds so far by part (/metrics' appliance_cpu_seconds_total)."""
+        self.cpu.sample(self.figures.frames_processed)
+        return self.cpu.totals()
 
     def health(self) -> dict:
         now = time.monotonic()

@@ -66,6 +66,8 @@ class ServiceFigures(Protocol):
 
     def health(self) -> dict: ...
 
+    def cpu_totals(self) -> dict[str, float]: ...
+
 
 class ServiceMetrics(Collector):
     """The service's figures for Prometheus, plus the latency histograms the loop feeds."""
@@ -117,6 +119,13 @@ class ServiceMetrics(Collector):
                 dropped.add_metric([rule], float(n))
             yield dropped
             yield CounterMetricFamily("appliance_zoomed_views", "view boxes looked at again, zoomed in", value=float(st.zoomed_views))
+        cpu = self.service.cpu_totals()
+        if cpu:  # by part, so that rate() gives each part's cores and rate() / rate(frames_processed) its CPU per frame
+            seconds = CounterMetricFamily("appliance_cpu_seconds", "CPU seconds by part of the daemon (service/cpu.py)", labels=["part"])
+            for part, value in cpu.items():
+                if part != "total":  # process_cpu_seconds_total is the total
+                    seconds.add_metric([part], value)
+            yield seconds
         health = self.service.health()
         yield GaugeMetricFamily("appliance_up", "1 when healthy, 0 when degraded", value=1.0 if health["status"] == "ok" else 0.0)
         yield GaugeMetricFamily("appliance_camera_connected", "1 while frames come", value=1.0 if health["camera_connected"] else 0.0)

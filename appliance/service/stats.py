@@ -156,6 +156,10 @@ class ServiceStats:
     new_run_reason: str | None
     ws_clients: int
     rss_mb: float | None
+    #: CPU milliseconds per processed frame by part (loop, capture, detection, pictures, http, each outlet, other,
+    #: native: the libraries' own threads, total) over the last 10 s, and each part's share of a core (service/cpu.py)
+    cpu_ms_per_frame: dict[str, float]
+    cpu_cores: dict[str, float]
     ego_source: str
     camera_rotation_dps: float
     ego_estimate_ms: float
