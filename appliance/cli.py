@@ -102,18 +102,25 @@ def cmd_track(args) -> int:
     import cv2
 
     from . import draw
+    from .camera.mcap_source import McapSource
     from .camera.video_out import VideoOut
     from .evaluation.mot import format_row
     from .pipeline import Pipeline, config_for_mode
     from .pipeline.ego_log import ego_csv_log
     from .pipeline.message_log import message_log
+    from .pipeline.recording import Replayer, decode_record, replay_pipeline
     from .places.privacy import PrivacyMask, uncertainty_of
 
     cfg = config_for_mode(load_config(args.config), args.mode)
     if args.no_ego:
         cfg = with_overrides(cfg, ego={"enabled": False})
     src = _open(cfg, args.source, args.max_frames, args.profile, args.equirect_size)
-    pipe = Pipeline(cfg, fps=src.fps)
+    # a recording with the tracker's inputs replays the live run's updates, unless told to detect on its pictures
+    replayer, replaying = None, 0
+    if isinstance(src, McapSource) and src.has_inputs and not args.redetect:
+        src.replay_inputs, replaying = True, src.input_count
+        replayer = Replayer(replay_pipeline(cfg, src.fps))
+    pipe = replayer.pipeline if replayer is not None else Pipeline(cfg, fps=src.fps)
     out_path = Path(args.output)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     video = VideoOut(args.draw_video, src.fps)
@@ -125,7 +132,11 @@ def cmd_track(args) -> int:
             for frame in src:
                 if args.max_frames and n_frames >= args.max_frames:
                     break
-                result = pipe.process(frame.image, frame.index, frame.timestamp)
+                record = getattr(frame, "record", None)
+                if replayer is not None and record is not None:
+                    result = replayer.step(frame.image, decode_record(record))
+                else:
+                    result = pipe.process(frame.image, frame.index, frame.timestamp)
                 for t in result.tracks:
                     out.write(format_row(frame.index + 1, t.id, t.box, t.confidence))
                     ids.add(t.id)
@@ -148,6 +159,8 @@ def cmd_track(args) -> int:
         f"{n_frames} frames, {len(ids)} track IDs written, {crops} re-id crops, mode {args.mode or cfg.detection.mode}, "
         f"camera rotation {'followed' if cfg.ego.enabled else 'off'}, {n_frames / max(elapsed, 1e-9):.1f} frames/s end to end -> {out_path}"
     )
+    if replayer is not None:
+        print(f"the recording's detections replayed ({replaying} frames; --redetect detects on its pictures instead)")
     for extra in (args.draw_video, args.ego_out, args.jsonl):
         if extra:
             print(f"-> {extra}")
@@ -174,7 +187,7 @@ def cmd_record(args) -> int:
     n_frames, ids = 0, set[int]()
     start = time.perf_counter()
     try:
-        with open_recording(args.output, cfg.mount.height_m) as channels:
+        with open_recording(args.output, cfg.mount.height_m, detections=cfg.record.detections, fps=pipe.fps) as channels:
             for frame in src:
                 if args.max_frames and n_frames >= args.max_frames:
                     break
@@ -184,7 +197,7 @@ def cmd_record(args) -> int:
                 if rate.due(frame.timestamp):  # the picture that leaves the appliance is the masked one
                     img = privacy.apply(frame.image, result.ego.orientation, uncertainty_of(result.ego), [t.box for t in result.tracks])
                     picture = encode_picture(img, quality, fmt)
-                channels.log(message, frame.timestamp, picture, fmt=fmt)
+                channels.log(message, frame.timestamp, picture, fmt=fmt, frame=result)
                 ids.update(t.id for t in result.tracks)
                 n_frames += 1
     finally:
@@ -195,6 +208,8 @@ def cmd_record(args) -> int:
         f"{n_frames} frames, {channels.images} pictures ({'every frame' if hz <= 0 else f'{hz:g} Hz'}, {f'JPEG {quality}' if fmt == 'jpeg' else 'PNG'}), "
         f"{len(ids)} track IDs, {size_mb:.1f} MB, {n_frames / max(elapsed, 1e-9):.1f} frames/s end to end -> {args.output}"
     )
+    if channels.detections is not None:
+        print(f"the tracker's inputs: {channels.records} records, {channels.record_bytes / 1e6:.2f} MB before compression")
     return 0
 
 
@@ -714,6 +729,11 @@ def _add_video_commands(sub) -> None:
     )
     t.add_argument("--ego-out", metavar="EGO.csv", help="write the per-frame camera rotation (estimated or pushed) as CSV")
     t.add_argument("--no-ego", action="store_true", help="do not follow the camera's rotation (the static-camera baseline; ego.enabled)")
+    t.add_argument(
+        "--redetect",
+        action="store_true",
+        help="a recording with the tracker's inputs (record.detections): detect on its pictures instead of replaying them",
+    )
     t.set_defaults(func=cmd_track)
 
     r = sub.add_parser("record", help="track like `track` and write frames (JPEG), tracks and events to MCAP (Foxglove's schemas)")

@@ -446,7 +446,10 @@ class SourceConfig(_Section):
         "auto",
         description=(
             '"auto": $APPLIANCE_MEDIA or ../shared/media/app360_meeting.mp4 if present, else the built-in synthetic '
-            '360-degree scene; or a video file, an image folder, a recording (run.mcap), "synthetic".'
+            '360-degree scene; or a video file, an image folder, a recording (run.mcap), "synthetic"; a camera: '
+            '"/dev/video0[?size=WxH&fps=F&fourcc=MJPG|YUYV|H264|HEVC]", an MJPEG "http://..." or "osc://HOST", a '
+            'network stream "rtsp://[user:password@]HOST[:PORT]/PATH", "rtmp://...", "srt://HOST:PORT", '
+            '"udp://HOST:PORT" or "tcp://HOST:PORT" (MPEG-TS); see docs/deploy.md, "Network cameras".'
         ),
     )
     paced: bool = Field(True, description="Files: deliver frames at the file's frame rate, as a camera would.")
@@ -459,6 +462,27 @@ class SourceConfig(_Section):
         description="When the source fails: first retry after this many seconds (at least 0.01), doubling up to reconnect_max_s.",
     )
     reconnect_max_s: float = Field(10.0, ge=0.01, le=600.0, description="The longest wait between two retries, seconds.")
+
+    @field_validator("uri")
+    @classmethod
+    def _check_stream_uri(cls, uri: str) -> str:
+        """A malformed network stream is a start-up error, not a reconnect loop (the message leaves out the URI: it
+        may hold a password)."""
+        from urllib.parse import urlsplit
+
+        scheme = uri.partition("://")[0].lower() if "://" in uri else ""
+        if scheme not in ("rtsp", "rtmp", "srt", "udp", "tcp"):
+            return uri
+        try:
+            parts = urlsplit(uri)
+            port = parts.port
+        except ValueError:
+            raise ValueError(f"{scheme}://: the port is not a number from 0 to 65535") from None
+        if not parts.hostname and scheme not in ("udp", "srt"):  # those two listen on every interface without one
+            raise ValueError(f"{scheme}:// needs a host")
+        if port is None and scheme in ("udp", "tcp", "srt"):
+            raise ValueError(f"{scheme}:// needs a port ({scheme}://HOST:PORT)")
+        return uri
 
     @model_validator(mode="after")
     def _check_backoff(self):
@@ -1049,10 +1073,11 @@ class MavlinkConfig(_Section):
 class Ros2Config(_Section):
     """ROS 2 over DDS (off by default): Eclipse Cyclone DDS, ROS 2's own middleware, publishes the tracks
     (``appliance_msgs/msg/PersonTrackArray``), the masked panorama (``sensor_msgs/msg/CompressedImage``) and the camera's
-    orientation (``geometry_msgs/msg/QuaternionStamped``) under ROS 2's topic and type names, and takes the robot's
-    orientation from ``nav_msgs/msg/Odometry`` or ``sensor_msgs/msg/Imu`` as the pushed heading. No ROS installation is
-    needed. DDS has no authentication of its own, so by default it runs on the loopback interface only (network);
-    /stats (ros2_*) counts what was sent."""
+    orientation (``geometry_msgs/msg/QuaternionStamped``) under ROS 2's topic and type names, with mount.height_m the
+    people on the floor (``people_msgs/msg/People``, as a social costmap layer reads them), the camera's pose on /tf and
+    optionally ``vision_msgs/msg/Detection3DArray``, and takes the robot's orientation from ``nav_msgs/msg/Odometry`` or
+    ``sensor_msgs/msg/Imu`` as the pushed heading. No ROS installation is needed. DDS has no authentication of its own,
+    so by default it runs on the loopback interface only (network); /stats (ros2_*) counts what was sent."""
 
     enabled: bool = Field(False, description="Publish over DDS (and subscribe to heading_topic).")
     domain_id: int = Field(0, ge=0, le=232, description="The DDS domain: ROS 2's ROS_DOMAIN_ID.")
@@ -1061,11 +1086,37 @@ class Ros2Config(_Section):
         description='The topics\' namespace: "/appliance" gives /appliance/tracks, /appliance/image/compressed, /appliance/camera_orientation.',
     )
     frame_id: str = Field("appliance_camera", description="The header.frame_id of what is published: the camera's frame (REP-103 axes).")
-    world_frame_id: str = Field("appliance_world", description="The frame_id of the world the camera's orientation is given in.")
+    world_frame_id: str = Field(
+        "appliance_world", description="The frame_id of the world the camera's orientation is given in; /tf's parent of frame_id."
+    )
+    odom_frame: str = Field(
+        "",
+        description=(
+            'The robot\'s odometry frame, e.g. "odom": /tf then places frame_id in it from the latest Odometry on heading_topic '
+            "(which must carry nav_msgs/msg/Odometry) instead of in world_frame_id; empty: world_frame_id."
+        ),
+    )
+    people_frame: str = Field(
+        "",
+        description="The header.frame_id of people_topic and detections_topic (their positions); empty: odom_frame, else world_frame_id.",
+    )
     image_hz: float = Field(
         1.0, ge=0.0, le=30.0, description="Panoramas published per second at most (JPEG of the privacy-masked picture); 0: none."
     )
     image_quality: int = Field(80, ge=1, le=100, description="The published panorama's JPEG quality.")
+    people_topic: str = Field(
+        "/people",
+        description=(
+            "people_msgs/msg/People of the people on the floor (needs mount.height_m), best effort, as "
+            "nav2_social_costmap_plugin subscribes; a name without a leading / is taken from the root; empty: none."
+        ),
+    )
+    tf_topic: str = Field(
+        "/tf", description="tf2_msgs/msg/TFMessage of the camera's pose (frame_id in world_frame_id or odom_frame); empty: none."
+    )
+    detections_topic: str = Field(
+        "", description="vision_msgs/msg/Detection3DArray of the people on the floor (needs mount.height_m); empty: none."
+    )
     queue: int = Field(
         32, ge=1, le=1024, description="Updates waiting for the publisher thread; beyond it the oldest is dropped and counted."
     )
@@ -1093,10 +1144,29 @@ class Ros2Config(_Section):
         ),
     )
 
-    @field_validator("namespace", "heading_topic")
+    @field_validator("namespace", "heading_topic", "people_topic", "tf_topic", "detections_topic")
     @classmethod
     def _check_topic(cls, name: str) -> str:
         return check_ros2_name(name)
+
+    @field_validator("frame_id", "world_frame_id", "odom_frame", "people_frame")
+    @classmethod
+    def _check_frame(cls, name: str) -> str:
+        name = name.strip()
+        # tf2 refuses a frame id with a leading /
+        if name.startswith("/") or any(c.isspace() for c in name):
+            raise ValueError(f"{name!r}: a tf2 frame id has no leading / and no spaces, e.g. odom or appliance_camera")
+        return name
+
+    @model_validator(mode="after")
+    def _check_frames(self) -> Ros2Config:
+        if not self.frame_id or not self.world_frame_id:
+            raise ValueError("frame_id and world_frame_id need a name (the camera's frame and the world's)")
+        if self.odom_frame and (not self.heading_topic or self.heading_type != "odometry"):
+            raise ValueError("odom_frame places the camera from the robot's Odometry: it needs heading_topic with heading_type odometry")
+        if self.frame_id in (self.world_frame_id, self.odom_frame):
+            raise ValueError(f"frame_id {self.frame_id!r} must differ from world_frame_id and odom_frame (/tf's parent)")
+        return self
 
 
 def check_ros2_name(name: str) -> str:
@@ -1254,12 +1324,22 @@ class RecordConfig(_Section):
     image_format: Literal["jpeg", "png"] = Field(
         "jpeg",
         description=(
-            'How the panoramas are compressed: "jpeg" (small; its pixels differ a little, so a detection near '
-            'detector.score_threshold may come and go on replay) or "png" (lossless: a replay gives the same tracks; '
-            "about 5x larger than JPEG 90)."
+            'How the panoramas are compressed: "jpeg" (small; its pixels differ a little, so where a replay detects '
+            "again (--redetect, or without record.detections) a box near detector.score_threshold may come and go) or "
+            '"png" (lossless: a replay that detects again gives the same tracks; about 5x larger than JPEG 90).'
         ),
     )
     jpeg_quality: int = Field(90, ge=1, le=100, description="JPEG quality of the panoramas recorded.")
+    detections: bool = Field(
+        True,
+        description=(
+            "Record, for every processed frame, what the tracker was given (the detections, their re-id embeddings, "
+            "the camera's rotation) on /appliance/detections, so that `appliance track --source run.mcap` replays the "
+            "live run's tracks exactly, whatever image_format and image_hz (--redetect: detect on the pictures instead). "
+            "`appliance record` and the daemon's [record] write it. "
+            "About 2.5 MB a minute more on the meeting clip at 30 fps, 6 % on top of its 5 Hz JPEG 90 pictures (docs/benchmarks.md)."
+        ),
+    )
     max_mb: float = Field(
         1024.0,
         ge=1.0,

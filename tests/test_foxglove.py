@@ -94,9 +94,10 @@ def test_a_foxglove_client_gets_the_channels_and_the_daemon_records_them(tmp_pat
         summary = make_reader(f).get_summary()
     assert summary is not None
     names = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
-    assert names == TOPICS
+    assert names == {**TOPICS, "/appliance/detections": "appliance.TrackerInputs"}  # the file has the tracker's inputs too
     counts = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
     assert counts["/tracks"] >= counts["/panorama"] >= 3
+    assert counts["/appliance/detections"] == counts["/tracks"]  # one record per published frame, pictures or not
     frames = list(McapSource(rec))
     span = frames[-1].timestamp - frames[0].timestamp
     assert len(frames) == counts["/panorama"] and len(frames) - 1 <= 5.0 * span + 1  # 5 a second of frame time

@@ -32,6 +32,7 @@ TOPICS = {
     "/people": ("protobuf", "foxglove.SceneUpdate"),
     "/tf": ("protobuf", "foxglove.FrameTransforms"),
     "/tracks": ("json", "appliance.Tracks"),
+    "/appliance/detections": ("json", "appliance.TrackerInputs"),
 }
 
 
@@ -69,7 +70,7 @@ def test_record_writes_the_channels_with_foxglove_schemas(tmp_path, capsys):
         assert c.message_encoding == encoding
         assert summary.schemas[c.schema_id].name == schema
     counts = {t: summary.statistics.channel_message_counts[channels[t].id] for t in TOPICS}
-    assert counts == {"/panorama": 10, "/panorama/annotations": 30, "/people": 30, "/tf": 30, "/tracks": 30}
+    assert counts == {"/panorama": 10, "/panorama/annotations": 30, "/people": 30, "/tf": 30, "/tracks": 30, "/appliance/detections": 30}
     # every message is stamped with its frame's capture time (the synthetic scene: 15 fps from 0)
     tracks = [(m.log_time, json.loads(m.data)) for t, _, m in msgs if t == "/tracks"]
     for log_time, body in tracks:
@@ -135,15 +136,15 @@ def test_a_camera_turned_right_is_a_negative_yaw_in_the_world_frame():
     assert Rotation.from_quat(q).as_euler("ZYX", degrees=True) == pytest.approx((0.0, -20.0, 0.0), abs=1e-6)
 
 
-def _track_rows(tmp_path, source: str, name: str) -> list[str]:
+def _track_rows(tmp_path, source: str, name: str, *extra: str) -> list[str]:
     out = tmp_path / name
-    assert main(["track", "--config", str(_config(tmp_path)), "--source", source, "--output", str(out), "--max-frames", "40"]) == 0
+    assert main(["track", "--config", str(_config(tmp_path)), "--source", source, "--output", str(out), "--max-frames", "40", *extra]) == 0
     return out.read_text().splitlines()
 
 
 def test_a_lossless_recording_replays_to_the_same_tracks(tmp_path):
-    """PNG pictures: the replay's frames are the live run's pixels at its times, so the tracks are byte for byte the
-    same (JPEG's against the live run, on the meeting clip with the real detector: tools/replay_check.py)."""
+    """PNG pictures: the replay's frames are the live run's pixels at its times, so detecting on them again gives
+    the tracks byte for byte (the recorded detections replay to them whatever the pictures: test_replay.py)."""
     rec = _record(tmp_path, 40, "--image-hz", "0", "--image-format", "png")
     src = open_source(str(rec))
     assert isinstance(src, McapSource) and src.frame_count == 40 and abs(src.fps - 15.0) < 0.01
@@ -151,7 +152,7 @@ def test_a_lossless_recording_replays_to_the_same_tracks(tmp_path):
     assert [f.index for f in frames] == list(range(40))
     assert np.allclose([f.timestamp for f in frames], np.arange(40) / 15.0, atol=1e-6)
     live = _track_rows(tmp_path, "synthetic", "live.txt")
-    replay = _track_rows(tmp_path, str(rec), "replay.txt")
+    replay = _track_rows(tmp_path, str(rec), "replay.txt", "--redetect")
     assert live and replay == live
 
 

@@ -1,4 +1,5 @@
-"""ROS 2 over DDS: the messages' CDR against rosbags' own, a subscriber in another process, a heading over DDS.
+"""ROS 2 over DDS: the messages' CDR against rosbags' own, a subscriber in another process, a heading over DDS, the
+people on /people and the camera on /tf as a robot's navigation reads them.
 
 Everything runs in a DDS domain of this test run's own, the service on its default configuration (the loopback
 interface only: CYCLONEDDS_URI is cleared for this module) and the subscribers in other processes with the same
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import math
 import os
 import socket
@@ -30,10 +32,31 @@ from appliance.places.ground import Ground
 from appliance.rotation import camera_to_ros, matrix_to_ypr, ros_to_camera, rotation_angle_deg, ypr_to_matrix
 from appliance.service import ros2_msgs as m
 from appliance.service.heading import ExternalHeading
-from appliance.service.ros2 import LOOPBACK_CONFIG, Ros2Bridge, dds_network, dds_settings, dds_topic, from_stamp, to_stamp
+from appliance.service.ros2 import (
+    LOOPBACK_CONFIG,
+    PEOPLE_TAGS,
+    Ros2Bridge,
+    Ros2Update,
+    dds_network,
+    dds_settings,
+    dds_topic,
+    from_stamp,
+    to_stamp,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 MSG_DIR = ROOT / "ros2" / "appliance_msgs" / "msg"
+PEOPLE_MSG_DIR = ROOT / "ros2" / "people_msgs" / "msg"
+#: vision_msgs 4.x (ROS 2 Humble, Jazzy), which rosbags' stores lack: the .msg definitions, comments left out
+VISION_MSGS = {
+    "vision_msgs/msg/ObjectHypothesis": "string class_id\nfloat64 score\n",
+    "vision_msgs/msg/ObjectHypothesisWithPose": "vision_msgs/ObjectHypothesis hypothesis\ngeometry_msgs/PoseWithCovariance pose\n",
+    "vision_msgs/msg/BoundingBox3D": "geometry_msgs/Pose center\ngeometry_msgs/Vector3 size\n",
+    "vision_msgs/msg/Detection3D": (
+        "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\nvision_msgs/BoundingBox3D bbox\nstring id\n"
+    ),
+    "vision_msgs/msg/Detection3DArray": "std_msgs/Header header\nvision_msgs/Detection3D[] detections\n",
+}
 LISTENER = ROOT / "tools" / "ros2_listen.py"
 #: a DDS domain unlikely to be anyone else's: 100..199 by process
 DOMAIN = 100 + os.getpid() % 100
@@ -71,11 +94,17 @@ def lan_config(address: str) -> str:
 
 @pytest.fixture(scope="module")
 def typestore():
-    """rosbags' definitions of the standard ROS 2 messages, and the project's from its .msg files."""
+    """rosbags' definitions of the standard ROS 2 messages (tf2_msgs among them), the project's and people_msgs' from
+    the .msg files shipped in ros2/, and vision_msgs' from :data:`VISION_MSGS`."""
     store = get_typestore(Stores.ROS2_HUMBLE)
+    assert "people_msgs/msg/People" not in store.types and "tf2_msgs/msg/TFMessage" in store.types
     types = {}
     for name in ("PersonTrack", "PersonTrackArray"):
         types.update(get_types_from_msg((MSG_DIR / f"{name}.msg").read_text(encoding="utf-8"), f"appliance_msgs/msg/{name}"))
+    for name in ("Person", "People"):
+        types.update(get_types_from_msg((PEOPLE_MSG_DIR / f"{name}.msg").read_text(encoding="utf-8"), f"people_msgs/msg/{name}"))
+    for name, text in VISION_MSGS.items():
+        types.update(get_types_from_msg(text, name))
     store.register(types)
     return store
 
@@ -105,6 +134,20 @@ def samples():
         m.Vector3(0.0, 0.0, 9.81),
         [1.0] * 9,
     )
+    walker = m.Person(
+        "7", m.Point(2.5, -0.5, 0.0), m.Point(0.3, -1.2, 0.0), 0.875, list(PEOPLE_TAGS), ["11.3", "2.55", "door,desk", "0.20"]
+    )
+    still = m.Person("8", m.Point(-1.0, 4.0, 0.0), m.Point(), 0.5, [], [])
+    camera = m.TransformStamped(
+        header(frame="appliance_world"),
+        "appliance_camera",
+        m.Transform(m.Vector3(1.5, -0.5, 1.25), m.Quaternion(0.0, 0.0, 0.2588190451, 0.9659258263)),
+    )
+    hypothesis = m.ObjectHypothesisWithPose(
+        m.ObjectHypothesis("person", 0.875), m.PoseWithCovariance(m.Pose(m.Point(2.5, -0.5, 0.0)), [0.04] * 36)
+    )
+    box = m.BoundingBox3D(m.Pose(m.Point(2.5, -0.5, 0.85), m.Quaternion()), m.Vector3(0.45, 0.45, 1.7))
+    detection = m.Detection3D(header(frame="appliance_world"), [hypothesis], box, "7")
     return [
         m.Time(5, 999_999_999),
         header(),
@@ -119,6 +162,19 @@ def samples():
         track,
         m.PersonTrackArray(header(), 12345, 1920, 960, [track, no_ground]),
         m.PersonTrackArray(header(frame=""), 1, 640, 320, []),
+        m.Transform(m.Vector3(1.0, 2.0, 3.0), m.Quaternion(0.0, 0.0, 0.70710678, 0.70710678)),
+        camera,
+        m.TFMessage([camera, dataclasses.replace(camera, child_frame_id="x")]),
+        m.TFMessage([]),
+        walker,
+        m.People(header(frame="appliance_world"), [walker, still]),
+        m.People(header(frame="odom"), []),
+        m.ObjectHypothesis("person", 0.25),
+        hypothesis,
+        box,
+        detection,
+        m.Detection3DArray(header(frame="appliance_world"), [detection, dataclasses.replace(detection, results=[], id="")]),
+        m.Detection3DArray(header(), []),
     ]
 
 
@@ -170,12 +226,36 @@ def test_each_message_is_the_cdr_rosbags_reads_and_writes(typestore, msg):
 def test_the_types_carry_ros2_names():
     assert m.ROS_NAMES[m.Odometry] == "nav_msgs/msg/Odometry"
     assert m.PersonTrackArray.__idl_typename__ == "appliance_msgs::msg::dds_::PersonTrackArray_"
+    assert m.People.__idl_typename__ == "people_msgs::msg::dds_::People_" and m.ROS_NAMES[m.People] == "people_msgs/msg/People"
+    assert m.TFMessage.__idl_typename__ == "tf2_msgs::msg::dds_::TFMessage_"
+    assert m.ROS_NAMES[m.Detection3DArray] == "vision_msgs/msg/Detection3DArray"
     assert dds_topic("/appliance", "tracks") == "rt/appliance/tracks"
     assert dds_topic("/robot1/appliance", "image/compressed") == "rt/robot1/appliance/image/compressed"
     assert dds_topic("/odom", "") == "rt/odom"
     with pytest.raises(Exception, match="ROS 2 name"):
         Ros2Config(namespace="/bad name")
     assert Ros2Config(heading_topic="odom").heading_topic == "/odom"
+    # /people and /tf from the root, as nav2 and tf2 name them, whatever the namespace
+    cfg = Ros2Config()
+    assert (cfg.people_topic, cfg.tf_topic, cfg.detections_topic, cfg.odom_frame, cfg.people_frame) == ("/people", "/tf", "", "", "")
+    assert Ros2Config(people_topic="robot1/people").people_topic == "/robot1/people"
+    with pytest.raises(Exception, match="ROS 2 name"):
+        Ros2Config(detections_topic="/people detections")
+    with pytest.raises(Exception, match="tf2 frame id"):
+        Ros2Config(people_frame="/map")
+    with pytest.raises(Exception, match="heading_type odometry"):
+        Ros2Config(odom_frame="odom", heading_topic="/imu", heading_type="imu")
+    with pytest.raises(Exception, match="must differ"):
+        Ros2Config(frame_id="odom", odom_frame="odom", heading_topic="/odom")
+    bridge = Ros2Bridge(
+        Ros2Config(namespace="/robot1/appliance", detections_topic="/appliance/people3d"), PrivacyConfig(), mount_height_m=1.0
+    )
+    assert (
+        bridge.topics["people"] == "rt/people" and bridge.topics["tf"] == "rt/tf" and bridge.topics["detections"] == "rt/appliance/people3d"
+    )
+    assert bridge.topics["tracks"] == "rt/robot1/appliance/tracks"
+    unplaced = Ros2Bridge(Ros2Config(detections_topic="/d"), PrivacyConfig())
+    assert "people" not in unplaced.topics and "detections" not in unplaced.topics and unplaced.topics["tf"] == "rt/tf"
 
 
 # -- frames ---------------------------------------------------------------------------------------------------------
@@ -233,10 +313,10 @@ class FakeWriter:
         self.sent.append(msg)
 
 
-def offline_bridge(cfg: Ros2Config, privacy: PrivacyConfig | None = None) -> Ros2Bridge:
-    bridge = Ros2Bridge(cfg, privacy or PrivacyConfig())
+def offline_bridge(cfg: Ros2Config, privacy: PrivacyConfig | None = None, **kwargs) -> Ros2Bridge:
+    bridge = Ros2Bridge(cfg, privacy or PrivacyConfig(), **kwargs)
     bridge._msgs = m
-    bridge._writers = {k: FakeWriter() for k in ("tracks", "image/compressed", "camera_orientation")}
+    bridge._writers = {k: FakeWriter() for k in bridge.topics}
     bridge.state = "running"
     return bridge
 
@@ -293,6 +373,172 @@ def test_a_full_queue_drops_the_oldest_and_counts():
     assert [u.seq for u in bridge._queue] == [3, 4, 5] and bridge.dropped == 2
     assert all(u.image is None for u in bridge._queue)  # image_hz 0: no pictures
     assert bridge.stats().as_dict()["ros2_dropped"] == 2
+
+
+# -- /people, /tf and the detections, without the network --------------------------------------------------------------
+#: a walker 3 m ahead-right of a camera that stands at (1.5, -0.5) turned 30 degrees right, moving at 1.25 m/s
+WALKER = Ground(2.6, -1.5, 4.0, -2.0, 3.0, 1.25, 90.0, 0.2, True, "feet")
+
+
+def walker_tracks():
+    return [
+        track_view(4, world_yaw=30.0, width_deg=8.0, confidence=0.875, ground=WALKER, zones={"door": 1.5, "aisle": 0.5}),
+        track_view(5, world_yaw=-100.0, confidence=0.5),  # no floor position: not on /people
+    ]
+
+
+def send_one(bridge, tracks, orientation=None, position=None, t=1797000000.5):
+    C = ypr_to_matrix(30.0, 0.0, 0.0) if orientation is None else orientation
+    bridge.offer(1, t, (640, 320), tracks, C, 0.0, np.zeros((320, 640, 3), np.uint8), now=1.0, position=position)
+    bridge._send(bridge._queue.popleft())
+
+
+def test_each_shown_track_on_the_floor_is_one_person_on_people():
+    bridge = offline_bridge(Ros2Config(enabled=True, image_hz=0.0), mount_height_m=1.25)
+    send_one(bridge, walker_tracks(), position=(1.5, -0.5))
+    (people,) = bridge._writers["people"].sent
+    assert people.header.frame_id == "appliance_world" and from_stamp(
+        people.header.stamp.sec, people.header.stamp.nanosec
+    ) == pytest.approx(1797000000.5, abs=1e-6)
+    (p,) = people.people
+    assert p.name == "4" and p.reliability == 0.875
+    assert (p.position.x, p.position.y, p.position.z) == (4.0, -2.0, 0.0)  # the world's floor position
+    # heading 90: moving to the world's right, REP-103's -y
+    assert (p.velocity.x, p.velocity.y, p.velocity.z) == pytest.approx((0.0, -1.25, 0.0), abs=1e-12)
+    assert list(p.tagnames) == ["bearing_deg", "distance_m", "zones", "position_std_m"]
+    assert list(p.tags) == ["-30.0", "3.00", "aisle,door", "0.20"]  # 30 right: REP-103's -30
+    assert bridge.stats().as_dict()["ros2_people_sent"] == 1
+    lost = track_view(6, ground=dataclasses.replace(WALKER, world_x_m=math.nan))  # a floor position that is no number
+    send_one(bridge, [lost, *walker_tracks()], position=(1.5, -0.5))
+    assert [p.name for p in bridge._writers["people"].sent[-1].people] == ["4"]
+    # the PersonTrackArray stays the full record: both tracks
+    assert [t.id for t in bridge._writers["tracks"].sent[0].tracks] == [4, 5]
+    # people_frame, else odom_frame, names the positions' frame
+    odom = offline_bridge(Ros2Config(enabled=True, odom_frame="odom", heading_topic="/odom"), mount_height_m=1.25)
+    assert odom.people_frame == "odom" and odom.tf_parent == "odom"
+    assert offline_bridge(Ros2Config(enabled=True, people_frame="map"), mount_height_m=1.0).people_frame == "map"
+
+
+def test_without_the_mount_height_nothing_goes_on_people_and_the_log_says_so_once(caplog):
+    bridge = Ros2Bridge(
+        Ros2Config(enabled=True, domain_id=DOMAIN, namespace=f"/unplaced_{os.getpid()}", detections_topic="/d"), PrivacyConfig()
+    )
+    with caplog.at_level(logging.WARNING, logger="appliance.service.ros2"):
+        bridge.start()
+        try:
+            assert bridge.state == "running" and set(bridge._writers) == {"tracks", "image/compressed", "camera_orientation", "tf"}
+            for i in range(3):
+                bridge.offer(
+                    i + 1, 1797000000.0 + i, (640, 320), walker_tracks(), np.eye(3), 0.0, np.zeros((320, 640, 3), np.uint8), now=float(i)
+                )
+            assert wait_for(lambda: bridge.transforms_sent == 3, timeout=10)
+        finally:
+            bridge.stop()
+    said = [r.getMessage() for r in caplog.records if "mount.height_m" in r.getMessage()]
+    assert len(said) == 1 and "/people" in said[0] and "/d" in said[0]
+    assert bridge.people_sent == bridge.detections_sent == 0
+    assert bridge.camera_pose(Ros2Update(1, 0.0, (1, 1), [], np.eye(3), 0.0, None))[0] == (0.0, 0.0, 0.0)  # z 0 without a height
+
+
+def test_tf_places_the_camera_in_the_world_at_its_orientation_position_and_height():
+    heading = ExternalHeading(max_age_s=1.0)
+    bridge = offline_bridge(
+        Ros2Config(enabled=True, image_hz=0.0, frame_id="cam", world_frame_id="world"), heading=heading, mount_height_m=1.25
+    )
+    C = ypr_to_matrix(30.0, -5.0, 2.0)
+    send_one(bridge, [], orientation=C)  # nothing pushed: at the world's origin
+    send_one(bridge, [], orientation=C, position=(1.5, -0.5))
+    heading.push(0.0, 0.0, 0.0, time.time(), time.time(), (3.0, 4.0))
+    send_one(bridge, [], orientation=C)  # no position given: the pushed heading's
+    sent = bridge._writers["tf"].sent
+    assert len(sent) == 3 and bridge.transforms_sent == 3
+    for msg, (x, y) in zip(sent, [(0.0, 0.0), (1.5, -0.5), (3.0, 4.0)]):
+        (t,) = msg.transforms
+        assert (t.header.frame_id, t.child_frame_id) == ("world", "cam")
+        tr, q = t.transform.translation, t.transform.rotation
+        assert (tr.x, tr.y, tr.z) == (x, y, 1.25)
+        assert (q.x, q.y, q.z, q.w) == pytest.approx(camera_to_ros(C), abs=1e-12)  # as camera_orientation has it
+    orientation = bridge._writers["camera_orientation"].sent[0].quaternion
+    assert (orientation.x, orientation.y, orientation.z, orientation.w) == pytest.approx(camera_to_ros(C), abs=1e-12)
+    # turned 30 right (the appliance's yaw +30): REP-103 yaw -30 about z up
+    assert np.allclose(camera_to_ros(ypr_to_matrix(30.0, 0.0, 0.0)), quat_z(-30.0), atol=1e-12)
+
+
+def test_with_odom_frame_tf_places_the_camera_at_the_latest_odometry():
+    heading = ExternalHeading(max_age_s=0.5)
+    cfg = Ros2Config(enabled=True, image_hz=0.0, odom_frame="odom", heading_topic="/odom")
+    bridge = offline_bridge(cfg, heading=heading, mount_height_m=0.8)
+    now = time.time()
+    send_one(bridge, [], t=now)
+    assert bridge._writers["tf"].sent == []  # no Odometry yet: nowhere to place it
+    pose = m.Pose(m.Point(2.0, 1.0, 0.1), m.Quaternion(0.0, 0.0, 2 * 0.38268343, 2 * 0.92387953))  # 45 left, not normalised
+    bridge._take_heading(m.Odometry(m.Header(m.Time(*to_stamp(now - 0.05)), "odom"), "base_link", m.PoseWithCovariance(pose)), now)
+    send_one(bridge, walker_tracks(), t=now, orientation=np.eye(3))  # the update's own orientation is not used
+    (msg,) = bridge._writers["tf"].sent
+    (t,) = msg.transforms
+    assert (t.header.frame_id, t.child_frame_id) == ("odom", "appliance_camera")
+    tr, q = t.transform.translation, t.transform.rotation
+    assert (tr.x, tr.y, tr.z) == (2.0, 1.0, 0.8)  # the floor of odom is z 0
+    assert (q.x, q.y, q.z, q.w) == pytest.approx(quat_z(45.0), abs=1e-8) and math.isclose(math.hypot(q.x, q.y, q.z, q.w), 1.0)
+    assert bridge._writers["people"].sent[-1].header.frame_id == "odom"
+    send_one(bridge, [], t=now + 2.0)  # the Odometry is stale by then
+    assert len(bridge._writers["tf"].sent) == 1
+
+
+def test_the_detections_are_the_people_as_boxes_on_the_floor():
+    bridge = offline_bridge(Ros2Config(enabled=True, image_hz=0.0, detections_topic="/people3d"), mount_height_m=1.25, person_height_m=1.8)
+    send_one(bridge, walker_tracks())
+    (array,) = bridge._writers["detections"].sent
+    (d,) = array.detections
+    assert array.header.frame_id == d.header.frame_id == "appliance_world" and d.id == "4"
+    (h,) = d.results
+    assert (h.hypothesis.class_id, h.hypothesis.score) == ("person", 0.875)
+    assert (h.pose.pose.position.x, h.pose.pose.position.y, h.pose.pose.position.z) == (4.0, -2.0, 0.0)
+    assert h.pose.covariance[0] == h.pose.covariance[7] == pytest.approx(0.04)
+    c, size = d.bbox.center.position, d.bbox.size
+    assert (c.x, c.y, c.z) == (4.0, -2.0, 0.9)  # standing on the floor
+    width = 2 * 3.0 * math.tan(math.radians(4.0))  # 8 degrees wide at 3 m
+    assert (size.x, size.y, size.z) == pytest.approx((width, width, 1.8))
+    assert bridge.stats().detections_sent == 1
+
+
+def test_people_and_tf_of_an_update_are_the_bytes_rosbags_writes(typestore):
+    """What the bridge sends, against rosbags' serialisation of the same content built from rosbags' own classes."""
+    bridge = offline_bridge(Ros2Config(enabled=True, image_hz=0.0), mount_height_m=1.25)
+    C = ypr_to_matrix(30.0, 0.0, 0.0)
+    send_one(bridge, walker_tracks(), orientation=C, position=(1.5, -0.5), t=1797000000.25)
+    T = typestore.types
+    sec, nanosec = to_stamp(1797000000.25)
+    stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+    Point = T["geometry_msgs/msg/Point"]
+    person = T["people_msgs/msg/Person"](
+        name="4",
+        position=Point(x=4.0, y=-2.0, z=0.0),
+        velocity=Point(x=1.25 * math.cos(math.pi / 2), y=-1.25, z=0.0),
+        reliability=0.875,
+        tagnames=["bearing_deg", "distance_m", "zones", "position_std_m"],
+        tags=["-30.0", "3.00", "aisle,door", "0.20"],
+    )
+    people = T["people_msgs/msg/People"](header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="appliance_world"), people=[person])
+    (sent,) = bridge._writers["people"].sent
+    assert sent.serialize() == bytes(typestore.serialize_cdr(people, "people_msgs/msg/People"))
+    x, y, z, w = quat_z(-30.0)
+    transform = T["geometry_msgs/msg/TransformStamped"](
+        header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="appliance_world"),
+        child_frame_id="appliance_camera",
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=1.5, y=-0.5, z=1.25),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
+        ),
+    )
+    (tf,) = bridge._writers["tf"].sent
+    theirs = typestore.deserialize_cdr(tf.serialize(), "tf2_msgs/msg/TFMessage")  # the rotation: equal to rounding
+    (got,) = theirs.transforms
+    assert (got.header.frame_id, got.child_frame_id) == ("appliance_world", "appliance_camera")
+    r = got.transform.rotation
+    assert (r.x, r.y, r.z, r.w) == pytest.approx((x, y, z, w), abs=1e-12)
+    transform.transform.rotation = r
+    assert tf.serialize() == bytes(typestore.serialize_cdr(T["tf2_msgs/msg/TFMessage"](transforms=[transform]), "tf2_msgs/msg/TFMessage"))
 
 
 # -- (b) a subscriber in another process --------------------------------------------------------------------------------
@@ -367,6 +613,148 @@ def test_opened_to_the_lan_by_its_own_dds_config_the_same_participant_on_the_lan
     lines = [json.loads(line) for line in out.splitlines()]
     assert lines[-1]["done"] and lines[-1]["received"] >= 20, err
     assert st["ros2_network"] == "dds_config" and st["ros2_state"] == "running"
+
+
+#: a subscriber in a process of its own to /people, as nav2_social_costmap_plugin's (SensorDataQoS: best effort, keep
+#: last 5, volatile), and to /tf, as tf2's listener (reliable, keep last 100, volatile); one JSON line per message,
+#: each with the QoS the writer announced
+ROBOT_LISTENER = r"""
+import json, sys, time
+from cyclonedds.core import Policy, Qos
+from cyclonedds.domain import DomainParticipant
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+from cyclonedds.util import duration
+from appliance.service import ros2_msgs as m
+
+domain, people_topic, tf_topic, seconds, count = int(sys.argv[1]), sys.argv[2], sys.argv[3], float(sys.argv[4]), int(sys.argv[5])
+dp = DomainParticipant(domain)
+sensor = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5), Policy.Durability.Volatile)
+tf2 = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)), Policy.History.KeepLast(100), Policy.Durability.Volatile)
+readers = {"people": DataReader(dp, Topic(dp, people_topic, m.People), qos=sensor), "tf": DataReader(dp, Topic(dp, tf_topic, m.TFMessage), qos=tf2)}
+print(json.dumps({"ready": True}), flush=True)
+
+
+def writer_qos(reader):
+    out = []
+    for handle in reader.get_matched_publications():
+        qos = reader.get_matched_publication_data(handle).qos
+        out.append({"reliable": qos[Policy.Reliability] != Policy.Reliability.BestEffort, "depth": qos[Policy.History].depth})
+    return out
+
+
+got = {"people": 0, "tf": 0}
+end = time.monotonic() + seconds
+while time.monotonic() < end and min(got.values()) < count:
+    for key, reader in readers.items():
+        for msg in reader.take(N=100):
+            if not hasattr(msg, "transforms" if key == "tf" else "people"):
+                continue  # an invalid sample (the writer gone)
+            if key == "people":
+                line = {"frame_id": msg.header.frame_id, "people": [[p.name, p.position.x, p.position.y, p.position.z, p.reliability] for p in msg.people]}
+            else:
+                line = {"transforms": [[t.header.frame_id, t.child_frame_id, t.transform.translation.z, t.transform.rotation.x,
+                        t.transform.rotation.y, t.transform.rotation.z, t.transform.rotation.w] for t in msg.transforms]}
+            if got[key] == 0:
+                line["writer_qos"] = writer_qos(reader)
+            print(json.dumps({"topic": key, **line}), flush=True)
+            if key == "tf" or msg.people:
+                got[key] += 1
+    time.sleep(0.01)
+print(json.dumps({"done": True, **got}), flush=True)
+"""
+
+
+def robot_listener(people_topic, tf_topic, seconds=30.0, count=20):
+    """:data:`ROBOT_LISTENER` in another process on loopback (the module's LOOPBACK_CONFIG in its CYCLONEDDS_URI)."""
+    cmd = [sys.executable, "-c", ROBOT_LISTENER, str(DOMAIN), people_topic, tf_topic, str(seconds), str(count)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]), "CYCLONEDDS_URI": LOOPBACK_CONFIG}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    assert json.loads(proc.stdout.readline()) == {"ready": True}, proc.stderr.read()
+    return proc
+
+
+def robot_lines(out: str, err: str) -> tuple[list[dict], list[dict], dict]:
+    lines = [json.loads(line) for line in out.splitlines()]
+    assert lines and lines[-1].get("done"), err
+    return [x for x in lines if x.get("topic") == "people"], [x for x in lines if x.get("topic") == "tf"], lines[-1]
+
+
+def check_robot_view(people, tf, done, height_m, count):
+    """What a robot's navigation needs: People with names and finite floor positions in a frame, the camera on /tf."""
+    assert done["people"] >= count and done["tf"] >= count
+    assert people[0]["writer_qos"] == [{"reliable": False, "depth": 5}]  # best effort, keep last 5
+    assert tf[0]["writer_qos"] == [{"reliable": True, "depth": 100}]
+    placed = [p for x in people for p in x["people"]]
+    assert placed and all(x["frame_id"] == "appliance_world" for x in people)
+    for name, px, py, pz, reliability in placed:
+        assert name.isdigit() and math.isfinite(px) and math.isfinite(py) and pz == 0.0 and 0.0 <= reliability <= 1.0
+    for x in tf:
+        ((parent, child, z, *q),) = x["transforms"]
+        assert (parent, child, z) == ("appliance_world", "appliance_camera", height_m)
+        assert math.isclose(math.hypot(*q), 1.0, abs_tol=1e-9)
+
+
+def test_a_second_process_reads_people_and_tf_with_the_qos_of_a_social_layer_and_of_tf2():
+    """The bridge on real DDS (loopback), fed updates here; a robot-side subscriber in another process."""
+    people_topic, tf_topic = f"/people_test_{os.getpid()}", f"/tf_test_{os.getpid()}"
+    proc = robot_listener(dds_topic(people_topic, ""), dds_topic(tf_topic, ""))
+    cfg = Ros2Config(
+        enabled=True,
+        domain_id=DOMAIN,
+        namespace=f"/people_bridge_{os.getpid()}",
+        image_hz=0.0,
+        people_topic=people_topic,
+        tf_topic=tf_topic,
+    )
+    bridge = Ros2Bridge(cfg, PrivacyConfig(), mount_height_m=1.25)
+    bridge.start()
+    try:
+        assert bridge.state == "running", bridge.error
+        image, seq, end = np.zeros((32, 64, 3), np.uint8), 0, time.monotonic() + 40.0
+        while proc.poll() is None and time.monotonic() < end:
+            seq += 1
+            bridge.offer(
+                seq, time.time(), (64, 32), walker_tracks(), ypr_to_matrix(30.0, 0.0, 0.0), 0.0, image, time.monotonic(), (1.5, -0.5)
+            )
+            time.sleep(0.05)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        bridge.stop()
+        if proc.poll() is None:
+            proc.kill()
+    people, tf, done = robot_lines(out, err)
+    check_robot_view(people, tf, done, 1.25, 20)
+    assert {p[0] for x in people for p in x["people"]} == {"4"}  # the track without a floor position is not there
+    assert people[-1]["people"][0][1:4] == [4.0, -2.0, 0.0]
+    ((_, _, _, *q),) = tf[-1]["transforms"]
+    assert q == pytest.approx(quat_z(-30.0), abs=1e-9)
+
+
+def test_a_second_process_reads_people_and_tf_while_the_service_runs():
+    """The daemon with mount.height_m: its synthetic walkers on /people, the camera on /tf."""
+    people_topic, tf_topic = f"/people_svc_{os.getpid()}", f"/tf_svc_{os.getpid()}"
+    proc = robot_listener(dds_topic(people_topic, ""), dds_topic(tf_topic, ""), seconds=30.0, count=20)
+    ros2 = {
+        "enabled": True,
+        "domain_id": DOMAIN,
+        "namespace": f"/people_svc_{os.getpid()}",
+        "image_hz": 0.0,
+        "people_topic": people_topic,
+        "tf_topic": tf_topic,
+    }
+    svc = fast_service(fast_config(ros2=ros2, mount={"height_m": 1.2}))
+    svc.start()
+    try:
+        out, err = proc.communicate(timeout=60)
+        st = svc.stats().as_dict()
+    finally:
+        svc.stop()
+        if proc.poll() is None:
+            proc.kill()
+    people, tf, done = robot_lines(out, err)
+    check_robot_view(people, tf, done, 1.2, 20)
+    assert st["ros2_people_sent"] >= len(people) and st["ros2_transforms_sent"] >= len(tf)
 
 
 # -- (c) a heading over DDS --------------------------------------------------------------------------------------------------

@@ -123,6 +123,18 @@ def test_a_password_in_the_source_uri_is_never_shown(caplog):
     assert "s3cret" not in text and "viewer:***@" in "\n".join(caplog.messages)
 
 
+def test_an_srt_passphrase_is_masked_in_the_config_and_the_log():
+    from appliance.camera.uris import mask_credentials
+
+    uri = "srt://192.0.2.7:9000?mode=caller&passphrase=longsecret1234&latency=200"
+    assert mask_credentials(uri) == "srt://192.0.2.7:9000?mode=caller&passphrase=***&latency=200"
+    assert "longsecret1234" not in redact(f"opening {uri} failed")
+    svc = fast_service(fast_config(source={"uri": uri}))  # the service reads the synthetic scene: only the config names it
+    with TestClient(create_app(svc)) as c:
+        shown = c.get("/config").json()["source"]["uri"]
+    assert shown == mask_credentials(uri)
+
+
 def test_a_binary_frame_is_closed_with_1003():
     svc = fast_service()
     with TestClient(create_app(svc)) as c, c.websocket_connect("/ws/tracks") as ws:

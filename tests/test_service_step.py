@@ -42,6 +42,7 @@ class ScriptedPipeline:
         self.script = script or (lambda n: [])
         self.calls = []
         self.detections_above = 0  # Pipeline's counter, read by /stats
+        self.fps = 30.0  # Pipeline's frame rate, which the recorder's replay is built with
 
     def process(self, image, index, timestamp, detect=True, external=None):
         self.calls.append(detect)

@@ -26,7 +26,7 @@ def pace(start: float, media_time: float) -> None:
 @dataclass
 class Frame:
     index: int  # 0-based position in the source
-    timestamp: float  # seconds: media time for files, wall clock for live sources
+    timestamp: float  # seconds: media time for files and recordings; the wall clock for V4L2 and MJPEG, an arrival clock for streams
     image: np.ndarray  # (H, W, 3) uint8 BGR
 
 

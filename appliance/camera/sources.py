@@ -1,11 +1,12 @@
 """One way to open any source: ``open_source(uri, ...)``.
 
-A URI is a V4L2 device (``/dev/videoN[?size=WxH&fps=F&fourcc=MJPG]``), an MJPEG
-stream (``http://...``, ``osc://HOST``), a folder of images, a video file, a
-recording (``run.mcap``: its ``/panorama`` pictures at their recorded times),
-``synthetic`` (the built-in scene) or ``auto`` (the default footage if present,
-else the synthetic scene). Dual-fisheye input is stitched when a camera profile
-is given.
+A URI is a V4L2 device (``/dev/videoN[?size=WxH&fps=F&fourcc=MJPG]``; ``fourcc=H264``
+or ``HEVC`` for a compressed one), an MJPEG stream (``http://...``, ``osc://HOST``), a
+network stream (``rtsp://``, ``rtmp://``, ``srt://``, ``udp://`` or ``tcp://`` MPEG-TS:
+camera.stream), a folder of images, a video file, a recording (``run.mcap``: its
+``/panorama`` pictures at their recorded times), ``synthetic`` (the built-in scene) or
+``auto`` (the default footage if present, else the synthetic scene). Dual-fisheye input
+is stitched when a camera profile is given.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ def resolve_uri(uri: str | os.PathLike | None) -> str:
 
 
 def describe_source(uri: str) -> str:
-    """What /health, /stats and the log call the source: its URI with any password masked."""
+    """What /health, /stats and the log call the source: its URI with any password (an SRT passphrase too) masked."""
     return "built-in synthetic scene" if uri == SYNTHETIC else mask_credentials(uri)
 
 
@@ -50,10 +51,13 @@ def open_raw(uri: str, paced: bool = False, synthetic_frames: int | None = None)
     from .files import ImageFolderSource, VideoFileSource
     from .live import MjpegHttpSource, V4L2Source, parse_camera_uri
     from .mcap_source import McapSource, is_recording
+    from .stream import StreamSource, is_compressed_device, is_stream_uri
     from .synthetic import SyntheticSource
 
     if uri == SYNTHETIC:
         return SyntheticSource(frames=synthetic_frames, paced=paced)
+    if is_stream_uri(uri) or is_compressed_device(uri):
+        return StreamSource(uri)
     if uri.startswith(("/dev/video", "v4l2://")):
         device, kw = parse_camera_uri(uri)
         return V4L2Source(device, **kw)

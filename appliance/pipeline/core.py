@@ -74,6 +74,21 @@ class FrameTimes:
 
 
 @dataclass
+class TrackerInputs:
+    """What one tracker update was given, the stages before it done: enough to make the same update again.
+
+    ``detections``: the boxes after the privacy and pitch filters (M of them);
+    ``features``: (M, D) float32 re-id embeddings, NaN rows where none was
+    made (None: no embedder, or no detection); ``footprint``: the part of the
+    panorama a partial detection looked at (None: all of it).
+    """
+
+    detections: Detections
+    features: np.ndarray | None = None
+    footprint: Footprint | None = None
+
+
+@dataclass
 class TrackedFrame:
     index: int
     timestamp: float
@@ -89,6 +104,12 @@ class TrackedFrame:
     new_run: str = ""
     #: the camera's position in the world (x forward, y left, metres): pushed, else the origin
     position: tuple[float, float] = (0.0, 0.0)
+    #: the tracker update applied at this frame (a recording keeps it to replay), made on frame ``inputs_frame``:
+    #: this one inline, an earlier one for a detection job's result
+    inputs: TrackerInputs | None = None
+    inputs_frame: int | None = None
+    #: a detection job was started at this frame (``track`` with ``start_detection``)
+    job_started: bool = False
 
 
 @dataclass
@@ -122,6 +143,7 @@ class DetectionResult:
     times: FrameTimes
     tiles: tuple[int, ...] | None = None
     run: int = 1
+    inputs: TrackerInputs | None = None
 
 
 def config_for_mode(cfg: ApplianceConfig, mode: str | None) -> ApplianceConfig:
@@ -202,6 +224,8 @@ class Pipeline:
         self.ignore = PrivacyMask(cfg.privacy) if any(s.ignore for s in cfg.privacy.sectors) else None
         self.detections_ignored = 0
         self.detections_above = 0  # centred above detection.max_pitch_deg in the world
+        # The result apply_detection made the live tracks, until the next frame's TrackedFrame says so.
+        self._applied: DetectionResult | None = None
 
     @property
     def tracker(self) -> Tracker | None:
@@ -313,11 +337,18 @@ class Pipeline:
         self._last_timestamp = timestamp
         return self.frame_interval
 
-    def _follow_camera(self, tracker: Tracker, image: np.ndarray, external: np.ndarray | None) -> EgoMotion:
-        """Estimate the camera's rotation since the last frame and carry every track through it (before predict)."""
+    def _follow_camera(self, tracker: Tracker, image: np.ndarray, external: np.ndarray | None, given: EgoMotion | None = None) -> EgoMotion:
+        """Estimate the camera's rotation since the last frame and carry every track through it (before predict);
+        ``given``: the motion a recording kept for this frame, used instead of estimating (with ego on only)."""
         h, w = image.shape[:2]
         if not self.motion.cfg.enabled:
             return self.motion.update(image, self.frame_interval)
+        if given is not None:
+            m = self.motion  # the state the estimate would have left, which snapshots and jobs read
+            m.orientation, m.uncertainty_deg, m.last = np.array(given.orientation, dtype=np.float64), given.uncertainty_deg, given
+            if tracker.tracks and _turned(given):
+                tracker.rotate(given.rotation)
+            return given
         people = None
         if tracker.tracks:  # where the people were: points on them move on their own; a margin for their motion
             people = tracker.panorama_boxes()
@@ -332,19 +363,26 @@ class Pipeline:
 
     # -- every frame, detection elsewhere (the real-time loop's async mode) --------------------------
     def track(
-        self, image: np.ndarray, index: int, timestamp: float, external: np.ndarray | None = None, start_detection: bool = False
+        self,
+        image: np.ndarray,
+        index: int,
+        timestamp: float,
+        external: np.ndarray | None = None,
+        start_detection: bool = False,
+        ego: EgoMotion | None = None,
     ) -> tuple[TrackedFrame, DetectionJob | None]:
         """Track one frame on the prediction alone; with ``start_detection``, also a job for the detection worker.
 
         The job carries a copy of the tracks as they are now (after the
         camera's rotation, before the prediction). Only one job is in flight:
         starting one forgets an earlier one whose result has not been applied.
+        ``ego``: the camera's motion recorded for this frame (a replay), instead of estimating it.
         """
         h, w = image.shape[:2]
         times = FrameTimes()
         tracker, reason = self._begin_frame((w, h), timestamp)
         t0 = time.perf_counter()
-        ego = self._follow_camera(tracker, image, external)
+        ego = self._follow_camera(tracker, image, external, ego)
         job = None
         if start_detection:
             job = DetectionJob(
@@ -368,13 +406,18 @@ class Pipeline:
             run=self.run,
             new_run=reason,
             position=(float(self.position[0]), float(self.position[1])),
+            job_started=job is not None,
         )
+        applied, self._applied = self._applied, None
+        if applied is not None:
+            frame.inputs, frame.inputs_frame = applied.inputs, applied.index
         return frame, job
 
-    def run_detection(self, job: DetectionJob) -> DetectionResult:
-        """Detect, embed and update on the job's own copy of the tracks (the worker's thread; the live tracks are not touched)."""
-        dets, times = self._detect_and_update(job.tracker, job.image, job.index, job.tiles, job.orientation, job.clock)
-        return DetectionResult(job.index, job.tracker, dets, times, job.tiles, job.run)
+    def run_detection(self, job: DetectionJob, inputs: TrackerInputs | None = None) -> DetectionResult:
+        """Detect, embed and update on the job's own copy of the tracks (the worker's thread; the live tracks are not touched);
+        ``inputs``: the update a recording kept for the job's frame, made instead of detecting (a replay)."""
+        used, times = self._detect_and_update(job.tracker, job.image, job.index, job.tiles, job.orientation, job.clock, inputs)
+        return DetectionResult(job.index, job.tracker, used.detections, times, job.tiles, job.run, used)
 
     def _detect_and_update(
         self,
@@ -384,9 +427,16 @@ class Pipeline:
         tiles: tuple[int, ...] | None = None,
         orientation: np.ndarray | None = None,
         time_s: float | None = None,
-    ) -> tuple[Detections, FrameTimes]:
+        given: TrackerInputs | None = None,
+    ) -> tuple[TrackerInputs, FrameTimes]:
         """One frame's detection (of ``tiles`` only, where given), the prediction, re-id where needed and the
-        update of ``tracker`` at the frame's time ``time_s`` (the pipeline's clock then); the stages' times."""
+        update of ``tracker`` at the frame's time ``time_s`` (the pipeline's clock then); what the update was given
+        and the stages' times. ``given``: a recorded update, made again without detecting or embedding."""
+        if given is not None:
+            t0 = time.perf_counter()
+            tracker.predict(footprint=given.footprint)
+            self._update(tracker, given, index, time_s)
+            return given, FrameTimes(track_ms=(time.perf_counter() - t0) * 1e3)
         times = FrameTimes()
         t0 = time.perf_counter()
         footprint = None
@@ -413,20 +463,25 @@ class Pipeline:
                 features[need] = self.embedder.embed(image, dets.boxes[need], cylinder=self.cylinder, sphere=sphere)
             times.crops = int(need.sum())
         t2 = time.perf_counter()
+        used = TrackerInputs(dets, features, footprint)
+        self._update(tracker, used, index, time_s)
+        times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
+        return used, times
+
+    def _update(self, tracker: Tracker, inputs: TrackerInputs, index: int, time_s: float | None) -> None:
+        dets = inputs.detections
         # the tiles are the band's sections, then the views: a view's box starts a track that must prove itself longer
         from_view = dets.tiles >= self.cfg.detection.sections if len(dets.tiles) == len(dets) else None
         tracker.update(
             dets.boxes,
             dets.scores,
-            features,
+            inputs.features,
             frame_index=index,
-            footprint=footprint,
+            footprint=inputs.footprint,
             sphere=dets.sphere,
             from_view=from_view,
             time_s=time_s,
         )
-        times.detect_ms, times.reid_ms, times.track_ms = (t1 - t0) * 1e3, (t2 - t1) * 1e3, (time.perf_counter() - t2) * 1e3
-        return dets, times
 
     def _drop_unwanted(self, dets: Detections, w: int, h: int, orientation: np.ndarray) -> Detections:
         """``dets`` less the boxes centred in a privacy sector with ignore = true (nobody there is ever tracked) and
@@ -466,6 +521,7 @@ class Pipeline:
             tracker.predict(detection_follows=False)
         lag = len(self._replay)
         self._tracker, self._replay_from, self._replay = tracker, None, []
+        self._applied = result
         if self.scheduler is not None and result.tiles is not None:
             # in use from now: that is its age's start
             self.scheduler.done(result.tiles, self.clock, cost_s=self.call_cost_s(result.tiles, result.times))
@@ -478,7 +534,14 @@ class Pipeline:
             self.scheduler.measured(len(result.tiles), self.call_cost_s(result.tiles, result.times))
 
     def process(
-        self, image: np.ndarray, index: int, timestamp: float, detect: bool = True, external: np.ndarray | None = None
+        self,
+        image: np.ndarray,
+        index: int,
+        timestamp: float,
+        detect: bool = True,
+        external: np.ndarray | None = None,
+        ego: EgoMotion | None = None,
+        inputs: TrackerInputs | None = None,
     ) -> TrackedFrame:
         """Track one frame.
 
@@ -486,24 +549,29 @@ class Pipeline:
         previous frame (``external``: the camera's orientation from a pushed
         heading, used instead of the image estimate). ``detect=False`` runs no
         detector and carries the tracks on their Kalman prediction (the
-        real-time loop's way to stay within its budget).
+        real-time loop's way to stay within its budget). A replay gives what a
+        recording kept of the frame: the camera's motion ``ego`` and the
+        update's ``inputs``, used instead of estimating and detecting.
         """
         if not detect:
-            return self.track(image, index, timestamp, external)[0]
+            return self.track(image, index, timestamp, external, ego=ego)[0]
         h, w = image.shape[:2]
         tracker, reason = self._begin_frame((w, h), timestamp)
         t_ego = time.perf_counter()
-        ego = self._follow_camera(tracker, image, external)
+        ego = self._follow_camera(tracker, image, external, ego)
         ego_ms = (time.perf_counter() - t_ego) * 1e3
         tiles = self._plan(tracker)
-        dets, times = self._detect_and_update(tracker, image, index, tiles, time_s=self.clock)
+        used, times = self._detect_and_update(tracker, image, index, tiles, time_s=self.clock, given=inputs)
+        dets = used.detections
         if self.scheduler is not None and tiles is not None:
             self.scheduler.done(tiles, self.clock, cost_s=self.call_cost_s(tiles, times))
         t0 = time.perf_counter()
         snapshots = self.snapshots(tracker, w, h)
         times.track_ms += (time.perf_counter() - t0) * 1e3 + ego_ms
         position = (float(self.position[0]), float(self.position[1]))
-        return TrackedFrame(index, timestamp, (w, h), snapshots, dets, times, ego=ego, run=self.run, new_run=reason, position=position)
+        frame = TrackedFrame(index, timestamp, (w, h), snapshots, dets, times, ego=ego, run=self.run, new_run=reason, position=position)
+        frame.inputs, frame.inputs_frame = used, index
+        return frame
 
     def snapshots(self, tracker: Tracker, w: int, h: int) -> list[TrackSnapshot]:
         """What clients see of ``tracker``'s confirmed tracks in a ``w`` x ``h`` panorama."""

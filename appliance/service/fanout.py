@@ -27,15 +27,17 @@ class FanOut:
     """The outlets beside the API. ``stats_fn`` gives the figures MQTT publishes on its stats topic; ``heading`` takes
     the orientation ROS 2 subscribes to."""
 
-    def __init__(self, cfg: ApplianceConfig, stats_fn: Callable[[], dict], heading: ExternalHeading | None = None):
+    def __init__(
+        self, cfg: ApplianceConfig, stats_fn: Callable[[], dict], heading: ExternalHeading | None = None, pipeline_fps: float = 30.0
+    ):
         self.with_zones = bool(cfg.zones)
         zones = [z.name for z in cfg.zones]
         self.mqtt = MqttPublisher(cfg.mqtt, resolve_mqtt_password(cfg.mqtt), stats_fn, zones=zones) if cfg.mqtt.enabled else None
         self.history = _history_writer(cfg) if cfg.history.path else None
-        self.ros2 = Ros2Bridge(cfg.ros2, cfg.privacy, heading) if cfg.ros2.enabled else None
+        self.ros2 = Ros2Bridge(cfg.ros2, cfg.privacy, heading, cfg.mount.height_m, cfg.ground.person_height_m) if cfg.ros2.enabled else None
         #: [foxglove]'s WebSocket server and [record]'s MCAP file (each None when off)
         self.foxglove: FoxgloveOutlet | None = foxglove_server(cfg, stats_fn) if cfg.foxglove.enabled else None
-        self.recorder: FoxgloveOutlet | None = mcap_recorder(cfg, stats_fn) if cfg.record.path else None
+        self.recorder: FoxgloveOutlet | None = mcap_recorder(cfg, stats_fn, pipeline_fps) if cfg.record.path else None
         self._listeners: list[Callable[[bytes], None]] = []
         self._listener_clients: dict[Callable[[bytes], None], Callable[[], int]] = {}
         self._lock = threading.Lock()
@@ -99,7 +101,9 @@ class FanOut:
         if self.ros2 is not None and frame is not None:
             result, image, captured_at, now = frame
             ego = result.ego
-            self.ros2.offer(body["seq"], captured_at, result.size, tracks, ego.orientation, ego.uncertainty_deg, image, now)
+            self.ros2.offer(
+                body["seq"], captured_at, result.size, tracks, ego.orientation, ego.uncertainty_deg, image, now, result.position
+            )
         if self.mqtt is not None:
             self.mqtt.offer(tracks_json, events, len(tracks), wall, body["zones"] if self.with_zones else None)
         if self.history is not None:

@@ -88,8 +88,12 @@ class FoxgloveOutlet:
         max_bytes: int | None = None,
         path: str | None = None,
         roll: bool = False,
+        detections: bool = False,
+        fps: float = 30.0,
     ):
         self.name = name
+        #: the tracker's inputs of every frame too (record.detections), so that `appliance track` replays the run
+        self.detections, self.fps = detections, fps
         self._open_sink = open_sink
         self.rate = ImageRate(image_hz)
         self.quality, self.format = quality, image_format
@@ -120,13 +124,26 @@ class FoxgloveOutlet:
         if self._closed:
             return
         due = image is not None and self.rate.due(captured_at)
-        item = _Item(message, body, captured_at, image if due else None, result if due else None)
+        keep = due or self.detections  # with the tracker's inputs, every frame's result goes to the file
+        item = _Item(message, body, captured_at, image if due else None, result if keep else None)
         with self._cond:
             if len(self._queue) >= QUEUE_FRAMES:
-                self._queue.popleft()
-                self.dropped += 1
+                self._make_room()
             self._queue.append(item)
             self._cond.notify()
+
+    def _make_room(self) -> None:
+        """The queue is full: the oldest frame goes, or, with the tracker's inputs, the oldest picture first (a frame
+        left out of the file would make its replay differ from there on); whole frames only past 4 times the bound."""
+        if self.detections and len(self._queue) < 4 * QUEUE_FRAMES:
+            for queued in self._queue:
+                if queued.image is not None:
+                    queued.image = None
+                    self.dropped += 1
+                    return
+            return
+        self._queue.popleft()
+        self.dropped += 1
 
     # -- the outlet's thread ----------------------------------------------------------------------------
     def start(self) -> None:
@@ -144,7 +161,7 @@ class FoxgloveOutlet:
             self._closed = True
             log.warning("foxglove %s: cannot start: %s", self.name, exc)
             return False
-        self.channels = FoxgloveChannels(context, self.height_m, stats=self.stats_fn is not None)
+        self.channels = FoxgloveChannels(context, self.height_m, stats=self.stats_fn is not None, detections=self.detections, fps=self.fps)
         self.files += 1
         return True
 
@@ -211,7 +228,8 @@ class FoxgloveOutlet:
             r = item.result
             img = self.privacy.apply(item.image, r.ego.orientation, uncertainty_of(r.ego), [t.box for t in r.tracks])
             picture = encode_picture(img, self.quality, self.format)
-        self.channels.log(item.body, item.captured_at, picture, message_json=item.message, fmt=self.format)
+        frame = item.result if self.detections else None
+        self.channels.log(item.body, item.captured_at, picture, message_json=item.message, fmt=self.format, frame=frame)
 
     def _size(self) -> int:
         try:
@@ -342,9 +360,10 @@ def rotate_recordings(path: Path, keep: int) -> list[Path]:
     return [nth(n) for n in range(1, keep + 1) if nth(n).exists()]
 
 
-def mcap_recorder(cfg: ApplianceConfig, stats_fn: Callable[[], dict]) -> FoxgloveOutlet:
+def mcap_recorder(cfg: ApplianceConfig, stats_fn: Callable[[], dict], fps: float = 30.0) -> FoxgloveOutlet:
     """[record]: the channels and /stats written to ``record.path``; an earlier file there, and each file that
-    reaches ``record.max_mb``, is moved aside (``rotate_recordings``, ``record.keep``)."""
+    reaches ``record.max_mb``, is moved aside (``rotate_recordings``, ``record.keep``). With ``record.detections``
+    the tracker's inputs of every frame too, and ``fps`` the pipeline's (what a replay's pipeline is built with)."""
     r = cfg.record
 
     def open_sink(context):
@@ -364,4 +383,6 @@ def mcap_recorder(cfg: ApplianceConfig, stats_fn: Callable[[], dict]) -> Foxglov
         max_bytes=int(r.max_mb * 1e6),
         path=r.path,
         roll=r.keep > 0,
+        detections=r.detections,
+        fps=fps,
     )

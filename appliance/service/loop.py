@@ -105,7 +105,7 @@ class Service:
         self._process = ProcessCollector(registry=None)
         self.cpu = CpuAccount()
         self.heading = ExternalHeading(cfg.ego.external_max_age_s, cfg.ego.max_rate_deg_s)
-        self.outlets = FanOut(cfg, lambda: self.stats().as_dict(), self.heading)
+        self.outlets = FanOut(cfg, lambda: self.stats().as_dict(), self.heading, self.pipeline.fps)
         self.published: Published | None = None
         self.started_at = time.monotonic()
         async_detection = cfg.pipeline.detection == "async"

@@ -4,7 +4,10 @@ ROS 2 (rosidl, rmw_cyclonedds) names the DDS type of ``pkg/msg/Type`` ``pkg::msg
 encodes it in plain CDR (XCDR1, little-endian): these dataclasses declare the standard definitions
 field by field in their order, so ``serialize()`` gives the bytes a ROS 2 node sends. The tracks are the
 project's own ``appliance_msgs/msg/PersonTrackArray``, whose ``.msg`` files ship in
-``ros2/appliance_msgs`` (a package a ROS 2 workspace builds). Importing this module imports
+``ros2/appliance_msgs`` (a package a ROS 2 workspace builds); ``people_msgs`` is the ROS 2 branch of
+wg-perception/people (its ``People`` and ``Person`` ship in ``ros2/people_msgs`` for distributions without
+the package) and ``vision_msgs`` its 4.x layout (ROS 2 Humble, Jazzy: ``Detection3D`` with ``id``, no
+``source_cloud``; ``ObjectHypothesisWithPose`` with a nested ``ObjectHypothesis``). Importing this module imports
 ``cyclonedds``: only ``service.ros2`` does, lazily, when ``[ros2]`` is on.
 """
 
@@ -54,6 +57,19 @@ class Quaternion(IdlStruct, typename="geometry_msgs::msg::dds_::Quaternion_"):
 class QuaternionStamped(IdlStruct, typename="geometry_msgs::msg::dds_::QuaternionStamped_"):
     header: Header = field(default_factory=Header)
     quaternion: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class Transform(IdlStruct, typename="geometry_msgs::msg::dds_::Transform_"):
+    translation: Vector3 = field(default_factory=Vector3)
+    rotation: Quaternion = field(default_factory=Quaternion)
+
+
+@dataclass
+class TransformStamped(IdlStruct, typename="geometry_msgs::msg::dds_::TransformStamped_"):
+    header: Header = field(default_factory=Header)
+    child_frame_id: str = ""
+    transform: Transform = field(default_factory=Transform)
 
 
 @dataclass
@@ -107,6 +123,60 @@ class CompressedImage(IdlStruct, typename="sensor_msgs::msg::dds_::CompressedIma
     data: sequence[uint8] = field(default_factory=bytes)
 
 
+# -- tf2_msgs, people_msgs (ros2/people_msgs/msg/*.msg), vision_msgs 4.x -------------------------------------------------
+@dataclass
+class TFMessage(IdlStruct, typename="tf2_msgs::msg::dds_::TFMessage_"):
+    transforms: sequence[TransformStamped] = field(default_factory=list)
+
+
+@dataclass
+class Person(IdlStruct, typename="people_msgs::msg::dds_::Person_"):
+    name: str = ""
+    position: Point = field(default_factory=Point)
+    velocity: Point = field(default_factory=Point)
+    reliability: float64 = 0.0
+    tagnames: sequence[str] = field(default_factory=list)
+    tags: sequence[str] = field(default_factory=list)
+
+
+@dataclass
+class People(IdlStruct, typename="people_msgs::msg::dds_::People_"):
+    header: Header = field(default_factory=Header)
+    people: sequence[Person] = field(default_factory=list)
+
+
+@dataclass
+class ObjectHypothesis(IdlStruct, typename="vision_msgs::msg::dds_::ObjectHypothesis_"):
+    class_id: str = ""
+    score: float64 = 0.0
+
+
+@dataclass
+class ObjectHypothesisWithPose(IdlStruct, typename="vision_msgs::msg::dds_::ObjectHypothesisWithPose_"):
+    hypothesis: ObjectHypothesis = field(default_factory=ObjectHypothesis)
+    pose: PoseWithCovariance = field(default_factory=PoseWithCovariance)
+
+
+@dataclass
+class BoundingBox3D(IdlStruct, typename="vision_msgs::msg::dds_::BoundingBox3D_"):
+    center: Pose = field(default_factory=Pose)
+    size: Vector3 = field(default_factory=Vector3)
+
+
+@dataclass
+class Detection3D(IdlStruct, typename="vision_msgs::msg::dds_::Detection3D_"):
+    header: Header = field(default_factory=Header)
+    results: sequence[ObjectHypothesisWithPose] = field(default_factory=list)
+    bbox: BoundingBox3D = field(default_factory=BoundingBox3D)
+    id: str = ""
+
+
+@dataclass
+class Detection3DArray(IdlStruct, typename="vision_msgs::msg::dds_::Detection3DArray_"):
+    header: Header = field(default_factory=Header)
+    detections: sequence[Detection3D] = field(default_factory=list)
+
+
 # -- appliance_msgs (ros2/appliance_msgs/msg/*.msg) --------------------------------------------------------------------
 @dataclass
 class PersonTrack(IdlStruct, typename="appliance_msgs::msg::dds_::PersonTrack_"):
@@ -147,6 +217,8 @@ ROS_NAMES: dict[type, str] = {
         Vector3,
         Quaternion,
         QuaternionStamped,
+        Transform,
+        TransformStamped,
         Pose,
         PoseWithCovariance,
         Twist,
@@ -154,6 +226,14 @@ ROS_NAMES: dict[type, str] = {
         Odometry,
         Imu,
         CompressedImage,
+        TFMessage,
+        Person,
+        People,
+        ObjectHypothesis,
+        ObjectHypothesisWithPose,
+        BoundingBox3D,
+        Detection3D,
+        Detection3DArray,
         PersonTrack,
         PersonTrackArray,
     )

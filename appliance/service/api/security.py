@@ -117,6 +117,6 @@ class RedactTokens(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         message = record.getMessage()
         lower = message.lower()
-        if "token=" in lower or "bearer" in lower or "@" in message:
+        if "token=" in lower or "bearer" in lower or "@" in message or "passphrase=" in lower:
             record.msg, record.args = redact(message), None
         return True
