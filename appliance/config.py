@@ -886,6 +886,14 @@ class ServerConfig(_Section):
     ws_queue: int = Field(
         8, ge=1, le=1000, description="Updates queued per WebSocket client; a client that falls further behind loses the oldest."
     )
+    ws_compression: bool = Field(
+        False,
+        description=(
+            "Offer permessage-deflate on the WebSockets. Each client's stream is compressed on its own (the compressor "
+            "keeps a context per connection), so every update is compressed once per client: on for clients behind a "
+            "slow link, off by default."
+        ),
+    )
     snapshot_quality: int = Field(80, ge=10, le=100, description="JPEG quality of /snapshot.jpg.")
     limit_concurrency: int = Field(256, ge=8, le=65536, description="Connections served at once (more get 503).")
     keep_alive_s: float = Field(5.0, gt=0.0, le=300.0, description="How long an idle keep-alive connection is kept, seconds.")

@@ -500,3 +500,20 @@ def test_odd_websocket_frames_get_a_close_frame_with_the_right_code(bounded_serv
             s.close()
         time.sleep(0.2)
     assert not [r for r in caplog.records if r.exc_info], "a traceback was logged"
+
+
+def test_websocket_compression_is_off_unless_asked(bounded_server):
+    """permessage-deflate compresses each update once per client: not offered by default (server.ws_compression)."""
+    import asyncio
+
+    import websockets
+
+    from appliance.service.server import uvicorn_config
+
+    async def extensions() -> str | None:
+        async with websockets.connect(f"ws://127.0.0.1:{bounded_server}/ws/tracks", compression="deflate") as ws:
+            return ws.response.headers.get("Sec-WebSocket-Extensions")
+
+    assert asyncio.run(extensions()) is None
+    on = fast_config(server={"ws_compression": True})
+    assert uvicorn_config(None, on, "warning").ws_per_message_deflate is True

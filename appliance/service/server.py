@@ -78,6 +78,8 @@ def uvicorn_config(app, cfg: ApplianceConfig, log_level: str) -> uvicorn.Config:
         # implementation (50 clients at 30 updates/s left GET /tracks 190 requests/s, now 496); it validates text
         # frames itself (invalid UTF-8 is closed with 1007; logs.quiet_client_errors keeps that to one line)
         ws="websockets-sansio",
+        # permessage-deflate compresses every update once per client (docs/benchmarks.md, "CPU per frame")
+        ws_per_message_deflate=s.ws_compression,
         limit_concurrency=cap,
         timeout_keep_alive=int(max(1, round(s.keep_alive_s))),
         timeout_graceful_shutdown=2,
