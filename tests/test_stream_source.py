@@ -20,10 +20,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from service_helpers import wait_for
 
 from appliance.camera import stream
 from appliance.camera.sources import describe_source, open_raw
-from appliance.camera.stream import StreamSource, check_stream_uri, is_compressed_device, is_stream_uri, mask, relay_input
+from appliance.camera.stream import StreamSource, check_stream_uri, is_compressed_device, is_stream_uri, relay_input
+from appliance.camera.uris import mask_credentials as mask
 from appliance.errors import SourceError
 from appliance.service.capture import CaptureThread, LatestFrame
 
@@ -88,15 +90,6 @@ def senders():
 
 def udp_sender(binary: str, port: int, size: str = "640x320") -> Sender:
     return Sender(binary, ["-f", "mpegts", f"udp://127.0.0.1:{port}?pkt_size=1316"], size=size)
-
-
-def wait_for(predicate, timeout: float, step: float = 0.05) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(step)
-    return bool(predicate())
 
 
 def take(src: StreamSource, n: int) -> list:

@@ -68,11 +68,6 @@ def is_compressed_device(uri: str) -> bool:
     return uri.startswith(("/dev/video", "v4l2://")) and device_fourcc(uri) in COMPRESSED_FOURCCS
 
 
-def mask(uri: str) -> str:
-    """``uri`` as messages show it: the userinfo's password and an SRT ``passphrase=`` hidden (``uris``)."""
-    return mask_credentials(uri)
-
-
 def check_stream_uri(uri: str) -> None:
     """A SourceError naming what is wrong with a malformed stream URI (no host, no port, a port that is no number)."""
     scheme = scheme_of(uri)
@@ -80,18 +75,18 @@ def check_stream_uri(uri: str) -> None:
         parts = urlsplit(uri)
         port = parts.port
     except ValueError as exc:
-        raise SourceError(f"stream {mask(uri)}: malformed URI ({exc})") from None
+        raise SourceError(f"stream {mask_credentials(uri)}: malformed URI ({exc})") from None
     # udp and srt listen on every interface without a host (udp://@:5000, srt://:9000?mode=listener)
     if not parts.hostname and scheme not in ("udp", "srt"):
-        raise SourceError(f"stream {mask(uri)}: malformed URI (no host)")
+        raise SourceError(f"stream {mask_credentials(uri)}: malformed URI (no host)")
     if port is None and scheme in ("udp", "tcp", "srt"):
-        raise SourceError(f"stream {mask(uri)}: malformed URI (no port: {scheme}://HOST:PORT)")
+        raise SourceError(f"stream {mask_credentials(uri)}: malformed URI (no port: {scheme}://HOST:PORT)")
 
 
 def relay_input(uri: str) -> tuple[list[str], str]:
     """The ffmpeg program's input arguments for a relayed source, and what messages call it."""
     if scheme_of(uri) == "srt":
-        return ["-i", uri], f"stream {mask(uri)}"
+        return ["-i", uri], f"stream {mask_credentials(uri)}"
     device, kw = parse_camera_uri(_without_fourcc(uri))
     args = ["-f", "v4l2", "-input_format", COMPRESSED_FOURCCS[device_fourcc(uri)]]
     if "width" in kw:
@@ -145,7 +140,7 @@ class _Relay:
         for line in self.proc.stderr:
             text = line.decode("utf-8", "replace").strip()
             if text:
-                self.errors.append(mask(text))
+                self.errors.append(mask_credentials(text))
 
     def why(self) -> str:
         """What ffmpeg said, if it has ended (its last line), else ""."""
@@ -200,7 +195,7 @@ class StreamSource:
         ffmpeg: str | None = None,
     ):
         self.uri = uri
-        self.path = mask(uri)  # what /stats, the log and every message show: never the password
+        self.path = mask_credentials(uri)  # what /stats, the log and every message show: never the password
         self.skipped = 0
         self.fps = 0.0
         self.read_timeout = read_timeout
