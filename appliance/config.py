@@ -182,7 +182,9 @@ class DetectionConfig(_Section):
             "With person_rules, a view's box less than this many degrees high is looked at again (vision/verify.py): the "
             "view rendered anew centred on it, zoomed in until it fills zoom_fill of the side, and the box kept only where "
             "the detector finds a person there (backs of chairs seen from above are the size of distant seated people; "
-            "zoomed in, they are not found again). 0: no second look."
+            "zoomed in, they are not found again). So is, in a view that holds it whole, a box beyond the size caps that "
+            "only a person within reach, or a ghost filling a view, fills (vision/plausibility.py near_look). 0: no second "
+            "look at either, and such a box is refused."
         ),
     )
     zoom_fill: float = Field(
@@ -313,6 +315,21 @@ class DetectorConfig(_Section):
 class TrackerConfig(_Section):
     """DeepSORT's parameters (Wojke et al. 2017; the values of its reference application)."""
 
+    @model_validator(mode="before")
+    @classmethod
+    def _renamed_keys(cls, data):
+        """gate_position_only is now gate: the old key still loads (true: "position", false: "box"), with a warning."""
+        if isinstance(data, dict) and "gate_position_only" in data:
+            if "gate" in data:
+                raise ValueError("gate_position_only is the old form of gate: give only gate")
+            old = data["gate_position_only"]
+            if not isinstance(old, bool):
+                raise ValueError(f"gate_position_only must be true or false, got {old!r} (it is now gate)")
+            data = {k: v for k, v in data.items() if k != "gate_position_only"}
+            data["gate"] = "position" if old else "box"
+            log.warning('config: tracker.gate_position_only is deprecated, it is now tracker.gate = "%s"', data["gate"])
+        return data
+
     cylinder: bool = Field(
         True,
         description=(
@@ -337,8 +354,17 @@ class TrackerConfig(_Section):
         0.2, gt=0.0, le=2.0, description="Appearance stage: pairs with cosine distance above this are not matched."
     )
     nn_budget: int = Field(100, ge=1, le=10000, description="Appearance stage: the gallery size per track (embeddings kept).")
-    gate_position_only: bool = Field(
-        False, description="Gate on position only (2 degrees of freedom) instead of position, aspect and height (4)."
+    gate: Literal["either", "box", "position"] = Field(
+        "either",
+        description=(
+            'Which detections may go to a track: "box" within the Kalman gate of its position, aspect and height (4 '
+            'degrees of freedom, DeepSORT\'s), "position" within that of its position alone (2), "either" within one of '
+            "the two. A detector's box height jitters by more than a steady track's 4-degree gate allows: there a person's "
+            "own track, seen the frame before, was gated out and the track of someone else lost for a while, whose gate "
+            'had grown, took them over (tests/test_footage.py); "position" alone breaks more tracks where a camera turns '
+            "without compensation (docs/benchmarks.md). Formerly gate_position_only (true: position, false: box), which "
+            "still loads, with a warning."
+        ),
     )
     std_weight_position: float = Field(
         1.0 / 20, gt=0.0, le=10.0, description="Kalman position noise, relative to the box height (DeepSORT's 1/20)."

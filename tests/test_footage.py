@@ -11,6 +11,7 @@ import pytest
 from conftest import need_shared
 
 from appliance.cli import main
+from appliance.config import ApplianceConfig
 from appliance.evaluation import footage
 
 W, H = 1280, 640  # 0.28125 degrees a pixel both ways
@@ -39,6 +40,24 @@ def test_matching_is_one_to_one_and_wraps_the_seam():
     m = footage.match_frame(gt, res, W)
     assert m[0] == 0  # across the seam
     assert sorted(m[1:].tolist()) == [-1, 1]  # one of the two near copies is the person's, the other matches nobody
+
+
+def test_a_box_across_the_seam_is_scored_by_its_part_on_the_annotated_side():
+    # the person spans 1255..1300 (wrapping to 20); the annotation boxed only the left edge's part, 1..20
+    gt = rows((1, 1, 1, 309, 19, 43), (2, 1, 1, 309, 19, 43))
+    res = rows((1, 5, 1255, 309, 45, 43), (2, 5, -25, 309, 45, 43))
+    assert footage.match_frame(gt[:1, 2:6], res[:1, 2:6], W)[0] == -1  # whole, the box does not match (IoU 0.42)
+    cut = footage.cut_at_seam(gt, res, W)
+    assert cut[:, 2:6].tolist() == [[0.0, 309, 20, 43], [0.0, 309, 20, 43]]
+    clip = footage.Clip("t", Path("video.mp4"), Path("gt.txt"), 25.0)
+    by, *_ = footage.score_clip(clip, gt, res, (W, H), 2, (40.0, -40.0))
+    row = footage._row(by["all"])
+    assert row is not None and row["MOTA"] == pytest.approx(100.0)
+    # with the annotation at the right edge, the other part; with none at an edge, the box stays whole
+    right = rows((1, 1, 1258, 309, 22, 43))
+    assert footage.cut_at_seam(right, res[:1], W)[0, 2:6].tolist() == [1255, 309, 25, 43]
+    inside = rows((1, 1, 600, 309, 22, 43))
+    assert footage.cut_at_seam(inside, res, W)[:, 2:6].tolist() == res[:, 2:6].tolist()
 
 
 def test_a_false_box_below_the_band_counts_against_below_only():
@@ -117,3 +136,21 @@ def test_a_real_clip_tracked_and_scored(capsys):
     assert every["Rcll"] > 75.0 and every["Prcn"] > 75.0 and every["IDSW"] <= 1
     assert clip["subsets"]["below"] is None and clip["ghost_track_frames"] == 0  # a table-top camera: everyone level
     assert clip["never_tracked"] <= 2 and clip["time_to_track_s"]["median"] < 0.5
+
+
+def test_the_person_across_the_seam_keeps_one_id():
+    """Clip a's person at the seam (ground truth id 11, boxed at the left edge only) has one track through the first
+    100 frames. With the 4-degree gate their own track, seen the frame before, was gated out by one detection 36
+    pixels high after 29 (the detector's jitter: 25 to 41 over the clip), and the track of another person, unseen
+    for 15 frames and 2.4 times larger, whose gate had grown, took them over at frame 88."""
+    need_shared("models/yolox_nano_416.onnx")
+    clip = footage.read_clip(need_shared("media/panoramic_meeting_a"))
+    gt = footage.load_mot(clip.gt, True)
+    res, (width, height), frames, *_ = footage.track_clip(ApplianceConfig(), clip, max_frames=100)
+    res = footage.cut_at_seam(gt, res, float(width))
+    lab = footage.label(gt[gt[:, 0] <= frames], res, width, height, 40.0, -40.0)
+    theirs = np.flatnonzero(lab.gt[:, 1] == 11)
+    ids = {int(res[r, 1]) for r in np.flatnonzero(np.isin(lab.res_match, theirs))}
+    matched = int(np.isin(lab.res_match, theirs).sum())
+    assert matched >= 40, f"the seam person is matched in {matched} of {len(theirs)} frames"
+    assert len(ids) == 1, f"the seam person is tracked as {sorted(ids)}"

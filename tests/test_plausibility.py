@@ -157,8 +157,8 @@ def test_bad_size_bounds_say_what_is_wrong():
 def test_on_real_footage_the_ghost_goes_and_the_people_stay(yolox_path, meeting_frames):
     """The meeting clip's first frame turned 55 degrees about the axis at yaw 225 (as tools/coverage_check.py turns
     it): the ring's view at yaw 90 sees tables and floor and calls the whole view a person (about 68 x 69 deg at
-    pitch -40). With detection.person_rules (the default) the detector publishes no such box, and every person
-    the views find without the rules is still found."""
+    pitch -40). With detection.person_rules (the default) the detector publishes no such box (the near look finds
+    nobody in it), and every person the views find without the rules is still found."""
     from appliance.config import ApplianceConfig, with_overrides
     from appliance.rotation import EquirectRotator, ypr_to_matrix
     from appliance.vision.factory import build_detector
@@ -180,7 +180,8 @@ def test_on_real_footage_the_ghost_goes_and_the_people_stay(yolox_path, meeting_
             before, after = unruled.detect(turned), ruled.detect(turned)
             ghosts += int((before.sphere.sizes_deg[:, 1] > 60.0).sum())
             assert not (after.sphere.sizes_deg[:, 1] > 60.0).any(), after.sphere.sizes_deg
-            assert ruled.rejected["size"] >= 1 or not ghosts
+            # too large for the caps: a second look, which finds nobody there, drops it
+            assert ruled.rejected["size"] + ruled.rejected["near"] >= 1 or not ghosts
             # each reference person, carried through the turn, found (a box centred within 0.6 of their width) before
             # the rules, is found after them
             for found in (before, after):
@@ -196,3 +197,20 @@ def test_on_real_footage_the_ghost_goes_and_the_people_stay(yolox_path, meeting_
             d.close()
     assert ghosts >= 1, "the view at yaw 90 no longer calls the whole view a person, as it did when this test was written"
     assert people >= 2
+
+
+def test_the_near_look_takes_the_boxes_beyond_the_caps_that_only_size_refuses():
+    from appliance.vision.plausibility import near_look
+
+    # (pitch, width, height, score): a person beside the camera, a flat speck, a seated person or a chair within the
+    # caps, wider than arm's reach, beside the camera but unsure, the mount rule's box of floor
+    boxes = [(-45.0, 70.0, 40.0, 0.8), (-65.0, 9.0, 4.0, 0.8), (-53.0, 32.7, 35.7, 0.6), (-40.0, 160.0, 60.0, 0.8)]
+    boxes += [(-45.0, 70.0, 40.0, 0.3), (-55.0, 127.0, 70.0, 0.6)]
+    p, w, h, s = (np.array(c) for c in zip(*boxes))
+    view = np.ones(len(p), bool)
+    bare = PlausibilityRules()
+    assert near_look(p, w, h, plausible(p, w, h, s, view, bare), bare).tolist() == [True, False, False, False, False, True]
+    mount = PlausibilityRules(mount_height_m=1.6)
+    verdict = plausible(p, w, h, s, view, mount)
+    assert verdict.keep[5]  # the floor passes the mount's rule: the look is what drops it
+    assert near_look(p, w, h, verdict, mount).tolist() == [True, False, False, False, False, True]

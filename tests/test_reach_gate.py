@@ -175,3 +175,44 @@ def test_the_pipeline_updates_at_its_clock_and_a_late_detection_at_its_own_frame
         p.track(image, i, 100.0 + 0.5 * i)
     assert p.apply_detection(result) == 2
     assert p.tracker.tracks[0].hit_time_s == pytest.approx(3.0)
+
+
+def steady_track(gate: str) -> Tracker:
+    """A seated person's track, 30 frames at the same box (29 pixels high, as the seam person of panoramic_meeting_a)."""
+    tr = tracker(gate=gate)
+    c = Clock(tr)
+    for _ in range(30):
+        c.see(np.array([[1273.0, 319.0, 25.0, 29.0]]))
+    return tr
+
+
+@pytest.mark.parametrize("gate,inside", [("box", False), ("position", True), ("either", True)])
+def test_a_box_whose_height_jitters_stays_in_its_own_tracks_gate_unless_the_gate_is_the_whole_box(gate, inside):
+    # the next detection of the same person: 2 pixels aside, 40 high (the detector's jitter there: 25 to 41)
+    tr = steady_track(gate)
+    tr.predict()
+    ctx = tr._context(np.array([[1271.0, 317.0, 28.0, 40.0]]), None, 30 / FPS)
+    assert bool(ctx["gating"][0, 0] <= tr.gating_threshold) is inside
+    # far from the centre, no gate holds it, whatever the height
+    far = tr._context(np.array([[1150.0, 317.0, 28.0, 36.0]]), None, 30 / FPS)
+    assert far["gating"][0, 0] > tr.gating_threshold
+
+
+def test_the_gate_defaults_to_either_and_the_old_key_still_loads_with_a_warning(tmp_path, caplog):
+    import logging
+
+    from appliance.config import load_config
+    from appliance.errors import ConfigError
+
+    assert TrackerConfig().gate == "either" and build_tracker(TrackerConfig(), W, H).gate == "either"
+    path = tmp_path / "old.toml"
+    for old, new in (("true", "position"), ("false", "box")):
+        path.write_text(f"[tracker]\ngate_position_only = {old}\n")
+        with caplog.at_level(logging.WARNING, logger="appliance.config"):
+            assert load_config(path).tracker.gate == new
+        assert f'tracker.gate_position_only is deprecated, it is now tracker.gate = "{new}"' in caplog.text
+    path.write_text('[tracker]\ngate_position_only = true\ngate = "box"\n')
+    with pytest.raises(ConfigError, match="gate_position_only is the old form of gate"):
+        load_config(path)
+    with pytest.raises(ValueError, match="gate must be one of"):
+        Tracker(W, gate="wide")

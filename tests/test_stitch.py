@@ -14,7 +14,7 @@ BAND = slice(200, 520)  # pitch +40..-40 of a 720-row frame
 
 def test_shipped_profiles_load():
     names = {p.name for p in list_profiles()}
-    assert {"generic-dfe", "theta-s", "theta-v", "gear360", "gear360-2017"} <= names
+    assert {"generic-dfe", "theta-s", "theta-s-2to1", "theta-v", "gear360", "gear360-2017"} <= names
     assert load_profile("theta-v").layout == "equirect"
     assert "05ca:2711" in load_profile("theta-s").usb_ids
 
@@ -85,14 +85,14 @@ def test_round_trip_on_a_texture(blend):
     assert psnr(back[BAND], eq[BAND]) > 35  # smooth texture: little is lost by resampling twice
 
 
-@pytest.mark.parametrize("name", ["gear360", "gear360-2017", "theta-s"])
+@pytest.mark.parametrize("name", ["gear360", "gear360-2017", "theta-s", "theta-s-2to1"])
 def test_shipped_profiles_stitch_their_own_camera_upright(name):
     """Each shipped dual-fisheye profile stitches back what its camera would see (a check of the model, rolls of
     90 degrees included: a lens turned the wrong way loses some 10 dB), at the frame size of its layout."""
     eq = texture()
-    shipped = load_profile(name)  # its exposure gains are for its real camera, whose picture render_dual_fisheye does not darken
+    shipped = load_profile(name)  # its exposure gains and fall-off are its real camera's; render_dual_fisheye darkens nothing
     neutral = [lens.model_copy(update={"gain_bgr": (1.0, 1.0, 1.0), "seam_gains": (1.0, 1.0)}).model_dump() for lens in shipped.lenses]
-    prof = Profile(**{**shipped.model_dump(), "lenses": neutral})
+    prof = Profile(**{**shipped.model_dump(), "lenses": neutral, "compensate_falloff": False})
     size = (int(round(prof.aspect * 720)), 720)
     dfe = render_dual_fisheye(eq, prof, size)
     back = Stitcher(prof, size, (1280, 720))(dfe)

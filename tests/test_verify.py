@@ -15,8 +15,8 @@ from appliance.errors import ConfigError
 from appliance.perspective import View, view_pixels_to_vectors, view_vectors_to_pixels
 from appliance.vision.coverage import CoverageDetector
 from appliance.vision.detect import SectionedDetector
-from appliance.vision.factory import zoom_check
-from appliance.vision.verify import ZoomCheck, found_in_zoom, needs_zoom, verify, zoom_fov_deg, zoom_view
+from appliance.vision.factory import person_rules, zoom_check
+from appliance.vision.verify import NEAR_SIZE, ZoomCheck, found_in_zoom, needs_zoom, verify, zoom_fov_deg, zoom_view
 
 W, H = 1280, 640
 
@@ -137,3 +137,69 @@ def test_the_coverage_detector_looks_again_at_small_boxes_beyond_the_band():
     assert dets.sphere.pitch_deg()[0] == pytest.approx(-60.0, abs=2.5)
     off = with_overrides(cfg, detection={"zoom_below_deg": 0.0})
     assert len(CoverageDetector(band, blind, off.detection, 1, zoom=zoom_check(off)).detect(img)) == 2
+
+
+class BlindInNearLooks(RedBlobBackend):
+    """The red stand-in, and a box filling every ring view looking down at ``ghost_yaw``, found in no look again (told
+    apart by their size: near looks are ``NEAR_SIZE`` pixels, every other picture here is not): a ghost of floor."""
+
+    def __init__(self, ghost_yaw: float | None = None):
+        super().__init__()
+        self.ghost_yaw = ghost_yaw
+        self.view_of: dict[int, float] = {}
+
+    def infer(self, images, intra_threads):
+        found = super().infer(images, intra_threads)
+        return [np.zeros((0, 5)) if img.shape[0] == NEAR_SIZE else f for img, f in zip(images, found)]
+
+
+def near_detector(mount_height_m: float = 0.0, ghost_yaw: float | None = None) -> CoverageDetector:
+    """``below`` on the red stand-in with the person rules and both second looks; the poles' views at the rings' size
+    (so that only a near look is ``NEAR_SIZE`` pixels); with ``ghost_yaw``, the ring view there sees a view-filling box."""
+    cfg = with_overrides(ApplianceConfig(), detection={"coverage": "below", "pole_view_size": 0}, mount={"height_m": mount_height_m})
+    backend = BlindInNearLooks(ghost_yaw)
+    band = SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1)
+    det = CoverageDetector(band, backend, cfg.detection, 1, person_rules(cfg), zoom_check(cfg))
+    if ghost_yaw is not None:
+        ring = [k for k, v in enumerate(det.views) if v.pitch_deg == cfg.detection.view_pitch_deg and abs(v.yaw_deg - ghost_yaw) < 1.0]
+        inner = det._infer
+
+        def with_ghost(batch):
+            out = inner(batch)
+            for k, img in enumerate(batch):  # the whole-frame call renders every view in order
+                if len(batch) == len(det.views) and k in ring:
+                    out[k] = np.array([[1.0, 1.0, img.shape[1] - 2.0, img.shape[0] - 2.0, 0.6]])
+            return out
+
+        det._infer = with_ghost  # type: ignore[method-assign]
+    return det
+
+
+@pytest.mark.parametrize("mount_height_m", [0.0, 1.6])
+def test_a_person_beside_the_camera_wider_than_the_caps_is_kept_through_the_seam(mount_height_m):
+    # 64 x 30 deg below the band, on the seam: wider than any person the caps allow (50 deg), found again in a near
+    # look; before, the views whose edges cut the person off gave two 47-deg parts of them, and the whole was refused
+    img = np.full((H, W, 3), 90, np.uint8)
+    red_person(img, 180.0, -62.0, width_deg=64.0, height_deg=30.0)
+    det = red_detector(with_overrides(ApplianceConfig(), detection={"coverage": "below"}, mount={"height_m": mount_height_m}))
+    dets = det.detect(img)
+    assert len(dets) == 1, f"{len(dets)} boxes for the person beside the camera"
+    (w_deg, h_deg), pitch = dets.sphere.sizes_deg[0], dets.sphere.pitch_deg()[0]
+    assert w_deg > 60.0 and h_deg > 25.0 and pitch == pytest.approx(-62.0, abs=8.0)
+    assert det.near_looked >= 1 and det.rejected["near"] == 0
+    yaw = math.degrees(math.atan2(dets.sphere.centres[0, 0], dets.sphere.centres[0, 2]))
+    assert abs(abs(yaw) - 180.0) < 8.0
+
+
+def test_a_floor_box_the_mount_rule_passes_is_dropped_when_no_second_look_finds_a_person():
+    det = near_detector(1.6, ghost_yaw=0.0)
+    ring = next(v for v in det.views if v.pitch_deg < -10 and abs(v.yaw_deg) < 1.0)
+    from appliance.perspective import box_to_panorama
+    from appliance.vision.plausibility import PlausibilityRules, plausible
+
+    pb = box_to_panorama((1.0, 1.0, ring.width - 2.0, ring.height - 2.0), ring, W, H, samples_per_edge=8)
+    rules = PlausibilityRules(mount_height_m=1.6)
+    assert plausible([pb.pitch_deg], [pb.width_deg], [pb.height_deg], [0.6], [True], rules).keep[0]  # the hole: it passes
+    img = np.full((H, W, 3), 90, np.uint8)
+    assert len(det.detect(img)) == 0 and det.rejected["near"] >= 1
+    assert len(near_detector(0.0, ghost_yaw=0.0).detect(img)) == 0  # without the mount's height: refused, looked at or not

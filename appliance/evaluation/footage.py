@@ -18,6 +18,11 @@ a ground-truth box of the subset, or, matching none, when it lies in the subset 
 box below the band counts against "below" and nowhere else, and a person near the camera whose box
 is found counts for "near".
 
+**A person across the seam** is one box here, wrapping the left/right edge; a flat picture's annotation boxes
+only the part on one side (the published sets do: ``panoramic_meeting_a`` and ``_b`` each have one seated
+person there, boxed from the left edge only). ``cut_at_seam`` scores such a result box by its part on the side
+whose edge a ground-truth box of that frame touches, as the annotation did; elsewhere a box stays whole.
+
 Beside the metrics: **ghost track-frames beyond the band** (result boxes centred outside the band
 that match no person) and **the time to a track**: for each person, the seconds from their first
 ground-truth box to the first frame a result box matches them (confirmation included).
@@ -47,6 +52,8 @@ from .mot import load_mot
 NEAR_DEG = 30.0
 #: a box under this many degrees high is "far" (a seated person beyond about 3 m)
 FAR_DEG = 15.0
+#: a ground-truth box this close (pixels) to the panorama's left or right edge was cut there by the annotation
+SEAM_EDGE_PX = 2.0
 #: the IoU at which a result box is the person's (MOTChallenge's threshold)
 MATCH_IOU = 0.5
 
@@ -125,6 +132,35 @@ def match_frame(gt: np.ndarray, res: np.ndarray, width: float) -> np.ndarray:
     rows, cols = linear_sum_assignment(-iou)
     good = iou[rows, cols] >= MATCH_IOU
     out[cols[good]] = rows[good]
+    return out
+
+
+def cut_at_seam(gt: np.ndarray, res: np.ndarray, width: float) -> np.ndarray:
+    """Result rows (K, 7+: frame, id, x, y, w, h, ...) with each box that crosses the seam cut to its part on one side,
+    where a ground-truth box of the same frame (rows (N, 6+)) touches that side's edge (within ``SEAM_EDGE_PX``) and
+    overlaps the part: of the two sides, the one whose part overlaps such a box more (IoU). A copy; other rows as given."""
+    out = np.array(res, dtype=np.float64, copy=True)
+    if not len(out) or not len(gt):
+        return out
+    x = np.mod(out[:, 2], width)
+    crossing = x + out[:, 4] > width
+    for i in np.flatnonzero(crossing):
+        g = gt[gt[:, 0] == out[i, 0], 2:6]
+        left_edge = g[g[:, 0] <= SEAM_EDGE_PX]
+        right_edge = g[g[:, 0] + g[:, 2] >= width - SEAM_EDGE_PX]
+        y, w, h = out[i, 3], out[i, 4], out[i, 5]
+        parts = [
+            (np.array([[0.0, y, x[i] + w - width, h]]), left_edge),  # the part past the seam, at the left edge
+            (np.array([[x[i], y, width - x[i], h]]), right_edge),  # the part before it, at the right edge
+        ]
+        best, best_iou = None, 0.0
+        for part, edge in parts:
+            if len(edge):
+                iou = float(geometry.cylinder_iou(part, edge, width).max())
+                if iou > best_iou:
+                    best, best_iou = part[0], iou
+        if best is not None:
+            out[i, 2:6] = best
     return out
 
 
@@ -251,6 +287,7 @@ def score_clip(
     """Per-subset TrackEval results, ground-truth boxes per subset, ghost track-frames, time to track per person."""
     gt = gt[gt[:, 0] <= frames]
     width, height = size
+    res = cut_at_seam(gt, res, float(width))
     lab = label(gt, res, width, height, *band)
     by_subset: dict[str, ev.SequenceResult | None] = {}
     counts: dict[str, int] = {}

@@ -66,6 +66,9 @@ from . import distances, matching
 from .kalman import CHI2INV95, KalmanFilter
 from .track import Track, TrackState, boxes_to_xyah, xyah_to_boxes
 
+#: what ``Tracker(gate=...)`` takes
+GATES = ("box", "position", "either")
+
 #: a track in a chart returns to the panorama this far (degrees) inside ``chart_beyond_deg``
 CHART_HYSTERESIS_DEG = 5.0
 
@@ -114,7 +117,8 @@ class Tracker:
     defaults): ``max_age`` frames a confirmed track survives unseen, ``n_init``
     hits that confirm a track, ``max_iou_distance`` and ``max_cosine_distance``
     the ceilings of the IoU and appearance stages, ``nn_budget`` features kept
-    per track, ``gate_position_only`` gates on the center alone. Re-id cost:
+    per track, ``gate`` which pairs the gate lets through: "box" (DeepSORT's, within the Kalman gate of
+    position, aspect and height), "position" (of the centre alone) or "either" (of one of the two). Re-id cost:
     ``reid_skip_unambiguous`` leaves certain matches unembedded, refreshed every
     ``reid_refresh_frames``. ``kalman`` is the motion model (default: a
     KalmanFilter on the same cylinder). ``height``: the panorama's, which
@@ -135,7 +139,7 @@ class Tracker:
         max_iou_distance: float = 0.7,
         max_cosine_distance: float = 0.2,
         nn_budget: int = 100,
-        gate_position_only: bool = False,
+        gate: str = "box",
         reid_skip_unambiguous: bool = True,
         reid_refresh_frames: int = 10,
         kalman: KalmanFilter | None = None,
@@ -158,13 +162,16 @@ class Tracker:
         self.max_iou_distance = max_iou_distance
         self.max_cosine_distance = max_cosine_distance
         self.nn_budget = nn_budget
-        self.gate_position_only = gate_position_only
+        if gate not in GATES:
+            raise ValueError(f"gate must be one of {GATES}, got {gate!r}")
+        self.gate = gate
+        self.gate_position_only = gate == "position"
         self.reid_skip_unambiguous = reid_skip_unambiguous
         self.reid_refresh_frames = reid_refresh_frames
         self.kf = kalman or KalmanFilter(width)
         if (self.kf.width or None) != (width or None):
             raise ValueError("the Kalman filter and the tracker must agree on the cylinder width")
-        self.gating_threshold = CHI2INV95[2 if gate_position_only else 4]
+        self.gating_threshold = CHI2INV95[2 if self.gate_position_only else 4]
         if fps <= 0 or max_speed_mps <= 0 or person_width_m <= 0 or reach_margin_deg < 0:
             raise ValueError("fps, max_speed_mps and person_width_m must be positive, reach_margin_deg not negative")
         self.fps = fps
@@ -472,6 +479,9 @@ class Tracker:
         full = self.kf.innovation_inverse(mean, cov)
         gate_proj = self.kf.innovation_inverse(mean, cov, True) if self.gate_position_only else full
         gating = self.kf.gating_distance(mean, cov, meas, self.gate_position_only, projected=gate_proj)
+        if self.gate == "either":  # within the box's gate or the centre's, scaled to the same threshold
+            centre = self.kf.gating_distance(mean, cov, meas, True)
+            gating = np.minimum(gating, centre * (CHI2INV95[4] / CHI2INV95[2]))
         if far is not None:
             if not self.gate_position_only:  # a chart's rows gate on the centre alone, scaled to the same threshold
                 rows = np.array(charted)

@@ -42,8 +42,8 @@ from ..rotation import tangent_bases
 from .backends import DetectorBackend
 from .detect import PAD_VALUE, SectionedDetector
 from .detections import Detections, StageTimes, finish_boxes
-from .plausibility import RULES, PlausibilityRules, plausible
-from .verify import ZoomCheck, verify
+from .plausibility import RULES, PlausibilityRules, near_look, plausible
+from .verify import ZoomCheck, near_check, verify
 
 #: a box this much inside a larger one (intersection over its own area) is a part of that one
 CONTAINED = 0.7
@@ -183,14 +183,20 @@ class CoverageDetector:
         zoom: ZoomCheck | None = None,
     ):
         """``rules``: the views' boxes that cannot be a person are dropped before the merge (None: none is); ``zoom``:
-        then the small ones are looked at again, zoomed in, and dropped where no person is found (``verify``; None: not)."""
+        then the small ones are looked at again, zoomed in, and dropped where no person is found (``verify``; None: not).
+        With both, so are the boxes whose size cannot be judged, which a person within reach could fill
+        (``plausibility.near_look``), in a view centred on each that holds it whole (``verify.near_check``)."""
         self.band = band
         self.rules = rules
         self.zoom = zoom
-        #: the views' boxes each rule dropped so far (``plausibility.RULES``), and the second look ("zoom")
-        self.rejected = dict.fromkeys((*RULES, "zoom"), 0)
-        #: the views' boxes looked at again so far (one zoomed view, one detector run each)
+        self.near = near_check(zoom) if zoom is not None and rules is not None else None
+        #: the views' boxes each rule dropped so far (``plausibility.RULES``), the second look at the small ones
+        #: ("zoom") and at those a person within reach could fill ("near")
+        self.rejected = dict.fromkeys((*RULES, "zoom", "near"), 0)
+        #: the views' boxes looked at again so far (one zoomed view, one detector run each), small or near
         self.zoomed = 0
+        #: of which the near ones
+        self.near_looked = 0
         self.backend = backend
         self.cfg = dc
         self.views = coverage_views(dc)
@@ -280,6 +286,10 @@ class CoverageDetector:
         rotation step and a margin: ``detection.pole_rotations`` views of each pole, turned in steps, share the people around it."""
         return self.cfg.pole_rotations == 1 or tilt_deg <= 180.0 / self.cfg.pole_rotations + POLE_SECTOR_MARGIN_DEG
 
+    def _beyond_band_own(self, pitch_deg: np.ndarray) -> np.ndarray:
+        """(N,) bool: box centres at ``pitch_deg`` (N,) outside the band's own part (``BAND_INNER``), where views' boxes count."""
+        return np.abs(np.asarray(pitch_deg) - self._sources.band_mid) >= BAND_INNER * self._sources.band_half
+
     # -- TileSelecting: the band's sections, then the views --------------------------------------
     def tile_count(self, width: int, height: int) -> int:
         return self.band.tile_count(width, height) + len(self.views)
@@ -341,6 +351,7 @@ class CoverageDetector:
         bt = self.band.timing if band_part is None or band_part else StageTimes()
         t1 = time.perf_counter()
         vb, vs, vi, vc, vsize, vtilt = np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
+        near = np.zeros(0, dtype=bool)
         t2 = t3 = t1
         if which is None or which:
             batch = self.render_views(frame, which)
@@ -348,22 +359,30 @@ class CoverageDetector:
             raw = self._infer(batch)
             t3 = time.perf_counter()
             vb, vs, vi, vc, vsize, vtilt = self.views_to_sphere(raw, w, h, which)
+            near = np.zeros(len(vs), dtype=bool)
             if self.rules is not None and len(vs):  # before the merge: a ghost must not swallow a person
                 verdict = plausible(vc[:, 1], vsize[:, 0], vsize[:, 1], vs, np.ones(len(vs), bool), self.rules)
+                if self.near is not None:  # a size the rules cannot judge: the second look does, beyond the band's own part
+                    near = near_look(vc[:, 1], vsize[:, 0], vsize[:, 1], verdict, self.rules) & self._beyond_band_own(vc[:, 1])
                 for rule, hit in verdict.rejected_by.items():
-                    self.rejected[rule] += int(hit.sum())
-                k = verdict.keep
-                vb, vs, vi, vc, vsize, vtilt = vb[k], vs[k], vi[k], vc[k], vsize[k], vtilt[k]
-            if self.zoom is not None and len(vs):  # the small ones looked at again, beyond the band's own part
+                    self.rejected[rule] += int((hit & ~near).sum())
+                k = verdict.keep | near
+                vb, vs, vi, vc, vsize, vtilt, near = vb[k], vs[k], vi[k], vc[k], vsize[k], vtilt[k], near[k]
+            for check, name in ((self.near, "near"), (self.zoom, "zoom")):
+                # the near ones in a view that holds them whole, then the small ones zoomed in; beyond the band's own part
+                if check is None or not len(vs):
+                    continue
                 tz = time.perf_counter()
                 k = np.ones(len(vs), dtype=bool)
-                out = np.flatnonzero(np.abs(vc[:, 1] - self._sources.band_mid) >= BAND_INNER * self._sources.band_half)
-                ups = np.array([self.views[j].matrix[:, 1] for j in vi[out]]).reshape(-1, 3)
-                dirs = angles_to_directions(vc[out, 0], vc[out, 1]).reshape(-1, 3)
-                k[out], looked = verify(frame, dirs, vsize[out], ups, self.zoom, self._zoom_renderer.render, self._infer)
-                self.zoomed += looked
-                self.rejected["zoom"] += int((~k).sum())
-                vb, vs, vi, vc, vsize, vtilt = vb[k], vs[k], vi[k], vc[k], vsize[k], vtilt[k]
+                out = np.flatnonzero((near if name == "near" else ~near) & self._beyond_band_own(vc[:, 1]))
+                if len(out):
+                    ups = np.array([self.views[j].matrix[:, 1] for j in vi[out]]).reshape(-1, 3)
+                    dirs = angles_to_directions(vc[out, 0], vc[out, 1]).reshape(-1, 3)
+                    k[out], looked = verify(frame, dirs, vsize[out], ups, check, self._zoom_renderer.render, self._infer)
+                    self.zoomed += looked
+                    self.near_looked += looked if name == "near" else 0
+                    self.rejected[name] += int((~k).sum())
+                vb, vs, vi, vc, vsize, vtilt, near = vb[k], vs[k], vi[k], vc[k], vsize[k], vtilt[k], near[k]
                 t3 += time.perf_counter() - tz  # the second look counts as inference (its renders are small)
         # every box on the sphere (the band's read off the panorama); sources: 0 for the band, 1 + k for view k
         on_sphere = SphereBoxes.concatenate(
@@ -374,6 +393,8 @@ class CoverageDetector:
         placement = self._sources.off_centre(on_sphere.centres, pitch)[np.arange(len(source)), source]
         # a pole's turned views share its axis: among them the one where the person stands most upright
         placement = placement + 1e-3 * np.concatenate([np.zeros(len(band)), vtilt])
+        # a person within reach, found whole by the near look, before the parts of them that views' edges cut off
+        placement = placement - np.concatenate([np.zeros(len(band)), near.astype(np.float64)])
         band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
         keep = (source == 0) | ~band_own  # the band's own part is the band's alone
         idx = np.flatnonzero(keep)

@@ -18,7 +18,10 @@ True where a box passes:
 * ``below_max_pitch``: a box centred above ``max_pitch_deg`` is nobody.
 * ``view_score_ok``: a view's box needs ``view_min_score``.
 
-``plausible`` combines them, with the reasons. The band's boxes are the paper's detection: only the
+``plausible`` combines them, with the reasons. ``near_look`` picks the boxes whose size says too little: a person
+within arm's reach fills more of a view than the caps allow, their feet below its edge or hidden (so the box's
+bottom is not their feet), and only such a person fills a box beyond the caps; those are looked at again rather
+than judged by size (``vision/verify.py``). The band's boxes are the paper's detection: only the
 rule that is plainly physical for any box (``max_pitch_deg``, which a caller sets only where nobody
 can be) applies to them; the size and score rules apply to the views' boxes. Pure numpy; degrees and
 metres; no state.
@@ -33,6 +36,10 @@ import numpy as np
 
 #: the names of the rules, as ``Verdict.rejected_by`` keys them
 RULES = ("size", "max_pitch", "view_score")
+#: a view's box at least this high (degrees) may be a person within reach whose size the box does not tell
+NEAR_MIN_HEIGHT_DEG = 20.0
+#: and at most this wide: a person at arm's length, arms out, is about 140 degrees wide
+NEAR_MAX_WIDTH_DEG = 150.0
 
 
 def _pair(name: str, value: tuple[float, float], low: float, high: float) -> None:
@@ -259,3 +266,28 @@ def plausible(pitch_deg, width_deg, height_deg, score, from_view, rules: Plausib
     }
     keep = ~np.logical_or.reduce([rejected[k] for k in RULES]) if len(pitch) else np.zeros(0, dtype=bool)
     return Verdict(keep, rejected)
+
+
+def beyond_caps(pitch_deg, width_deg, height_deg, bounds: SizeBounds) -> np.ndarray:
+    """(N,) bool: boxes centred at ``pitch_deg`` (N,), ``width_deg`` x ``height_deg`` (N,) of arc, wider or taller than
+    ``bounds`` allow at their pitch, or wider for their height than its ``max_aspect``."""
+    pitch, width, height = _arrays(pitch_deg, width_deg, height_deg)
+    max_w, max_h, _, max_a = bounds.at(pitch)
+    return (width > max_w) | (height > max_h) | (width > max_a * np.maximum(height, 1e-9))
+
+
+def near_look(pitch_deg, width_deg, height_deg, verdict: Verdict, rules: PlausibilityRules) -> np.ndarray:
+    """(N,) bool: the views' boxes (centred at ``pitch_deg`` (N,), ``width_deg`` x ``height_deg`` (N,) of arc, judged
+    by ``verdict``) larger than ``rules.bounds``' caps allow at their pitch, at least ``NEAR_MIN_HEIGHT_DEG`` high and at
+    most ``NEAR_MAX_WIDTH_DEG`` wide, that no rule but size refuses: only a person within reach fills such a box, and
+    so does a ghost filling the view, which size cannot tell apart. Without the mount's height the caps refuse both;
+    with it, near the nadir the mount's rule allows any width, so a box of floor passes (the feet it gives are within
+    reach) while a person beside a camera at head height, feet below the picture, may not. Such a box is kept only
+    where a second look finds a person in it, whatever the size rule said.
+
+    A box within the caps that the mount's rule refuses stays refused: feet hidden by a desk and a chair's seat give
+    the same box, and a second look finds a person in both (the Theta S frame, tests/test_theta_s_live.py)."""
+    pitch, width, height = _arrays(pitch_deg, width_deg, height_deg)
+    sized = (height >= NEAR_MIN_HEIGHT_DEG) & (width <= NEAR_MAX_WIDTH_DEG)
+    only_size = verdict.rejected_by["size"] & ~verdict.rejected_by["max_pitch"] & ~verdict.rejected_by["view_score"]
+    return sized & beyond_caps(pitch, width, height, rules.bounds) & (only_size | verdict.keep)

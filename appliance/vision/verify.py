@@ -33,6 +33,10 @@ ZOOM_MIN_FOV_DEG = 5.0
 ZOOM_MAX_FOV_DEG = 120.0
 #: a detection in the zoomed view is the box's person only if its height is within these factors of the box's
 HEIGHT_RATIO = (0.4, 2.5)
+#: the look at a box a person within reach could fill (``plausibility.near_look``): the share of the view's side
+#: its larger side fills, and the view's side (pixels): the whole person with room around them
+NEAR_FILL = 0.5
+NEAR_SIZE = 320
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,12 @@ class ZoomCheck:
             raise ValueError(f"zoom check: size must be a multiple of 32 pixels within [64, 1280], got {self.size!r}")
         if not (math.isfinite(self.min_score) and 0.0 <= self.min_score <= 1.0):
             raise ValueError(f"zoom check: min_score must be within [0, 1], got {self.min_score!r}")
+
+
+def near_check(zoom: ZoomCheck) -> ZoomCheck:
+    """The look at the boxes a person within reach could fill: every box it is given, in a view where the box fills
+    ``NEAR_FILL`` of the side (at most ``ZOOM_MAX_FOV_DEG`` wide), ``NEAR_SIZE`` pixels, the person found at ``zoom``'s score."""
+    return ZoomCheck(below_deg=90.0, fill=NEAR_FILL, size=NEAR_SIZE, min_score=zoom.min_score)
 
 
 def needs_zoom(sizes_deg: np.ndarray, check: ZoomCheck) -> np.ndarray:
