@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import time
-
 from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig, with_overrides
+from appliance.devkit import wait_until
 from appliance.pipeline import Pipeline, TrackSnapshot
 from appliance.service.loop import Service
 from appliance.vision.motion import MotionDetector
@@ -50,13 +49,9 @@ def fast_service(cfg=None, detector=None, factory=None, notifier=None) -> Servic
     return Service(cfg, factory or synthetic_factory(), Pipeline(cfg, detector=det, embedder=None), notifier=notifier)
 
 
-def wait_for(predicate, timeout=10.0, step=0.02):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(step)
-    return False
+def wait_for(predicate, timeout=10.0, step=0.02) -> bool:
+    """appliance.devkit's wait_until, polling faster (in-process services answer at once)."""
+    return wait_until(predicate, timeout, step)
 
 
 def track_view(tid: int, **fields) -> TrackSnapshot:

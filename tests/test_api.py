@@ -7,6 +7,7 @@ import pytest
 from fastapi.testclient import TestClient
 from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
 
+from appliance.devkit import free_port
 from appliance.service.api import create_app
 
 
@@ -143,7 +144,6 @@ def test_token_protects_every_endpoint():
 def test_slow_websocket_client_never_slows_the_loop(monkeypatch):
     """A real server; one client's link is slow (each send takes 200 ms). The loop runs on at its
     own rate, the other client gets every update, the slow one loses updates instead."""
-    import socket
 
     import uvicorn
     import websockets
@@ -159,9 +159,7 @@ def test_slow_websocket_client_never_slows_the_loop(monkeypatch):
     monkeypatch.setattr(WebSocket, "send_text", slow_link)
     svc = fast_service(fast_config(pipeline={"target_fps": 30.0}), factory=synthetic_factory(fps=30.0))  # default ws_queue (8)
     app = create_app(svc)
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()

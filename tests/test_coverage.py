@@ -6,10 +6,10 @@ import math
 
 import numpy as np
 import pytest
-from blob_detector import red_detector
 
 from appliance import geometry
 from appliance.config import ApplianceConfig, with_overrides
+from appliance.devkit.blobs import red_detector
 from appliance.errors import ConfigError
 from appliance.perspective import View, view_vectors_to_pixels
 from appliance.rotation import pixels_to_vectors

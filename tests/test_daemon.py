@@ -12,6 +12,7 @@ from fastapi.testclient import TestClient
 from service_helpers import IterSource, fast_config, fast_service, synthetic_factory, wait_for
 
 from appliance.camera.frames import Frame
+from appliance.devkit import free_port
 from appliance.errors import SourceError
 from appliance.service.api import create_app
 from appliance.service.capture import LatestFrame
@@ -203,12 +204,6 @@ def test_serve_config_error_names_the_key(tmp_path):
     bad.write_text("[pipeline]\ntarget_fps = 'fast'\n")
     r = run_cli(["serve", "--config", str(bad)])
     assert r.returncode == 2 and "pipeline.target_fps" in r.stderr
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def test_sigterm_stops_cleanly_within_5_s(tmp_path):

@@ -4,7 +4,6 @@ import json
 import os
 import re
 import shutil
-import socket
 import statistics
 import subprocess
 import threading
@@ -16,6 +15,7 @@ import pytest
 from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
 
 from appliance.config import with_overrides
+from appliance.devkit import free_port
 from appliance.service.api import create_app
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,12 +82,6 @@ class ServerThread:
     def stop(self):
         self.server.should_exit = True
         self.thread.join(15)
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def rows(driver):

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
-from blob_detector import RedBlobBackend, frame_with_red
 
 from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig
+from appliance.devkit.blobs import RedBlobBackend, frame_with_red
 from appliance.vision.detect import BandDetector, SectionedDetector
 from appliance.vision.detections import TileSelecting
 from appliance.vision.factory import build_detector

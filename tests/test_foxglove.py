@@ -16,6 +16,7 @@ from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from appliance.camera.mcap_source import McapSource, compressed_image_data
+from appliance.devkit import free_port
 from appliance.service.api import create_app
 from appliance.service.foxglove import rotate_recordings
 from appliance.service.foxglove_guard import REFUSALS, handshake_scope
@@ -30,12 +31,6 @@ TOPICS = {
 }
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _receive_until(ws, done, timeout: float = 20.0) -> list:
     got, end = [], time.monotonic() + timeout
     while time.monotonic() < end and not done(got):
@@ -47,7 +42,7 @@ def _receive_until(ws, done, timeout: float = 20.0) -> list:
 
 
 def test_a_foxglove_client_gets_the_channels_and_the_daemon_records_them(tmp_path):
-    port, rec = _free_port(), tmp_path / "live.mcap"
+    port, rec = free_port(), tmp_path / "live.mcap"
     cfg = fast_config(
         foxglove={"enabled": True, "port": port, "image_hz": 0.0},
         record={"path": str(rec), "image_hz": 5.0},
@@ -226,7 +221,7 @@ def _data_or_status(port: int, **kw) -> list[bytes] | int:
 
 def test_a_foreign_origin_or_a_wrong_token_gets_no_channel_data(no_token_env):
     """With a token set, only a client with it and an allowed Origin (or none: not a browser) gets the channels."""
-    port = _free_port()
+    port = free_port()
     cfg = fast_config(
         foxglove={"enabled": True, "port": port, "image_hz": 2.0},
         server={"token": "s3cret", "allowed_origins": ["http://dash.example:8080"]},
@@ -254,7 +249,7 @@ def test_a_foreign_origin_or_a_wrong_token_gets_no_channel_data(no_token_env):
 
 
 def test_the_client_beyond_max_clients_is_refused_until_one_leaves(no_token_env):
-    port = _free_port()
+    port = free_port()
     cfg = fast_config(foxglove={"enabled": True, "port": port, "image_hz": 1.0, "max_clients": 2})
     svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
     outlet = svc.outlets.foxglove
@@ -282,7 +277,7 @@ def test_the_backlog_bound_reaches_the_sdk(monkeypatch, no_token_env):
         return real(**kw)
 
     monkeypatch.setattr(foxglove, "start_server", spy)
-    port = _free_port()
+    port = free_port()
     cfg = fast_config(foxglove={"enabled": True, "port": port, "message_backlog": 64})
     svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
     with TestClient(create_app(svc)):
@@ -296,7 +291,7 @@ def test_a_request_that_is_no_websocket_handshake_is_refused(no_token_env):
     assert handshake_scope(b"POST / HTTP/1.1\r\nUpgrade: websocket\r\n\r\n") is None
     scope = handshake_scope(b"GET /?token=a%2Bb HTTP/1.1\r\nHost: x:1\r\nUpgrade: WebSocket\r\nOrigin: http://x:1\r\n\r\n")
     assert scope is not None and scope["query_string"] == b"token=a%2Bb" and (b"origin", b"http://x:1") in scope["headers"]
-    port = _free_port()
+    port = free_port()
     cfg = fast_config(foxglove={"enabled": True, "port": port})
     svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
     outlet = svc.outlets.foxglove

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +11,6 @@ from appliance.config import GroundConfig, parse_config
 from appliance.errors import ConfigError
 from appliance.places.ground import FloorTrack, floor_distance, floor_point
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 G = GroundConfig()
 
 
@@ -108,9 +105,8 @@ def test_the_pipeline_puts_people_where_they_stand():
 
 
 def test_no_height_no_positions():
-    from blob_detector import overhead_pipeline
-
     from appliance.camera.synthetic import OverheadScene
+    from appliance.devkit.blobs import overhead_pipeline
 
     p = overhead_pipeline("below")
     scene = OverheadScene(frames=6)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -20,13 +19,9 @@ import cv2
 import numpy as np
 import pytest
 
+from appliance.devkit import free_port
+
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +64,7 @@ def test_installed_package_stitches_with_a_shipped_profile(installed, tmp_path):
 
 
 def test_installed_package_serves_the_api_and_dashboard(installed, tmp_path):
-    port = _free_port()
+    port = free_port()
     proc = subprocess.Popen(
         [str(installed), "serve", "--source", "synthetic", "--port", str(port)],
         cwd=tmp_path,

@@ -4,7 +4,6 @@ import hashlib
 import logging
 import math
 import os
-import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -13,20 +12,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
+from mavlink_check import measure  # tools/ (pyproject.toml: [tool.pytest.ini_options] pythonpath)
+from mavlink_tracking_check import CLIP_FPS, errors, stream
 from service_helpers import fast_config, fast_service, wait_for
 
 from appliance.config import MavlinkConfig, with_overrides
+from appliance.devkit import free_udp_port
 from appliance.errors import ConfigError
 from appliance.evaluation.autopilot import SimulatedAutopilot
 from appliance.pipeline.attitude import attitude_from_euler, ned_to_camera
 from appliance.rotation import matrix_to_ypr, rotation_angle_deg, ypr_to_matrix
 from appliance.service.api import create_app
 from appliance.service.mavlink import REFUSALS, MavlinkListener, read_signing_key
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
-
-from mavlink_check import free_udp_port, measure  # noqa: E402
-from mavlink_tracking_check import CLIP_FPS, errors, stream  # noqa: E402
 
 
 def test_offset_recovered_and_slerp_beats_the_nearest_sample():

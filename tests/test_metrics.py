@@ -45,8 +45,9 @@ def test_metrics_need_the_token():
 
 def test_what_the_views_drop_is_counted_in_stats_and_metrics():
     """coverage "below" with the red stand-in: a red floor fills the nadir's views, boxes no person can be."""
-    from blob_detector import frame_with_red, red_detector
     from service_helpers import fast_config
+
+    from appliance.devkit.blobs import frame_with_red, red_detector
 
     cfg = fast_config(detection={"coverage": "below"})
     det = red_detector(cfg)

@@ -9,7 +9,6 @@ from __future__ import annotations
 import hashlib
 import http.server
 import json
-import socket
 import threading
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from conftest import need_shared
 
 from appliance import models_catalog as mc
 from appliance.cli import main
+from appliance.devkit import free_port
 
 PAYLOAD = b"not really an onnx model, but the checksum is what counts\n" * 50
 FAKE = "tiny-test.onnx"
@@ -268,9 +268,7 @@ def test_an_oversized_answer_is_refused(tmp_path, server, catalogue, capsys):
 
 def test_unreachable_or_absent_url_is_a_clear_error(tmp_path, server, catalogue, capsys):
     base, _, _ = server
-    with socket.socket() as s:  # a port nothing listens on
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()  # a port nothing listens on
     catalogue(fake_entry())
     target = tmp_path / "m"
     target.mkdir()

@@ -11,10 +11,11 @@ import sys
 import time
 
 import pytest
-from mqtt_helpers import Broker, Subscriber, free_port, make_test_ca
+from mqtt_helpers import Broker, make_test_ca
 from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
 
 from appliance.config import MqttConfig
+from appliance.devkit import Subscriber, free_port
 from appliance.errors import ConfigError
 from appliance.service.credentials import resolve_mqtt_password
 from appliance.service.mqtt import MqttPublisher, device_name, discovery_messages

@@ -6,10 +6,11 @@ import json
 
 import pytest
 from fastapi.testclient import TestClient
-from mqtt_helpers import Broker, Subscriber
+from mqtt_helpers import Broker
 from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
 
 from appliance.config import with_overrides
+from appliance.devkit import Subscriber
 from appliance.service.api import create_app
 from appliance.service.history import HistoryStore
 

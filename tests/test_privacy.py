@@ -10,7 +10,6 @@ colour. Both checks are also run on pictures made with a camera-fixed mask, whic
 from __future__ import annotations
 
 import math
-import socket
 import threading
 import time
 from types import SimpleNamespace
@@ -18,11 +17,12 @@ from types import SimpleNamespace
 import cv2
 import numpy as np
 import pytest
-from blob_detector import red_detector
 from service_helpers import fast_config, fast_service, track_view, wait_for
 
 from appliance.camera.frames import Frame
 from appliance.config import ApplianceConfig, PrivacyConfig, PrivacySector, with_overrides
+from appliance.devkit import free_port
+from appliance.devkit.blobs import red_detector
 from appliance.errors import ConfigError
 from appliance.perspective import View, ViewRenderer, view_pixels_to_vectors
 from appliance.places import privacy
@@ -374,9 +374,7 @@ class TurningCamera:
 def turning_server():
     import uvicorn
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     cfg = fast_config(
         privacy={"sectors": [WORLD, BODY], "blur_people": True},
         ego={"estimate": False, "external_max_age_s": 60.0},

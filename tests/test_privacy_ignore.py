@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import math
 
-from blob_detector import red_detector
-
 from appliance.camera.synthetic import OverheadScene
 from appliance.config import ApplianceConfig, with_overrides
+from appliance.devkit.blobs import red_detector
 from appliance.pipeline import Pipeline
 from appliance.rotation import ypr_to_matrix
 

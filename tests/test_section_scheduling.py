@@ -6,11 +6,11 @@ import logging
 
 import numpy as np
 import pytest
-from blob_detector import RedBlobBackend, frame_with_red
 from service_helpers import fast_config
 
 from appliance import geometry
 from appliance.config import with_overrides
+from appliance.devkit.blobs import RedBlobBackend, frame_with_red
 from appliance.errors import ConfigError
 from appliance.pipeline import Pipeline
 from appliance.vision.detect import SectionedDetector

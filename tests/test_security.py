@@ -16,6 +16,7 @@ from service_helpers import fast_config, fast_service, wait_for
 from starlette.websockets import WebSocketDisconnect
 
 from appliance.config import ServerConfig, load_config
+from appliance.devkit import free_port
 from appliance.errors import ConfigError
 from appliance.service.api import create_app
 from appliance.service.api.security import RedactTokens, redact
@@ -237,9 +238,7 @@ def bounded_server():
 
     from appliance.service.server import uvicorn_config
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     cfg = fast_config(
         server={
             "port": port,
@@ -396,9 +395,7 @@ def test_sighup_reloads_the_config_and_no_token_is_logged(tmp_path):
     import httpx
     from websockets.sync.client import connect
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     cfg = tmp_path / "c.toml"
     base = '[source]\nuri = "synthetic"\n[detector]\nbackend = "motion"\n[reid]\nenabled = false\n'
     cfg.write_text(base + "[server]\nsnapshot_quality = 80\n")

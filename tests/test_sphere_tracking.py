@@ -6,7 +6,6 @@ import math
 
 import numpy as np
 import pytest
-from blob_detector import overhead_pipeline
 
 from appliance.camera.synthetic import GroundWalker, OverheadScene
 from appliance.charts import (
@@ -19,6 +18,7 @@ from appliance.charts import (
 )
 from appliance.charts import angles_to_directions as direction
 from appliance.config import ApplianceConfig, with_overrides
+from appliance.devkit.blobs import overhead_pipeline
 from appliance.errors import ConfigError
 from appliance.pipeline import Pipeline
 from appliance.rotation import pixels_to_vectors, ypr_to_matrix

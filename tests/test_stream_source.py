@@ -26,6 +26,7 @@ from appliance.camera import stream
 from appliance.camera.sources import describe_source, open_raw
 from appliance.camera.stream import StreamSource, check_stream_uri, is_compressed_device, is_stream_uri, relay_input
 from appliance.camera.uris import mask_credentials as mask
+from appliance.devkit import free_port
 from appliance.errors import SourceError
 from appliance.service.capture import CaptureThread, LatestFrame
 
@@ -49,12 +50,6 @@ def ffmpeg() -> str:
             _not_available(f"no ffmpeg: it could not be installed ({r.stderr.strip()[-300:]})")
     assert found is not None
     return found
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Sender:

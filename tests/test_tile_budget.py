@@ -8,12 +8,12 @@ import time
 
 import numpy as np
 import pytest
-from blob_detector import red_detector
 from service_helpers import synthetic_factory
 from test_schedule import adversarial
 
 from appliance.camera.frames import Frame
 from appliance.config import ApplianceConfig, with_overrides
+from appliance.devkit.blobs import red_detector
 from appliance.pipeline import Pipeline
 from appliance.pipeline.core import TILE_BUDGET_SHARE
 from appliance.service.loop import Service

@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
-from blob_detector import RedBlobBackend, red_detector
 from test_coverage import red_person
 
 from appliance.charts import angles_to_directions
 from appliance.config import ApplianceConfig, with_overrides
+from appliance.devkit.blobs import RedBlobBackend, red_detector
 from appliance.errors import ConfigError
 from appliance.perspective import View, view_pixels_to_vectors, view_vectors_to_pixels
 from appliance.vision.coverage import CoverageDetector
@@ -203,3 +203,27 @@ def test_a_floor_box_the_mount_rule_passes_is_dropped_when_no_second_look_finds_
     img = np.full((H, W, 3), 90, np.uint8)
     assert len(det.detect(img)) == 0 and det.rejected["near"] >= 1
     assert len(near_detector(0.0, ghost_yaw=0.0).detect(img)) == 0  # without the mount's height: refused, looked at or not
+
+
+def test_a_person_walking_beside_the_camera_across_the_seam_keeps_one_id():
+    # 64 x 30 deg below the band, walking from yaw 160 to -160 (across the seam) at 2 deg a frame, 15 fps
+    from appliance.pipeline import Pipeline
+
+    cfg = with_overrides(
+        ApplianceConfig(),
+        detection={"coverage": "below", "tiles_per_call": 0},
+        ego={"enabled": False},
+        reid={"enabled": False},
+    )
+    pipe = Pipeline(cfg, detector=red_detector(cfg), embedder=None, fps=15.0)
+    ids: list[list[int]] = []
+    try:
+        for i in range(21):
+            img = np.full((H, W, 3), 90, np.uint8)
+            red_person(img, 160.0 + 2.0 * i, -62.0, width_deg=64.0, height_deg=30.0)
+            ids.append([t.id for t in pipe.process(img, i, i / 15.0).tracks])
+    finally:
+        pipe.close()
+    shown = [f for f in ids if f]
+    assert len(shown) >= 15, ids  # confirmed within a few frames, then every frame
+    assert all(len(f) == 1 for f in shown) and len({f[0] for f in shown}) == 1, ids

@@ -12,6 +12,7 @@ import pytest
 from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
 
 from appliance.camera.live import MjpegHttpSource
+from appliance.devkit import free_port
 from appliance.service.api import create_app
 
 
@@ -20,9 +21,7 @@ def server():
     """uvicorn on a free loopback port over a fast service with tracks; yields (port, service)."""
     import uvicorn
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     cfg = fast_config(views={"max_streams": 2, "stream_fps": 20.0, "max_width": 1024, "max_height": 768})
     svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
     srv = uvicorn.Server(uvicorn.Config(create_app(svc), host="127.0.0.1", port=port, log_level="warning"))

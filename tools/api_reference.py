@@ -23,13 +23,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.pipeline import Pipeline
+from appliance.service.api.app import create_app
+from appliance.service.loop import Service
+from appliance.vision.motion import MotionDetector
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
-from appliance.pipeline import Pipeline  # noqa: E402
-from appliance.service.api.app import create_app  # noqa: E402
-from appliance.service.loop import Service  # noqa: E402
-from appliance.vision.motion import MotionDetector  # noqa: E402
 
 OUTPUT = ROOT / "docs" / "api.md"
 METHODS = ("get", "put", "post", "patch", "delete", "head", "options", "trace")

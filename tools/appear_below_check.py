@@ -24,21 +24,16 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-from blob_detector import red_detector  # noqa: E402
-
-from appliance.camera.frames import Frame  # noqa: E402
-from appliance.camera.synthetic import GroundWalker, OverheadScene  # noqa: E402
-from appliance.charts import directions_to_angles  # noqa: E402
-from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
-from appliance.pipeline import Pipeline  # noqa: E402
-from appliance.service.loop import Service  # noqa: E402
+from appliance.camera.frames import Frame
+from appliance.camera.synthetic import GroundWalker, OverheadScene
+from appliance.charts import directions_to_angles
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.devkit.blobs import red_detector
+from appliance.pipeline import Pipeline
+from appliance.service.loop import Service
 
 FPS = 15.0
 #: where the new person stands: 2 m from the point below the camera, at yaw 90 (x to the right)

@@ -15,20 +15,15 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from fleet_check import pct  # noqa: E402
-from service_check import free_port, http_get_json, start_server, stop_server  # noqa: E402
-
-from appliance.resources import shared_dir  # noqa: E402
+from appliance.devkit import Daemon, stats_delta
+from appliance.devkit import pct_linear as pct
+from appliance.resources import shared_dir
 
 MODES = ("inline", "async", "scheduled")
 
@@ -63,23 +58,18 @@ def run_daemon(mode: str, seconds: float, warmup: float, folder: Path, per_call:
     clip = shared_dir() / "media" / "app360_meeting.mp4"
     cfg = folder / f"{mode}.toml"
     cfg.write_text(f'[source]\nuri = "{clip}"\npaced = true\nloop = true\n' + mode_toml(mode, per_call))
-    port = free_port()
-    proc = start_server(None, port, config=cfg)
-    try:
+    lat: list[float] = []
+    with Daemon(config=cfg) as server:
         time.sleep(warmup)
-        s0, t0 = http_get_json(port, "/stats"), time.monotonic()
-        lat: list[float] = []
-        ws_latencies(port, seconds, lat)
-        s1, t1 = http_get_json(port, "/stats"), time.monotonic()
-    finally:
-        stop_server(proc)
-    d = {k: s1[k] - s0[k] for k in ("frames_processed", "frames_captured", "frames_detected")}
+        delta = stats_delta(server.port, during=lambda: ws_latencies(server.port, seconds, lat))
+    s0, s1, dt = delta.before, delta.after, delta.seconds
+    d = {k: delta[k] for k in ("frames_processed", "frames_captured", "frames_detected")}
     per_section = [(b - a) / max(1, d["frames_processed"]) for a, b in zip(s0["tile_detections"], s1["tile_detections"])]
     return {
-        "camera_fps": d["frames_captured"] / (t1 - t0),
-        "processed_fps": d["frames_processed"] / (t1 - t0),
+        "camera_fps": d["frames_captured"] / dt,
+        "processed_fps": d["frames_processed"] / dt,
         "processed_ratio": d["frames_processed"] / max(1, d["frames_captured"]),
-        "detections_per_s": d["frames_detected"] / (t1 - t0),
+        "detections_per_s": d["frames_detected"] / dt,
         "fresh_fraction": d["frames_detected"] / max(1, d["frames_processed"]),
         # per section: the fraction of processed frames after which that section had a fresh detection
         "section_fresh_min": min(per_section) if per_section else float("nan"),

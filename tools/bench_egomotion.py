@@ -25,10 +25,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.evaluation.motion_profiles import MOTION_PROFILES, camera_matrix  # noqa: E402
-from appliance.rotation import EquirectRotator, rotation_angle_deg, ypr_to_matrix  # noqa: E402
-from appliance.vision.egomotion import RotationEstimator  # noqa: E402
+from appliance.evaluation.motion_profiles import MOTION_PROFILES, camera_matrix
+from appliance.rotation import EquirectRotator, rotation_angle_deg, ypr_to_matrix
+from appliance.vision.egomotion import RotationEstimator
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 

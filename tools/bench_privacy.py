@@ -21,15 +21,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from bench_views import median_ms  # the same timing as the views' benchmark
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.config import PrivacyConfig, PrivacySector  # noqa: E402
-from appliance.places.privacy import PrivacyMask, WorldField  # noqa: E402
-from appliance.resources import shared_dir  # noqa: E402
-from appliance.rotation import ypr_to_matrix  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_views import median_ms  # noqa: E402  (the same timing as the views' benchmark)
+from appliance.config import PrivacyConfig, PrivacySector
+from appliance.places.privacy import PrivacyMask, WorldField
+from appliance.resources import shared_dir
+from appliance.rotation import ypr_to_matrix
 
 WORLD = [
     PrivacySector(yaw_deg=(150.0, -150.0), pitch_deg=(-40.0, 30.0)),

@@ -26,11 +26,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.camera.profiles import load_profile  # noqa: E402
-from appliance.camera.stitch import Stitcher, render_dual_fisheye  # noqa: E402
-from appliance.perspective import View, ViewRenderer  # noqa: E402
-from appliance.resources import shared_dir  # noqa: E402
+from appliance.camera.profiles import load_profile
+from appliance.camera.stitch import Stitcher, render_dual_fisheye
+from appliance.perspective import View, ViewRenderer
+from appliance.resources import shared_dir
 
 PANO = (1280, 720)
 VIEW_SIZES = ((640, 480), (1280, 720))

@@ -22,14 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.camera.sources import open_source  # noqa: E402
-from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
-from appliance.evaluation.metrics import evaluate_sequence, table_row  # noqa: E402
-from appliance.pipeline import Pipeline  # noqa: E402
-from appliance.resources import default_media, shared_dir  # noqa: E402
-from appliance.vision.detections import Detections, StageTimes  # noqa: E402
-from appliance.vision.factory import build_detector  # noqa: E402
+from appliance.camera.sources import open_source
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.evaluation.metrics import evaluate_sequence, table_row
+from appliance.pipeline import Pipeline
+from appliance.resources import default_media, shared_dir
+from appliance.vision.detections import Detections, StageTimes
+from appliance.vision.factory import build_detector
 
 
 class Replay:

@@ -27,9 +27,9 @@ import tomli_w
 from pydantic import BaseModel, TypeAdapter, ValidationError
 from pydantic.fields import FieldInfo
 
+from appliance.config import TOML_EXAMPLE, ApplianceConfig, tomllib
+
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-from appliance.config import TOML_EXAMPLE, ApplianceConfig, tomllib  # noqa: E402
 
 OUTPUT = ROOT / "config" / "appliance.toml"
 WIDTH = 100  # columns of a comment line, "# " included

@@ -20,17 +20,15 @@ import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance import geometry  # noqa: E402
-from appliance.camera.stills import sample_frames  # noqa: E402
-from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
-from appliance.resources import default_media, shared_dir  # noqa: E402
-from appliance.rotation import EquirectRotator, pixels_to_vectors, ypr_to_matrix  # noqa: E402
-from appliance.vision.factory import build_detector  # noqa: E402
+from appliance import geometry
+from appliance.camera.stills import sample_frames
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.resources import default_media, shared_dir
+from appliance.rotation import EquirectRotator, pixels_to_vectors, ypr_to_matrix
+from appliance.vision.factory import build_detector
 
 COVERAGES = ("band", "below", "sphere")
 #: each coverage beyond the band also without detection.person_rules, and with them but without the second look at small

@@ -9,12 +9,11 @@ from __future__ import annotations
 import argparse
 import shutil
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from service_check import ROOT, free_port, start_server, stop_server  # noqa: E402
+from appliance.devkit import Daemon
+from appliance.resources import PROJECT_ROOT as ROOT
 
 
 def main() -> None:
@@ -27,8 +26,8 @@ def main() -> None:
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
-    port = free_port()
-    proc = start_server(args.source, port)
+    daemon = Daemon(args.source).start()
+    port = daemon.port
     opts = webdriver.ChromeOptions()
     opts.binary_location = shutil.which("chromium")
     for flag in (
@@ -52,7 +51,7 @@ def main() -> None:
         print(f"screenshot -> {args.out}")
     finally:
         driver.quit()
-        stop_server(proc)
+        daemon.stop()
 
 
 if __name__ == "__main__":

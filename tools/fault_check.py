@@ -30,24 +30,23 @@ import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from service_check import (  # noqa: E402
-    ROOT,
+from appliance.devkit import (
     Broker,
-    EventSubscriber,
+    Daemon,
+    Subscriber,
     WsClients,
     compare_events,
+    daemon_env,
     free_port,
+    health_ready,
     history_events,
     http_get_json,
     integrity,
     serve_command,
-    start_server,
-    stop_server,
     wait_until,
     write_toml,
 )
+from appliance.resources import PROJECT_ROOT as ROOT
 
 DEFAULT_CLIP = str(ROOT.parent / "shared" / "media" / "app360_meeting.mp4")
 
@@ -122,10 +121,6 @@ def share(a: dict, b: dict) -> tuple[float, float]:
     return processed / dt, processed / max(b["frames_captured"] - a["frames_captured"], 1)
 
 
-def daemon_env() -> dict:
-    return {**os.environ, "PYTHONPATH": str(ROOT)}
-
-
 # -- broker: Mosquitto away for 30 s ---------------------------------------------------------------------
 
 
@@ -133,9 +128,8 @@ def broker(args, checks: Checks) -> None:
     mode = "broker"
     with tempfile.TemporaryDirectory(prefix="fault-broker-") as tmp:
         folder = Path(tmp)
-        mq = Broker(folder)
-        mq.start()
-        sub = EventSubscriber(mq.port)
+        mq = Broker(folder, persistent=True).start()
+        sub = Subscriber(mq.port, "appliance/+/events", persistent=True, client_id=f"service-check-{os.getpid()}")
         db = folder / "history.db"
         cfg = write_toml(
             folder / "appliance.toml",
@@ -145,8 +139,8 @@ def broker(args, checks: Checks) -> None:
                 "history": {"path": str(db)},
             },
         )
-        port = free_port()
-        proc = start_server(args.source, port, config=cfg, log=folder / "daemon.log")
+        daemon = Daemon(args.source, config=cfg, log=folder / "daemon.log").start()
+        port = daemon.port
         poll, ws = Poller(port), WsClients(port, 1)
         try:
             poll.start()
@@ -166,7 +160,7 @@ def broker(args, checks: Checks) -> None:
         finally:
             ws.stop()
             poll.stop()
-            stop_server(proc)
+            daemon.stop()
             time.sleep(3.0)  # what the broker still holds reaches the subscriber
             got = sub.events()
             sub.close()
@@ -289,7 +283,7 @@ def disk(args, checks: Checks) -> None:
         return
     tmp = Path(tempfile.mkdtemp(prefix="fault-disk-"))
     unmount: list[str] = []
-    proc = None
+    daemon: Daemon | None = None
     try:
         mnt, unmount = mount_small(tmp, args.size)
         db = mnt / "history.db"
@@ -297,8 +291,8 @@ def disk(args, checks: Checks) -> None:
         cfg = write_toml(
             tmp / "appliance.toml", {"source": {"uri": args.source, "paced": True, "loop": True}, "history": {"path": str(db)}}
         )
-        port = free_port()
-        proc = start_server(args.source, port, config=cfg, log=tmp / "daemon.log")
+        daemon = Daemon(args.source, config=cfg, log=tmp / "daemon.log").start()
+        port = daemon.port
         poll, ws = Poller(port), WsClients(port, 1)
         try:
             poll.start()
@@ -348,7 +342,7 @@ def disk(args, checks: Checks) -> None:
         finally:
             ws.stop()
             poll.stop()
-            stop_server(proc)  # SIGTERM: the history writes what it holds
+            daemon.stop()  # SIGTERM: the history writes what it holds
         hist = history_events(db)
         check = integrity(db)
         fps_before, frac_before = share(poll.stats_at(t_full - args.warmup / 2), a)
@@ -407,9 +401,9 @@ def disk(args, checks: Checks) -> None:
             mode, "no update or event dropped by the history", c["history_dropped"] == 0, f"history_dropped {c['history_dropped']}"
         )
     finally:
-        if proc is not None and proc.poll() is None:
-            proc.kill()
-            proc.wait(10)
+        if daemon is not None and daemon.proc is not None and daemon.proc.poll() is None:
+            daemon.proc.kill()
+            daemon.proc.wait(10)
         if unmount:
             for _ in range(10):
                 if subprocess.run(unmount, capture_output=True).returncode == 0:
@@ -540,8 +534,8 @@ def camera(args, checks: Checks) -> None:
         folder = Path(tmp)
         db = folder / "history.db"
         cfg = write_toml(folder / "appliance.toml", {"source": {"uri": cam.url}, "history": {"path": str(db)}})
-        port = free_port()
-        proc = start_server(cam.url, port, config=cfg, log=folder / "daemon.log")
+        daemon = Daemon(cam.url, config=cfg, log=folder / "daemon.log").start()
+        port = daemon.port
         poll, ws = Poller(port), WsClients(port, 1)
         try:
             poll.start()
@@ -566,7 +560,7 @@ def camera(args, checks: Checks) -> None:
         finally:
             ws.stop()
             poll.stop()
-            stop_server(proc)
+            daemon.stop()
             cam.down()
         hist = history_events(db)
         degraded = poll.first_after(t_down, lambda st, hl: hl.get("status") == "degraded" and not hl.get("camera_connected"))
@@ -710,7 +704,7 @@ def kill(args, checks: Checks) -> None:
         )
         sup.start()
         try:
-            if not wait_until(lambda: (_get(port, "/health") or {}).get("ready"), 120, 0.05):
+            if not wait_until(lambda: health_ready(port), 120, 0.05):
                 raise SystemExit(f"the daemon did not become ready: {(folder / 'daemon.log').read_text()[-1500:]}")
             for cycle in range(args.cycles):
                 ws = WsClients(port, 1)

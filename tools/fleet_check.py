@@ -12,14 +12,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
-import shutil
-import signal
-import socket
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -27,82 +21,17 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
-import paho.mqtt.client as paho
-from paho.mqtt.enums import CallbackAPIVersion, MQTTProtocolVersion
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from service_check import free_port, http_get_json, start_server, stop_server  # noqa: E402
-
-from appliance.config import MqttConfig  # noqa: E402
-from appliance.resources import shared_dir  # noqa: E402
-from appliance.service.mqtt import MqttPublisher  # noqa: E402
+from appliance.config import MqttConfig
+from appliance.devkit import Broker, Daemon, Subscriber, free_port, stats_delta
+from appliance.devkit import pct_linear as pct
+from appliance.resources import shared_dir
+from appliance.service.mqtt import MqttPublisher
 
 
-def pct(values, q) -> float:
-    return float(np.percentile(values, q)) if len(values) else float("nan")
-
-
-class Mosquitto:
-    """A broker that keeps its sessions across a restart (persistence), as a fleet's broker would."""
-
-    def __init__(self, folder: Path):
-        self.port = free_port()
-        self.conf = folder / "mosquitto.conf"
-        lines = [
-            f"listener {self.port} 127.0.0.1",
-            "allow_anonymous true",
-            "persistence true",
-            f"persistence_location {folder}/",
-            "max_queued_messages 100000",
-            "log_dest none",
-        ]
-        if os.geteuid() == 0:
-            lines.append("user root")
-        self.conf.write_text("\n".join(lines) + "\n")
-        self.proc: subprocess.Popen | None = None
-
-    def start(self) -> None:
-        exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-        self.proc = subprocess.Popen([exe, "-c", str(self.conf)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        for _ in range(200):
-            try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=0.2).close()
-                return
-            except OSError:
-                time.sleep(0.05)
-        raise SystemExit("mosquitto did not start")
-
-    def stop(self) -> None:
-        if self.proc is not None:
-            self.proc.send_signal(signal.SIGTERM)
-            self.proc.wait(10)
-            self.proc = None
-
-
-class Collector:
+def collector(port: int, topics: list[str]) -> Subscriber:
     """A subscriber with a persistent session (QoS 1): what it misses while away, the broker keeps for it."""
-
-    def __init__(self, port: int, topics: list[str]):
-        self.got: list[tuple[str, bytes, float]] = []
-        self.lock = threading.Lock()
-        self.client = paho.Client(
-            CallbackAPIVersion.VERSION2, client_id="fleet-collector", clean_session=False, protocol=MQTTProtocolVersion.MQTTv311
-        )
-        self.client.on_connect = lambda c, u, f, rc, p: c.subscribe([(t, 1) for t in topics])
-        self.client.on_message = self._on_message
-        self.client.reconnect_delay_set(1, 2)
-        self.client.connect("127.0.0.1", port, keepalive=10)
-        self.client.loop_start()
-
-    def _on_message(self, client, userdata, msg) -> None:
-        with self.lock:
-            self.got.append((msg.topic, bytes(msg.payload), time.time()))
-
-    def close(self) -> None:
-        self.client.disconnect()
-        self.client.loop_stop()
+    return Subscriber(port, topics, persistent=True, client_id="fleet-collector")
 
 
 # -- overhead: the daemon with the outlets off and on -------------------------------------------------
@@ -118,28 +47,26 @@ def write_config(folder: Path, clip: str, outlets: bool, broker_port: int, name:
 
 
 def run_daemon(cfg: Path, seconds: float, warmup: float, scrape: bool) -> dict:
-    port = free_port()
-    proc = start_server(None, port, config=cfg)
-    try:
+    with Daemon(config=cfg) as daemon:
+        port = daemon.port
         time.sleep(warmup)
-        s0, t0 = http_get_json(port, "/stats"), time.monotonic()
-        next_scrape = t0
-        while time.monotonic() - t0 < seconds:
-            if scrape and time.monotonic() >= next_scrape:
-                urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read()  # as Prometheus would, every 5 s
-                next_scrape += 5.0
-            time.sleep(0.2)
-        s1, t1 = http_get_json(port, "/stats"), time.monotonic()
-    finally:
-        stop_server(proc)
-    frames = s1["frames_processed"] - s0["frames_processed"]
+
+        def watch() -> None:
+            t0 = next_scrape = time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                if scrape and time.monotonic() >= next_scrape:
+                    urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read()  # as Prometheus would, every 5 s
+                    next_scrape += 5.0
+                time.sleep(0.2)
+
+        d = stats_delta(port, during=watch)
     return {
-        "processed_fps": frames / (t1 - t0),
-        "detections_per_s": (s1["frames_detected"] - s0["frames_detected"]) / (t1 - t0),
-        "camera_fps": (s1["frames_captured"] - s0["frames_captured"]) / (t1 - t0),
-        "ws_p95": s1["latency_ms_p95"],
-        "mqtt_connected": s1.get("mqtt_connected"),
-        "history_rows": s1.get("history_rows_written"),
+        "processed_fps": d.rate("frames_processed"),
+        "detections_per_s": d.rate("frames_detected"),
+        "camera_fps": d.rate("frames_captured"),
+        "ws_p95": d.after["latency_ms_p95"],
+        "mqtt_connected": d.after.get("mqtt_connected"),
+        "history_rows": d.after.get("history_rows_written"),
     }
 
 
@@ -147,23 +74,20 @@ def overhead(args) -> None:
     clip = str(shared_dir() / "media" / "app360_meeting.mp4")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        broker = Mosquitto(folder)
-        broker.start()
-        sub = Collector(broker.port, ["appliance/+/tracks"])
+        broker = Broker(folder, persistent=True).start()
+        sub = collector(broker.port, ["appliance/+/tracks"])
         results: dict[str, list[dict]] = {"off": [], "on": []}
         latencies: list[float] = []
         try:
             for turn in range(args.turns):
                 for mode in ("off", "on"):
                     cfg = write_config(folder, clip, mode == "on", broker.port, f"unit{turn}")
-                    with sub.lock:
-                        sub.got.clear()
+                    sub.clear()
                     r = run_daemon(cfg, args.seconds, args.warmup, scrape=mode == "on")
                     if mode == "on":
-                        with sub.lock:
-                            got = list(sub.got)
+                        got = sub.on()
                         # capture to subscriber: the payload's capture time against the arrival
-                        lat = [(t - json.loads(p)["timestamp"]) * 1e3 for _, p, t in got[len(got) // 4 :]]
+                        lat = [(t - json.loads(p)["timestamp"]) * 1e3 for _, p, _, t in got[len(got) // 4 :]]
                         latencies += lat
                         r["mqtt_msgs"] = len(got)
                     results[mode].append(r)
@@ -220,9 +144,8 @@ def fake_tracks(rng: random.Random, frame: int, ids: list[int]) -> bytes:
 
 def fleet(args) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        broker = Mosquitto(Path(tmp))
-        broker.start()
-        sub = Collector(broker.port, ["appliance/+/events"])
+        broker = Broker(Path(tmp), persistent=True).start()
+        sub = collector(broker.port, ["appliance/+/events"])
         time.sleep(0.5)
         pubs = [
             MqttPublisher(MqttConfig(enabled=True, port=broker.port, device=f"robot{i:02d}", reconnect_min_s=1, reconnect_max_s=4))
@@ -270,7 +193,7 @@ def fleet(args) -> None:
             broker.stop()
     received: dict[str, list[int]] = {}
     ids: dict[str, set] = {}
-    for topic, payload, _ in sub.got:
+    for topic, payload, _, _ in sub.on():
         dev = topic.split("/")[1]
         ev = json.loads(payload)
         received.setdefault(dev, []).append(ev["seq"])

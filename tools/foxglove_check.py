@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import tempfile
 import threading
 import time
@@ -21,10 +20,8 @@ from pathlib import Path
 
 from websockets.sync.client import connect
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from service_check import free_port, http_get_json, start_server, stop_server  # noqa: E402
-
-from appliance.resources import shared_dir  # noqa: E402
+from appliance.devkit import Daemon, free_port, stats_delta
+from appliance.resources import shared_dir
 
 
 class Client:
@@ -71,27 +68,29 @@ def write_config(folder: Path, clip: str, mode: str, fox_port: int, turn: int) -
 
 
 def run_daemon(cfg: Path, seconds: float, warmup: float, fox_port: int | None) -> dict:
-    port = free_port()
-    proc = start_server(None, port, config=cfg)
     client = None
+    daemon = Daemon(config=cfg).start()
     try:
         if fox_port is not None:
             client = Client(fox_port)
         time.sleep(warmup)
-        s0, t0 = http_get_json(port, "/stats"), time.monotonic()
-        m0 = client.messages if client else 0
-        b0 = client.bytes if client else 0
-        time.sleep(seconds)
-        s1, t1 = http_get_json(port, "/stats"), time.monotonic()
-        m1, b1 = (client.messages, client.bytes) if client else (0, 0)
+
+        def listen() -> tuple[int, int]:
+            """What the client had received when the first /stats was read; it goes on counting."""
+            counted = (client.messages, client.bytes) if client else (0, 0)
+            time.sleep(seconds)
+            return counted
+
+        d = stats_delta(daemon.port, during=listen)
+        (m0, b0), (m1, b1) = d.result, ((client.messages, client.bytes) if client else (0, 0))
     finally:
         if client is not None:
             client.close()
-        stop_server(proc)
-    dt = t1 - t0
+        daemon.stop()
+    s0, s1, dt = d.before, d.after, d.seconds
     return {
-        "processed_fps": (s1["frames_processed"] - s0["frames_processed"]) / dt,
-        "detections_per_s": (s1["frames_detected"] - s0["frames_detected"]) / dt,
+        "processed_fps": d.rate("frames_processed"),
+        "detections_per_s": d.rate("frames_detected"),
         "p95_ms": s1["latency_ms_p95"],
         "client_msgs_per_s": (m1 - m0) / dt,
         "client_kB_per_s": (b1 - b0) / dt / 1e3,

@@ -21,7 +21,7 @@ without the second look.
     it; an orientation nobody measured), "world" undoes the known turn first (what the appliance does
     with the camera's orientation: then everyone is at the band's height).
 (b) ``camera.synthetic.OverheadScene`` 3, 6 and 10 m above the floor (``--heights``), the test suite's
-    red stand-in model (``tests/blob_detector.py``), as ``tools/overhead_check.py`` measures it
+    red stand-in model (``appliance/devkit/blobs.py``), as ``tools/overhead_check.py`` measures it
     (a detection matches a person within half their larger angular size): the size rule with the
     mount height known, and without it.
 (c) The meeting clip as filmed (upright, static, everyone within the band): view boxes centred
@@ -39,23 +39,18 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from coverage_check import centres_and_widths, match, place
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tools"))
-sys.path.insert(0, str(ROOT / "tests"))
-from blob_detector import red_detector  # noqa: E402
-from coverage_check import centres_and_widths, match, place  # noqa: E402
-
-from appliance.camera.stills import sample_frames  # noqa: E402
-from appliance.camera.synthetic import OverheadScene  # noqa: E402
-from appliance.charts import SphereBoxes, angles_to_directions, directions_to_angles  # noqa: E402
-from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
-from appliance.resources import default_media, shared_dir  # noqa: E402
-from appliance.rotation import EquirectRotator, ypr_to_matrix  # noqa: E402
-from appliance.vision.coverage import BAND_INNER, CoverageDetector  # noqa: E402
-from appliance.vision.factory import build_detector  # noqa: E402
-from appliance.vision.plausibility import RULES, PlausibilityRules, plausible  # noqa: E402
+from appliance.camera.stills import sample_frames
+from appliance.camera.synthetic import OverheadScene
+from appliance.charts import SphereBoxes, angles_to_directions, directions_to_angles
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.devkit.blobs import red_detector
+from appliance.resources import default_media, shared_dir
+from appliance.rotation import EquirectRotator, ypr_to_matrix
+from appliance.vision.coverage import BAND_INNER, CoverageDetector
+from appliance.vision.factory import build_detector
+from appliance.vision.plausibility import RULES, PlausibilityRules, plausible
 
 PLACES = ("below", "level", "above")
 #: the detector as configured (its own rules, camera frame), with and without the second look at small boxes

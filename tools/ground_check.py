@@ -21,20 +21,15 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-from blob_detector import red_detector  # noqa: E402
-
-from appliance.camera.synthetic import GroundWalker, OverheadScene  # noqa: E402
-from appliance.charts import SphereBoxes, angles_to_directions, directions_to_angles  # noqa: E402
-from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
-from appliance.pipeline import Pipeline  # noqa: E402
-from appliance.vision.detections import Detections  # noqa: E402
+from appliance.camera.synthetic import GroundWalker, OverheadScene
+from appliance.charts import SphereBoxes, angles_to_directions, directions_to_angles
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.devkit.blobs import red_detector
+from appliance.pipeline import Pipeline
+from appliance.vision.detections import Detections
 
 DISTANCES = (1.0, 2.0, 4.0, 8.0)
 TABLE_M = 0.9

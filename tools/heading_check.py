@@ -40,15 +40,14 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.camera.mount import INVERTED  # noqa: E402
-from appliance.config import ApplianceConfig, EgoConfig  # noqa: E402
-from appliance.evaluation import moving  # noqa: E402
-from appliance.evaluation.motion_profiles import ROBOT_SEGMENTS, camera_matrix  # noqa: E402
-from appliance.pipeline import CameraMotion  # noqa: E402
-from appliance.resources import default_media  # noqa: E402
-from appliance.rotation import EquirectRotator, matrix_to_ypr, pixels_to_vectors, rotation_angle_deg, vectors_to_pixels  # noqa: E402
-from appliance.vision.egomotion import RotationEstimator, work_image  # noqa: E402
+from appliance.camera.mount import INVERTED
+from appliance.config import ApplianceConfig, EgoConfig
+from appliance.evaluation import moving
+from appliance.evaluation.motion_profiles import ROBOT_SEGMENTS, camera_matrix
+from appliance.pipeline import CameraMotion
+from appliance.resources import default_media
+from appliance.rotation import EquirectRotator, matrix_to_ypr, pixels_to_vectors, rotation_angle_deg, vectors_to_pixels
+from appliance.vision.egomotion import RotationEstimator, work_image
 
 FPS = 29.97
 #: seconds after which each profile's camera is back at its start orientation

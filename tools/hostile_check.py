@@ -14,42 +14,25 @@ import argparse
 import os
 import resource
 import socket
-import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from service_check import free_port, pct  # noqa: E402
-
-ROOT = Path(__file__).resolve().parent.parent
+from appliance.devkit import Daemon, pct
+from appliance.resources import PROJECT_ROOT as ROOT
 
 
-def start(port: int, nofile: int | None) -> subprocess.Popen:
+def start(nofile: int | None) -> Daemon:
+    """The daemon on the synthetic scene with the motion detector, under an open-files limit of ``nofile``."""
     cfg = ROOT / "out" / "hostile.toml"
     cfg.parent.mkdir(exist_ok=True)
     cfg.write_text('[source]\nuri = "synthetic"\n[detector]\nbackend = "motion"\n[reid]\nenabled = false\n')
-    exe = ROOT / ".venv" / "bin" / "appliance"
 
     def limit():
         if nofile:
             resource.setrlimit(resource.RLIMIT_NOFILE, (nofile, nofile))
 
-    proc = subprocess.Popen(
-        [str(exe), "--log-level", "WARNING", "serve", "--config", str(cfg), "--port", str(port)],
-        preexec_fn=limit,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        if probe(port) is not None:
-            return proc
-        time.sleep(0.3)
-    proc.kill()
-    raise SystemExit("the daemon did not start")
+    return Daemon(config=cfg, ready_s=60.0, stop_s=15.0, preexec_fn=limit).start()
 
 
 def probe(port: int) -> float | None:
@@ -109,8 +92,8 @@ def main() -> int:
     if args.attack == "idle":
         soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
         resource.setrlimit(resource.RLIMIT_NOFILE, (min(hard, max(soft, clients + 256)), hard))
-    port = free_port()
-    proc = start(port, args.nofile if args.attack == "idle" else None)
+    daemon = start(args.nofile if args.attack == "idle" else None)
+    port, proc = daemon.port, daemon.proc
     try:
         base = [probe(port) for _ in range(20)]
         rss0 = rss_mb(proc.pid)
@@ -134,11 +117,7 @@ def main() -> int:
         alive = proc.poll() is None
         after = [probe(port) for _ in range(10)]
     finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        if not daemon.stop():
             print("the daemon did not stop within 15 s of SIGTERM")
     ok_base = [v for v in base if v is not None]
     print(f"{args.attack}: {clients} clients for {args.duration:g} s" + (f", daemon open-files limit {args.nofile}" if args.nofile else ""))

@@ -36,8 +36,7 @@ from pathlib import Path
 
 import cv2
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.evaluation.motion_profiles import (  # noqa: E402
+from appliance.evaluation.motion_profiles import (
     DRONE_PITCH,
     DRONE_ROLL,
     DRONE_YAW,
@@ -47,7 +46,7 @@ from appliance.evaluation.motion_profiles import (  # noqa: E402
     camera_matrix,
     camera_orientation,
 )
-from appliance.rotation import EquirectRotator, inter_frame_rotation, matrix_to_ypr  # noqa: E402
+from appliance.rotation import EquirectRotator, inter_frame_rotation, matrix_to_ypr
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 CSV_COLUMNS = ["frame", "source_frame", "time_s", "yaw_deg", "pitch_deg", "roll_deg", "d_yaw_deg", "d_pitch_deg", "d_roll_deg"]

@@ -19,28 +19,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from appliance.config import MavlinkConfig  # noqa: E402
-from appliance.evaluation.autopilot import SimulatedAutopilot  # noqa: E402
-from appliance.pipeline.attitude import ned_to_camera  # noqa: E402
-from appliance.rotation import rotation_angle_deg  # noqa: E402
-from appliance.service.mavlink import MavlinkListener  # noqa: E402
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from appliance.config import MavlinkConfig
+from appliance.devkit import free_udp_port
+from appliance.evaluation.autopilot import SimulatedAutopilot
+from appliance.pipeline.attitude import ned_to_camera
+from appliance.rotation import rotation_angle_deg
+from appliance.service.mavlink import MavlinkListener
 
 
 def angle(a: np.ndarray, b: np.ndarray) -> float:

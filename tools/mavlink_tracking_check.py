@@ -37,19 +37,15 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from mavlink_check import angle, summary
+from moving_platform import people_summary, world_clip, write_rows
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tools"))
-
-from mavlink_check import angle, free_udp_port, summary  # noqa: E402
-from moving_platform import people_summary, world_clip, write_rows  # noqa: E402
-
-from appliance.config import MavlinkConfig, load_config, with_overrides  # noqa: E402
-from appliance.evaluation import moving  # noqa: E402
-from appliance.evaluation.autopilot import SimulatedAutopilot, camera_motion  # noqa: E402
-from appliance.evaluation.motion_profiles import camera_matrix  # noqa: E402
-from appliance.service.mavlink import MavlinkListener  # noqa: E402
+from appliance.config import MavlinkConfig, load_config, with_overrides
+from appliance.devkit import free_udp_port
+from appliance.evaluation import moving
+from appliance.evaluation.autopilot import SimulatedAutopilot, camera_motion
+from appliance.evaluation.motion_profiles import camera_matrix
+from appliance.service.mavlink import MavlinkListener
 
 CLIP_FPS = 29.97
 MODES = ("image", "mavlink", "both", "held")

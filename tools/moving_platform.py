@@ -18,11 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.config import load_config, with_overrides  # noqa: E402
-from appliance.evaluation import moving  # noqa: E402
-from appliance.evaluation.mot import format_row  # noqa: E402
-from appliance.resources import default_media  # noqa: E402
+from appliance.config import load_config, with_overrides
+from appliance.evaluation import moving
+from appliance.evaluation.mot import format_row
+from appliance.resources import default_media
 
 
 def world_clip(source: str | None) -> Path | None:

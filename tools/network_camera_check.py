@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import socket
 import statistics
 import subprocess
 import sys
@@ -32,13 +31,9 @@ import threading
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from service_check import cpu_seconds, free_port, http_get_json, start_server, stop_server, wait_until  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.resources import default_media  # noqa: E402
-
-ROOT = Path(__file__).resolve().parent.parent
+from appliance.devkit import Daemon, cpu_seconds, free_udp_port, http_get_json, stats_delta, wait_until
+from appliance.resources import PROJECT_ROOT as ROOT
+from appliance.resources import default_media
 
 
 def ffmpeg_binary() -> str:
@@ -49,12 +44,6 @@ def ffmpeg_binary() -> str:
     if found is None:
         raise SystemExit("this needs the ffmpeg program: tools/install_ffmpeg.sh (root and apt-get)")
     return found
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class ClipSender:
@@ -91,9 +80,9 @@ def tracks(port: int) -> int:
 
 def measure(label: str, source: str, seconds: float, log: Path, outage: tuple[ClipSender, float] | None = None) -> dict:
     """One daemon on ``source``: the time to its first track, then ``seconds`` of figures; then the outage, if any."""
-    port = free_port()
     t0 = time.monotonic()
-    proc = start_server(source, port, log=log)
+    daemon = Daemon(source, log=log).start()
+    port = daemon.port
     out: dict = {"label": label}
     try:
         out["ready_s"] = time.monotonic() - t0
@@ -101,15 +90,19 @@ def measure(label: str, source: str, seconds: float, log: Path, outage: tuple[Cl
             raise SystemExit(f"{label}: no track within 60 s of ready")
         out["first_track_s"] = time.monotonic() - t0
         time.sleep(3.0)  # past the start: the detector's first calls, the rate meters' first window
-        cpu0, w0, det0 = cpu_seconds(proc.pid), time.monotonic(), http_get_json(port, "/stats")["frames_detected"]
-        fps = []
-        while time.monotonic() - w0 < seconds:
-            time.sleep(1.0)
-            fps.append(http_get_json(port, "/stats")["processed_fps"])
-        st = http_get_json(port, "/stats")
-        window = time.monotonic() - w0
-        out["cpu_pct"] = 100 * (cpu_seconds(proc.pid) - cpu0) / window
-        out["detect_per_s"] = (st["frames_detected"] - det0) / window
+
+        def sample() -> list[float]:
+            """processed_fps once a second for ``seconds``."""
+            w0, fps = time.monotonic(), []
+            while time.monotonic() - w0 < seconds:
+                time.sleep(1.0)
+                fps.append(http_get_json(port, "/stats")["processed_fps"])
+            return fps
+
+        d = stats_delta(port, during=sample, pid=daemon.pid)
+        st, fps = d.after, d.result
+        out["cpu_pct"] = 100 * d.cores
+        out["detect_per_s"] = d.rate("frames_detected")
         out["processed_fps"] = statistics.median(fps[1:] or fps)
         out["camera_fps"] = st["camera_fps"]
         out["latency_p50"], out["latency_p95"] = st["latency_ms_p50"], st["latency_ms_p95"]
@@ -117,7 +110,7 @@ def measure(label: str, source: str, seconds: float, log: Path, outage: tuple[Cl
         if outage is not None:
             out.update(outage_figures(port, *outage))
     finally:
-        stop_server(proc)
+        daemon.stop()
     return out
 
 
@@ -255,8 +248,9 @@ def latency_run(kind: str, threads: int, seconds: float, fps: float) -> dict:
     else:  # the sender listens, the appliance calls; SRT's own latency 20 ms (its 120 ms default is for the Internet)
         port = free_udp_port()
         output, url, listener = f"srt://127.0.0.1:{port}?mode=listener&latency=20000", f"srt://127.0.0.1:{port}?latency=20000", True
-    code = f"import sys; sys.path.insert(0, {str(Path(__file__).resolve().parent)!r}); import network_camera_check as n; n.stamped_sender({output!r}, {seconds}, {fps})"
-    sender = subprocess.Popen([sys.executable, "-c", code])  # its own process: the CPU measured below is the reader's
+    # its own process (this file run as a module, not as the script): the CPU measured below is the reader's
+    code = f"import runpy; runpy.run_path({str(Path(__file__).resolve())!r})['stamped_sender']({output!r}, {seconds}, {fps})"
+    sender = subprocess.Popen([sys.executable, "-c", code])
     lat: list[float] = []
     result: dict = {}
 

@@ -6,7 +6,7 @@
 Footage: ``camera.synthetic.OverheadScene``, a camera 3 to 10 m above a tiled floor (a drone, a mast, a
 ceiling) with three people: one walks straight under the camera (0.2 m beside the point below it), one
 circles it at 4 m, one stands 7 m away. The people are pure red cylinders, found by the test suite's
-stand-in model (``tests/blob_detector.RedBlobBackend``: connected red regions in each section or view),
+stand-in model (``appliance.devkit.blobs.RedBlobBackend``: connected red regions in each section or view),
 so what is measured is the geometry (where each coverage can see, how boxes are carried to the sphere
 and merged, how tracks live near the nadir), not a model's skill. Truth: each person's centre (half their
 height up) and angular size. A detection matches a person when its centre (on the sphere) lies within
@@ -21,18 +21,13 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-from blob_detector import overhead_pipeline  # noqa: E402
-
-from appliance.camera.synthetic import OverheadScene  # noqa: E402
-from appliance.charts import SphereBoxes  # noqa: E402
-from appliance.charts import angles_to_directions as direction  # noqa: E402
+from appliance.camera.synthetic import OverheadScene
+from appliance.charts import SphereBoxes
+from appliance.charts import angles_to_directions as direction
+from appliance.devkit.blobs import overhead_pipeline
 
 COVERAGES = ("band", "below", "sphere")
 

@@ -33,15 +33,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-from appliance.config import load_config, with_overrides  # noqa: E402
-from appliance.evaluation.motion_profiles import camera_matrix  # noqa: E402
-from appliance.evaluation.moving import clip_frames  # noqa: E402
-from appliance.pipeline import Pipeline  # noqa: E402
-from appliance.pipeline.messages import FrameMessages  # noqa: E402
-from appliance.resources import default_media  # noqa: E402
-from appliance.rotation import EquirectRotator  # noqa: E402
+from appliance.config import load_config, with_overrides
+from appliance.evaluation.motion_profiles import camera_matrix
+from appliance.evaluation.moving import clip_frames
+from appliance.pipeline import Pipeline
+from appliance.pipeline.messages import FrameMessages
+from appliance.resources import default_media
+from appliance.rotation import EquirectRotator
 
 ZONES = [
     {"name": "left", "yaw_deg": [-150, -90], "inertia": 3},

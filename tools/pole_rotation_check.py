@@ -18,18 +18,16 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance import geometry  # noqa: E402
-from appliance.camera.stills import sample_frames  # noqa: E402
-from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
-from appliance.perspective import View, ViewRenderer  # noqa: E402
-from appliance.resources import default_media, shared_dir  # noqa: E402
-from appliance.vision.coverage import CoverageDetector  # noqa: E402
-from appliance.vision.factory import build_detector  # noqa: E402
+from appliance import geometry
+from appliance.camera.stills import sample_frames
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.perspective import View, ViewRenderer
+from appliance.resources import default_media, shared_dir
+from appliance.vision.coverage import CoverageDetector
+from appliance.vision.factory import build_detector
 
 
 def main() -> int:

@@ -21,21 +21,11 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from service_check import free_port, http_get_json, pct, start_server, stop_server, write_toml  # noqa: E402
-
-from appliance.resources import shared_dir  # noqa: E402
+from appliance.devkit import Daemon, daemon_env, pct, stats_delta, write_toml
+from appliance.resources import PROJECT_ROOT as ROOT
+from appliance.resources import shared_dir
 
 LOOPBACK = '<CycloneDDS><Domain><General><Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces></General></Domain></CycloneDDS>'
-
-
-def cpu_s(pid: int) -> float:
-    """A process's CPU time so far (user + system, seconds), from /proc."""
-    with open(f"/proc/{pid}/stat") as f:
-        fields = f.read().rpartition(")")[2].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def loop_figures(before: dict, after: dict) -> str:
@@ -49,16 +39,10 @@ def baseline(source: str, seconds: float) -> None:
     """The same run with [ros2] off: the loop's figures over the same time."""
     with tempfile.TemporaryDirectory() as tmp:
         config = write_toml(Path(tmp) / "appliance.toml", {"source": {"paced": True, "loop": True}})
-        port = free_port()
-        server = start_server(source, port, config=config, log=Path(tmp) / "serve.log")
-        try:
+        with Daemon(source, config=config, log=Path(tmp) / "serve.log") as server:
             time.sleep(3.0)
-            before, cpu0, t0 = http_get_json(port, "/stats"), cpu_s(server.pid), time.monotonic()
-            time.sleep(seconds)
-            after, cpu1, t1 = http_get_json(port, "/stats"), cpu_s(server.pid), time.monotonic()
-        finally:
-            stop_server(server)
-    print(f"baseline, [ros2] off, {seconds:.0f} s: {loop_figures(before, after)}; serve used {(cpu1 - cpu0) / (t1 - t0):.2f} cores")
+            d = stats_delta(server.port, seconds, pid=server.pid)
+    print(f"baseline, [ros2] off, {seconds:.0f} s: {loop_figures(d.before, d.after)}; serve used {d.cores:.2f} cores")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -86,24 +70,21 @@ def main(argv: list[str] | None = None) -> int:
                 "ros2": {"enabled": True, "domain_id": args.domain, "namespace": ns, "image_hz": args.image_hz},
             },
         )
-        port = free_port()
-        server = start_server(source, port, extra_env=env, config=config, log=folder / "serve.log")
+        server = Daemon(source, config=config, env=env, log=folder / "serve.log").start()
+        port = server.port
         try:
             time.sleep(3.0)  # past the first frames: the rate is steady
             cmd = [sys.executable, str(ROOT / "tools" / "ros2_listen.py"), "--domain", str(args.domain), "--seconds", str(args.seconds)]
             for name in ("tracks", "image/compressed", "camera_orientation"):
                 cmd += ["--topic", f"rt{ns}/{name}"]
-            listener = subprocess.Popen(
-                cmd, stdout=subprocess.PIPE, text=True, env={**os.environ, **env, "PYTHONPATH": str(ROOT)}, cwd=ROOT
-            )
+            listener = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=daemon_env(env), cwd=ROOT)
             assert listener.stdout is not None
             json.loads(listener.stdout.readline())  # ready
-            before, cpu0, t0 = http_get_json(port, "/stats"), cpu_s(server.pid), time.monotonic()
-            out, _ = listener.communicate(timeout=args.seconds + 60)
-            after, cpu1, t1 = http_get_json(port, "/stats"), cpu_s(server.pid), time.monotonic()
-            health = http_get_json(port, "/health")
+            window = stats_delta(port, during=lambda: listener.communicate(timeout=args.seconds + 60)[0], pid=server.pid)
+            before, after, out = window.before, window.after, window.result
+            health = server.get("/health")
         finally:
-            stop_server(server)
+            server.stop()
     lines = [json.loads(x) for x in out.splitlines()]
     tracks = [x for x in lines if x.get("topic", "").endswith("/tracks")]
     images = [x for x in lines if x.get("topic", "").endswith("/image/compressed")]
@@ -127,14 +108,14 @@ def main(argv: list[str] | None = None) -> int:
         f"pictures: {len(images)} received ({len(images) / args.seconds:.2f}/s, image_hz {args.image_hz}), "
         f"JPEG {sum(sizes) / max(1, len(sizes)) / 1024:.0f} KiB on average; orientations: {len(turns)}"
     )
-    d = {k: after[k] - before[k] for k in ("ros2_tracks_sent", "ros2_images_sent", "ros2_dropped")}
+    d = {k: window[k] for k in ("ros2_tracks_sent", "ros2_images_sent", "ros2_dropped")}
     print(
         f"service over the same time (/stats): {d['ros2_tracks_sent']} track messages sent, {d['ros2_images_sent']} pictures, "
         f"{d['ros2_dropped']} dropped from the queue, ros2_state {after['ros2_state']}, error {after['ros2_error']}; "
         f"{loop_figures(before, after)}"
     )
     done = lines[-1]
-    print(f"CPU: serve used {(cpu1 - cpu0) / (t1 - t0):.2f} cores, the subscriber {done.get('cpu_s', float('nan')) / args.seconds:.2f}")
+    print(f"CPU: serve used {window.cores:.2f} cores, the subscriber {done.get('cpu_s', float('nan')) / args.seconds:.2f}")
     return 0
 
 

@@ -25,11 +25,8 @@ import asyncio
 import http.client
 import json
 import os
-import re
 import shutil
-import signal
 import socket
-import sqlite3
 import statistics
 import subprocess
 import sys
@@ -38,81 +35,23 @@ import threading
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def serve_command(source: str | None, port: int, config: Path | None = None, log_level: str = "WARNING") -> list[str]:
-    """The command line of `appliance serve` of this checkout on ``port``."""
-    exe = ROOT / ".venv" / "bin" / "appliance"
-    return [
-        str(exe) if exe.exists() else sys.executable,
-        *([] if exe.exists() else ["-m", "appliance.cli"]),
-        "--log-level",
-        log_level,
-        "serve",
-        *(["--source", source] if source else []),
-        *(["--config", str(config)] if config else []),
-        "--port",
-        str(port),
-    ]
-
-
-def start_server(
-    source: str | None, port: int, extra_env: dict | None = None, config: Path | None = None, log: Path | None = None
-) -> subprocess.Popen:
-    """`appliance serve` of this checkout (PYTHONPATH: whichever venv runs it) on ``port``, once /health says ready.
-
-    ``log``: its stderr goes to that file (for long runs: a pipe nobody reads would fill and block its logging)."""
-    env = {**os.environ, "PYTHONPATH": str(ROOT), **(extra_env or {})}
-    stderr = log.open("ab") if log is not None else subprocess.PIPE
-    proc = subprocess.Popen(serve_command(source, port, config), env=env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=stderr)
-    if log is not None:
-        stderr.close()  # the child has its own copy
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline:
-        try:
-            body = http_get_json(port, "/health")
-            if body.get("ready"):
-                return proc
-        except OSError:
-            pass
-        if proc.poll() is not None:
-            raise SystemExit(f"server exited: {log.read_text()[-2000:] if log is not None else proc.stderr.read().decode()}")
-        time.sleep(0.5)
-    proc.kill()
-    raise SystemExit("server did not become ready in 120 s")
-
-
-def stop_server(proc: subprocess.Popen) -> None:
-    proc.send_signal(signal.SIGTERM)
-    try:
-        proc.wait(10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-
-
-def http_get_json(port: int, path: str) -> dict:
-    with socket.create_connection(("127.0.0.1", port), timeout=5) as s:
-        s.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n".encode())
-        data = b""
-        while chunk := s.recv(65536):
-            data += chunk
-    head, _, body = data.partition(b"\r\n\r\n")
-    return json.loads(body)
-
-
-def pct(values, q):
-    if not values:
-        return float("nan")
-    values = sorted(values)
-    return values[min(len(values) - 1, int(round(q / 100 * (len(values) - 1))))]
-
+from appliance.devkit import (
+    Broker,
+    Daemon,
+    Subscriber,
+    WsClients,
+    compare_events,
+    cpu_seconds,
+    frame_share,
+    history_events,
+    http_get_json,
+    integrity,
+    pct,
+    stats_delta,
+    wait_until,
+    write_toml,
+)
+from appliance.resources import PROJECT_ROOT as ROOT
 
 # -- outlets: everything a unit of a fleet has on at once ---------------------------------------------
 
@@ -141,130 +80,6 @@ def proc_usage(pid: int) -> tuple[float, int]:
     return rss, len(os.listdir(f"/proc/{pid}/fd"))
 
 
-def write_toml(path: Path, sections: dict[str, dict]) -> Path:
-    """A config file of plain values (str, bool, int, float), one table per section."""
-
-    def value(v) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        return json.dumps(str(v))
-
-    text = "".join(f"[{name}]\n" + "".join(f"{k} = {value(v)}\n" for k, v in keys.items()) for name, keys in sections.items() if keys)
-    path.write_text(text)
-    return path
-
-
-def wait_until(predicate, timeout: float, step: float = 0.1) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(step)
-    return bool(predicate())
-
-
-class Broker:
-    """Mosquitto on a free loopback port. Persistence keeps a subscriber's session (its subscription and the QoS 1
-    messages queued for it) across a restart on the same port, as a fleet's broker would."""
-
-    def __init__(self, folder: Path):
-        self.port = free_port()
-        self.folder = folder
-        lines = [
-            f"listener {self.port} 127.0.0.1",
-            "allow_anonymous true",
-            "persistence true",
-            f"persistence_location {folder}/",
-            "max_queued_messages 100000",
-            "log_dest stderr",
-            "log_type error",
-            "log_type warning",
-        ]
-        if os.geteuid() == 0:
-            lines.append("user root")
-        self.conf = folder / "mosquitto.conf"
-        self.conf.write_text("\n".join(lines) + "\n")
-        self.log = folder / "mosquitto.log"
-        self.proc: subprocess.Popen | None = None
-
-    def start(self) -> None:
-        exe = shutil.which("mosquitto") or "/usr/sbin/mosquitto"
-        if not os.path.exists(exe):
-            raise SystemExit("no mosquitto: run tools/install_mosquitto.sh (as root)")
-        with self.log.open("ab") as err:
-            self.proc = subprocess.Popen([exe, "-c", str(self.conf)], stdout=subprocess.DEVNULL, stderr=err)
-        for _ in range(200):
-            if self.proc.poll() is not None:
-                raise SystemExit(f"mosquitto exited at start: {self.log.read_text()[-400:]}")
-            try:
-                socket.create_connection(("127.0.0.1", self.port), timeout=0.2).close()
-                return
-            except OSError:
-                time.sleep(0.05)
-        raise SystemExit("mosquitto did not listen within 10 s")
-
-    def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self.proc = None
-
-
-class EventSubscriber:
-    """A paho client subscribed to every unit's events at QoS 1 with a persistent session (MQTT 3.1.1, clean_session
-    off, a fixed client id): what it misses while it or the broker is away, the broker delivers afterwards."""
-
-    def __init__(self, port: int, topic: str = "appliance/+/events"):
-        import paho.mqtt.client as paho
-        from paho.mqtt.enums import CallbackAPIVersion, MQTTProtocolVersion
-
-        self.got: list[tuple[dict, float]] = []  # (payload, arrival wall time)
-        self.connects = 0
-        self._lock = threading.Lock()
-        self._subscribed = threading.Event()
-        self.client = paho.Client(
-            CallbackAPIVersion.VERSION2,
-            client_id=f"service-check-{os.getpid()}",
-            clean_session=False,
-            protocol=MQTTProtocolVersion.MQTTv311,
-        )
-
-        def on_connect(client, userdata, flags, reason, properties) -> None:
-            self.connects += 1
-            client.subscribe(topic, 1)
-
-        self.client.on_connect = on_connect
-        self.client.on_subscribe = lambda *a: self._subscribed.set()
-        self.client.on_message = self._on_message
-        self.client.reconnect_delay_set(1, 2)
-        self.client.connect("127.0.0.1", port, keepalive=10)
-        self.client.loop_start()
-        if not self._subscribed.wait(10):
-            raise SystemExit("the MQTT subscriber could not subscribe")
-
-    def _on_message(self, client, userdata, msg) -> None:
-        try:
-            body = json.loads(msg.payload)
-        except ValueError:
-            body = {"unparsable": msg.payload[:80].decode(errors="replace")}
-        with self._lock:
-            self.got.append((body, time.time()))
-
-    def events(self) -> list[tuple[dict, float]]:
-        with self._lock:
-            return list(self.got)
-
-    def close(self) -> None:
-        self.client.disconnect()
-        self.client.loop_stop()
-
-
 class MetricsScraper(threading.Thread):
     """GET /metrics every ``period`` seconds, as Prometheus would."""
 
@@ -291,105 +106,6 @@ class MetricsScraper(threading.Thread):
     def stop(self) -> None:
         self._halt.set()
         self.join(15)
-
-
-_SEQ_TS = re.compile(r'"seq": (\d+), "run": (\d+), "timestamp": ([0-9.e+-]+)')
-
-
-class WsClients:
-    """``n`` WebSocket clients on an event loop of their own (a thread). Each counts its updates and the gaps in their
-    ``seq``; client 0 also keeps every message's run, track ids and events (``recorded``). Capture->client latencies
-    of all of them are kept in ``latencies`` (``take_latencies`` empties it)."""
-
-    def __init__(self, port: int, n: int):
-        self.port, self.n = port, n
-        self.clients = [{"received": 0, "gaps": 0, "backwards": 0, "first": None, "last": None, "error": None} for _ in range(n)]
-        self.recorded: list[tuple[int, int, list[int], list[dict], float]] = []  # seq, run, track ids, events, arrival
-        self.latencies: list[float] = []
-        self.all_latencies: list[float] = []
-        self._sockets: list = []
-        self._connected = self._failed = 0
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._done: asyncio.Event | None = None
-        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), name="ws-clients", daemon=True)
-
-    def start(self, timeout: float = 30.0) -> None:
-        self._thread.start()
-        if not wait_until(lambda: self._connected + self._failed >= self.n, timeout) or self._failed:
-            errors = [c["error"] for c in self.clients if c["error"]]
-            raise SystemExit(f"only {self._connected} of {self.n} WebSocket clients connected within {timeout:.0f} s: {errors[:3]}")
-
-    def take_latencies(self) -> list[float]:
-        taken, self.latencies = self.latencies, []
-        self.all_latencies += taken
-        return taken
-
-    async def _main(self) -> None:
-        self._loop = asyncio.get_running_loop()
-        self._done = asyncio.Event()
-        await asyncio.gather(*(self._client(k) for k in range(self.n)))
-
-    async def _client(self, k: int) -> None:
-        import websockets
-
-        c = self.clients[k]
-        try:
-            async with websockets.connect(f"ws://127.0.0.1:{self.port}/ws/tracks", max_queue=256, open_timeout=20) as ws:
-                self._sockets.append(ws)
-                self._connected += 1
-                async for msg in ws:
-                    now = time.time()
-                    if k == 0:
-                        body = json.loads(msg)
-                        seq, ts = body["seq"], body["timestamp"]
-                        self.recorded.append((seq, body["run"], [t["id"] for t in body["tracks"]], body.get("events", []), now))
-                    else:
-                        m = _SEQ_TS.search(msg, 0, 200)
-                        if m is None:
-                            continue
-                        seq, ts = int(m.group(1)), float(m.group(3))
-                    self.latencies.append((now - ts) * 1e3)
-                    c["received"] += 1
-                    if c["first"] is None:
-                        c["first"] = seq
-                    elif seq > c["last"] + 1:
-                        c["gaps"] += seq - c["last"] - 1
-                    elif seq <= c["last"]:
-                        c["backwards"] += 1
-                    c["last"] = seq if c["last"] is None else max(seq, c["last"])
-                    if self._done.is_set():
-                        break
-        except Exception as exc:  # a client that fails is reported, not hidden
-            c["error"] = f"{type(exc).__name__}: {exc}"
-            self._failed += 1
-
-    def stop(self) -> None:
-        if self._loop is not None and self._done is not None:
-
-            async def close_all() -> None:
-                self._done.set()
-                await asyncio.gather(*(ws.close() for ws in list(self._sockets)), return_exceptions=True)
-
-            try:
-                asyncio.run_coroutine_threadsafe(close_all(), self._loop).result(15)
-            except Exception:
-                pass
-        self._thread.join(15)
-        self.take_latencies()
-
-    def summary(self) -> dict:
-        cs = self.clients
-        got = [c["received"] for c in cs]
-        return {
-            "clients": self.n,
-            "received_min": min(got),
-            "received_max": max(got),
-            "gaps_total": sum(c["gaps"] for c in cs),
-            "clients_with_gaps": sum(1 for c in cs if c["gaps"]),
-            "backwards": sum(c["backwards"] for c in cs),
-            "errors": [c["error"] for c in cs if c["error"]],
-            "span_min": min((c["last"] - c["first"] + 1) for c in cs if c["first"] is not None) if any(c["first"] for c in cs) else 0,
-        }
 
 
 class FollowStreams:
@@ -552,7 +268,7 @@ class Outlets:
         self.history = self.folder / "history.db"
         self.log = self.folder / "daemon.log"
         self.broker: Broker | None = None
-        self.subscriber: EventSubscriber | None = None
+        self.subscriber: Subscriber | None = None
         self.scraper: MetricsScraper | None = None
         self.ws: WsClients | None = None
         self.streams: FollowStreams | None = None
@@ -567,9 +283,9 @@ class Outlets:
         self.close()
 
     def prepare(self, source: str | None = None) -> Path:
-        self.broker = Broker(self.folder)
-        self.broker.start()
-        self.subscriber = EventSubscriber(self.broker.port)
+        self.broker = Broker(self.folder, persistent=True).start()
+        # every unit's events at QoS 1 in a persistent session: what it misses while it or the broker is away, it gets after
+        self.subscriber = Subscriber(self.broker.port, "appliance/+/events", persistent=True, client_id=f"service-check-{os.getpid()}")
         sections = {
             "source": {"paced": True, "loop": True, **({"uri": source} if source else {})},
             "mqtt": {"enabled": True, "host": "127.0.0.1", "port": self.broker.port, "device": "check"},
@@ -616,46 +332,6 @@ class Outlets:
         self._tmp.cleanup()
 
 
-def history_events(db: Path, run: int | None = None) -> list[tuple[float, str, int]]:
-    """(time, type, track id) of the history's events in the order written, of ``run`` (default: the last run)."""
-    con = sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro", uri=True)
-    try:
-        if run is None:
-            run = con.execute("SELECT max(id) FROM runs").fetchone()[0]
-        rows = con.execute("SELECT time, type, track_id FROM events WHERE run_id = ? ORDER BY seq", (run,)).fetchall()
-    finally:
-        con.close()
-    return [(float(t), str(k), int(i)) for t, k, i in rows]
-
-
-def integrity(db: Path) -> str:
-    con = sqlite3.connect(db)
-    try:
-        return ",".join(r[0] for r in con.execute("PRAGMA integrity_check").fetchall())
-    finally:
-        con.close()
-
-
-def compare_events(history: list[tuple[float, str, int]], mqtt: list[tuple[dict, float]]) -> dict:
-    """The history's events looked for among those the MQTT subscriber got (by time, type and id; the same wall time
-    goes to both), and the subscriber's duplicates by event_id."""
-    ids = [e.get("event_id") for e, _ in mqtt]
-    seen = {(round(float(e["time"]), 6), e["type"], int(e["id"])) for e, _ in mqtt if "time" in e}
-    want = [(round(t, 6), k, i) for t, k, i in history]
-    missing = [w for w in want if w not in seen]
-    seqs = sorted({int(e["seq"]) for e, _ in mqtt if "seq" in e})
-    return {
-        "history": len(want),
-        "received": len(mqtt),
-        "distinct": len(set(ids)),
-        "duplicates": len(ids) - len(set(ids)),
-        "missing": len(missing),
-        "missing_first": missing[:5],
-        "seq_holes": (seqs[-1] - seqs[0] + 1 - len(seqs)) if seqs else 0,
-        "extra": len(seen - set(want)),
-    }
-
-
 def align_ws_events(history: list[tuple[float, str, int]], recorded: list[tuple]) -> dict:
     """Client 0's WebSocket events (in the order received) found as one unbroken stretch of the history's events."""
     ws = [(ev["type"], int(ev["id"])) for _, _, _, evs, _ in recorded for ev in evs]
@@ -693,16 +369,6 @@ def run_changes(recorded: list[tuple]) -> dict:
                     bad.append((run, missing))
         prev = (seq, run, ids)
     return {"runs_seen": len(runs), "changes": changes, "changes_seen": seen, "all_lost_at_change": clean, "not_lost": bad[:5]}
-
-
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU seconds of a process (all its threads) from /proc/PID/stat."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            fields = f.read().rsplit(")", 1)[1].split()
-    except OSError:
-        return 0.0
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def descendants(pid: int) -> list[int]:
@@ -830,8 +496,8 @@ def soak(args) -> None:
     if args.outlets:
         soak_outlets(args)
         return
-    port = free_port()
-    proc = start_server(args.source, port, config=settings_config(args))
+    daemon = Daemon(args.source, config=settings_config(args)).start()
+    port = daemon.port
     samples = []
     try:
         t0 = time.monotonic()
@@ -859,7 +525,7 @@ def soak(args) -> None:
             )
         final = http_get_json(port, "/stats")
     finally:
-        stop_server(proc)
+        daemon.stop()
     print("\n/stats at the end:")
     print(json.dumps(final, indent=2))
     rss = [s["rss_mb"] for s in samples]
@@ -878,8 +544,8 @@ def soak_outlets(args) -> None:
     with Outlets(ws=args.ws, streams=args.streams, browser=not args.no_browser, extra=parse_settings(args.set)) as out:
         out.keep_log = args.log
         cfg = out.prepare(args.source)
-        port = free_port()
-        proc = start_server(args.source, port, config=cfg, log=out.log)
+        daemon = Daemon(args.source, config=cfg, log=out.log).start()
+        port, proc = daemon.port, daemon.proc
         samples: list[dict] = []
         try:
             out.attach(port)
@@ -920,7 +586,7 @@ def soak_outlets(args) -> None:
             out.detach()
             tail_stats = http_get_json(port, "/stats")
         finally:
-            stop_server(proc)  # SIGTERM: MQTT sends what it holds, the history writes its last batch
+            daemon.stop()  # SIGTERM: MQTT sends what it holds, the history writes its last batch
         if proc.returncode != 0:
             print(f"the server exited with {proc.returncode}: {out.log.read_text()[-1500:]}")
         time.sleep(3.0)  # the subscriber receives the last events
@@ -1041,30 +707,21 @@ async def load_phase(port: int, seconds: float, rps: float, connections: int, ws
     return latencies, errors, counts, frames
 
 
-def processed_fps_over(port: int, seconds: float) -> tuple[float, int, int]:
-    a = http_get_json(port, "/stats")
-    time.sleep(seconds)
-    b = http_get_json(port, "/stats")
-    dt = b["uptime_s"] - a["uptime_s"]
-    return (b["frames_processed"] - a["frames_processed"]) / dt, a["frames_processed"], b["frames_processed"]
-
-
 def load(args) -> None:
     if args.outlets:
         load_outlets(args)
         return
-    port = free_port()
-    proc = start_server(args.source, port, config=settings_config(args))
+    daemon = Daemon(args.source, config=settings_config(args)).start()
+    port = daemon.port
     try:
         time.sleep(5)  # settle: sessions warm, the detect interval found
-        quiet_fps, _, _ = processed_fps_over(port, args.duration)
-        a = http_get_json(port, "/stats")
-        latencies, errors, counts, frames = asyncio.run(load_phase(port, args.duration, args.rps, args.connections, args.ws))
-        b = http_get_json(port, "/stats")
+        quiet = stats_delta(port, args.duration)
+        loaded = stats_delta(port, during=lambda: asyncio.run(load_phase(port, args.duration, args.rps, args.connections, args.ws)))
     finally:
-        stop_server(proc)
-    dt = b["uptime_s"] - a["uptime_s"]
-    loaded_fps = (b["frames_processed"] - a["frames_processed"]) / dt
+        daemon.stop()
+    latencies, errors, counts, frames = loaded.result
+    quiet_fps, loaded_fps = quiet["frames_processed"] / quiet["uptime_s"], loaded["frames_processed"] / loaded["uptime_s"]
+    b = loaded.after
     print(
         f"GET /tracks: {len(latencies)} requests in {args.duration:.0f} s = {len(latencies) / args.duration:.0f} req/s over {args.connections} "
         f"connections; latency p50 {pct(latencies, 50):.2f} ms, p99 {pct(latencies, 99):.2f} ms, max {max(latencies):.1f} ms; errors {len(errors)}"
@@ -1074,7 +731,7 @@ def load(args) -> None:
         print(
             f"WebSocket: {args.ws} clients, updates received per client min {min(counts)}, median {statistics.median(counts):.0f}; "
             f"updates missed between a client's first and last: max {max(missing)} "
-            f"(server dropped {b['ws_dropped'] - a['ws_dropped']} for slow clients)"
+            f"(server dropped {loaded['ws_dropped']} for slow clients)"
         )
     print(f"processed fps: {quiet_fps:.2f} without load, {loaded_fps:.2f} under load ({100 * (loaded_fps / quiet_fps - 1):+.1f}%)")
     print(f"under load: {cpu_account_line(b)}")
@@ -1085,14 +742,13 @@ def load_outlets(args) -> None:
     with Outlets(ws=args.ws, streams=args.streams, browser=not args.no_browser, extra=parse_settings(args.set)) as out:
         out.keep_log = args.log
         cfg = out.prepare(args.source)
-        port = free_port()
-        proc = start_server(args.source, port, config=cfg, log=out.log)
+        daemon = Daemon(args.source, config=cfg, log=out.log).start()
+        port, proc = daemon.port, daemon.proc
         try:
             out.attach(port)
             time.sleep(5)  # settle: sessions warm, the clients connected
-            a = http_get_json(port, "/stats")
-            time.sleep(args.duration)
-            b = http_get_json(port, "/stats")
+            quiet = stats_delta(port, args.duration)
+            a, b = quiet.before, quiet.after
             cpu = CpuShare(proc.pid)
             profiler = Profiler(proc.pid, args.duration, args.profile) if args.profile else None
             if profiler is not None:
@@ -1104,7 +760,7 @@ def load_outlets(args) -> None:
             out.detach()
             tail = http_get_json(port, "/stats")
         finally:
-            stop_server(proc)
+            daemon.stop()
         time.sleep(3.0)
         q_fps, q_share, q_skipped = frame_share(a, b)
         l_fps, l_share, l_skipped = frame_share(b, c)
@@ -1152,14 +808,6 @@ async def view_rounds(port: int, clients: int, rounds: int, size: str) -> tuple[
     return codes, latencies
 
 
-def frame_share(a: dict, b: dict) -> tuple[float, float, int]:
-    """Processed fps, the share of captured frames processed, and frames skipped, between two /stats."""
-    dt = b["uptime_s"] - a["uptime_s"]
-    processed = b["frames_processed"] - a["frames_processed"]
-    captured = b["frames_captured"] - a["frames_captured"]
-    return processed / dt, processed / max(captured, 1), b["frames_skipped"] - a["frames_skipped"]
-
-
 async def latency_during(port: int, work) -> tuple[list[float], object]:
     """Capture->WebSocket latencies received while ``work`` runs, and its result."""
     import websockets
@@ -1181,8 +829,8 @@ async def latency_during(port: int, work) -> tuple[list[float], object]:
 
 
 def views(args) -> None:
-    port = free_port()
-    proc = start_server(args.source, port, config=settings_config(args))
+    daemon = Daemon(args.source, config=settings_config(args)).start()
+    port = daemon.port
     try:
         time.sleep(5)  # settle
         a = http_get_json(port, "/stats")
@@ -1191,7 +839,7 @@ def views(args) -> None:
         loaded_lat, (codes, view_ms) = asyncio.run(latency_during(port, view_rounds(port, args.clients, args.rounds, args.size)))
         c = http_get_json(port, "/stats")
     finally:
-        stop_server(proc)
+        daemon.stop()
     q_fps, q_share, q_skipped = frame_share(a, b)
     l_fps, l_share, l_skipped = frame_share(b, c)
     by_code = {k: codes.count(k) for k in sorted(set(codes))}

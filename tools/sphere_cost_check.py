@@ -23,16 +23,14 @@ import argparse
 import statistics
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from beyond_band_check import mot_rows  # noqa: E402  (a sibling in tools/)
+from beyond_band_check import mot_rows  # a sibling in tools/
 
-from appliance.camera.sources import open_source  # noqa: E402
-from appliance.config import ApplianceConfig, with_overrides  # noqa: E402
-from appliance.evaluation.metrics import evaluate_sequence, table_row  # noqa: E402
-from appliance.pipeline import Pipeline  # noqa: E402
-from appliance.resources import default_media, shared_dir  # noqa: E402
+from appliance.camera.sources import open_source
+from appliance.config import ApplianceConfig, with_overrides
+from appliance.evaluation.metrics import evaluate_sequence, table_row
+from appliance.pipeline import Pipeline
+from appliance.resources import default_media, shared_dir
 
 
 def parse_per_call(spec: list[str], without_zoom: bool = False) -> list[tuple[str, int, bool]]:

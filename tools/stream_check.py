@@ -18,11 +18,8 @@ import time
 import urllib.request
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from service_check import free_port, http_get_json, start_server, stop_server  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from appliance.resources import default_media  # noqa: E402
+from appliance.devkit import Daemon, http_get_json
+from appliance.resources import default_media
 
 
 def sample_fps(port: int, seconds: float) -> float:
@@ -54,8 +51,8 @@ def main() -> int:
     ap.add_argument("--source", default=None)
     args = ap.parse_args()
     source = args.source or str(default_media() or "synthetic")
-    port = free_port()
-    proc = start_server(source, port)
+    daemon = Daemon(source).start()
+    port = daemon.port
     try:
         time.sleep(5)  # settle
         none_before = sample_fps(port, args.seconds)
@@ -74,7 +71,7 @@ def main() -> int:
             t.join(12)
         none_after = sample_fps(port, args.seconds)
     finally:
-        stop_server(proc)
+        daemon.stop()
     base = (none_before + none_after) / 2
     print(f"source {Path(source).name}; processed fps (median of 1 s samples)")
     print(

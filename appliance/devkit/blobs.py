@@ -1,4 +1,5 @@
-"""A stand-in model that finds pure red rectangles, frames with red people in them, and detectors and pipelines on it."""
+"""The red stand-in model: a detector that finds pure red rectangles, frames with red people in them, and detectors and
+pipelines on it (the tests' and the tools' scenes of red people: the geometry measured, not a model)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ class RedBlobBackend:
     fixed_input_size = None
     provider = "cpu"
 
-    def __init__(self):
+    def __init__(self) -> None:
         self.calls = 0
         self.images = 0
 
