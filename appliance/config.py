@@ -27,7 +27,7 @@ ModelT = TypeVar("ModelT", bound=BaseModel)
 log = logging.getLogger(__name__)
 
 
-class _Section(BaseModel):
+class _Table(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
@@ -52,7 +52,7 @@ class ViewAim(NamedTuple):
     fov_deg: float
 
 
-class DetectionConfig(_Section):
+class DetectionConfig(_Table):
     """Where people are looked for: the paper's crop / resize / sections scheme (Section III-A), and the views that
     coverage adds."""
 
@@ -272,7 +272,7 @@ class DetectionConfig(_Section):
         return self
 
 
-class DetectorConfig(_Section):
+class DetectorConfig(_Table):
     """The person detector run on the sections and views."""
 
     backend: Literal["auto", "yolox", "ultralytics", "motion"] = Field(
@@ -312,7 +312,7 @@ class DetectorConfig(_Section):
     )
 
 
-class TrackerConfig(_Section):
+class TrackerConfig(_Table):
     """DeepSORT's parameters (Wojke et al. 2017; the values of its reference application)."""
 
     @model_validator(mode="before")
@@ -432,7 +432,7 @@ class TrackerConfig(_Section):
     )
 
 
-class ReidConfig(_Section):
+class ReidConfig(_Table):
     """The appearance embedder."""
 
     enabled: bool = Field(True, description="Appearance embeddings for the matching cascade; false tracks on motion and IoU only.")
@@ -465,7 +465,7 @@ class ReidConfig(_Section):
     )
 
 
-class SourceConfig(_Section):
+class SourceConfig(_Table):
     """Where frames come from."""
 
     uri: str = Field(
@@ -517,7 +517,7 @@ class SourceConfig(_Section):
         return self
 
 
-class StitchConfig(_Section):
+class StitchConfig(_Table):
     """Dual-fisheye cameras: how the two lenses become one equirectangular panorama."""
 
     profile: str = Field(
@@ -565,7 +565,7 @@ class StitchConfig(_Section):
     )
 
 
-class PipelineConfig(_Section):
+class PipelineConfig(_Table):
     """The real-time loop."""
 
     detection: Literal["async", "inline"] = Field(
@@ -603,7 +603,7 @@ class PipelineConfig(_Section):
     )
 
 
-class MountConfig(_Section):
+class MountConfig(_Table):
     """How the camera is mounted. Frames are turned upright before anything else sees them, so that people stand upright
     in the band; yaw_deg, pitch_deg and roll_deg add a tilt on top, e.g. a leaning mast: the camera's orientation in the
     robot's frame."""
@@ -629,7 +629,7 @@ class MountConfig(_Section):
         return self.orientation == "upright" and self.yaw_deg == self.pitch_deg == self.roll_deg == 0.0
 
 
-class EgoConfig(_Section):
+class EgoConfig(_Table):
     """The camera's own rotation between frames (a robot or drone that turns), and tracking through it."""
 
     enabled: bool = Field(
@@ -676,7 +676,7 @@ class EgoConfig(_Section):
     )
 
 
-class GroundConfig(_Section):
+class GroundConfig(_Table):
     """Where people stand (mount.height_m set): from the feet, or the head where the feet are hidden."""
 
     person_height_m: float = Field(
@@ -725,7 +725,7 @@ def _check_range(r: tuple[float, float] | None, lo: float, hi: float, what: str)
         raise ValueError(f"yaw_deg [{r[0]:g}, {r[1]:g}] is empty: give [-180, 180] for all round")
 
 
-class ZoneConfig(_Section):
+class ZoneConfig(_Table):
     """A zone: a sector of the sphere (yaw_deg, optionally pitch_deg) or a polygon on the floor (polygon_m). A person is in
     a sector by the direction of their feet (the box's bottom centre) and in a polygon by where they stand."""
 
@@ -774,7 +774,7 @@ class ZoneConfig(_Section):
         return self
 
 
-class TripwireConfig(_Section):
+class TripwireConfig(_Table):
     """A tripwire: a line people cross, a segment on the floor (from_m -> to_m) or a bearing (yaw_deg, a ray from the
     camera)."""
 
@@ -809,7 +809,7 @@ class TripwireConfig(_Section):
         return self
 
 
-class PrivacySector(_Section):
+class PrivacySector(_Table):
     """A sector: a piece of the sphere filled solid in every picture that leaves the appliance."""
 
     yaw_deg: tuple[float, float] = Field(description="[from, to] clockwise, degrees; may wrap past +-180.")
@@ -844,7 +844,7 @@ ignore = true
 """
 
 
-class PrivacyConfig(_Section):
+class PrivacyConfig(_Table):
     """Masks burnt into every picture that leaves the appliance (/snapshot.jpg, raw too, the views, the thumbnails, both
     MJPEG streams and the command line's drawn outputs): pieces of the sphere filled solid with color, and optionally every
     tracked person pixelated. The tracks themselves are still published (a sector's ignore = true drops them too)."""
@@ -874,7 +874,7 @@ class PrivacyConfig(_Section):
     )
 
 
-class ServerConfig(_Section):
+class ServerConfig(_Table):
     """The HTTP API: the dashboard, the REST endpoints and the WebSocket."""
 
     host: str = Field("127.0.0.1", description='The address served: loopback only by default; "0.0.0.0" serves the network.')
@@ -958,7 +958,7 @@ class ServerConfig(_Section):
     )
 
 
-class ViewsConfig(_Section):
+class ViewsConfig(_Table):
     """Virtual cameras: perspective views of the sphere, GET /view.jpg?yaw=&pitch=&fov=&w=&h= and /tracks/{id}/view.jpg,
     and the MJPEG streams /stream.mjpeg (the annotated panorama) and /tracks/{id}/stream.mjpeg (a follow view)."""
 
@@ -998,7 +998,7 @@ class ViewsConfig(_Section):
     )
 
 
-class MavlinkConfig(_Section):
+class MavlinkConfig(_Table):
     """A flight controller's attitude over MAVLink (off by default): ATTITUDE and ATTITUDE_QUATERNION are read, their
     time_boot_ms mapped to the frame clock (the offset estimated from arrival times), and the attitude slerped at each
     frame's capture time is the camera's orientation (yaw 0 = north), ahead of a heading pushed to POST /ego and of the
@@ -1104,7 +1104,7 @@ class MavlinkConfig(_Section):
         return check_mavlink_url(url)
 
 
-class Ros2Config(_Section):
+class Ros2Config(_Table):
     """ROS 2 over DDS (off by default): Eclipse Cyclone DDS, ROS 2's own middleware, publishes the tracks
     (``appliance_msgs/msg/PersonTrackArray``), the masked panorama (``sensor_msgs/msg/CompressedImage``) and the camera's
     orientation (``geometry_msgs/msg/QuaternionStamped``) under ROS 2's topic and type names, with mount.height_m the
@@ -1238,7 +1238,7 @@ def check_mavlink_url(url: str) -> str:
     )
 
 
-class MqttConfig(_Section):
+class MqttConfig(_Table):
     """Publishing to an MQTT broker (off by default). Topics: <topic_prefix>/<device>/tracks (every update, the /tracks
     JSON, tracks_qos), events (every track event: new, lost, crossed_seam, zone_enter, zone_leave, loiter, tripwire, each once, with an event_id; events_qos), stats (every stats_s
     seconds), occupancy (the number of people, retained, on change) and available ("online"; "offline" retained, also as
@@ -1302,7 +1302,7 @@ class MqttConfig(_Section):
         return self
 
 
-class HistoryConfig(_Section):
+class HistoryConfig(_Table):
     """The track history in SQLite, kept across restarts: one row per track (first and last seen, seam crossings, the
     bearings covered) and one per event, for GET /events, /history/tracks and `appliance history`."""
 
@@ -1322,7 +1322,7 @@ class HistoryConfig(_Section):
     )
 
 
-class FoxgloveConfig(_Section):
+class FoxgloveConfig(_Table):
     """The Foxglove WebSocket protocol (foxglove-sdk), for Foxglove's app: the panorama (JPEG) with the boxes, the
     people around the camera as a 3-D scene, the tracks and the stats (docs/deploy.md, "Foxglove and MCAP")."""
 
@@ -1349,7 +1349,7 @@ class FoxgloveConfig(_Section):
     )
 
 
-class RecordConfig(_Section):
+class RecordConfig(_Table):
     """The daemon's MCAP recording: the same channels as [foxglove], written to a file (`appliance record` does it
     offline); `--source run.mcap` replays one through the pipeline."""
 
@@ -1415,7 +1415,7 @@ direction = "both"
 """
 
 
-class ApplianceConfig(_Section):
+class ApplianceConfig(_Table):
     """Every value the pipeline uses, section by section; unknown keys, wrong types and out-of-range values are rejected
     at start-up with the key's name."""
 

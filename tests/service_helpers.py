@@ -5,7 +5,7 @@ from __future__ import annotations
 from appliance.camera.synthetic import SyntheticSource
 from appliance.config import ApplianceConfig, with_overrides
 from appliance.devkit import wait_until
-from appliance.pipeline import Pipeline, TrackSnapshot
+from appliance.pipeline import Pipeline, TrackReport
 from appliance.service.loop import Service
 from appliance.vision.motion import MotionDetector
 
@@ -54,8 +54,8 @@ def wait_for(predicate, timeout=10.0, step=0.02) -> bool:
     return wait_until(predicate, timeout, step)
 
 
-def track_view(tid: int, **fields) -> TrackSnapshot:
-    """A TrackSnapshot of track ``tid`` with plain values, ``fields`` overriding them."""
+def track_view(tid: int, **fields) -> TrackReport:
+    """A TrackReport of track ``tid`` with plain values, ``fields`` overriding them."""
     base = dict(
         box=[1.0, 2.0, 3.0, 4.0],
         yaw=0.0,
@@ -71,4 +71,4 @@ def track_view(tid: int, **fields) -> TrackSnapshot:
         confidence=0.9,
         seam_crossings=0,
     )
-    return TrackSnapshot(id=tid, **{**base, **fields})
+    return TrackReport(id=tid, **{**base, **fields})

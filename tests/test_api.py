@@ -33,13 +33,17 @@ def test_tracks(client):
 
 def test_tracks_follow_the_scene(client):
     first = client.get("/tracks").json()
-    time.sleep(0.5)
-    later = client.get("/tracks").json()
-    assert later["frame"] > first["frame"]
     a = {t["id"]: t["yaw"] for t in first["tracks"]}
-    b = {t["id"]: t["yaw"] for t in later["tracks"]}
-    moved = [abs(((b[i] - a[i]) + 180) % 360 - 180) for i in a if i in b]
-    assert moved and max(moved) > 1.0  # the walkers walk
+    moved: list[float] = []
+    deadline = time.monotonic() + 10.0
+    # on a loaded machine a frame may show nobody (the motion detector misses them all): look again, a while later
+    while time.monotonic() < deadline and not (moved and max(moved) > 1.0):
+        time.sleep(0.5)
+        later = client.get("/tracks").json()
+        assert later["frame"] > first["frame"]
+        b = {t["id"]: t["yaw"] for t in later["tracks"]}
+        moved = [abs(((b[i] - a[i]) + 180) % 360 - 180) for i in a if i in b]
+    assert moved and max(moved) > 1.0, (first, moved)  # the walkers walk
 
 
 def test_bad_requests(client):

@@ -49,7 +49,7 @@ def heading(i: int) -> np.ndarray:
     return ypr_to_matrix(0.3 * i, 0.2 * np.sin(i / 10), 0.0)  # a robot turning at 9 degrees per second, rocking a little
 
 
-def snapshot(views) -> dict[int, tuple]:
+def track_copy(views) -> dict[int, tuple]:
     return {v.id: (tuple(v.box), v.seam_crossings, v.age) for v in views}
 
 
@@ -70,7 +70,7 @@ def test_a_late_detection_gives_the_tracks_an_on_time_one_gives(k, lag):
             pending = (i, late.run_detection(job))
         caught_up = i % k >= lag  # this frame's tracks include the last detection in both
         if caught_up and i >= k:
-            a, b = snapshot(on_time.tracks), snapshot(frame.tracks)
+            a, b = track_copy(on_time.tracks), track_copy(frame.tracks)
             assert a.keys() == b.keys(), (i, a, b)
             for tid in a:
                 np.testing.assert_allclose(a[tid][0], b[tid][0], atol=1e-6)

@@ -181,3 +181,67 @@ def test_the_api_reference_follows_refs_into_sections_of_their_own():
     assert "| `pairs` | array of (string or integer) |" in text
     assert "### `Inner`\n\nthe nested model" in text
     assert "### `Unused`" not in text  # only what the endpoints use
+
+
+#: the front page stays a front page; the rest lives in docs/
+README_MAX_LINES = 150
+#: a function longer than this is split into functions of one step each
+FUNCTION_MAX_LINES = 80
+
+
+def test_the_readme_is_short_and_every_function_fits_a_screen():
+    import ast
+
+    lines = (ROOT / "README.md").read_text().count("\n")
+    assert lines <= README_MAX_LINES, f"README.md has {lines} lines (at most {README_MAX_LINES}): move the detail to docs/"
+    long = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno is not None:
+                n = node.end_lineno - node.lineno + 1
+                if n > FUNCTION_MAX_LINES:
+                    long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({n} lines)")
+    assert not long, "functions over 80 lines: " + ", ".join(long)
+
+
+#: words retired for one word per idea (docs/architecture.md, "## Words"): where each may not appear, and the pattern
+#: that finds it as a whole identifier or word ("tile" in egomotion.py: its strips, not the detector's tiles)
+RETIRED_WORDS = [
+    ("appliance/**/*.py", re.compile(r"(?<!\w)TrackSnapshot(?!\w)")),
+    ("docs/*.md", re.compile(r"(?<!\w)TrackSnapshot(?!\w)")),
+    ("appliance/**/*.py", re.compile(r"(?<!\w)_Section(?!\w)")),
+    ("docs/*.md", re.compile(r"(?<!\w)_Section(?!\w)")),
+    ("appliance/vision/egomotion.py", re.compile(r"(?<![A-Za-z0-9])tiles?(?![A-Za-z0-9])", re.IGNORECASE)),
+]
+#: the Words table's own lines that name a retired word, to say what replaced it
+RETIRED_ROW = "| retired:"
+
+
+def retired_uses(root: Path) -> list[str]:
+    """'file:line: word' for every retired word under ``root`` where it may not appear."""
+    found = []
+    for pattern, word in RETIRED_WORDS:
+        for path in sorted(root.glob(pattern)):
+            for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+                if line.startswith(RETIRED_ROW):
+                    continue
+                found += [f"{path.relative_to(root).as_posix()}:{number}: {m.group(0)}" for m in word.finditer(line)]
+    return found
+
+
+def test_no_retired_word_is_back():
+    found = retired_uses(ROOT)
+    assert not found, "retired words (docs/architecture.md, '## Words', says what replaced each): " + "; ".join(found)
+
+
+def test_the_retired_words_check_names_the_file_and_line(tmp_path):
+    (tmp_path / "appliance" / "vision").mkdir(parents=True)
+    (tmp_path / "docs").mkdir()
+    (tmp_path / "appliance" / "vision" / "egomotion.py").write_text("x = 1\n# 8 Tiles of the band\nstrip_window = 2\n")
+    (tmp_path / "appliance" / "config.py").write_text("class _Table:\n    pass\nclass Old(_Section):\n    pass\n")
+    (tmp_path / "docs" / "a.md").write_text(f"{RETIRED_ROW} `TrackSnapshot` | now `TrackReport` |\nsee TrackSnapshot.\n")
+    assert retired_uses(tmp_path) == [
+        "docs/a.md:2: TrackSnapshot",
+        "appliance/config.py:3: _Section",
+        "appliance/vision/egomotion.py:2: Tiles",
+    ]

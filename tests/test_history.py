@@ -19,7 +19,7 @@ import pytest
 from service_helpers import track_view
 
 from appliance.errors import ApplianceError
-from appliance.pipeline import TrackSnapshot
+from appliance.pipeline import TrackReport
 from appliance.pipeline.events import TrackEvents
 from appliance.service.history import EventRow, HistoryError, HistoryStore, HistoryWriter, TrackRow
 
@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 DAY = 86400.0
 
 
-def view(tid: int, world_yaw: float = 0.0, seam: int = 0) -> TrackSnapshot:
+def view(tid: int, world_yaw: float = 0.0, seam: int = 0) -> TrackReport:
     return track_view(tid, yaw=world_yaw, world_yaw=world_yaw, width_deg=10.0, height_deg=30.0, seam_crossings=seam)
 
 
@@ -225,7 +225,7 @@ def test_offer_never_blocks_and_counts_what_a_full_queue_drops(tmp_path):
 # Writes one track and two events per frame, as fast as it can, and says after each committed batch how many rows it wrote.
 SIGKILL_SCRIPT = """
 import sys, time
-from appliance.pipeline import TrackSnapshot
+from appliance.pipeline import TrackReport
 from appliance.service.history import HistoryStore, HistoryWriter
 path = sys.argv[1]
 writer = HistoryWriter(lambda: HistoryStore(path), batch_s=0.05, queue_size=10000)
@@ -233,7 +233,7 @@ writer.start()
 reported, i = 0, 0
 while True:
     i += 1
-    track = TrackSnapshot(i, [0.0, 0.0, 1.0, 1.0], 0.0, 0.0, float(i % 360), 0.0, 1.0, 1.0, 0.0, 0.0, 1, 0, 0.9, 0)
+    track = TrackReport(i, [0.0, 0.0, 1.0, 1.0], 0.0, 0.0, float(i % 360), 0.0, 1.0, 1.0, 0.0, 0.0, 1, 0, 0.9, 0)
     writer.offer([track], [{"type": "new", "id": i}, {"type": "lost", "id": i - 1}], time.time())
     stats = writer.stats()
     if stats.batches != reported:

@@ -132,7 +132,7 @@ def _replay(path, cfg) -> list[TrackedFrame]:
 
 def test_re_id_embeddings_and_the_pushed_rotation_replay_exactly(tmp_path):
     """A turning camera (pushed headings) and re-id features: both are in the records, float32 embeddings byte for
-    byte, so the replayed snapshots equal the live ones at every frame (pictures: JPEG 50 at 2 Hz)."""
+    byte, so the replayed tracks equal the live ones at every frame (pictures: JPEG 50 at 2 Hz)."""
     cfg = fast_config(mount={"height_m": 1.2})
     pipe = Pipeline(cfg, detector=MotionDetector(cfg.detection), embedder=PatchEmbedder(), fps=15.0)  # type: ignore[arg-type]
     live, path = [], tmp_path / "run.mcap"

@@ -11,7 +11,7 @@ from test_stitch import texture
 from appliance.camera.profiles import Profile, load_profile
 from appliance.camera.stitch import render_dual_fisheye
 from appliance.config import StitchConfig
-from appliance.pipeline import TrackedFrame, TrackSnapshot
+from appliance.pipeline import TrackedFrame, TrackReport
 from appliance.service.capture import SourceOpener
 from appliance.service.seams import SeamKeeper
 from appliance.vision.detections import Detections
@@ -123,7 +123,7 @@ def test_seams_move_off_a_person_standing_on_one(tmp_path):
     W, H = 1280, 640
     # gear360's seams are at yaw +-90 deg: a person 6 degrees wide standing on the east one (x = 960)
     box = [960.0 - 10.0, 250.0, 21.0, 120.0]
-    view = TrackSnapshot(
+    view = TrackReport(
         id=1,
         box=box,
         yaw=90.0,

@@ -48,7 +48,7 @@ class Replay:
 
 
 def track(cfg: ApplianceConfig, images: list[np.ndarray], dets: list[Detections], tiles: int) -> list[list]:
-    """Per frame, the published tracks (TrackSnapshot) of a pipeline on the replayed detections."""
+    """Per frame, the published tracks (TrackReport) of a pipeline on the replayed detections."""
     pipe = Pipeline(cfg, detector=Replay(dets, tiles), fps=29.97)
     out = []
     for i, image in enumerate(images):

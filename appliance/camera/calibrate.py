@@ -422,15 +422,7 @@ def calibrate(
     feature residual are at least as good as the start's, and ``start`` otherwise (``improved`` False).
     """
     t0 = time.perf_counter()
-    if start.layout != "dual_fisheye":
-        raise SourceError(f"profile {start.name} is {start.layout}: only dual-fisheye profiles can be calibrated")
-    if not frames:
-        raise SourceError("no frames to calibrate on")
-    for k, f in enumerate(frames):
-        try:
-            check_frame(f, start)
-        except SourceError as exc:
-            raise SourceError(f"frame {k}: {exc}; nothing calibrated") from None
+    _check_inputs(start, frames)
     h = float(frames[0].shape[0])
     notes: list[str] = []
     before = measure(frames, start)
@@ -450,19 +442,7 @@ def calibrate(
         )
     fitted, inliers = fit_lenses(fit_m, base, h)
     if refine:
-        # three frames say as much about the gradients as ten (the camera is the same), at a third of the cost
-        refined = refine_on_gradients(frames[:: max(1, len(frames) // 3)][:3], fitted, pitch_keep=fitted_band)
-        # judged on the fitted bands only (the held-out ones stay unseen): the gradients must agree better, and the
-        # matches must not disagree more (gradients alone follow a near object's parallax: the holder, say)
-        spread = [_median_ray_deg(fit_m, p, h) for p in (fitted, refined)]
-        if _total(measure(frames, refined, fitted_band)) >= _total(measure(frames, fitted, fitted_band)):
-            notes.append("the gradient refinement did not improve the feature fit: left out")
-        elif spread[1] > spread[0] + REFINE_SLACK_DEG:
-            notes.append(
-                f"the gradient refinement moved the fitted matches apart ({spread[0]:.2f} -> {spread[1]:.2f} deg median): left out"
-            )
-        else:
-            fitted = refined
+        fitted = _refined(frames, fitted, fit_m, notes)
     if exposure:
         fitted = _with_falloff(frames, fitted, notes)
         gains = exposure_gains(frames, fitted)
@@ -506,6 +486,37 @@ def calibrate(
         seconds=time.perf_counter() - t0,
         notes=notes,
     )
+
+
+def _check_inputs(start: Profile, frames: list[np.ndarray]) -> None:
+    """SourceError unless ``start`` is a dual-fisheye profile and every one of ``frames`` (at least one) fits it."""
+    if start.layout != "dual_fisheye":
+        raise SourceError(f"profile {start.name} is {start.layout}: only dual-fisheye profiles can be calibrated")
+    if not frames:
+        raise SourceError("no frames to calibrate on")
+    for k, f in enumerate(frames):
+        try:
+            check_frame(f, start)
+        except SourceError as exc:
+            raise SourceError(f"frame {k}: {exc}; nothing calibrated") from None
+
+
+def _refined(frames: list[np.ndarray], fitted: Profile, fit_m: Matches, notes: list[str]) -> Profile:
+    """``fitted`` refined on the overlap's gradients, where that improves the fitted bands without moving the fitted
+    matches apart; else ``fitted``, with a note saying why."""
+    h = float(frames[0].shape[0])
+    # three frames say as much about the gradients as ten (the camera is the same), at a third of the cost
+    refined = refine_on_gradients(frames[:: max(1, len(frames) // 3)][:3], fitted, pitch_keep=fitted_band)
+    # judged on the fitted bands only (the held-out ones stay unseen): the gradients must agree better, and the
+    # matches must not disagree more (gradients alone follow a near object's parallax: the holder, say)
+    spread = [_median_ray_deg(fit_m, p, h) for p in (fitted, refined)]
+    if _total(measure(frames, refined, fitted_band)) >= _total(measure(frames, fitted, fitted_band)):
+        notes.append("the gradient refinement did not improve the feature fit: left out")
+        return fitted
+    if spread[1] > spread[0] + REFINE_SLACK_DEG:
+        notes.append(f"the gradient refinement moved the fitted matches apart ({spread[0]:.2f} -> {spread[1]:.2f} deg median): left out")
+        return fitted
+    return refined
 
 
 def _with_falloff(frames: list[np.ndarray], profile: Profile, notes: list[str]) -> Profile:

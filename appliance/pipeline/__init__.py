@@ -6,7 +6,7 @@ detector, an embedder and a tracker from the config and says what clients see
 of each track; ``ego`` decides the camera's rotation per frame.
 """
 
-from .core import DetectionJob, DetectionResult, FrameTimes, Pipeline, TrackedFrame, TrackSnapshot, build_tracker, config_for_mode
+from .core import DetectionJob, DetectionResult, FrameTimes, Pipeline, TrackedFrame, TrackReport, build_tracker, config_for_mode
 from .ego import CameraMotion, EgoMotion
 
 __all__ = [
@@ -16,7 +16,7 @@ __all__ = [
     "EgoMotion",
     "FrameTimes",
     "Pipeline",
-    "TrackSnapshot",
+    "TrackReport",
     "TrackedFrame",
     "build_tracker",
     "config_for_mode",

@@ -3,7 +3,7 @@
 The stage between the parts (camera frames, vision, tracking) and their users
 (the real-time service, the command line, the benchmarks): it wires a
 detector, an embedder and a tracker from the config, and says what clients see
-of each track (``TrackSnapshot``).
+of each track (``TrackReport``).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from .ego import CameraMotion, EgoMotion
 
 
 @dataclass
-class TrackSnapshot:
+class TrackReport:
     """What clients see of one track in one frame, in input-frame pixels and degrees: the API's schema of a track
     (``/tracks``, the WebSocket, MQTT and ``track --jsonl`` all send ``as_dict``)."""
 
@@ -93,7 +93,7 @@ class TrackedFrame:
     index: int
     timestamp: float
     size: tuple[int, int]
-    tracks: list[TrackSnapshot]
+    tracks: list[TrackReport]
     detections: Detections
     times: FrameTimes = field(default_factory=FrameTimes)
     detected: bool = True
@@ -344,7 +344,7 @@ class Pipeline:
         if not self.motion.cfg.enabled:
             return self.motion.update(image, self.frame_interval)
         if given is not None:
-            m = self.motion  # the state the estimate would have left, which snapshots and jobs read
+            m = self.motion  # the state the estimate would have left, which the reports and jobs read
             m.orientation, m.uncertainty_deg, m.last = np.array(given.orientation, dtype=np.float64), given.uncertainty_deg, given
             if tracker.tracks and _turned(given):
                 tracker.rotate(given.rotation)
@@ -392,13 +392,13 @@ class Pipeline:
         elif self._replay_from is not None:
             self._replay.append(ego.rotation if _turned(ego) else None)
         tracker.predict(detection_follows=False)
-        snapshots = self.snapshots(tracker, w, h)
+        reports = self.reports(tracker, w, h)
         times.track_ms = (time.perf_counter() - t0) * 1e3
         frame = TrackedFrame(
             index,
             timestamp,
             (w, h),
-            snapshots,
+            reports,
             Detections.empty(),
             times,
             detected=False,
@@ -566,14 +566,14 @@ class Pipeline:
         if self.scheduler is not None and tiles is not None:
             self.scheduler.done(tiles, self.clock, cost_s=self.call_cost_s(tiles, times))
         t0 = time.perf_counter()
-        snapshots = self.snapshots(tracker, w, h)
+        reports = self.reports(tracker, w, h)
         times.track_ms += (time.perf_counter() - t0) * 1e3 + ego_ms
         position = (float(self.position[0]), float(self.position[1]))
-        frame = TrackedFrame(index, timestamp, (w, h), snapshots, dets, times, ego=ego, run=self.run, new_run=reason, position=position)
+        frame = TrackedFrame(index, timestamp, (w, h), reports, dets, times, ego=ego, run=self.run, new_run=reason, position=position)
         frame.inputs, frame.inputs_frame = used, index
         return frame
 
-    def snapshots(self, tracker: Tracker, w: int, h: int) -> list[TrackSnapshot]:
+    def reports(self, tracker: Tracker, w: int, h: int) -> list[TrackReport]:
         """What clients see of ``tracker``'s confirmed tracks in a ``w`` x ``h`` panorama."""
         out = []
         per_second = 1.0 / self.frame_interval  # Kalman velocities are per processed frame
@@ -595,7 +595,7 @@ class Pipeline:
             if self.floor is not None:
                 ground = self._ground(t.track_id, int(t.last_seen), box, t.chart is None, yaw, pitch, hd, float(world_yaw), w, h, heading)
             out.append(
-                TrackSnapshot(
+                TrackReport(
                     id=t.track_id,
                     box=[float(v) for v in box],
                     yaw=float(yaw),

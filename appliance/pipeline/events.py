@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 
-from .core import TrackSnapshot
+from .core import TrackReport
 
 
 class TrackEvents:
@@ -15,7 +15,7 @@ class TrackEvents:
         self._max_id = 0
         self._seam_counts: dict[int, int] = {}
 
-    def update(self, published: Iterable[TrackSnapshot], alive: set[int]) -> list[dict]:
+    def update(self, published: Iterable[TrackReport], alive: set[int]) -> list[dict]:
         """Events of one frame: ``published`` the tracks clients see, ``alive`` the ids the tracker still holds."""
         events: list[dict] = []
         for t in published:

@@ -160,7 +160,7 @@ class FloorTrack:
 
 @dataclass(frozen=True)
 class Ground:
-    """What clients see of where one person stands (``TrackSnapshot.ground``): the API's schema of it."""
+    """What clients see of where one person stands (``TrackReport.ground``): the API's schema of it."""
 
     x_m: Annotated[float, Field(description="metres forward of the camera (its yaw 0), on the floor")]
     y_m: Annotated[float, Field(description="metres to the camera's left")]

@@ -33,7 +33,7 @@ from .sectors import in_sector, wrap_deg
 
 
 class Placed(Protocol):
-    """What zones read of a track (``pipeline.TrackSnapshot`` is one)."""
+    """What zones read of a track (``pipeline.TrackReport`` is one)."""
 
     id: int
     yaw: float

@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..config import ApplianceConfig
-from ..pipeline import TrackedFrame, TrackSnapshot
+from ..pipeline import TrackedFrame, TrackReport
 from .credentials import resolve_mqtt_password
 from .foxglove import FoxgloveOutlet, foxglove_server, mcap_recorder
 from .heading import ExternalHeading
@@ -90,7 +90,7 @@ class FanOut:
         tracks_json: bytes,
         body: dict,
         events: list[dict],
-        tracks: list[TrackSnapshot],
+        tracks: list[TrackReport],
         wall: float,
         frame: tuple[TrackedFrame, np.ndarray, float, float] | None = None,
     ) -> None:

@@ -29,7 +29,7 @@ from pathlib import Path
 from .. import __version__
 from ..errors import ApplianceError
 from ..event_types import EVENT_TYPES
-from ..pipeline import TrackSnapshot
+from ..pipeline import TrackReport
 
 log = logging.getLogger(__name__)
 
@@ -456,7 +456,7 @@ class HistoryWriter:
         """Frames offered that never reached the aggregates."""
         return self._refused + self._discarded
 
-    def offer(self, tracks: Sequence[TrackSnapshot], events: Sequence[dict], wall_time: float) -> None:
+    def offer(self, tracks: Sequence[TrackReport], events: Sequence[dict], wall_time: float) -> None:
         """Queues one published frame and its events; when the queue is full the frame is dropped and counted."""
         update = (wall_time, tuple((t.id, t.world_yaw, t.seam_crossings) for t in tracks), tuple(events))
         try:

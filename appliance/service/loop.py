@@ -11,7 +11,7 @@
   ms); when detection would overrun it, it detects only every k-th frame and
   carries the tracks on their Kalman prediction in between; k follows the
   measured cost. Frames not detected are counted, never silent.
-* Each processed frame is published: a JSON snapshot for GET /tracks, and the
+* Each processed frame is published: its JSON for GET /tracks, and the
   same with its track events (new, lost, crossed the seam, zones) to the outlets
   (``fanout.FanOut``: WebSocket listeners, MQTT, ROS 2, the history). The loop counts
   and averages what it does (``stats.LoopFigures``); ``stats()`` is the typed

@@ -54,7 +54,7 @@ import cv2
 import numpy as np
 
 from ..config import PrivacyConfig, Ros2Config
-from ..pipeline import TrackSnapshot
+from ..pipeline import TrackReport
 from ..places.privacy import PrivacyMask
 from ..rotation import camera_to_ros, matrix_to_ypr, ros_to_camera
 from .heading import ExternalHeading
@@ -174,7 +174,7 @@ class Ros2Update:
     seq: int
     captured_at: float  # wall clock
     size: tuple[int, int]  # panorama width, height
-    tracks: list[TrackSnapshot]
+    tracks: list[TrackReport]
     orientation: np.ndarray  # (3, 3) camera-to-world
     uncertainty_deg: float
     image: np.ndarray | None  # the unmasked panorama, only when a picture is due
@@ -335,7 +335,7 @@ class Ros2Bridge:
         seq: int,
         captured_at: float,
         size: tuple[int, int],
-        tracks: list[TrackSnapshot],
+        tracks: list[TrackReport],
         orientation: np.ndarray,
         uncertainty_deg: float,
         image: np.ndarray,
@@ -491,7 +491,7 @@ class Ros2Bridge:
         self.error = text
 
 
-def person_track(m: Any, t: TrackSnapshot) -> Any:
+def person_track(m: Any, t: TrackReport) -> Any:
     """``appliance_msgs/msg/PersonTrack`` of one track (``m``: the ``ros2_msgs`` module)."""
     g = t.ground
     return m.PersonTrack(
@@ -520,7 +520,7 @@ def _bearing_deg(world_yaw_deg: float) -> float:
     return b - 360.0 if b > 180.0 else b
 
 
-def person(m: Any, t: TrackSnapshot) -> Any:
+def person(m: Any, t: TrackReport) -> Any:
     """``people_msgs/msg/Person`` of one track with a floor position: ``name`` its id, ``position`` and ``velocity``
     (m, m/s) on the floor of the world (z 0), ``reliability`` its confidence, :data:`PEOPLE_TAGS` as strings."""
     g = t.ground
@@ -538,17 +538,17 @@ def person(m: Any, t: TrackSnapshot) -> Any:
     )
 
 
-def placed(tracks: list[TrackSnapshot]) -> list[TrackSnapshot]:
+def placed(tracks: list[TrackReport]) -> list[TrackReport]:
     """The shown tracks with a finite floor position: the others have no place on a costmap."""
     return [t for t in tracks if t.ground is not None and math.isfinite(t.ground.world_x_m) and math.isfinite(t.ground.world_y_m)]
 
 
-def people_message(m: Any, header: Any, tracks: list[TrackSnapshot]) -> Any:
+def people_message(m: Any, header: Any, tracks: list[TrackReport]) -> Any:
     """``people_msgs/msg/People`` of the shown tracks that have a floor position (:func:`placed`)."""
     return m.People(header, [person(m, t) for t in placed(tracks)])
 
 
-def detection(m: Any, header: Any, t: TrackSnapshot, person_height_m: float) -> Any:
+def detection(m: Any, header: Any, t: TrackReport, person_height_m: float) -> Any:
     """``vision_msgs/msg/Detection3D`` of one track with a floor position: the box (metres) standing on the floor
     where the person does, as wide (and deep) as the box's angular width at their distance, ``person_height_m`` tall;
     one hypothesis ``person`` scored by the confidence, its pose the floor position with its variance."""
@@ -565,7 +565,7 @@ def detection(m: Any, header: Any, t: TrackSnapshot, person_height_m: float) -> 
     return m.Detection3D(header, [hypothesis], box, str(int(t.id)))
 
 
-def detections_message(m: Any, header: Any, tracks: list[TrackSnapshot], person_height_m: float) -> Any:
+def detections_message(m: Any, header: Any, tracks: list[TrackReport], person_height_m: float) -> Any:
     """``vision_msgs/msg/Detection3DArray`` of the shown tracks that have a floor position (:func:`placed`)."""
     return m.Detection3DArray(header, [detection(m, header, t, person_height_m) for t in placed(tracks)])
 

@@ -111,6 +111,12 @@ class KalmanFilter:
             proj, S = proj[:, :2], S[:, :2, :2]
         return proj, np.linalg.inv(S)
 
+    def innovation_inverses(self, mean: np.ndarray, cov: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+        """``innovation_inverse`` of the whole measurement and of the position alone, projecting once:
+        ((N, 4) means, (N, 4, 4) inverses), ((N, 2) means, (N, 2, 2) inverses)."""
+        proj, S = self.project(mean, cov)
+        return (proj, np.linalg.inv(S)), (proj[:, :2], np.linalg.inv(S[:, :2, :2]))
+
     def gating_distance(
         self,
         mean: np.ndarray,

@@ -360,27 +360,45 @@ class Tracker:
         for i in unmatched_t:
             self._mark_missed(self.tracks[i])
         if unmatched_d:
-            starts = meas[unmatched_d].copy()
-            start_charts: list[np.ndarray | None] = [None] * len(unmatched_d)
-            if sphere is not None:  # a track that starts beyond the limit starts in a chart centred on its box
-                beyond = np.abs(sphere.pitch_deg()[unmatched_d]) > self.chart_beyond_deg
-                for k in map(int, np.flatnonzero(beyond)):
-                    chart = sphere_charts.chart_at(sphere.centres[unmatched_d[k]])
-                    start_charts[k] = chart
-                    starts[k] = sphere_charts.measure_in_charts(chart, sphere.take([unmatched_d[k]]), *self._panorama)[0][0, 0]
-            new_mean, new_cov = self.kf.initiate(starts)
-            for k, d in enumerate(unmatched_d):
-                n_init = self.n_init_views if from_view is not None and from_view[d] else self.n_init
-                t = Track(self._next_id, new_mean[k], new_cov[k], float(scores[d]), seen, n_init, self.nn_budget)
-                t.chart = start_charts[k]
-                self._next_id += 1
-                if has_feat[d]:
-                    t.add_feature(feats[d], self.frame)
-                self.tracks.append(t)
-                hit.append(t)
+            hit += self._start_tracks(unmatched_d, meas, sphere, scores, feats, has_feat, from_view, seen)
         self._remember_hits(hit, now)
         self.tracks = [t for t in self.tracks if t.state != TrackState.DELETED]
         self._settle_charts()
+
+    def _start_tracks(
+        self,
+        rows: list[int],
+        meas: np.ndarray,
+        sphere: SphereBoxes | None,
+        scores: np.ndarray,
+        feats: np.ndarray,
+        has_feat: np.ndarray,
+        from_view: np.ndarray | None,
+        seen: int,
+    ) -> list[Track]:
+        """A tentative track for each unmatched detection ``rows`` (indices into ``meas`` (M, 4), the detections in
+        xyah, and the other per-detection arrays), appended to ``tracks`` and returned. One that starts beyond
+        ``chart_beyond_deg`` starts in a chart centred on its box; one a view found needs ``n_init_views`` hits."""
+        starts = meas[rows].copy()
+        start_charts: list[np.ndarray | None] = [None] * len(rows)
+        if sphere is not None:
+            beyond = np.abs(sphere.pitch_deg()[rows]) > self.chart_beyond_deg
+            for k in map(int, np.flatnonzero(beyond)):
+                chart = sphere_charts.chart_at(sphere.centres[rows[k]])
+                start_charts[k] = chart
+                starts[k] = sphere_charts.measure_in_charts(chart, sphere.take([rows[k]]), *self._panorama)[0][0, 0]
+        new_mean, new_cov = self.kf.initiate(starts)
+        born = []
+        for k, d in enumerate(rows):
+            n_init = self.n_init_views if from_view is not None and from_view[d] else self.n_init
+            t = Track(self._next_id, new_mean[k], new_cov[k], float(scores[d]), seen, n_init, self.nn_budget)
+            t.chart = start_charts[k]
+            self._next_id += 1
+            if has_feat[d]:
+                t.add_feature(feats[d], self.frame)
+            self.tracks.append(t)
+            born.append(t)
+        return born
 
     # -- charts ----------------------------------------------------------------------------
     def _sphere(self, boxes: np.ndarray, sphere: SphereBoxes | None) -> SphereBoxes | None:
@@ -476,16 +494,19 @@ class Tracker:
             for k, i in enumerate(charted):  # overlap in the track's own chart, of its box moved to each detection
                 iou_cost[i] = distances.offset_iou_cost(mean[i, :4], in_chart[k, :, :2], self.width)
             iou_cost[far] = 1.0
-        full = self.kf.innovation_inverse(mean, cov)
-        gate_proj = self.kf.innovation_inverse(mean, cov, True) if self.gate_position_only else full
-        gating = self.kf.gating_distance(mean, cov, meas, self.gate_position_only, projected=gate_proj)
+        full, centre_only = self.kf.innovation_inverses(mean, cov)
+        gating = self.kf.gating_distance(
+            mean, cov, meas, self.gate_position_only, projected=centre_only if self.gate_position_only else full
+        )
         if self.gate == "either":  # within the box's gate or the centre's, scaled to the same threshold
-            centre = self.kf.gating_distance(mean, cov, meas, True)
+            centre = self.kf.gating_distance(mean, cov, meas, True, projected=centre_only)
             gating = np.minimum(gating, centre * (CHI2INV95[4] / CHI2INV95[2]))
         if far is not None:
             if not self.gate_position_only:  # a chart's rows gate on the centre alone, scaled to the same threshold
                 rows = np.array(charted)
-                pos = self.kf.gating_distance(mean[rows], cov[rows], meas[rows], True)
+                pos = self.kf.gating_distance(
+                    mean[rows], cov[rows], meas[rows], True, projected=(centre_only[0][rows], centre_only[1][rows])
+                )
                 gating[rows] = pos * (CHI2INV95[4] / CHI2INV95[2])
             gating[far] = np.inf
         if self._reach_size is not None:

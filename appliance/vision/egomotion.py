@@ -44,7 +44,7 @@ Phase correlation fallback: a pure yaw turn is a circular shift of the panorama,
 ``cv2.phaseCorrelate`` of the central band (|pitch| <= 30 deg, a vertical Hann window; none horizontally,
 where the image is periodic) measures it. It is used only when too few features track although the frames
 have texture (the exclude boxes are filled with grey first); its result, a pure yaw, is accepted only with
-a clear peak, no vertical shift, and local shifts (8 tiles of the band) that agree, which rejects turns
+a clear peak, no vertical shift, and local shifts (8 strips of the band) that agree, which rejects turns
 with more than about 0.5 deg of pitch or roll; it is reported with ``method="phase"``. On texture with
 vertical edges only (stripes) vertical motion cannot be seen (the aperture problem), so there a pitch can
 pass for a pure yaw.
@@ -365,9 +365,9 @@ class RotationEstimator:
         Returns the shift (dx, dy) in work pixels of cur relative to prev, the correlation peak, and the
         largest disagreement (work pixels) of the local shifts: the band is cut into 4 yaw sectors times
         2 halves (above and below the horizon), each phase-correlated on its own. A pure yaw shifts every
-        tile alike; pitch and roll shift tiles differently (opposite halves, opposite sectors), even where
-        the texture hides their vertical motion (vertical edges only). Tiles without a clear peak are left
-        out; with fewer than 4 clear tiles the disagreement is infinite.
+        strip alike; pitch and roll shift strips differently (opposite halves, opposite sectors), even where
+        the texture hides their vertical motion (vertical edges only). Strips without a clear peak are left
+        out; with fewer than 4 clear strips the disagreement is infinite.
         """
         y0, y1 = self._band_rows(30.0)
         w = prev.shape[1]
@@ -379,20 +379,20 @@ class RotationEstimator:
         # No horizontal window: the panorama is periodic in x, so a yaw is an exact circular shift.
         (dx, dy), response = cv2.phaseCorrelate(a, b, self._band_window)
         ym = (y1 - y0) // 2
-        tw = w // 4
-        tile_window = cv2.createHanningWindow((tw, ym), cv2.CV_32F)
-        shifted = np.roll(a, int(round(dx)), axis=1)  # tiles compare like with like after the global shift
+        sw = w // 4
+        strip_window = cv2.createHanningWindow((sw, ym), cv2.CV_32F)
+        shifted = np.roll(a, int(round(dx)), axis=1)  # strips compare like with like after the global shift
         worst = 0.0
         clear = 0
         for k in range(4):
             for r0 in (0, ym):
-                ta = np.ascontiguousarray(shifted[r0 : r0 + ym, k * tw : (k + 1) * tw])
-                tb = np.ascontiguousarray(b[r0 : r0 + ym, k * tw : (k + 1) * tw])
-                (tdx, tdy), tr = cv2.phaseCorrelate(ta, tb, tile_window)
-                if tr < self.phase_min_response / 2:
+                sa = np.ascontiguousarray(shifted[r0 : r0 + ym, k * sw : (k + 1) * sw])
+                sb = np.ascontiguousarray(b[r0 : r0 + ym, k * sw : (k + 1) * sw])
+                (sdx, sdy), sr = cv2.phaseCorrelate(sa, sb, strip_window)
+                if sr < self.phase_min_response / 2:
                     continue
                 clear += 1
-                worst = max(worst, abs(tdx + round(dx) - dx), abs(tdy - dy))
+                worst = max(worst, abs(sdx + round(dx) - dx), abs(sdy - dy))
         return float(dx), float(dy), float(response), (worst if clear >= 4 else math.inf)
 
     def _spread(self, a: np.ndarray) -> float:

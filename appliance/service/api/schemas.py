@@ -1,7 +1,7 @@
 """Response schemas of the API (what /docs shows; handlers that serve pre-serialised JSON declare them too).
 
 A track, its floor position and the camera's motion are defined once, where they are made
-(``pipeline.TrackSnapshot``, ``places.ground.Ground``, ``pipeline.ego.CameraReport``); the frame
+(``pipeline.TrackReport``, ``places.ground.Ground``, ``pipeline.ego.CameraReport``); the frame
 around them is defined here.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ...pipeline import TrackSnapshot
+from ...pipeline import TrackReport
 from ...pipeline.ego import CameraReport
 
 
@@ -24,7 +24,7 @@ class TracksOut(BaseModel):
     size: list[int] | None = Field(description="panorama width, height")
     detected: bool = Field(description="whether the detector ran on this frame (else the tracks coast on their prediction)")
     camera: CameraReport | None = None
-    tracks: list[TrackSnapshot]
+    tracks: list[TrackReport]
     zones: dict[str, int] = Field(default_factory=dict, description="each zone's head count")
     privacy: list[dict] | None = Field(
         None,

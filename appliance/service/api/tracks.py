@@ -7,7 +7,7 @@ import time
 from fastapi import APIRouter, Depends, HTTPException, Request
 from fastapi.responses import JSONResponse, Response
 
-from ...pipeline import TrackSnapshot
+from ...pipeline import TrackReport
 from ..loop import Service
 from .deps import annotated_jpeg, get_service, latest, picture, picture_key, pictures
 from .schemas import TracksOut
@@ -37,7 +37,7 @@ async def get_tracks(service: Service = Depends(get_service)) -> Response:
     return Response(pub.tracks_json[:-1] + age, media_type="application/json")
 
 
-@router.get("/tracks/{track_id}", summary="One track of the latest processed frame", response_model=TrackSnapshot)
+@router.get("/tracks/{track_id}", summary="One track of the latest processed frame", response_model=TrackReport)
 async def get_track(track_id: int, service: Service = Depends(get_service)) -> dict:
     pub = latest(service)
     for t in pub.result.tracks:
