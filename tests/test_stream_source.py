@@ -26,7 +26,7 @@ from appliance.camera import stream
 from appliance.camera.sources import describe_source, open_raw
 from appliance.camera.stream import StreamSource, check_stream_uri, is_compressed_device, is_stream_uri, relay_input
 from appliance.camera.uris import mask_credentials as mask
-from appliance.devkit import free_port
+from appliance.devkit import free_port, stop_process
 from appliance.errors import SourceError
 from appliance.service.capture import CaptureThread, LatestFrame
 
@@ -65,13 +65,8 @@ class Sender:
         return self
 
     def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        if self.proc is not None:
+            stop_process(self.proc, 5.0)
         self.proc = None
 
 

@@ -31,7 +31,7 @@ import threading
 import time
 from pathlib import Path
 
-from appliance.devkit import Daemon, cpu_seconds, free_udp_port, http_get_json, stats_delta, wait_until
+from appliance.devkit import Daemon, cpu_seconds, free_udp_port, http_get_json, stats_delta, stop_process, wait_until
 from appliance.resources import PROJECT_ROOT as ROOT
 from appliance.resources import default_media
 
@@ -62,12 +62,7 @@ class ClipSender:
 
     def stop(self) -> None:
         if self.proc is not None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+            stop_process(self.proc, 5.0)
             self.proc = None
 
 

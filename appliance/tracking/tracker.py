@@ -165,7 +165,6 @@ class Tracker:
         if gate not in GATES:
             raise ValueError(f"gate must be one of {GATES}, got {gate!r}")
         self.gate = gate
-        self.gate_position_only = gate == "position"
         self.reid_skip_unambiguous = reid_skip_unambiguous
         self.reid_refresh_frames = reid_refresh_frames
         self.kf = kalman or KalmanFilter(width)
@@ -184,6 +183,11 @@ class Tracker:
         self.frame = 0
         self._next_id = first_id
         self._ctx_cache: dict | None = None
+
+    @property
+    def gate_position_only(self) -> bool:
+        """Whether the gate is the centre's alone (``gate == "position"``)."""
+        return self.gate == "position"
 
     @property
     def next_id(self) -> int:
