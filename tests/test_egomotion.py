@@ -8,7 +8,7 @@ import pytest
 
 from appliance import rotation as rot
 from appliance.evaluation import motion_profiles as profiles
-from appliance.vision.egomotion import RotationEstimate, RotationEstimator
+from appliance.vision.egomotion import RotationEstimate, RotationEstimator, RotationEstimatorParams
 
 W, H = 1280, 720
 
@@ -76,7 +76,7 @@ def test_yaw_turn_tracks_across_the_seam(meeting_frames):
     # Only x in [0, 40) and [W - 40, W) may be used: the scene moves left 40 px per frame, so every usable
     # point starts right of the seam and ends left of it. Without tracking across the seam none would survive.
     outside_strip = np.array([[40.0, 0.0, W - 80.0, H]])
-    narrow = RotationEstimator(min_inliers=8, max_features=300, min_distance=3, phase_fallback=False)
+    narrow = RotationEstimator(RotationEstimatorParams(min_inliers=8, max_features=300, min_distance=3, phase_fallback=False))
     results = run(narrow, frames, outside_strip)
     assert sum(e.reliable for e in results) >= 4, [e.reason for e in results]
     for e, R in zip(results, truths):
@@ -153,14 +153,14 @@ def test_phase_correlation_fallback_gives_a_pure_yaw_and_refuses_tilts(meeting_f
     # No corner is strong enough: the estimate must come from phase correlation of the central band.
     frame = meeting_frames[6]
     frames, truths = camera_sequence(frame, [(0, 0, 0), (-5, 0, 0), (-16.25, 0, 0)])
-    for e, R in zip(run(RotationEstimator(min_corner_quality=1e9), frames), truths):
+    for e, R in zip(run(RotationEstimator(RotationEstimatorParams(min_corner_quality=1e9)), frames), truths):
         assert e.reliable and e.method == "phase"
         assert error_deg(e, R) < 0.2
     frames, _ = camera_sequence(frame, [(0, 0, 0), (5, 2, 0), (10, 2, 1)])
-    for e in run(RotationEstimator(min_corner_quality=1e9), frames):
+    for e in run(RotationEstimator(RotationEstimatorParams(min_corner_quality=1e9)), frames):
         assert not e.reliable and np.array_equal(e.matrix, np.eye(3)) and "too few features" in e.reason
     frames, _ = camera_sequence(frame, [(0, 0, 0), (5, 0, 0)])
-    e = run(RotationEstimator(min_corner_quality=1e9, phase_fallback=False), frames)[0]
+    e = run(RotationEstimator(RotationEstimatorParams(min_corner_quality=1e9, phase_fallback=False)), frames)[0]
     assert not e.reliable and e.method == "none"
 
 
@@ -174,3 +174,14 @@ def test_reset_and_size_change_start_over(meeting_frames):
     small = cv2.resize(frame, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
     assert est.estimate(small).reason == "first frame"
     assert est.estimate(small).reliable
+
+
+def test_the_keywords_replace_the_fields_of_the_params():
+    est = RotationEstimator(RotationEstimatorParams(min_inliers=8, max_features=300), max_features=150, key_frames=False)
+    assert est.params == RotationEstimatorParams(min_inliers=8, max_features=150, key_frames=False)
+    assert RotationEstimator().params == RotationEstimatorParams()
+    for name, value in (("work_width", 32), ("max_keys", 0), ("relocate_every", 0)):
+        with pytest.raises(ValueError, match=name):
+            RotationEstimatorParams(**{name: value})
+    with pytest.raises(ValueError, match="work_width"):
+        RotationEstimator(work_width=32)

@@ -104,7 +104,7 @@ def test_a_detection_from_before_the_jump_is_not_applied_to_the_new_run():
     first = scene_frames(0, 1)[0]
     pipe.track(first.image, 0, 0.0)
     assert pipe.run == 2
-    pipe._replay_from = result.index  # the worst case: the index matches
+    pipe.in_flight.frame = result.index  # the worst case: the index matches
     assert pipe.apply_detection(result) is None
 
 

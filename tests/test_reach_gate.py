@@ -192,10 +192,10 @@ def test_a_box_whose_height_jitters_stays_in_its_own_tracks_gate_unless_the_gate
     tr = steady_track(gate)
     tr.predict()
     ctx = tr._context(np.array([[1271.0, 317.0, 28.0, 40.0]]), None, 30 / FPS)
-    assert bool(ctx["gating"][0, 0] <= tr.gating_threshold) is inside
+    assert bool(ctx.gating[0, 0] <= tr.gating_threshold) is inside
     # far from the centre, no gate holds it, whatever the height
     far = tr._context(np.array([[1150.0, 317.0, 28.0, 36.0]]), None, 30 / FPS)
-    assert far["gating"][0, 0] > tr.gating_threshold
+    assert far.gating[0, 0] > tr.gating_threshold
 
 
 def test_the_gate_defaults_to_either_and_the_old_key_still_loads_with_a_warning(tmp_path, caplog):

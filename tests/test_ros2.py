@@ -315,8 +315,8 @@ class FakeWriter:
 
 def offline_bridge(cfg: Ros2Config, privacy: PrivacyConfig | None = None, **kwargs) -> Ros2Bridge:
     bridge = Ros2Bridge(cfg, privacy or PrivacyConfig(), **kwargs)
-    bridge._msgs = m
-    bridge._writers = {k: FakeWriter() for k in bridge.topics}
+    bridge.dds.msgs = m
+    bridge.dds.writers = {k: FakeWriter() for k in bridge.topics}
     bridge.state = "running"
     return bridge
 
@@ -333,7 +333,7 @@ def test_the_tracks_images_and_orientation_of_one_update():
     assert bridge.stats().queue == 6
     while bridge._queue:
         bridge._send(bridge._queue.popleft())
-    sent = bridge._writers["tracks"].sent
+    sent = bridge.dds.writers["tracks"].sent
     assert [s.seq for s in sent] == [1, 2, 3, 4, 5, 6]
     first = sent[0]
     assert first.header.frame_id == "cam" and from_stamp(first.header.stamp.sec, first.header.stamp.nanosec) == pytest.approx(t0, abs=1e-6)
@@ -342,15 +342,15 @@ def test_the_tracks_images_and_orientation_of_one_update():
     assert (a.id, a.yaw_deg, a.pitch_deg, a.world_yaw_deg, a.box) == (4, -20.0, 5.0, 70.0, [10.0, 20.0, 30.0, 90.0])
     assert a.has_ground and (a.x_m, a.y_m, a.world_x_m, a.world_y_m, a.ground_uncertainty_m) == (2.0, -1.0, 2.5, -0.5, 0.2)
     assert not b.has_ground and b.x_m == 0.0
-    images = bridge._writers["image/compressed"].sent
+    images = bridge.dds.writers["image/compressed"].sent
     assert len(images) == 2 and images[0].format == "jpeg"
     assert cv2.imdecode(np.frombuffer(images[0].data, np.uint8), cv2.IMREAD_COLOR).shape == (320, 640, 3)
     (q,) = {
         tuple(round(v, 9) for v in (o.quaternion.x, o.quaternion.y, o.quaternion.z, o.quaternion.w))
-        for o in bridge._writers["camera_orientation"].sent
+        for o in bridge.dds.writers["camera_orientation"].sent
     }
     assert np.allclose(q, quat_z(-90.0), atol=1e-8)  # the camera turned right 90: REP-103 yaw -90
-    assert bridge._writers["camera_orientation"].sent[0].header.frame_id == "appliance_world"
+    assert bridge.dds.writers["camera_orientation"].sent[0].header.frame_id == "appliance_world"
 
 
 def test_the_published_picture_is_the_privacy_masked_one():
@@ -359,7 +359,7 @@ def test_the_published_picture_is_the_privacy_masked_one():
     image = np.full((320, 640, 3), 200, np.uint8)
     bridge.offer(1, 1797000000.0, (640, 320), [], np.eye(3), 0.0, image, now=1.0)
     bridge._send(bridge._queue.popleft())
-    (msg,) = bridge._writers["image/compressed"].sent
+    (msg,) = bridge.dds.writers["image/compressed"].sent
     out = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_COLOR).astype(int)
     assert np.abs(out[40:280, 20:300] - (0, 0, 255)).max() < 16  # the left half (yaw -180..0): filled
     assert np.abs(out[40:280, 340:620] - 200).max() < 16  # the right half: as it was
@@ -396,7 +396,7 @@ def send_one(bridge, tracks, orientation=None, position=None, t=1797000000.5):
 def test_each_shown_track_on_the_floor_is_one_person_on_people():
     bridge = offline_bridge(Ros2Config(enabled=True, image_hz=0.0), mount_height_m=1.25)
     send_one(bridge, walker_tracks(), position=(1.5, -0.5))
-    (people,) = bridge._writers["people"].sent
+    (people,) = bridge.dds.writers["people"].sent
     assert people.header.frame_id == "appliance_world" and from_stamp(
         people.header.stamp.sec, people.header.stamp.nanosec
     ) == pytest.approx(1797000000.5, abs=1e-6)
@@ -410,9 +410,9 @@ def test_each_shown_track_on_the_floor_is_one_person_on_people():
     assert bridge.stats().as_dict()["ros2_people_sent"] == 1
     lost = track_view(6, ground=dataclasses.replace(WALKER, world_x_m=math.nan))  # a floor position that is no number
     send_one(bridge, [lost, *walker_tracks()], position=(1.5, -0.5))
-    assert [p.name for p in bridge._writers["people"].sent[-1].people] == ["4"]
+    assert [p.name for p in bridge.dds.writers["people"].sent[-1].people] == ["4"]
     # the PersonTrackArray stays the full record: both tracks
-    assert [t.id for t in bridge._writers["tracks"].sent[0].tracks] == [4, 5]
+    assert [t.id for t in bridge.dds.writers["tracks"].sent[0].tracks] == [4, 5]
     # people_frame, else odom_frame, names the positions' frame
     odom = offline_bridge(Ros2Config(enabled=True, odom_frame="odom", heading_topic="/odom"), mount_height_m=1.25)
     assert odom.people_frame == "odom" and odom.tf_parent == "odom"
@@ -426,7 +426,7 @@ def test_without_the_mount_height_nothing_goes_on_people_and_the_log_says_so_onc
     with caplog.at_level(logging.WARNING, logger="appliance.service.ros2"):
         bridge.start()
         try:
-            assert bridge.state == "running" and set(bridge._writers) == {"tracks", "image/compressed", "camera_orientation", "tf"}
+            assert bridge.state == "running" and set(bridge.dds.writers) == {"tracks", "image/compressed", "camera_orientation", "tf"}
             for i in range(3):
                 bridge.offer(
                     i + 1, 1797000000.0 + i, (640, 320), walker_tracks(), np.eye(3), 0.0, np.zeros((320, 640, 3), np.uint8), now=float(i)
@@ -450,7 +450,7 @@ def test_tf_places_the_camera_in_the_world_at_its_orientation_position_and_heigh
     send_one(bridge, [], orientation=C, position=(1.5, -0.5))
     heading.push(0.0, 0.0, 0.0, time.time(), time.time(), (3.0, 4.0))
     send_one(bridge, [], orientation=C)  # no position given: the pushed heading's
-    sent = bridge._writers["tf"].sent
+    sent = bridge.dds.writers["tf"].sent
     assert len(sent) == 3 and bridge.transforms_sent == 3
     for msg, (x, y) in zip(sent, [(0.0, 0.0), (1.5, -0.5), (3.0, 4.0)]):
         (t,) = msg.transforms
@@ -458,7 +458,7 @@ def test_tf_places_the_camera_in_the_world_at_its_orientation_position_and_heigh
         tr, q = t.transform.translation, t.transform.rotation
         assert (tr.x, tr.y, tr.z) == (x, y, 1.25)
         assert (q.x, q.y, q.z, q.w) == pytest.approx(camera_to_ros(C), abs=1e-12)  # as camera_orientation has it
-    orientation = bridge._writers["camera_orientation"].sent[0].quaternion
+    orientation = bridge.dds.writers["camera_orientation"].sent[0].quaternion
     assert (orientation.x, orientation.y, orientation.z, orientation.w) == pytest.approx(camera_to_ros(C), abs=1e-12)
     # turned 30 right (the appliance's yaw +30): REP-103 yaw -30 about z up
     assert np.allclose(camera_to_ros(ypr_to_matrix(30.0, 0.0, 0.0)), quat_z(-30.0), atol=1e-12)
@@ -470,25 +470,25 @@ def test_with_odom_frame_tf_places_the_camera_at_the_latest_odometry():
     bridge = offline_bridge(cfg, heading=heading, mount_height_m=0.8)
     now = time.time()
     send_one(bridge, [], t=now)
-    assert bridge._writers["tf"].sent == []  # no Odometry yet: nowhere to place it
+    assert bridge.dds.writers["tf"].sent == []  # no Odometry yet: nowhere to place it
     pose = m.Pose(m.Point(2.0, 1.0, 0.1), m.Quaternion(0.0, 0.0, 2 * 0.38268343, 2 * 0.92387953))  # 45 left, not normalised
-    bridge._take_heading(m.Odometry(m.Header(m.Time(*to_stamp(now - 0.05)), "odom"), "base_link", m.PoseWithCovariance(pose)), now)
+    bridge.headings.take(m.Odometry(m.Header(m.Time(*to_stamp(now - 0.05)), "odom"), "base_link", m.PoseWithCovariance(pose)), now)
     send_one(bridge, walker_tracks(), t=now, orientation=np.eye(3))  # the update's own orientation is not used
-    (msg,) = bridge._writers["tf"].sent
+    (msg,) = bridge.dds.writers["tf"].sent
     (t,) = msg.transforms
     assert (t.header.frame_id, t.child_frame_id) == ("odom", "appliance_camera")
     tr, q = t.transform.translation, t.transform.rotation
     assert (tr.x, tr.y, tr.z) == (2.0, 1.0, 0.8)  # the floor of odom is z 0
     assert (q.x, q.y, q.z, q.w) == pytest.approx(quat_z(45.0), abs=1e-8) and math.isclose(math.hypot(q.x, q.y, q.z, q.w), 1.0)
-    assert bridge._writers["people"].sent[-1].header.frame_id == "odom"
+    assert bridge.dds.writers["people"].sent[-1].header.frame_id == "odom"
     send_one(bridge, [], t=now + 2.0)  # the Odometry is stale by then
-    assert len(bridge._writers["tf"].sent) == 1
+    assert len(bridge.dds.writers["tf"].sent) == 1
 
 
 def test_the_detections_are_the_people_as_boxes_on_the_floor():
     bridge = offline_bridge(Ros2Config(enabled=True, image_hz=0.0, detections_topic="/people3d"), mount_height_m=1.25, person_height_m=1.8)
     send_one(bridge, walker_tracks())
-    (array,) = bridge._writers["detections"].sent
+    (array,) = bridge.dds.writers["detections"].sent
     (d,) = array.detections
     assert array.header.frame_id == d.header.frame_id == "appliance_world" and d.id == "4"
     (h,) = d.results
@@ -520,7 +520,7 @@ def test_people_and_tf_of_an_update_are_the_bytes_rosbags_writes(typestore):
         tags=["-30.0", "3.00", "aisle,door", "0.20"],
     )
     people = T["people_msgs/msg/People"](header=T["std_msgs/msg/Header"](stamp=stamp, frame_id="appliance_world"), people=[person])
-    (sent,) = bridge._writers["people"].sent
+    (sent,) = bridge.dds.writers["people"].sent
     assert sent.serialize() == bytes(typestore.serialize_cdr(people, "people_msgs/msg/People"))
     x, y, z, w = quat_z(-30.0)
     transform = T["geometry_msgs/msg/TransformStamped"](
@@ -531,7 +531,7 @@ def test_people_and_tf_of_an_update_are_the_bytes_rosbags_writes(typestore):
             rotation=T["geometry_msgs/msg/Quaternion"](x=x, y=y, z=z, w=w),
         ),
     )
-    (tf,) = bridge._writers["tf"].sent
+    (tf,) = bridge.dds.writers["tf"].sent
     theirs = typestore.deserialize_cdr(tf.serialize(), "tf2_msgs/msg/TFMessage")  # the rotation: equal to rounding
     (got,) = theirs.transforms
     assert (got.header.frame_id, got.child_frame_id) == ("appliance_world", "appliance_camera")
@@ -809,49 +809,37 @@ def test_an_imu_heading_and_bad_ones(monkeypatch):
 
     heading = ExternalHeading(max_age_s=1.0)
     bridge = Ros2Bridge(Ros2Config(enabled=True, heading_topic="/imu", heading_type="imu"), PrivacyConfig(), heading)
-    bridge._msgs = m
     now = time.time()
-    bridge._take_heading(m.Imu(m.Header(m.Time(*to_stamp(now - 0.1))), m.Quaternion(*quat_z(30.0))), now)
+    bridge.headings.take(m.Imu(m.Header(m.Time(*to_stamp(now - 0.1))), m.Quaternion(*quat_z(30.0))), now)
     assert heading.latest.yaw_deg == pytest.approx(-30.0) and heading.latest.timestamp == pytest.approx(now - 0.1, abs=1e-6)
     assert heading.position() is None  # an IMU says nothing of where the robot is
-    bridge._take_heading(m.Imu(m.Header(), m.Quaternion(*quat_z(-10.0))), now)  # a zero stamp: now
+    bridge.headings.take(m.Imu(m.Header(), m.Quaternion(*quat_z(-10.0))), now)  # a zero stamp: now
     assert heading.latest.timestamp == now and heading.latest.yaw_deg == pytest.approx(10.0)
-
-    class Reader:
-        def take(self, N):
-            return [
-                m.Imu(m.Header(m.Time(*to_stamp(now + 60.0))), m.Quaternion(*quat_z(5.0))),  # a wrong clock
-                m.Imu(m.Header(), m.Quaternion(0.0, 0.0, 0.0, 0.0)),  # not a rotation
-            ]
-
-    bridge._on_heading(Reader())
-    assert bridge.headings_refused == 2 and bridge.headings_received == 2 and "heading refused" in bridge.error
+    bad = [
+        m.Imu(m.Header(m.Time(*to_stamp(now + 60.0))), m.Quaternion(*quat_z(5.0))),  # a wrong clock
+        m.Imu(m.Header(), m.Quaternion(0.0, 0.0, 0.0, 0.0)),  # not a rotation
+    ]
+    bridge.headings.take_all(bad)  # as the reader's listener hands them over
+    assert bridge.headings.refused == 2 and bridge.headings.received == 2 and "heading refused" in bridge.error
+    assert bridge.stats().headings_refused == 2 and bridge.stats().headings_received == 2
 
 
 def test_a_heading_over_ros2_that_jumps_is_refused_and_counted_as_post_ego_does():
     heading = ExternalHeading(max_age_s=0.5, max_rate_deg_s=720.0)
     bridge = Ros2Bridge(Ros2Config(enabled=True, heading_topic="/odom"), PrivacyConfig(), heading)
-    bridge._msgs = m
     now = time.time()
 
     def odom(t, yaw_left_deg):
         pose = m.Pose(m.Point(1.0, 2.0, 0.0), m.Quaternion(*quat_z(yaw_left_deg)))
         return m.Odometry(m.Header(m.Time(*to_stamp(t)), "odom"), "base_link", m.PoseWithCovariance(pose))
 
-    class Reader:
-        def __init__(self, msgs):
-            self.msgs = msgs
-
-        def take(self, N):
-            return self.msgs
-
     # 10 deg in 50 ms (200 deg/s), then 170 deg in 10 ms: the second refused; then 20 deg in 0.1 s from the first
-    bridge._on_heading(Reader([odom(now - 0.3, 0.0), odom(now - 0.25, 10.0), odom(now - 0.24, 180.0), odom(now - 0.15, 30.0)]))
-    assert bridge.headings_received == 3 and bridge.headings_refused == 1 and heading.refused_jumps == 1
+    bridge.headings.take_all([odom(now - 0.3, 0.0), odom(now - 0.25, 10.0), odom(now - 0.24, 180.0), odom(now - 0.15, 30.0)])
+    assert bridge.headings.received == 3 and bridge.headings.refused == 1 and heading.refused_jumps == 1
     assert "max_rate_deg_s" in bridge.error and heading.latest.yaw_deg == pytest.approx(-30.0)
     # a robot re-localised after more than ego.external_max_age_s: its new heading is taken as it is
-    bridge._on_heading(Reader([odom(now + 0.5, -150.0)]))
-    assert heading.latest.yaw_deg == pytest.approx(150.0) and heading.refused_jumps == 1 and bridge.headings_received == 4
+    bridge.headings.take_all([odom(now + 0.5, -150.0)])
+    assert heading.latest.yaw_deg == pytest.approx(150.0) and heading.refused_jumps == 1 and bridge.headings.received == 4
 
 
 # -- where DDS is reachable ----------------------------------------------------------------------------------------------------
@@ -891,7 +879,7 @@ def test_a_dds_configuration_that_cannot_be_applied_stops_only_ros2(tmp_path):
     )
     refused = Ros2Bridge(Ros2Config(enabled=True, domain_id=DOMAIN, dds_config=str(secure)), PrivacyConfig())
     refused.start()
-    assert refused.state == "failed" and "secure.xml" in refused.error and refused._participant is None
+    assert refused.state == "failed" and "secure.xml" in refused.error and refused.dds.participant is None
     from cyclonedds.domain import DomainParticipant
 
     # a domain already open in this process keeps its own configuration: refused, not joined on it
@@ -900,7 +888,7 @@ def test_a_dds_configuration_that_cannot_be_applied_stops_only_ros2(tmp_path):
     try:
         bridge = Ros2Bridge(Ros2Config(enabled=True, domain_id=other), PrivacyConfig())
         bridge.start()
-        assert bridge.state == "failed" and "already open" in bridge.error and bridge._participant is None
+        assert bridge.state == "failed" and "already open" in bridge.error and bridge.dds.participant is None
     finally:
         del held
 

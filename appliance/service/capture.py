@@ -13,7 +13,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, TypedDict
 
 import numpy as np
 
@@ -112,6 +112,17 @@ def valid_frame(img: object) -> bool:
     )
 
 
+class CaptureFields(TypedDict):
+    """The capture thread's fields of ``stats.ServiceStats`` (each a /stats key of the same name)."""
+
+    camera_fps: float
+    source_nominal_fps: float | None
+    frames_captured: int
+    frames_skipped_busy: int  # overwritten in the slot before the loop took them
+    frames_corrupt: int
+    reconnects: int
+
+
 class CaptureThread(threading.Thread):
     """Reads the source into the slot; reconnects with exponential backoff; counts what it could not use."""
 
@@ -195,3 +206,14 @@ class CaptureThread(threading.Thread):
             self.frame_size = (frame.image.shape[1], frame.image.shape[0])
             self.slot.put(frame, time.time())
         return False
+
+    def stats_fields(self) -> CaptureFields:
+        """What the camera gave so far, and how fast."""
+        return CaptureFields(
+            camera_fps=self.meter.rate(),
+            source_nominal_fps=self.source_fps,
+            frames_captured=self.frames,
+            frames_skipped_busy=self.slot.overwritten,
+            frames_corrupt=self.corrupt,
+            reconnects=self.reconnects,
+        )

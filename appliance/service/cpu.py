@@ -18,6 +18,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import TypedDict
 
 #: parts by thread name: an exact name, or a prefix ending in "_" or "-" (pools name their threads prefix_N)
 PARTS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -92,6 +93,13 @@ class CpuSample:
     seconds: dict[str, float]  # CPU seconds so far by part, with "native" and "total"
 
 
+class CpuFields(TypedDict):
+    """The CPU account's fields of ``stats.ServiceStats`` (each a /stats key of the same name)."""
+
+    cpu_ms_per_frame: dict[str, float]
+    cpu_cores: dict[str, float]
+
+
 class CpuAccount:
     """CPU seconds by part, sampled from the kernel's thread counters; ``sample`` is cheap when called too often."""
 
@@ -163,6 +171,10 @@ class CpuAccount:
         first, last = span
         dt = last.time - first.time
         return _ordered({p: (last.seconds.get(p, 0.0) - first.seconds.get(p, 0.0)) / dt for p in last.seconds})
+
+    def stats_fields(self) -> CpuFields:
+        """Each part's CPU per frame and share of a core over the window."""
+        return CpuFields(cpu_ms_per_frame=self.per_frame_ms(), cpu_cores=self.cores())
 
     def totals(self) -> dict[str, float]:
         """CPU seconds so far by part, at the last sample (what /metrics exports as counters)."""

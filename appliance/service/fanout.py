@@ -10,17 +10,29 @@ from __future__ import annotations
 import json
 import threading
 from collections.abc import Callable
+from typing import TypedDict
 
 import numpy as np
 
 from ..config import ApplianceConfig
 from ..pipeline import TrackedFrame, TrackReport
 from .credentials import resolve_mqtt_password
-from .foxglove import FoxgloveOutlet, foxglove_server, mcap_recorder
+from .foxglove import FoxgloveOutlet, FoxgloveStats, foxglove_server, mcap_recorder
 from .heading import ExternalHeading
-from .history import HistoryStore, HistoryWriter
-from .mqtt import MqttPublisher
-from .ros2 import Ros2Bridge
+from .history import HistoryStats, HistoryStore, HistoryWriter
+from .mqtt import MqttPublisher, MqttStats
+from .ros2 import Ros2Bridge, Ros2Stats
+
+
+class OutletFields(TypedDict):
+    """The outlets' fields of ``stats.ServiceStats``: each outlet's own figures, None where it is off."""
+
+    ws_clients: int
+    mqtt: MqttStats | None
+    history: HistoryStats | None
+    ros2: Ros2Stats | None
+    foxglove: FoxgloveStats | None
+    record: FoxgloveStats | None
 
 
 class FanOut:
@@ -118,6 +130,18 @@ class FanOut:
                 fn(message)  # each listener only enqueues: a slow client never blocks the loop
             for outlet in foxglove:  # as do these: the picture is masked and encoded on the outlet's thread
                 outlet.offer(message, {**body, "events": events}, wall if captured_at is None else captured_at, image, result)
+
+    # -- what /stats shows ----------------------------------------------------------------------
+    def stats_fields(self) -> OutletFields:
+        """The WebSocket clients, and each configured outlet's own figures."""
+        return OutletFields(
+            ws_clients=self.listener_count,
+            mqtt=self.mqtt.stats() if self.mqtt is not None else None,
+            history=self.history.stats() if self.history is not None else None,
+            ros2=self.ros2.stats() if self.ros2 is not None else None,
+            foxglove=self.foxglove.stats() if self.foxglove is not None else None,
+            record=self.recorder.stats() if self.recorder is not None else None,
+        )
 
 
 def _history_writer(cfg: ApplianceConfig) -> HistoryWriter:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import threading
 from dataclasses import dataclass
+from typing import TypedDict
 
 import numpy as np
 
@@ -41,6 +42,14 @@ class PushedHeading:
     timestamp: float  # wall clock, seconds since the epoch
     received_at: float
     position: tuple[float, float] | None = None  # the robot's x, y in the world, metres
+
+
+class HeadingFields(TypedDict):
+    """The pushed heading's fields of ``stats.ServiceStats`` (each a /stats key of the same name)."""
+
+    external_heading_age_s: float | None
+    external_headings: int  # pushed so far
+    external_heading_jumps_refused: int
 
 
 class ExternalHeading:
@@ -122,3 +131,9 @@ class ExternalHeading:
         """(2,) the robot's position in the world from the latest heading, None when it carried none."""
         h = self._latest
         return None if h is None or h.position is None else np.array(h.position, dtype=np.float64)
+
+    def stats_fields(self, now: float) -> HeadingFields:
+        """The latest heading's age at wall-clock ``now``, and what was pushed and refused so far."""
+        return HeadingFields(
+            external_heading_age_s=self.age(now), external_headings=self.pushed, external_heading_jumps_refused=self.refused_jumps
+        )

@@ -1,22 +1,21 @@
 """The real-time service: a capture thread, a processing loop, a detection worker, published state.
 
 * The processing loop takes every camera frame (at most ``target_fps`` when set:
-  a faster camera's extra frames are left out and counted).
-* ``pipeline.detection = "async"`` (default): each frame is tracked at once - the
-  camera's rotation, the Kalman prediction, publication - and detection with
-  re-id runs on the detection worker, on the newest frame it can take. Its
-  result, for a frame a few frames back, is applied to the tracks as they were
-  at that frame and carried forward to the present (a delayed measurement).
-* ``"inline"``: the loop detects itself under a frame-time budget (1000 / fps
-  ms); when detection would overrun it, it detects only every k-th frame and
-  carries the tracks on their Kalman prediction in between; k follows the
-  measured cost. Frames not detected are counted, never silent.
+  a faster camera's extra frames are left out and counted, ``rates.RateCap``).
+* Each frame gets the camera's orientation from outside the images where there is
+  one (``orientation.ExternalOrientation``: the flight controller's, else a pushed
+  heading) and is tracked (``frame_tracking.FrameTracking``): with
+  ``pipeline.detection = "async"`` (default) detection with re-id runs on the
+  detection worker and its result is applied as a delayed measurement; with
+  ``"inline"`` the loop detects every k-th frame under a frame-time budget and
+  coasts in between. Frames not detected are counted, never silent.
 * Each processed frame is published: its JSON for GET /tracks, and the
   same with its track events (new, lost, crossed the seam, zones) to the outlets
   (``fanout.FanOut``: WebSocket listeners, MQTT, ROS 2, the history). The loop counts
-  and averages what it does (``stats.LoopFigures``); ``stats()`` is the typed
-  ``stats.ServiceStats`` that /stats, /metrics and MQTT read. The loop pings the
-  systemd watchdog and says READY after its first frame.
+  and averages what it does (``stats.LoopFigures``); ``stats()`` puts each room's own
+  figures together into the typed ``stats.ServiceStats`` that /stats, /metrics and MQTT
+  read, and ``health()`` is ``health.health_report``. The loop pings the systemd
+  watchdog and says READY after its first frame.
 
 ``Service.step(item, now)`` is one turn of the loop's logic, so the budget,
 coasting and events are tested without wall-clock sleeps.
@@ -26,11 +25,11 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypedDict
 
 import numpy as np
 from prometheus_client import ProcessCollector
@@ -38,19 +37,22 @@ from prometheus_client import ProcessCollector
 from ..camera.frames import Frame
 from ..camera.sources import SYNTHETIC, describe_source
 from ..config import ApplianceConfig
-from ..pipeline import DetectionResult, Pipeline, TrackedFrame
+from ..pipeline import Pipeline, TrackedFrame
 from ..pipeline.messages import FrameMessages
-from ..vision.coverage import CoverageDetector
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
 from .cpu import CpuAccount
 from .detection import DetectionWorker
 from .fanout import FanOut
+from .frame_tracking import FrameTracking
 from .heading import ExternalHeading
+from .health import health_report
 from .history import HistoryWriter
 from .mavlink import MavlinkListener
 from .metrics import ServiceMetrics
 from .mqtt import MqttPublisher
+from .orientation import ExternalOrientation
 from .priority import lower_thread_priority
+from .rates import RateCap
 from .sdnotify import Notifier
 from .seams import SeamKeeper
 from .stats import LoopFigures, ServiceStats, resident_memory_mb
@@ -70,6 +72,22 @@ class Published:
     captured_at: float
     tracks_json: bytes  # GET /tracks, serialised once per frame
     seq: int = 0  # the update's number: the WebSocket message of this frame carries the same
+
+
+class PublishedFields(TypedDict):
+    """The last published frame's fields of ``stats.ServiceStats`` (each a /stats key of the same name)."""
+
+    tracks: int
+    ego_source: str
+    camera_rotation_dps: float
+
+
+def published_fields(pub: Published | None, ego_enabled: bool) -> PublishedFields:
+    """The last published frame's tracks and camera motion; before the first, none, the estimate off or not yet known."""
+    if pub is None:
+        return PublishedFields(tracks=0, ego_source="none" if ego_enabled else "off", camera_rotation_dps=0.0)
+    ego = pub.result.ego
+    return PublishedFields(tracks=len(pub.result.tracks), ego_source=ego.source, camera_rotation_dps=ego.rate_dps)
 
 
 class Service:
@@ -108,20 +126,15 @@ class Service:
         self.outlets = FanOut(cfg, lambda: self.stats().as_dict(), self.heading, self.pipeline.fps)
         self.published: Published | None = None
         self.started_at = time.monotonic()
-        async_detection = cfg.pipeline.detection == "async"
-        self.worker = (
-            DetectionWorker(self.pipeline.run_detection, lambda: lower_thread_priority(cfg.pipeline.nice)) if async_detection else None
-        )
-        self.figures = LoopFigures(async_detection, cfg.pipeline.max_detect_interval)
+        self.figures = LoopFigures(cfg.pipeline.detection == "async", cfg.pipeline.max_detect_interval)
+        self.tracking = FrameTracking(cfg.pipeline, self.pipeline, self.figures)
+        self.rate_cap = RateCap(cfg.pipeline.target_fps)
         self.ready = False
         self.heartbeat = time.monotonic()  # the processing loop's last turn (the watchdog checks it)
         self.messages = FrameMessages(cfg)
-        self.mavlink = MavlinkListener(cfg.mavlink, self._stop) if cfg.mavlink.enabled else None
-        self.attitude_source: str | None = None  # where the last frame's external orientation came from
+        self.orientation = ExternalOrientation(cfg.mavlink, self.heading, self._stop)
         self.runs = 1  # the run of the last frame processed (Pipeline.new_run)
         self.new_run_reason = ""  # why the last run began (a loop, a long gap, a new frame size)
-        self._since_detect = math.inf
-        self._next_due = -math.inf
         if self.synthetic:
             log.warning("no camera and no footage: running on the EMBEDDED DEFAULT, a built-in synthetic 360-degree scene")
         if self.pipeline.detector.is_fallback:
@@ -134,6 +147,24 @@ class Service:
     @property
     def history(self) -> HistoryWriter | None:
         return self.outlets.history
+
+    @property
+    def worker(self) -> DetectionWorker | None:
+        """The detection worker (async detection); None: inline."""
+        return self.tracking.worker
+
+    @worker.setter
+    def worker(self, worker: DetectionWorker | None) -> None:
+        self.tracking.worker = worker
+
+    @property
+    def mavlink(self) -> MavlinkListener | None:
+        return self.orientation.mavlink
+
+    @property
+    def attitude_source(self) -> str | None:
+        """Where the last frame's external orientation came from: mavlink, pushed, None (the image's)."""
+        return self.orientation.source
 
     def add_listener(self, fn: Callable[[bytes], None], clients: Callable[[], int] | None = None) -> None:
         """``fn`` gets every update (``FanOut.add_listener``)."""
@@ -151,26 +182,22 @@ class Service:
 
     def start(self) -> None:
         self.started_at = time.monotonic()
-        if self.worker is not None:
-            self.worker.start()
+        self.tracking.start()
         self.capture.start()
         self._thread.start()
         self.seams.start()
         self.outlets.start()
-        if self.mavlink is not None:
-            self.mavlink.start()
+        self.orientation.start()
 
     def stop(self, timeout: float = 3.0) -> None:
         self.notifier.stopping()
         self._stop.set()
         self.slot.wake()
         self._thread.join(timeout)
-        if self.worker is not None:
-            self.worker.stop(timeout)
+        self.tracking.stop(timeout)
         self.capture.join(timeout)
         self.seams.join(timeout)
-        if self.mavlink is not None:
-            self.mavlink.join(timeout)
+        self.orientation.join(timeout)
         self.outlets.stop(timeout)
         self.pipeline.close()
         self.notifier.close()
@@ -210,7 +237,7 @@ class Service:
         rate) or failed.
         """
         frame, captured_at = item
-        if self._over_rate(now):
+        if self.rate_cap.over(now):
             self.figures.frames_over_rate += 1
             return None
         external = self.external_orientation(captured_at, time.time())
@@ -219,10 +246,7 @@ class Service:
             self.pipeline.set_position(position)
         t0 = self.timer()
         try:
-            if self.worker is not None:
-                result = self._track_async(frame, external)
-            else:
-                result = self._track_inline(frame, external)
+            result = self.tracking.track(frame, external)
         except Exception:  # one bad frame must not stop the service
             self.figures.frames_failed += 1
             log.exception("processing frame %d failed", frame.index)
@@ -241,67 +265,12 @@ class Service:
         return result
 
     def external_orientation(self, captured_at: float, wall: float) -> np.ndarray | None:
-        """The camera's orientation at the frame's capture time (wall clock) from outside the images: the flight
-        controller's attitude while its stream is fresh, else a pushed heading while fresh, else None (the estimate)."""
-        if self.mavlink is not None:
-            found = self.mavlink.orientation_at(captured_at, wall)
-            if found is not None:
-                self.attitude_source = "mavlink"
-                return found
-        found = self.heading.at(captured_at, wall)
-        self.attitude_source = None if found is None else "pushed"
-        return found
+        """The camera's orientation at the frame's capture time (wall clock) from outside the images (None: the estimate)."""
+        return self.orientation.at(captured_at, wall)
 
     def attitude_state(self, wall: float | None = None) -> str:
-        """/health's ``attitude``: ok (the MAVLink stream is fresh), stale (it is not: the image estimate serves), off."""
-        if self.mavlink is None:
-            return "off"
-        return self.mavlink.state(time.time() if wall is None else wall)
-
-    def _over_rate(self, now: float) -> bool:
-        """At most target_fps: a faster camera's extra frames are left out, so the CPU the loop does not need stays
-        free for the API. A frame is due once per period (a quarter period early is fine: camera jitter); after a
-        slow frame one is due at once. With target_fps 0 every frame is due."""
-        if not self.cfg.pipeline.target_fps:
-            return False
-        period = 1.0 / self.cfg.pipeline.target_fps
-        if now < self._next_due - 0.25 * period:
-            return True
-        self._next_due = max(self._next_due + period, now - period)
-        return False
-
-    def _track_inline(self, frame: Frame, external: np.ndarray | None) -> TrackedFrame:
-        detect = self._since_detect + 1 >= self.figures.detect_interval
-        result = self.pipeline.process(frame.image, frame.index, frame.timestamp, detect=detect, external=external)
-        self._since_detect = 0 if detect else self._since_detect + 1
-        return result
-
-    def _track_async(self, frame: Frame, external: np.ndarray | None) -> TrackedFrame:
-        """Apply a finished detection (for an earlier frame), track this frame, hand it to the worker if idle."""
-        assert self.worker is not None
-        done = self.worker.take()
-        applied: DetectionResult | None = None
-        if done is not None:
-            if frame.index - done.index <= self.cfg.pipeline.max_detection_lag:
-                lag = self.pipeline.apply_detection(done)
-            else:
-                lag = None
-                self.pipeline.detection_unused(done)  # too late to apply; what it cost still sets the tiles per call
-            if lag is None:
-                self.figures.detections_late += 1
-            else:
-                applied = done
-                self.figures.detection_applied(done.index, lag, time.monotonic())
-        result, job = self.pipeline.track(frame.image, frame.index, frame.timestamp, external, start_detection=self.worker.idle)
-        if job is not None:
-            self.worker.submit(job)
-        if applied is not None:
-            result.detected = True
-            result.detections = applied.detections
-            times = applied.times
-            result.times.detect_ms, result.times.reid_ms, result.times.crops = times.detect_ms, times.reid_ms, times.crops
-            result.times.track_ms += times.track_ms
-        return result
+        """/health's ``attitude``: ok, stale or off (``ExternalOrientation.state``)."""
+        return self.orientation.state(time.time() if wall is None else wall)
 
     def _publish(self, result: TrackedFrame, image: np.ndarray, captured_at: float, now: float) -> None:
         tracker = self.pipeline.tracker
@@ -317,74 +286,25 @@ class Service:
 
     # -- what the API reports ------------------------------------------------------------------------
     def stats(self) -> ServiceStats:
-        f = self.figures
-        tiles = self.pipeline.detector.tiles_per_frame
-        scheduler = self.pipeline.scheduler
-        coverage = self.pipeline.detector if isinstance(self.pipeline.detector, CoverageDetector) else None
-        p50, p95 = f.latency_percentiles()
-        pub = self.published
+        """/stats: each room's own figures, and the frames the loop left out (busy or over the rate)."""
+        wall = time.time()
+        capture, loop = self.capture.stats_fields(), self.figures.stats_fields(time.monotonic())
         return ServiceStats(
+            **capture,
+            **loop,
+            **self.tracking.stats_fields(),
+            **published_fields(self.published, self.cfg.ego.enabled),
+            **self.heading.stats_fields(wall),
+            **self.cpu.stats_fields(),
+            **self.outlets.stats_fields(),
+            **self.orientation.stats_fields(wall),
             uptime_s=time.monotonic() - self.started_at,
-            camera_fps=self.capture.meter.rate(),
-            source_nominal_fps=self.capture.source_fps,
-            processed_fps=f.processed.rate(),
-            published_fps=f.published.rate(),
-            frames_captured=self.capture.frames,
-            frames_processed=f.frames_processed,
-            frames_skipped=self.slot.overwritten + f.frames_over_rate,
-            frames_skipped_busy=self.slot.overwritten,
-            frames_skipped_over_rate=f.frames_over_rate,
-            frames_corrupt=self.capture.corrupt,
-            frames_failed=f.frames_failed,
-            frames_detected=f.frames_detected,
-            frames_not_detected=f.frames_coasted,
-            detect_interval=f.detect_interval,
-            detection=self.cfg.pipeline.detection,
-            detection_lag_frames=f.lag_ema if self.worker is not None else 0.0,
-            detection_age_s=None if f.last_detection_at is None else time.monotonic() - f.last_detection_at,
-            detections_late=f.detections_late,
-            detections_failed=self.worker.failed if self.worker is not None else 0,
-            tiles_per_frame=tiles,
-            tiles_skipped=f.frames_coasted * tiles,
-            tiles_per_call=None if scheduler is None else scheduler.tiles_now(),
-            tile_budget_ms=_ms(None if scheduler is None else scheduler.budget_s),
-            tile_cost_ms=_ms(None if scheduler is None else scheduler.tile_cost_s()),
-            tile_age_s=[] if scheduler is None else [None if a is None else round(a, 3) for a in self.pipeline.tile_ages()],
-            tile_detections=[] if scheduler is None else list(scheduler.counts),
+            frames_skipped=capture["frames_skipped_busy"] + loop["frames_skipped_over_rate"],
             budget_ms=self.budget_ms,
-            frame_ms=f.frame_ms,
-            detect_ms=f.detect_ms,
-            reid_ms=f.reid_ms,
-            tracking_ms=f.track_ms,
-            latency_ms_p50=p50,
-            latency_ms_p95=p95,
-            updates_published=f.updates_published,
-            tracks=len(pub.result.tracks) if pub else 0,
-            reconnects=self.capture.reconnects,
             runs=self.runs,
             new_run_reason=self.new_run_reason or None,
-            ws_clients=self.outlets.listener_count,
             rss_mb=resident_memory_mb(self._process),
-            cpu_ms_per_frame=self.cpu.per_frame_ms(),
-            cpu_cores=self.cpu.cores(),
-            ego_source=pub.result.ego.source if pub else ("off" if not self.cfg.ego.enabled else "none"),
-            camera_rotation_dps=pub.result.ego.rate_dps if pub else 0.0,
-            ego_estimate_ms=f.ego_ms,
-            frames_ego_unreliable=f.frames_ego_unreliable,
-            external_heading_age_s=self.heading.age(time.time()),
-            external_headings=self.heading.pushed,
-            external_heading_jumps_refused=self.heading.refused_jumps,
-            attitude_source=self.attitude_source,
-            view_boxes_dropped=dict(coverage.rejected) if coverage is not None else {},
-            zoomed_views=coverage.zoomed if coverage is not None else 0,
-            detections_above=self.pipeline.detections_above,
             seams=self.seams.stats(),
-            mqtt=self.mqtt.stats() if self.mqtt is not None else None,
-            history=self.history.stats() if self.history is not None else None,
-            mavlink=self.mavlink.stats(time.time()) if self.mavlink is not None else None,
-            ros2=self.outlets.ros2.stats() if self.outlets.ros2 is not None else None,
-            foxglove=self.outlets.foxglove.stats() if self.outlets.foxglove is not None else None,
-            record=self.outlets.recorder.stats() if self.outlets.recorder is not None else None,
         )
 
     def cpu_totals(self) -> dict[str, float]:
@@ -393,49 +313,4 @@ class Service:
         return self.cpu.totals()
 
     def health(self) -> dict:
-        now = time.monotonic()
-        age = None if self.capture.last_frame_at is None else now - self.capture.last_frame_at
-        stalled = age is None or age > self.cfg.pipeline.stall_s
-        det = self.pipeline.detector
-        status = "ok"
-        seams_off = self.seams.misaligned()
-        attitude = self.attitude_state()
-        if (
-            not self.capture.connected
-            or stalled
-            or det.is_fallback
-            or self.synthetic
-            or not self.running
-            or seams_off
-            or attitude == "stale"
-        ):
-            status = "degraded"
-        embedder = self.pipeline.embedder
-        return {
-            "status": status,
-            "serving": True,
-            "processing": self.running,
-            "ready": self.ready,
-            "camera_connected": self.capture.connected and not stalled,
-            "source": self.source_name,
-            "embedded_default_source": self.synthetic,
-            "last_frame_age_s": age,
-            "source_error": self.capture.last_error or None,
-            "detector": det.description,
-            "detector_loaded": not det.is_fallback,
-            "reid_loaded": embedder is not None,
-            "reid_provider": None if embedder is None else embedder.provider,
-            "seams": None if seams_off is None else (self._misaligned_note() if seams_off else "ok"),
-            "attitude": attitude,
-        }
-
-    def _misaligned_note(self) -> str:
-        if not self.cfg.stitch.recalibrate:
-            return "misaligned: recalibrate"
-        err = self.seams.recalibration_error
-        return "misaligned: recalibrating" if err is None else f"misaligned: {err}"
-
-
-def _ms(seconds: float | None) -> float | None:
-    """Seconds as /stats's milliseconds; None for none or an unbounded time (JSON has no infinity)."""
-    return None if seconds is None or not math.isfinite(seconds) else round(seconds * 1e3, 3)
+        return health_report(self, time.monotonic())

@@ -16,7 +16,8 @@ Topics, under ``<prefix>/<device>/``:
   and as the last will, which the broker sends when the daemon dies.
 
 The loop calls ``offer`` (a lock and a deque append); a worker thread hands messages to
-paho, whose own network thread does the I/O and reconnects with backoff. At most
+paho (its client set up by ``paho_client``), whose own network thread does the I/O and
+reconnects with backoff. At most
 ``INFLIGHT`` events are handed over unacknowledged: the rest stay in the bounded deque,
 so the bound and the drop count are ours, not a hidden queue's.
 """
@@ -104,6 +105,31 @@ def discovery_messages(cfg: MqttConfig, device: str, base: str, zones: Sequence[
     ]
 
 
+def paho_client(cfg: MqttConfig, device: str, base: str, password: str, factory: Callable[..., paho.Client]) -> paho.Client:
+    """A paho client for the broker, not yet connected: the protocol, the credentials and TLS, the last will on
+    ``<base>/available``, the reconnect backoff, and an in-flight window of ``INFLIGHT`` events with room for the
+    other topics' messages beside them."""
+    v5 = cfg.protocol == "5"
+    client = factory(
+        callback_api_version=CallbackAPIVersion.VERSION2,
+        client_id=cfg.client_id or f"appliance-{device}",
+        protocol=MQTTProtocolVersion.MQTTv5 if v5 else MQTTProtocolVersion.MQTTv311,
+        # MQTT 3.1.1: keep the session so the broker holds QoS 1 state across a reconnect
+        **({} if v5 else {"clean_session": False}),
+    )
+    if cfg.username:
+        client.username_pw_set(cfg.username, password or None)
+    if cfg.tls:
+        try:
+            client.tls_set(ca_certs=cfg.ca_file or None, certfile=cfg.cert_file or None, keyfile=cfg.key_file or None)
+        except (OSError, ValueError, ssl.SSLError) as exc:  # a missing or unreadable CA, certificate or key
+            raise ConfigError(f"mqtt: cannot set up TLS with ca_file / cert_file / key_file: {exc}") from None
+    client.will_set(f"{base}/available", "offline", qos=1, retain=True)
+    client.reconnect_delay_set(max(1, round(cfg.reconnect_min_s)), max(1, round(cfg.reconnect_max_s)))
+    client.max_inflight_messages_set(INFLIGHT + 16)
+    return client
+
+
 class MqttPublisher:
     """Tracks, events, stats and availability to one broker; ``offer`` never blocks.
 
@@ -148,36 +174,14 @@ class MqttPublisher:
         self._logged_error: str | None = None
         self._paho_errors: set[str] = set()
         self._thread = threading.Thread(target=self._run, name="mqtt", daemon=True)
-        self.client = self._build_client(client_factory, password)
-
-    # -- set-up ---------------------------------------------------------------------------------
-    def _build_client(self, factory: Callable[..., paho.Client], password: str) -> paho.Client:
-        cfg = self.cfg
-        v5 = cfg.protocol == "5"
-        client = factory(
-            callback_api_version=CallbackAPIVersion.VERSION2,
-            client_id=cfg.client_id or f"appliance-{self.device}",
-            protocol=MQTTProtocolVersion.MQTTv5 if v5 else MQTTProtocolVersion.MQTTv311,
-            # MQTT 3.1.1: keep the session so the broker holds QoS 1 state across a reconnect
-            **({} if v5 else {"clean_session": False}),
-        )
-        if cfg.username:
-            client.username_pw_set(cfg.username, password or None)
-        if cfg.tls:
-            try:
-                client.tls_set(ca_certs=cfg.ca_file or None, certfile=cfg.cert_file or None, keyfile=cfg.key_file or None)
-            except (OSError, ValueError, ssl.SSLError) as exc:  # a missing or unreadable CA, certificate or key
-                raise ConfigError(f"mqtt: cannot set up TLS with ca_file / cert_file / key_file: {exc}") from None
-        client.will_set(f"{self.base}/available", "offline", qos=1, retain=True)
-        client.reconnect_delay_set(max(1, round(cfg.reconnect_min_s)), max(1, round(cfg.reconnect_max_s)))
-        client.max_inflight_messages_set(INFLIGHT + 16)
+        self.client = client = paho_client(cfg, self.device, self.base, password, client_factory)
         client.on_connect = self._on_connect
         client.on_disconnect = self._on_disconnect
         client.on_publish = self._on_publish
         client.on_log = self._on_log
         client.suppress_exceptions = True  # a bug in a callback is logged, and paho's network thread goes on
-        return client
 
+    # -- lifecycle ------------------------------------------------------------------------------
     def start(self) -> None:
         cfg = self.cfg
         log.info("mqtt: publishing to %s:%d under %s/", cfg.host, cfg.port, self.base)

@@ -90,6 +90,18 @@ class SeamKeeper:
             return None
         return min(a) > self.cfg.seam_alarm_deg
 
+    def health_note(self) -> str | None:
+        """/health's ``seams``: ok, misaligned and what is done about it, or None before any measurement."""
+        off = self.misaligned()
+        if off is None:
+            return None
+        if not off:
+            return "ok"
+        if not self.cfg.recalibrate:
+            return "misaligned: recalibrate"
+        err = self.recalibration_error
+        return "misaligned: recalibrating" if err is None else f"misaligned: {err}"
+
     def _watch(self) -> None:
         while not self.stop_event.wait(self.cfg.seam_check_s):
             src = self._source()

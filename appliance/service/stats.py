@@ -1,12 +1,13 @@
 """The service's figures: the loop's counters and running averages, and one typed result that /stats, /metrics and MQTT read.
 
-``LoopFigures`` is updated once per processed frame by the loop (``account``) and
-read by ``Service.stats``, which adds what the capture thread, the pipeline, the
-seams and the outlets know and returns a ``ServiceStats``. Its fields are the
+``LoopFigures`` is updated once per processed frame by the loop (``account``). Its
+``stats_fields``, like each other room's (the capture thread's, the detection's, the
+pushed heading's, the CPU account's, the outlets'), is a typed dict of that room's
+fields of ``ServiceStats``; ``Service.stats`` puts them together. The fields are the
 /stats keys; ``as_dict`` flattens the outlets' own figures (``MqttStats``,
 ``HistoryStats``, ``SeamStats``, ``Ros2Stats``) into the same flat object clients have always
-read. A misspelt figure is then an attribute error in a test, not a KeyError
-when Prometheus first scrapes.
+read. A misspelt figure is then a type error or an attribute error in a test, not a
+KeyError when Prometheus first scrapes.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import collections
 import math
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from prometheus_client import ProcessCollector
@@ -31,6 +32,31 @@ from .seams import SeamStats
 
 #: the weight of the newest frame in the running averages
 EMA_WEIGHT = 0.2
+
+
+class LoopFields(TypedDict):
+    """The loop's fields of ``ServiceStats`` (each a /stats key of the same name)."""
+
+    processed_fps: float
+    published_fps: float
+    frames_processed: int
+    frames_skipped_over_rate: int
+    frames_failed: int
+    frames_detected: int
+    frames_not_detected: int
+    detect_interval: int
+    detection_lag_frames: float
+    detection_age_s: float | None
+    detections_late: int
+    frame_ms: float
+    detect_ms: float
+    reid_ms: float
+    tracking_ms: float
+    latency_ms_p50: float | None
+    latency_ms_p95: float | None
+    updates_published: int
+    ego_estimate_ms: float
+    frames_ego_unreliable: int
 
 
 class LoopFigures:
@@ -107,6 +133,32 @@ class LoopFigures:
             return None, None
         lat = np.array(self.latencies_ms)
         return float(np.percentile(lat, 50)), float(np.percentile(lat, 95))
+
+    def stats_fields(self, now: float) -> LoopFields:
+        """The counts, rates and running averages so far; ``now``: monotonic, for the latest detection's age."""
+        p50, p95 = self.latency_percentiles()
+        return LoopFields(
+            processed_fps=self.processed.rate(),
+            published_fps=self.published.rate(),
+            frames_processed=self.frames_processed,
+            frames_skipped_over_rate=self.frames_over_rate,
+            frames_failed=self.frames_failed,
+            frames_detected=self.frames_detected,
+            frames_not_detected=self.frames_coasted,
+            detect_interval=self.detect_interval,
+            detection_lag_frames=self.lag_ema if self.asynchronous else 0.0,
+            detection_age_s=None if self.last_detection_at is None else now - self.last_detection_at,
+            detections_late=self.detections_late,
+            frame_ms=self.frame_ms,
+            detect_ms=self.detect_ms,
+            reid_ms=self.reid_ms,
+            tracking_ms=self.track_ms,
+            latency_ms_p50=p50,
+            latency_ms_p95=p95,
+            updates_published=self.updates_published,
+            ego_estimate_ms=self.ego_ms,
+            frames_ego_unreliable=self.frames_ego_unreliable,
+        )
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,11 @@
 
 One concept per module: ``kalman`` (the motion model), ``distances`` (association
 costs), ``matching`` (Hungarian matching and the cascade), ``track`` (one
-person's state), ``tracker`` (the frame-by-frame DeepSORT loop).
+person's state), ``detections`` (a frame's detections as the tracker reads them),
+``association`` (the gates, the cost matrices and the cascade of one frame),
+``births`` (new tracks and their ids), ``pole_charts`` (tracks near the poles in
+charts of their own), ``reach`` (how far a track's person can have moved since it
+was last hit), ``tracker`` (the frame-by-frame DeepSORT loop).
 """
 
 from .kalman import KalmanFilter

@@ -6,6 +6,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from .. import geometry
+
 
 class TrackState(IntEnum):
     TENTATIVE = 1
@@ -91,6 +93,40 @@ class Track:
         self.hit_direction = np.asarray(direction, dtype=np.float64).reshape(3).copy()
         self.hit_width_deg = float(width_deg)
         self.hit_time_s = float(time_s)
+
+    def advance(self, mean: np.ndarray, cov: np.ndarray, missed: int) -> None:
+        """One frame on: the predicted state ``mean`` (8,), ``cov`` (8, 8); ``missed`` (0 or 1) added to its miss count."""
+        self.mean, self.cov = mean, cov
+        self.age += 1
+        self.time_since_update += missed
+
+    def mark_hit(
+        self, mean: np.ndarray, cov: np.ndarray, score: float, feature: np.ndarray | None, seen: int, frame: int, width: float | None
+    ) -> None:
+        """Corrected by a detection: the new state ``mean`` (8,), ``cov`` (8, 8), the detection's score and unit
+        feature (D,) (None: not embedded), the caller's frame index ``seen`` and the tracker's ``frame``; confirmed
+        at ``n_init`` hits. On a cylinder of circumference ``width`` it counts its crossings of the seam."""
+        if width and self.chart is None:
+            # the short way from the last corrected center to this one leaves [0, W): it crossed the seam
+            moved = self.last_cx + geometry.circular_dx(mean[0], self.last_cx, width)
+            if moved < 0 or moved >= width:
+                self.seam_crossings += 1
+        self.mean, self.cov = mean, cov
+        self.last_cx = float(mean[0])
+        self.score = float(score)
+        self.hits += 1
+        self.time_since_update = 0
+        self.last_seen = seen
+        if feature is not None:
+            self.add_feature(feature, frame)
+        if self.state == TrackState.TENTATIVE and self.hits >= self.n_init:
+            self.state = TrackState.CONFIRMED
+
+    def mark_missed(self, max_age: int) -> None:
+        """Not found where it was looked for: a tentative track dies at once, a confirmed one once unseen more than
+        ``max_age`` frames."""
+        if self.state == TrackState.TENTATIVE or self.time_since_update > max_age:
+            self.state = TrackState.DELETED
 
     def is_confirmed(self) -> bool:
         return self.state == TrackState.CONFIRMED
