@@ -211,7 +211,11 @@ RETIRED_WORDS = [
     ("docs/*.md", re.compile(r"(?<!\w)TrackSnapshot(?!\w)")),
     ("appliance/**/*.py", re.compile(r"(?<!\w)_Section(?!\w)")),
     ("docs/*.md", re.compile(r"(?<!\w)_Section(?!\w)")),
-    ("appliance/vision/egomotion.py", re.compile(r"(?<![A-Za-z0-9])tiles?(?![A-Za-z0-9])", re.IGNORECASE)),
+    ("appliance/vision/egomotion*.py", re.compile(r"(?<![A-Za-z0-9])tiles?(?![A-Za-z0-9])", re.IGNORECASE)),
+    # the history's daemon start is an invocation; only history.py names the old table and column, to rename them
+    ("appliance/service/history_table.py", re.compile(r"(?<!\w)run(_id)?(?!\w)")),
+    ("appliance/service/api/history.py", re.compile(r"(?<!\w)run(_id)?(?!\w)")),
+    ("appliance/devkit/history.py", re.compile(r"(?<!\w)run(_id)?(?!\w)")),
 ]
 #: the Words table's own lines that name a retired word, to say what replaced it
 RETIRED_ROW = "| retired:"

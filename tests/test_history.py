@@ -1,4 +1,4 @@
-"""The track history: the SQLite store (paging, runs, pruning, read-only), the batching writer, and a SIGKILL mid-write."""
+"""The track history: the SQLite store (paging, invocations, pruning, read-only), the batching writer, and a SIGKILL mid-write."""
 
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ def wait_for(condition: Callable[[], bool], timeout: float = 5.0) -> None:
 
 def test_round_trip_pages_cursors_and_filters(tmp_path):
     with HistoryStore(tmp_path / "h.db") as store:
-        assert store.run_id == 1
+        assert store.invocation_id == 1
         types = ["new", "crossed_seam", "lost"]
         events = [EventRow(1000.0 + i, types[i % 3], i, 5.0 * i if i % 3 == 1 else None) for i in range(10)]
         store.write_batch([TrackRow(7, 1000.0, 1004.5, 2, (35, 0, 1))], events[:6])
@@ -61,7 +61,7 @@ def test_round_trip_pages_cursors_and_filters(tmp_path):
         assert [e["id"] for e in seen] == list(range(10))
         assert seen[1] == {
             "seq": 2,
-            "run": 1,
+            "invocation": 1,
             "time": 1001.0,
             "type": "crossed_seam",
             "id": 1,
@@ -84,7 +84,7 @@ def test_round_trip_pages_cursors_and_filters(tmp_path):
         assert tracks == [
             {
                 "seq": 1,
-                "run": 1,
+                "invocation": 1,
                 "id": 7,
                 "first_seen": 1000.0,
                 "last_seen": 1004.5,
@@ -94,7 +94,7 @@ def test_round_trip_pages_cursors_and_filters(tmp_path):
             },
             {
                 "seq": 2,
-                "run": 1,
+                "invocation": 1,
                 "id": 8,
                 "first_seen": 1005.0,
                 "last_seen": 1009.0,
@@ -109,7 +109,7 @@ def test_round_trip_pages_cursors_and_filters(tmp_path):
         assert [t["id"] for t in store.tracks(until=1004.9).items] == [7]
         page = store.tracks(limit=1)
         assert page.next == 1 and [t["id"] for t in store.tracks(limit=1, after=page.next).items] == [8]
-        assert store.counts() == {"tracks": 2, "events": 10, "runs": 1}
+        assert store.counts() == {"tracks": 2, "events": 10, "invocations": 1}
 
 
 def test_unknown_event_type_is_refused(tmp_path):
@@ -117,7 +117,7 @@ def test_unknown_event_type_is_refused(tmp_path):
         store.events(type="appeared")
 
 
-def test_a_track_written_again_in_the_same_run_is_widened(tmp_path):
+def test_a_track_written_again_in_the_same_invocation_is_widened(tmp_path):
     with HistoryStore(tmp_path / "h.db") as store:
         store.write_batch([TrackRow(1, 10.0, 11.0, 1, (3,))], [])
         store.write_batch([TrackRow(1, 10.5, 12.0, 0, (4,))], [])
@@ -125,18 +125,19 @@ def test_a_track_written_again_in_the_same_run_is_widened(tmp_path):
         assert (row["first_seen"], row["last_seen"], row["seam_crossings"], row["bearings"]) == (10.0, 12.0, 1, [30, 40])
 
 
-def test_a_restart_is_a_new_run_and_track_ids_do_not_clash(tmp_path):
+def test_a_restart_is_a_new_invocation_and_track_ids_do_not_clash(tmp_path):
     path = tmp_path / "h.db"
     with HistoryStore(path) as first:
         first.write_batch([TrackRow(1, 10.0, 20.0, 0, (0,))], [EventRow(10.0, "new", 1)])
-        first_run = first.run_id
+        earlier = first.invocation_id
     with HistoryStore(path) as second:
-        assert second.run_id is not None and first_run is not None and second.run_id > first_run
+        now = second.invocation_id
+        assert now is not None and earlier is not None and now > earlier
         second.write_batch([TrackRow(1, 30.0, 40.0, 1, (9,))], [EventRow(30.0, "new", 1)])
         tracks = second.tracks().items
-        assert [(t["run"], t["id"], t["first_seen"]) for t in tracks] == [(first_run, 1, 10.0), (second.run_id, 1, 30.0)]
-        assert [(e["run"], e["id"]) for e in second.events().items] == [(first_run, 1), (second.run_id, 1)]
-        assert second.counts() == {"tracks": 2, "events": 2, "runs": 2}
+        assert [(t["invocation"], t["id"], t["first_seen"]) for t in tracks] == [(earlier, 1, 10.0), (now, 1, 30.0)]
+        assert [(e["invocation"], e["id"]) for e in second.events().items] == [(earlier, 1), (now, 1)]
+        assert second.counts() == {"tracks": 2, "events": 2, "invocations": 2}
 
 
 def test_the_schema_is_wal_with_incremental_vacuum(tmp_path):
@@ -277,10 +278,10 @@ def test_a_sigkill_mid_write_loses_no_committed_batch(tmp_path):
     # a batch is all or nothing: each frame's track row and both its events, never a part
     assert events == 2 * tracks
     with HistoryStore(path) as store:
-        assert store.run_id == 2
+        assert store.invocation_id == 2
 
 
-def test_retention_prunes_old_rows_and_empty_old_runs(tmp_path):
+def test_retention_prunes_old_rows_and_empty_old_invocations(tmp_path):
     path = tmp_path / "h.db"
     now = time.time()
     with HistoryStore(path, retention_days=30.0) as store:
@@ -292,9 +293,9 @@ def test_retention_prunes_old_rows_and_empty_old_runs(tmp_path):
         assert [t["id"] for t in store.tracks().items] == [2]
         assert [e["time"] for e in store.events().items] == [now - DAY]
     with HistoryStore(path, retention_days=30.0) as store:
-        # a month on, nothing is left but the run writing now
-        assert store.prune(now + 31 * DAY) == 3  # a track, an event, and run 1
-        assert store.counts() == {"tracks": 0, "events": 0, "runs": 1}
+        # a month on, nothing is left but the invocation writing now
+        assert store.prune(now + 31 * DAY) == 3  # a track, an event, and invocation 1
+        assert store.counts() == {"tracks": 0, "events": 0, "invocations": 1}
 
 
 def test_max_mb_prunes_the_oldest_rows_until_the_file_fits(tmp_path):
@@ -398,14 +399,14 @@ def test_readonly_reads_a_file_another_connection_is_writing(tmp_path):
     with HistoryStore(path) as live:
         live.write_batch([], [EventRow(1.0, "new", 1)])
         with HistoryStore(path, readonly=True) as reader:
-            assert reader.run_id is None
-            assert reader.counts() == {"tracks": 0, "events": 1, "runs": 1}
+            assert reader.invocation_id is None
+            assert reader.counts() == {"tracks": 0, "events": 1, "invocations": 1}
             live.write_batch([TrackRow(1, 1.0, 2.0, 0, (0,))], [EventRow(2.0, "lost", 1)])
             assert [e["type"] for e in reader.events().items] == ["new", "lost"]
             # WAL: a writer holding its lock mid-transaction does not make the reader wait
             other = sqlite3.connect(path, isolation_level=None)
             other.execute("BEGIN IMMEDIATE")
-            other.execute("INSERT INTO events (run_id, time, type, track_id) VALUES (1, 3.0, 'new', 2)")
+            other.execute("INSERT INTO events (invocation_id, time, type, track_id) VALUES (1, 3.0, 'new', 2)")
             start = time.perf_counter()
             assert reader.counts()["events"] == 2
             assert time.perf_counter() - start < 0.5

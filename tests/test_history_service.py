@@ -30,7 +30,7 @@ def test_the_service_writes_what_it_tracks_and_the_api_pages_through_it(tmp_path
         rest = c.get("/events", params={"after": body["next"], "limit": 1000}).json()
         assert all(e["seq"] > body["events"][0]["seq"] for e in rest["events"]) and rest["next"] is None
         tracks = c.get("/history/tracks", params={"since": "1h"}).json()["tracks"]
-        assert tracks and all(t["run"] == tracks[0]["run"] and t["last_seen"] >= t["first_seen"] for t in tracks)
+        assert tracks and all(t["invocation"] == tracks[0]["invocation"] and t["last_seen"] >= t["first_seen"] for t in tracks)
         assert all(t["bearings"] and all(b % 10 == 0 and 0 <= b < 360 for b in t["bearings"]) for t in tracks)
         # the walkers of the synthetic scene: the ids the service published are in the history
         assert new_ids <= {t["id"] for t in tracks} | {e["id"] for e in rest["events"]}
@@ -55,7 +55,6 @@ def test_history_off_is_404_and_unwritten_is_503(tmp_path):
 def test_a_restart_continues_the_history_without_clashes(tmp_path):
     db = tmp_path / "history.db"
     cfg = fast_config(history={"path": str(db), "batch_s": 0.1})
-    runs = []
     for _ in range(2):
         svc = fast_service(cfg, factory=synthetic_factory(fps=30.0))
         svc.start()
@@ -65,11 +64,11 @@ def test_a_restart_continues_the_history_without_clashes(tmp_path):
             svc.stop()
     with HistoryStore(db, readonly=True) as store:
         tracks = store.tracks(limit=1000).items
-    runs = sorted({t["run"] for t in tracks})
-    assert len(runs) == 2
-    # the second run's ids start again from the bottom: ids of the first run come again, told apart by the run
-    first, second = ({t["id"] for t in tracks if t["run"] == r} for r in runs)
-    assert min(second) <= max(first) and len({(t["run"], t["id"]) for t in tracks}) == len(tracks)
+    invocations = sorted({t["invocation"] for t in tracks})
+    assert len(invocations) == 2
+    # the second invocation's ids start again from the bottom: ids of the first come again, told apart by the invocation
+    first, second = ({t["id"] for t in tracks if t["invocation"] == i} for i in invocations)
+    assert min(second) <= max(first) and len({(t["invocation"], t["id"]) for t in tracks}) == len(tracks)
 
 
 def _cli(*args):
@@ -86,7 +85,7 @@ def test_the_command_line_prints_a_table_and_json(tmp_path):
     table = _cli("--db", str(db))
     assert table.returncode == 0, table.stderr
     lines = table.stdout.splitlines()
-    assert lines[0].split() == ["seq", "run", "time", "(UTC)", "type", "id", "yaw"]
+    assert lines[0].split() == ["seq", "invocation", "time", "(UTC)", "type", "id", "yaw"]
     assert "crossed_seam" in lines[2] and "179.5" in lines[2] and lines[-1] == "(2 events)"
     js = _cli("tracks", "--db", str(db), "--json", "--since", "1m")
     rows = json.loads(js.stdout)["tracks"]

@@ -18,11 +18,11 @@ def test_utc_time_and_bearing_span():
 
 def test_events_are_laid_out_in_aligned_columns_with_a_count():
     rows = [
-        {"seq": 1, "run": 1, "time": T0, "type": "new", "id": 7, "yaw": None},
-        {"seq": 12, "run": 2, "time": T0 + 61.0, "type": "crossed_seam", "id": 123, "yaw": 179.54},
+        {"seq": 1, "invocation": 1, "time": T0, "type": "new", "id": 7, "yaw": None},
+        {"seq": 12, "invocation": 2, "time": T0 + 61.0, "type": "crossed_seam", "id": 123, "yaw": 179.54},
     ]
     lines = format_history("events", rows).splitlines()
-    assert lines[0].split() == ["seq", "run", "time", "(UTC)", "type", "id", "yaw"]
+    assert lines[0].split() == ["seq", "invocation", "time", "(UTC)", "type", "id", "yaw"]
     assert lines[1].split() == ["1", "1", "2025-12-13", "18:20:00", "new", "7"]  # no yaw: an empty cell, no trailing space
     assert lines[2].split() == ["12", "2", "2025-12-13", "18:21:01", "crossed_seam", "123", "179.5"]
     assert lines[1].index("new") == lines[2].index("crossed_seam") == lines[0].index("type")  # aligned
@@ -33,7 +33,7 @@ def test_tracks_show_their_span_of_bearings():
     rows = [
         {
             "seq": 3,
-            "run": 1,
+            "invocation": 1,
             "id": 7,
             "first_seen": T0,
             "last_seen": T0 + 25.04,
@@ -43,7 +43,7 @@ def test_tracks_show_their_span_of_bearings():
         }
     ]
     lines = format_history("tracks", rows).splitlines()
-    assert lines[0].split()[:3] == ["seq", "run", "id"] and lines[0].endswith("bearings")
+    assert lines[0].split()[:3] == ["seq", "invocation", "id"] and lines[0].endswith("bearings")
     assert lines[1].split() == ["3", "1", "7", "2025-12-13", "18:20:00", "2025-12-13", "18:20:25", "25.0", "1", "30", "deg"]
     assert lines[-1] == "(1 tracks)"
     assert format_history("tracks", []).splitlines()[-1] == "(0 tracks)"

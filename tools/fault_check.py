@@ -182,7 +182,7 @@ def broker(args, checks: Checks) -> None:
         a, b = poll.stats_at(t_down + 1.0), poll.stats_at(t_up)
         fps, frac = share(a, b)
         print(
-            f"history: {len(hist)} events in this run; subscriber: {cmp['received']} received, {cmp['distinct']} distinct event_ids; "
+            f"history: {len(hist)} events of this invocation; subscriber: {cmp['received']} received, {cmp['distinct']} distinct event_ids; "
             f"published while disconnected (by the history's times, from the stop to {t_on - t_down:.1f} s after it): {len(during)}; "
             f"mqtt_events_sent {final.get('mqtt_events_sent')}, mqtt_events_dropped {final.get('mqtt_events_dropped')}, "
             f"mqtt_connects {final.get('mqtt_connects')}, subscriber connects {sub.connects}"
@@ -209,7 +209,7 @@ def broker(args, checks: Checks) -> None:
         )
         checks.check(
             mode,
-            "every event of the run (per the history) reached the subscriber",
+            "every event of the invocation (per the history) reached the subscriber",
             cmp["missing"] == 0 and cmp["history"] > 0,
             f"{cmp['history']} in the history, {cmp['missing']} missing {cmp['missing_first']}",
         )
@@ -663,26 +663,27 @@ def copy_db(db: Path, dest: Path) -> Path:
     return dest / db.name
 
 
-def last_run(db: Path) -> int | None:
+def last_invocation(db: Path) -> int | None:
+    """The history's newest invocation (one start of the daemon); None while the file cannot be read."""
     import sqlite3
 
     try:
         con = sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro", uri=True, timeout=2)
         try:
-            return con.execute("SELECT max(id) FROM runs").fetchone()[0]
+            return con.execute("SELECT max(id) FROM invocations").fetchone()[0]
         finally:
             con.close()
     except sqlite3.Error:
         return None
 
 
-def newest_row(db: Path, run: int) -> float | None:
-    """The latest last_seen of the run's track rows: how far the file at death reaches."""
+def newest_row(db: Path, invocation: int) -> float | None:
+    """The latest last_seen of the invocation's track rows: how far the file at death reaches."""
     import sqlite3
 
     con = sqlite3.connect(db)
     try:
-        return con.execute("SELECT max(last_seen) FROM tracks WHERE run_id = ?", (run,)).fetchone()[0]
+        return con.execute("SELECT max(last_seen) FROM tracks WHERE invocation_id = ?", (invocation,)).fetchone()[0]
     finally:
         con.close()
 
@@ -710,7 +711,7 @@ def kill(args, checks: Checks) -> None:
                 ws = WsClients(port, 1)
                 ws.start()
                 time.sleep(args.run)
-                run_before = last_run(db)  # this process's run (its first batch opened the file)
+                invocation_before = last_invocation(db)  # this process's (its first batch opened the file)
                 st = http_get_json(port, "/stats")
                 pid = sup.proc.pid
                 t_kill = time.time()
@@ -729,20 +730,20 @@ def kill(args, checks: Checks) -> None:
                             healthy = now
                     time.sleep(0.05)
                 time.sleep(2.0)  # the new process's first batches
-                run_after = last_run(db)
+                invocation_after = last_invocation(db)
                 copy = copies[-1] if len(copies) > cycle else None
                 killed_ok = integrity(copy) if copy else "no copy"
-                hist = history_events(copy, run_before) if copy and run_before else []
+                hist = history_events(copy, invocation_before) if copy and invocation_before else []
                 unwritten, matched = _unwritten(hist, ws.recorded)
                 late = [t_kill - when for when in unwritten]
-                newest = newest_row(copy, run_before) if copy and run_before else None
+                newest = newest_row(copy, invocation_before) if copy and invocation_before else None
                 reach = None if newest is None else t_kill - newest
                 print(
                     f"cycle {cycle + 1}: killed pid {pid} after {args.run:.0f} s (history_rows_written {st.get('history_rows_written')}, "
-                    f"batches {st.get('history_batches')}); {len(hist)} events of run {run_before} on disk, the WebSocket client saw "
+                    f"batches {st.get('history_batches')}); {len(hist)} events of invocation {invocation_before} on disk, the WebSocket client saw "
                     f"{sum(len(r[3]) for r in ws.recorded)}, {len(unwritten)} of them not on disk "
                     f"(received {', '.join(f'{x:.2f}' for x in late) or '-'} s before the kill); kill -> serving "
-                    f"{_dt(serving, t_kill)}, -> ready {_dt(ready, t_kill)}, -> ok {_dt(healthy, t_kill)}; history run {run_before} -> {run_after}; "
+                    f"{_dt(serving, t_kill)}, -> ready {_dt(ready, t_kill)}, -> ok {_dt(healthy, t_kill)}; history invocation {invocation_before} -> {invocation_after}; "
                     f"the newest track row on disk was seen {reach if reach is None else round(reach, 2)} s before the kill",
                     flush=True,
                 )
@@ -764,9 +765,9 @@ def kill(args, checks: Checks) -> None:
                 )
                 checks.check(
                     mode,
-                    f"cycle {cycle + 1}: the new process is a new history run",
-                    run_before is not None and run_after == run_before + 1,
-                    f"{run_before} -> {run_after}",
+                    f"cycle {cycle + 1}: the new process is a new invocation in the history",
+                    invocation_before is not None and invocation_after == invocation_before + 1,
+                    f"{invocation_before} -> {invocation_after}",
                 )
         finally:
             sup.stop()

@@ -7,13 +7,14 @@ import sqlite3
 from pathlib import Path
 
 
-def history_events(db: Path, run: int | None = None) -> list[tuple[float, str, int]]:
-    """(time, type, track id) of the history's events in the order written, of ``run`` (default: the last run)."""
+def history_events(db: Path, invocation: int | None = None) -> list[tuple[float, str, int]]:
+    """(time, type, track id) of the history's events in the order written, of ``invocation`` (one start of the daemon;
+    default: the last)."""
     con = sqlite3.connect(f"{db.resolve().as_uri()}?mode=ro", uri=True)
     try:
-        if run is None:
-            run = con.execute("SELECT max(id) FROM runs").fetchone()[0]
-        rows = con.execute("SELECT time, type, track_id FROM events WHERE run_id = ? ORDER BY seq", (run,)).fetchall()
+        if invocation is None:
+            invocation = con.execute("SELECT max(id) FROM invocations").fetchone()[0]
+        rows = con.execute("SELECT time, type, track_id FROM events WHERE invocation_id = ? ORDER BY seq", (invocation,)).fetchall()
     finally:
         con.close()
     return [(float(t), str(k), int(i)) for t, k, i in rows]

@@ -6,8 +6,9 @@ into per-track aggregates and writes the changed tracks and the new events in
 one transaction every ``batch_s``. The file is in WAL mode, so a committed
 batch survives the process being killed and a reader (``HistoryStore`` with
 ``readonly=True``, as the command line opens a live daemon's file) never waits
-for the writer. Every row carries the run it was written in: track ids start
-again at 1 after a restart without clashing with the earlier rows.
+for the writer. Every row carries the invocation (one start of the daemon) it
+was written in: track ids start again at 1 after a restart without clashing
+with the earlier rows.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from .. import __version__
 from ..errors import ApplianceError
 from ..event_types import EVENT_TYPES
 from ..pipeline import TrackReport
+from .history_schema import EVENT_COLUMNS_2, NAMES_3, check_version, prepare_for_writing, read_layout, upgrade
 
 log = logging.getLogger(__name__)
 
@@ -41,31 +43,12 @@ MAX_PENDING_EVENTS = 10_000
 MAX_TRACKS = 10_000
 #: how long a statement waits for a lock another connection holds
 BUSY_TIMEOUT_S = 2.0
-#: the WAL file is truncated back to this after a checkpoint (it is otherwise reused at its largest size)
-WAL_LIMIT_BYTES = 4 * 1024 * 1024
-# 2: events name their zone or tripwire (place), a tripwire's direction and a stay's dwell
-SCHEMA_VERSION = 2
 _BIN_DEG = 10
-
-_SCHEMA = (
-    "CREATE TABLE IF NOT EXISTS runs (id INTEGER PRIMARY KEY AUTOINCREMENT, started_at REAL NOT NULL, version TEXT NOT NULL)",
-    # bearings: bit b set when world yaw [10 b, 10 b + 10) degrees was covered
-    "CREATE TABLE IF NOT EXISTS tracks (seq INTEGER PRIMARY KEY AUTOINCREMENT, run_id INTEGER NOT NULL, track_id INTEGER NOT NULL,"
-    " first_seen REAL NOT NULL, last_seen REAL NOT NULL, seam_crossings INTEGER NOT NULL, bearings INTEGER NOT NULL,"
-    " UNIQUE (run_id, track_id))",
-    "CREATE INDEX IF NOT EXISTS tracks_last_seen ON tracks (last_seen)",
-    "CREATE INDEX IF NOT EXISTS tracks_first_seen ON tracks (first_seen)",
-    "CREATE TABLE IF NOT EXISTS events (seq INTEGER PRIMARY KEY AUTOINCREMENT, run_id INTEGER NOT NULL, time REAL NOT NULL,"
-    " type TEXT NOT NULL, track_id INTEGER NOT NULL, yaw REAL)",
-    "CREATE INDEX IF NOT EXISTS events_time ON events (time)",
-)
-#: columns added since the first schema: a file written by an older version gains them on opening
-_EVENT_COLUMNS_2 = (("place", "TEXT"), ("direction", "TEXT"), ("dwell_s", "REAL"))
 
 # A second sighting of a track in a later batch widens what the row says rather than replacing it.
 _UPSERT_TRACK = """
-INSERT INTO tracks (run_id, track_id, first_seen, last_seen, seam_crossings, bearings) VALUES (?, ?, ?, ?, ?, ?)
-ON CONFLICT (run_id, track_id) DO UPDATE SET
+INSERT INTO tracks (invocation_id, track_id, first_seen, last_seen, seam_crossings, bearings) VALUES (?, ?, ?, ?, ?, ?)
+ON CONFLICT (invocation_id, track_id) DO UPDATE SET
     first_seen = min(first_seen, excluded.first_seen),
     last_seen = max(last_seen, excluded.last_seen),
     seam_crossings = max(seam_crossings, excluded.seam_crossings),
@@ -157,8 +140,10 @@ class HistoryStore:
         self.retention_days = retention_days
         self.max_bytes = int(max_mb * 1024 * 1024)
         self.readonly = readonly
-        self.run_id: int | None = None
+        self.invocation_id: int | None = None
         self._event_columns: set[str] = set()
+        # the invocations table and the column naming a row's invocation: a file older than schema 3, opened read-only, keeps its own
+        self._invocations, self._invocation_column = NAMES_3
         try:
             if readonly:
                 # mode=ro: reading a live daemon's file must never create it, change its journal mode or write a row.
@@ -178,37 +163,16 @@ class HistoryStore:
             raise HistoryError(f"{self.path}: {what} ({e})") from e
 
     def _prepare(self) -> None:
-        db = self._db
-        version = db.execute("PRAGMA user_version").fetchone()[0]  # reads the header: a file that is not SQLite fails here
-        if version > SCHEMA_VERSION:
-            raise sqlite3.DatabaseError(f"schema version {version} is newer than this program's {SCHEMA_VERSION}")
+        check_version(self._db)
         if self.readonly:
-            names = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-            missing = {"runs", "tracks", "events"} - names
-            if missing:
-                raise sqlite3.DatabaseError(f"no {', '.join(sorted(missing))} table")
-            self._event_columns = self._columns("events")
+            self._invocations, self._invocation_column, self._event_columns = read_layout(self._db)
             return
-        # auto_vacuum takes effect only before the first table exists; an older file keeps what it has.
-        db.execute("PRAGMA auto_vacuum = INCREMENTAL")
-        if db.execute("PRAGMA journal_mode = WAL").fetchone()[0].lower() != "wal":
-            raise sqlite3.DatabaseError("WAL mode is not available")
-        # NORMAL in WAL mode: a commit survives the process being killed; only a power cut can lose the last ones.
-        db.execute("PRAGMA synchronous = NORMAL")
-        db.execute(f"PRAGMA journal_size_limit = {WAL_LIMIT_BYTES}")
+        prepare_for_writing(self._db)
         with self._transaction():
-            for statement in _SCHEMA:
-                db.execute(statement)
-            have = self._columns("events")
-            for name, kind in _EVENT_COLUMNS_2:
-                if name not in have:
-                    db.execute(f"ALTER TABLE events ADD COLUMN {name} {kind}")
-            db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
-            self._event_columns = self._columns("events")
-            self.run_id = db.execute("INSERT INTO runs (started_at, version) VALUES (?, ?)", (time.time(), __version__)).lastrowid
-
-    def _columns(self, table: str) -> set[str]:
-        return {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}
+            self._event_columns = upgrade(self._db)
+            self.invocation_id = self._db.execute(
+                "INSERT INTO invocations (started_at, version) VALUES (?, ?)", (time.time(), __version__)
+            ).lastrowid
 
     def __enter__(self) -> HistoryStore:
         return self
@@ -229,23 +193,24 @@ class HistoryStore:
                 db.execute("ROLLBACK")
             raise
 
-    def _run(self) -> int:
-        if self.run_id is None:
+    def _invocation(self) -> int:
+        if self.invocation_id is None:
             raise HistoryError(f"{self.path}: opened read-only")
-        return self.run_id
+        return self.invocation_id
 
     def write_batch(self, tracks: Sequence[TrackRow], events: Sequence[EventRow]) -> None:
-        """Writes the rows in one transaction; a track already written in this run is widened, not repeated."""
-        run = self._run()
+        """Writes the rows in one transaction; a track already written in this invocation is widened, not repeated."""
+        invocation = self._invocation()
         if not tracks and not events:
             return
         with self._transaction() as db:
             db.executemany(
-                _UPSERT_TRACK, [(run, t.track_id, t.first_seen, t.last_seen, t.seam_crossings, _mask(t.bearings)) for t in tracks]
+                _UPSERT_TRACK,
+                [(invocation, t.track_id, t.first_seen, t.last_seen, t.seam_crossings, _mask(t.bearings)) for t in tracks],
             )
             db.executemany(
-                "INSERT INTO events (run_id, time, type, track_id, yaw, place, direction, dwell_s) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                [(run, e.time, e.type, e.track_id, e.yaw, e.place, e.direction, e.dwell_s) for e in events],
+                "INSERT INTO events (invocation_id, time, type, track_id, yaw, place, direction, dwell_s) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                [(invocation, e.time, e.type, e.track_id, e.yaw, e.place, e.direction, e.dwell_s) for e in events],
             )
 
     def events(
@@ -261,12 +226,14 @@ class HistoryStore:
                 where.append(clause)
                 args.append(value)
         # an older file opened read-only has no place columns: they read as null
-        extra = ", ".join(n if n in self._event_columns else f"NULL AS {n}" for n, _ in _EVENT_COLUMNS_2)
-        rows, cursor = self._page(f"SELECT seq, run_id, time, type, track_id, yaw, {extra} FROM events", where, args, limit)
+        extra = ", ".join(n if n in self._event_columns else f"NULL AS {n}" for n, _ in EVENT_COLUMNS_2)
+        rows, cursor = self._page(
+            f"SELECT seq, {self._invocation_column}, time, type, track_id, yaw, {extra} FROM events", where, args, limit
+        )
         items = [
             {
                 "seq": r[0],
-                "run": r[1],
+                "invocation": r[1],
                 "time": r[2],
                 "type": r[3],
                 "id": r[4],
@@ -288,12 +255,15 @@ class HistoryStore:
                 where.append(clause)
                 args.append(value)
         rows, cursor = self._page(
-            "SELECT seq, run_id, track_id, first_seen, last_seen, seam_crossings, bearings FROM tracks", where, args, limit
+            f"SELECT seq, {self._invocation_column}, track_id, first_seen, last_seen, seam_crossings, bearings FROM tracks",
+            where,
+            args,
+            limit,
         )
         items = [
             {
                 "seq": r[0],
-                "run": r[1],
+                "invocation": r[1],
                 "id": r[2],
                 "first_seen": r[3],
                 "last_seen": r[4],
@@ -316,7 +286,7 @@ class HistoryStore:
 
     def prune(self, now: float | None = None) -> int:
         """Deletes what is older than ``retention_days``, then the oldest rows while over ``max_mb``; returns the rows removed."""
-        run = self._run()
+        invocation = self._invocation()
         cutoff = (time.time() if now is None else now) - self.retention_days * 86400.0
         with self._transaction() as db:
             removed = db.execute("DELETE FROM events WHERE time < ?", (cutoff,)).rowcount
@@ -330,9 +300,9 @@ class HistoryStore:
             removed += dropped
         with self._transaction() as db:
             removed += db.execute(
-                "DELETE FROM runs WHERE id != ? AND started_at < ?"
-                " AND id NOT IN (SELECT run_id FROM tracks) AND id NOT IN (SELECT run_id FROM events)",
-                (run, cutoff),
+                "DELETE FROM invocations WHERE id != ? AND started_at < ?"
+                " AND id NOT IN (SELECT invocation_id FROM tracks) AND id NOT IN (SELECT invocation_id FROM events)",
+                (invocation, cutoff),
             ).rowcount
         # Deleting only frees pages inside the file; these give them back to the file system.
         # executescript: execute() would step the pragma once, and each step frees a single page.
@@ -376,7 +346,9 @@ class HistoryStore:
         return size
 
     def counts(self) -> dict[str, int]:
-        return {table: int(self._db.execute(f"SELECT count(*) FROM {table}").fetchone()[0]) for table in ("tracks", "events", "runs")}
+        """Rows per table: tracks, events, invocations."""
+        tables = {"tracks": "tracks", "events": "events", "invocations": self._invocations}
+        return {name: int(self._db.execute(f"SELECT count(*) FROM {table}").fetchone()[0]) for name, table in tables.items()}
 
     def close(self) -> None:
         self._db.close()

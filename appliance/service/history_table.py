@@ -56,14 +56,17 @@ def format_history(what: HistoryKind, rows: Sequence[dict]) -> str:
     head: list[object]
     body: list[list[object]]
     if what == "events":
-        head = ["seq", "run", "time (UTC)", "type", "id", "yaw"]
-        body = [[r["seq"], r["run"], utc_time(r["time"]), r["type"], r["id"], "" if r["yaw"] is None else f"{r['yaw']:.1f}"] for r in rows]
+        head = ["seq", "invocation", "time (UTC)", "type", "id", "yaw"]
+        body = [
+            [r["seq"], r["invocation"], utc_time(r["time"]), r["type"], r["id"], "" if r["yaw"] is None else f"{r['yaw']:.1f}"]
+            for r in rows
+        ]
     else:
-        head = ["seq", "run", "id", "first seen (UTC)", "last seen (UTC)", "s", "seam", "bearings"]
+        head = ["seq", "invocation", "id", "first seen (UTC)", "last seen (UTC)", "s", "seam", "bearings"]
         body = [
             [
                 r["seq"],
-                r["run"],
+                r["invocation"],
                 r["id"],
                 utc_time(r["first_seen"]),
                 utc_time(r["last_seen"]),

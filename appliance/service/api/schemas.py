@@ -122,10 +122,13 @@ class EgoOut(BaseModel):
 
 class EventOut(BaseModel):
     seq: int = Field(description="the row's number in the history, increasing")
-    run: int = Field(description="the daemon run that wrote it: track ids start again at 1 in each run")
+    invocation: int = Field(
+        description="the start of the daemon that wrote it (numbered from 1): track ids start again at 1 in each invocation"
+        " and go on across the runs within one"
+    )
     time: float = Field(description="wall-clock time, seconds since the epoch")
     type: str = Field(description="new, lost, crossed_seam, zone_enter, zone_leave, loiter or tripwire")
-    id: int = Field(description="the track id (within its run)")
+    id: int = Field(description="the track id (within its invocation)")
     yaw: float | None = Field(description="degrees, for crossed_seam")
     place: str | None = Field(None, description="the zone (zone_enter, zone_leave, loiter) or the tripwire")
     direction: str | None = Field(None, description="tripwire: left_to_right or right_to_left, looking along it")
@@ -139,8 +142,8 @@ class EventsPage(BaseModel):
 
 class TrackHistoryOut(BaseModel):
     seq: int
-    run: int
-    id: int
+    invocation: int = Field(description="the start of the daemon that wrote it, as in /events")
+    id: int = Field(description="the track id (within its invocation)")
     first_seen: float
     last_seen: float
     duration_s: float
