@@ -9,19 +9,24 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import NoReturn
 
 import pytest
 
 from appliance.resources import shared_dir
 
 
+def unavailable(what: str, reason: str) -> NoReturn:
+    """A skip with ``reason`` where ``what`` (the shared material, a program) is missing; under CI (CI=true) a failure."""
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(f"under CI {what} must be available: {reason}")
+    pytest.skip(reason)
+
+
 def need_shared(relative: str) -> Path:
     path = shared_dir() / relative
     if not path.exists():
-        msg = f"{path} is absent (set APPLIANCE_SHARED to the shared folder)"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(f"under CI the shared material must be present: {msg}")
-        pytest.skip(msg)
+        unavailable("the shared material", f"{path} is absent (set APPLIANCE_SHARED to the shared folder)")
     return path
 
 

@@ -6,21 +6,14 @@ The subscriber is appliance.devkit's ``Subscriber``.
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 from pathlib import Path
 
-import pytest
+from conftest import unavailable
 
 from appliance.devkit import broker as devkit
 from appliance.devkit.process import HarnessError
-
-
-def _not_available(reason: str) -> None:
-    if os.environ.get("CI", "").lower() == "true":
-        pytest.fail(f"under CI the MQTT broker must be available: {reason}")
-    pytest.skip(reason)
 
 
 class Broker(devkit.Broker):
@@ -31,20 +24,20 @@ class Broker(devkit.Broker):
         try:
             super().__init__(folder, passwords=passwords, tls=tls, install=True)
         except HarnessError as exc:
-            _not_available(str(exc))
+            unavailable("the MQTT broker", str(exc))
 
     def start(self) -> Broker:
         try:
             super().start()
         except HarnessError as exc:
-            _not_available(str(exc))
+            unavailable("the MQTT broker", str(exc))
         return self
 
 
 def make_test_ca(folder: Path) -> dict[str, Path]:
     """A CA and a server certificate for 127.0.0.1 (openssl), for the TLS test."""
     if shutil.which("openssl") is None:
-        _not_available("no openssl to make a test CA")
+        unavailable("openssl", "no openssl to make a test CA")
     ca_key, ca, key, csr, cert = (folder / n for n in ("ca.key", "ca.crt", "server.key", "server.csr", "server.crt"))
     ext = folder / "san.ext"
     ext.write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")

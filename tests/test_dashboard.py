@@ -3,58 +3,27 @@
 import json
 import os
 import re
-import shutil
 import statistics
-import subprocess
 import threading
 import time
 import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import unavailable
 from service_helpers import fast_config, fast_service, synthetic_factory, wait_for
 
 from appliance.config import with_overrides
-from appliance.devkit import free_port
+from appliance.devkit import HarnessError, chromium_driver, free_port
 from appliance.service.api import create_app
-
-ROOT = Path(__file__).resolve().parent.parent
-
-
-def ensure_browser() -> tuple[str, str]:
-    if not (shutil.which("chromium") and shutil.which("chromedriver")):
-        r = subprocess.run(["bash", str(ROOT / "tools" / "install_browser.sh")], capture_output=True, text=True, timeout=900)
-        if r.returncode != 0:
-            reason = f"no browser: chromium could not be installed ({r.stderr.strip()[-300:]})"
-            if os.environ.get("CI", "").lower() == "true":
-                pytest.fail(f"under CI the browser must be available: {reason}")
-            pytest.skip(reason)
-    return shutil.which("chromium"), shutil.which("chromedriver")
 
 
 @pytest.fixture(scope="module")
 def browser():
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service as DriverService
-
-    chromium, chromedriver = ensure_browser()
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = chromium
-    for flag in (
-        "--headless=new",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-dev-shm-usage",
-        "--disable-quic",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--window-size=1400,900",
-    ):
-        opts.add_argument(flag)
-    driver = webdriver.Chrome(service=DriverService(executable_path=chromedriver), options=opts)
-    driver.set_page_load_timeout(30)
+    try:
+        driver = chromium_driver(install=True)
+    except HarnessError as exc:
+        unavailable("the browser", str(exc))
     yield driver
     driver.quit()
 

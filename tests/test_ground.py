@@ -92,7 +92,7 @@ def test_floor_zones_need_the_mount_height():
 
 def test_the_pipeline_puts_people_where_they_stand():
     """The overhead scene at 4 m and at robot height (1 m): every person at 2 to 8 m within 0.4 m, feet seen or not."""
-    from ground_check import run
+    from appliance.devkit.floor_scene import floor_position_errors as run
 
     for height in (4.0, 1.0):
         rows = run(height, 24)

@@ -12,12 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from mavlink_check import measure  # tools/ (pyproject.toml: [tool.pytest.ini_options] pythonpath)
-from mavlink_tracking_check import CLIP_FPS, errors, stream
 from service_helpers import fast_config, fast_service, wait_for
 
 from appliance.config import MavlinkConfig, with_overrides
 from appliance.devkit import free_udp_port
+from appliance.devkit.attitude import CLIP_FPS, errors, measure, stream
 from appliance.errors import ConfigError
 from appliance.evaluation.autopilot import SimulatedAutopilot
 from appliance.pipeline.attitude import attitude_from_euler, ned_to_camera

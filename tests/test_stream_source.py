@@ -8,9 +8,7 @@ the tests that need it skip with the reason, except under CI, where they fail. T
 from __future__ import annotations
 
 import base64
-import os
 import re
-import shutil
 import socket
 import subprocess
 import sys
@@ -20,13 +18,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import unavailable
 from service_helpers import wait_for
 
 from appliance.camera import stream
 from appliance.camera.sources import describe_source, open_raw
 from appliance.camera.stream import StreamSource, check_stream_uri, is_compressed_device, is_stream_uri, relay_input
 from appliance.camera.uris import mask_credentials as mask
-from appliance.devkit import free_port, stop_process
+from appliance.devkit import HarnessError, ffmpeg_binary, free_port, stop_process
 from appliance.errors import SourceError
 from appliance.service.capture import CaptureThread, LatestFrame
 
@@ -34,22 +33,12 @@ ROOT = Path(__file__).resolve().parent.parent
 H264 = ["-c:v", "libx264", "-preset", "ultrafast", "-tune", "zerolatency", "-g", "15", "-pix_fmt", "yuv420p"]
 
 
-def _not_available(reason: str) -> None:
-    if os.environ.get("CI", "").lower() == "true":
-        pytest.fail(f"under CI ffmpeg must be available: {reason}")
-    pytest.skip(reason)
-
-
 @pytest.fixture(scope="module")
 def ffmpeg() -> str:
-    found = shutil.which("ffmpeg")
-    if found is None:
-        r = subprocess.run(["bash", str(ROOT / "tools" / "install_ffmpeg.sh")], capture_output=True, text=True, timeout=900)
-        found = shutil.which("ffmpeg")
-        if r.returncode != 0 or found is None:
-            _not_available(f"no ffmpeg: it could not be installed ({r.stderr.strip()[-300:]})")
-    assert found is not None
-    return found
+    try:
+        return ffmpeg_binary(install=True)
+    except HarnessError as exc:
+        unavailable("ffmpeg", str(exc))
 
 
 class Sender:

@@ -7,12 +7,10 @@ python tools/dashboard_screenshot.py --out out/dashboard.png [--source VIDEO] [-
 from __future__ import annotations
 
 import argparse
-import shutil
-import subprocess
 import time
 from pathlib import Path
 
-from appliance.devkit import Daemon
+from appliance.devkit import Daemon, chromium_binaries, chromium_driver
 from appliance.resources import PROJECT_ROOT as ROOT
 
 
@@ -22,27 +20,10 @@ def main() -> None:
     p.add_argument("--out", default="out/dashboard.png")
     p.add_argument("--wait", type=float, default=20.0, help="seconds of tracking before the screenshot")
     args = p.parse_args()
-    subprocess.run(["bash", str(ROOT / "tools" / "install_browser.sh")], check=True)
-    from selenium import webdriver
-    from selenium.webdriver.chrome.service import Service
-
+    chromium_binaries(install=True)
     daemon = Daemon(args.source).start()
     port = daemon.port
-    opts = webdriver.ChromeOptions()
-    opts.binary_location = shutil.which("chromium")
-    for flag in (
-        "--headless=new",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-dev-shm-usage",
-        "--no-first-run",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--window-size=1500,820",
-    ):
-        opts.add_argument(flag)
-    driver = webdriver.Chrome(service=Service(executable_path=shutil.which("chromedriver")), options=opts)
+    driver = chromium_driver(window=(1500, 820))
     try:
         driver.get(f"http://127.0.0.1:{port}/")
         time.sleep(args.wait)

@@ -30,81 +30,18 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
-import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
-from mavlink_check import angle, summary
 from moving_platform import people_summary, world_clip, write_rows
 
-from appliance.config import MavlinkConfig, load_config, with_overrides
-from appliance.devkit import free_udp_port
+from appliance.config import load_config, with_overrides
+from appliance.devkit.attitude import CLIP_FPS, errors, stream, summary
 from appliance.evaluation import moving
-from appliance.evaluation.autopilot import SimulatedAutopilot, camera_motion
 from appliance.evaluation.motion_profiles import camera_matrix
-from appliance.service.mavlink import MavlinkListener
 
-CLIP_FPS = 29.97
 MODES = ("image", "mavlink", "both", "held")
-
-
-@dataclass
-class AttitudeRecord:
-    """What the listener answered for each frame of the clip (source index): None where it had nothing fresh."""
-
-    slerped: list[np.ndarray | None] = field(default_factory=list)
-    nearest: list[np.ndarray | None] = field(default_factory=list)
-    newest: list[np.ndarray | None] = field(default_factory=list)
-    truth: list[np.ndarray] = field(default_factory=list)
-    messages: int = 0
-    offset_error_ms: float = 0.0
-    fallback_s: float | None = None  # no attitude for a frame this long after the last message before the gap
-
-
-def stream(profile: str, frames: int, rate_hz: float, jitter_s: float, gap: tuple[float, float], delay_s: float) -> AttitudeRecord:
-    """The profile's attitude over MAVLink on loopback, asked for at each frame's capture time, in real time."""
-    port = free_udp_port()
-    stop = threading.Event()
-    listener = MavlinkListener(MavlinkConfig(enabled=True, url=f"udpin:127.0.0.1:{port}", max_age_s=0.5), stop)
-    listener.start()
-    boot_at = time.time() - 123.456
-    clip_start = time.time() + 3.0  # the clock offset settles before the clip starts
-    clip_boot = clip_start - boot_at
-    pilot = SimulatedAutopilot(
-        f"udpout:127.0.0.1:{port}",
-        rate_hz=rate_hz,
-        boot_at=boot_at,
-        jitter_s=jitter_s,
-        motion=camera_motion(profile, clip_boot),
-        silent=lambda tb: gap[0] <= tb - clip_boot < gap[1],
-    ).start()
-    record = AttitudeRecord()
-    try:
-        for i in range(frames):
-            captured = clip_start + i / CLIP_FPS
-            time.sleep(max(0.0, captured + delay_s - time.time()))
-            now = time.time()
-            record.truth.append(camera_matrix(profile, i / CLIP_FPS))
-            found = listener.orientation_at(captured, now)
-            record.slerped.append(found)
-            with listener._lock:  # the comparisons, from the same timeline
-                ts = listener.offset.to_sender(captured)
-                near = listener.timeline.nearest(ts) if found is not None else None
-                newest = listener.timeline.nearest(float("inf")) if found is not None else None
-            record.nearest.append(None if near is None else near.matrix)
-            record.newest.append(None if newest is None else newest.matrix)
-            if i / CLIP_FPS >= gap[0] and found is None and record.fallback_s is None and listener.last_arrival is not None:
-                record.fallback_s = now - listener.last_arrival  # nothing arrives in the gap: the last one is before it
-        record.messages = listener.messages
-        record.offset_error_ms = (listener.offset.offset() - boot_at) * 1e3
-    finally:
-        pilot.stop()
-        stop.set()
-        listener.join(2.0)
-    return record
 
 
 def frame_count(clip: Path, max_frames: int | None) -> int:
@@ -112,10 +49,6 @@ def frame_count(clip: Path, max_frames: int | None) -> int:
     n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
     cap.release()
     return n if max_frames is None else min(n, max_frames)
-
-
-def errors(found: list[np.ndarray | None], truth: list[np.ndarray], step: int) -> list[float]:
-    return [angle(f, t) for f, t in zip(found[::step], truth[::step]) if f is not None]
 
 
 def main() -> int:

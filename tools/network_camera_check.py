@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import statistics
 import subprocess
 import sys
@@ -31,19 +30,8 @@ import threading
 import time
 from pathlib import Path
 
-from appliance.devkit import Daemon, cpu_seconds, free_udp_port, http_get_json, stats_delta, stop_process, wait_until
-from appliance.resources import PROJECT_ROOT as ROOT
+from appliance.devkit import Daemon, cpu_seconds, ffmpeg_binary, free_udp_port, http_get_json, stats_delta, stop_process, wait_until
 from appliance.resources import default_media
-
-
-def ffmpeg_binary() -> str:
-    found = shutil.which("ffmpeg")
-    if found is None:
-        subprocess.run(["bash", str(ROOT / "tools" / "install_ffmpeg.sh")], check=False)
-        found = shutil.which("ffmpeg")
-    if found is None:
-        raise SystemExit("this needs the ffmpeg program: tools/install_ffmpeg.sh (root and apt-get)")
-    return found
 
 
 class ClipSender:
@@ -53,7 +41,18 @@ class ClipSender:
         codec = (
             ["-c:v", "libx264", "-preset", "veryfast", "-tune", "zerolatency", "-g", "30", "-b:v", "4M"] if reencode else ["-c:v", "copy"]
         )
-        self.cmd = [ffmpeg_binary(), "-hide_banner", "-loglevel", "error", "-nostdin", "-re", "-stream_loop", "-1", "-i", str(clip)]
+        self.cmd = [
+            ffmpeg_binary(install=True),
+            "-hide_banner",
+            "-loglevel",
+            "error",
+            "-nostdin",
+            "-re",
+            "-stream_loop",
+            "-1",
+            "-i",
+            str(clip),
+        ]
         self.cmd += ["-map", "0:v:0", *codec, "-f", "mpegts", f"udp://127.0.0.1:{port}?pkt_size=1316"]
         self.proc: subprocess.Popen | None = None
 
@@ -212,7 +211,7 @@ def stamped_sender(output: str, seconds: float, fps: float) -> None:
     """Frames stamped with time.monotonic() (microseconds, in 40 black or white cells) into ffmpeg, in real time."""
     import numpy as np
 
-    cmd = [ffmpeg_binary(), "-hide_banner", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{W}x{H}"]
+    cmd = [ffmpeg_binary(install=True), "-hide_banner", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "bgr24", "-s", f"{W}x{H}"]
     cmd += ["-r", f"{fps:g}", "-i", "pipe:0", "-c:v", "libx264", "-preset", "ultrafast", "-tune", "zerolatency", "-g", f"{int(fps)}"]
     cmd += ["-pix_fmt", "yuv420p", "-f", "mpegts", output]
     enc = subprocess.Popen(cmd, stdin=subprocess.PIPE)

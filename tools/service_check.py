@@ -40,6 +40,7 @@ from appliance.devkit import (
     Daemon,
     Subscriber,
     WsClients,
+    chromium_driver,
     compare_events,
     cpu_seconds,
     frame_share,
@@ -54,20 +55,6 @@ from appliance.devkit import (
 from appliance.resources import PROJECT_ROOT as ROOT
 
 # -- outlets: everything a unit of a fleet has on at once ---------------------------------------------
-
-#: headless Chromium as tests/test_dashboard.py drives it
-CHROMIUM_FLAGS = (
-    "--headless=new",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-dev-shm-usage",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--window-size=1400,900",
-)
 
 
 def proc_usage(pid: int) -> tuple[float, int]:
@@ -221,18 +208,7 @@ class Dashboard:
     """The dashboard (/) in headless Chromium, driven by selenium as tests/test_dashboard.py does."""
 
     def __init__(self, port: int):
-        from selenium import webdriver
-        from selenium.webdriver.chrome.service import Service as DriverService
-
-        chromium, chromedriver = shutil.which("chromium"), shutil.which("chromedriver")
-        if not (chromium and chromedriver):
-            raise SystemExit("no chromium / chromedriver: run tools/install_browser.sh (as root)")
-        opts = webdriver.ChromeOptions()
-        opts.binary_location = chromium
-        for flag in CHROMIUM_FLAGS:
-            opts.add_argument(flag)
-        self.driver = webdriver.Chrome(service=DriverService(executable_path=chromedriver), options=opts)
-        self.driver.set_page_load_timeout(30)
+        self.driver = chromium_driver()  # a HarnessError (a SystemExit) says how to install it where it is missing
         self.driver.get(f"http://127.0.0.1:{port}/")
         self.samples = self.live = 0
         if not wait_until(lambda: self.state()[0] == "live", 30, 0.5):
@@ -638,7 +614,7 @@ def report_outlets(out: Outlets, first: dict, last: dict, tail: dict, seconds: f
     hist = history_events(out.history)
     mq = compare_events(hist, out.subscriber.events() if out.subscriber else [])
     print(
-        f"events: the history holds {mq['history']} of this run (integrity_check {integrity(out.history)}); the MQTT subscriber got "
+        f"events: the history holds {mq['history']} of this invocation (integrity_check {integrity(out.history)}); the MQTT subscriber got "
         f"{mq['received']} ({mq['distinct']} distinct event_ids, {mq['duplicates']} duplicates, {mq['seq_holes']} holes in seq): "
         f"{mq['missing']} of the history's missing there {mq['missing_first']}; mqtt_events_dropped {last.get('mqtt_events_dropped')}, "
         f"history_dropped {last.get('history_dropped')}"

@@ -12,24 +12,29 @@ imports the product, never ``appliance.cli`` (the daemon runs as its own process
 from __future__ import annotations
 
 from .api import http_get_json
-from .broker import Broker, Subscriber, mosquitto_binary
+from .broker import Broker, Subscriber
 from .daemon import Daemon, daemon_env, health_ready, serve_command, write_toml
 from .history import compare_events, history_events, integrity
 from .ports import free_port, free_udp_port
 from .process import HarnessError, cpu_seconds, stop_process, wait_until
+from .programs import CHROMIUM_FLAGS, chromium_binaries, chromium_driver, ffmpeg_binary, mosquitto_binary
 from .stats import StatsDelta, frame_share, pct, pct_linear, percentiles, stats_delta
 from .websocket import WsClients
 
 __all__ = [
+    "CHROMIUM_FLAGS",
     "Broker",
     "Daemon",
     "HarnessError",
     "StatsDelta",
     "Subscriber",
     "WsClients",
+    "chromium_binaries",
+    "chromium_driver",
     "compare_events",
     "cpu_seconds",
     "daemon_env",
+    "ffmpeg_binary",
     "frame_share",
     "free_port",
     "free_udp_port",

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import socket
 import subprocess
 import threading
@@ -17,27 +16,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from appliance.resources import PROJECT_ROOT as ROOT
-
 from .ports import free_port
 from .process import HarnessError, stop_process, wait_until
-
-
-def _found() -> str | None:
-    return shutil.which("mosquitto") or ("/usr/sbin/mosquitto" if os.path.exists("/usr/sbin/mosquitto") else None)
-
-
-def mosquitto_binary(install: bool = False) -> str:
-    """The mosquitto program; ``install``: installed by tools/install_mosquitto.sh where it is missing."""
-    found = _found()
-    if found is None and install:
-        r = subprocess.run(["bash", str(ROOT / "tools" / "install_mosquitto.sh")], capture_output=True, text=True, timeout=900)
-        found = _found()
-        if r.returncode != 0 or found is None:
-            raise HarnessError(f"no MQTT broker: mosquitto could not be installed ({r.stderr.strip()[-300:]})")
-    if found is None:
-        raise HarnessError("no mosquitto: run tools/install_mosquitto.sh (as root)")
-    return found
+from .programs import mosquitto_binary
 
 
 class Broker:
