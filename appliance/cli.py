@@ -88,7 +88,7 @@ def _draw_detection_frame(cfg, detector, image, dets, out_file) -> None:
 
         sections = band_sections(c, w, h)
     else:
-        y0, y1 = geometry.band_rows(c.band_pitch_top, c.band_pitch_bottom, h)
+        y0, y1 = geometry.band_rows(c.band.pitch_top, c.band.pitch_bottom, h)
         sections = [geometry.Section(0, 0.0, float(w), y0, y1 - y0, 0.0, float(w))]
     draw.draw_sections(img, sections)
     draw.draw_detections(img, dets.boxes, dets.scores)

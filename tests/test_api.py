@@ -77,7 +77,7 @@ def test_health_stats_config_snapshot_docs(client):
         assert key in st
     assert st["camera_fps"] > 10 and st["processed_fps"] > 10
     cfg = client.get("/config").json()
-    assert cfg["detection"]["sections"] == 6 and cfg["source"]["uri"] == "synthetic"
+    assert cfg["detection"]["band"]["sections"] == 6 and cfg["source"]["uri"] == "synthetic"
     snap = client.get("/snapshot.jpg")
     assert snap.status_code == 200 and snap.headers["content-type"] == "image/jpeg" and snap.content[:2] == b"\xff\xd8"
     assert client.get("/openapi.json").json()["paths"]["/tracks"]

@@ -20,7 +20,7 @@ def beyond_band(cfg: ApplianceConfig, clip) -> tuple[list[tuple[int, int, float]
     pipe = Pipeline(cfg, fps=29.97)
     cap = cv2.VideoCapture(str(clip))
     cap.set(cv2.CAP_PROP_POS_FRAMES, FIRST)
-    edge = cfg.detection.band_pitch_top
+    edge = cfg.detection.band.pitch_top
     out, within = [], 0
     try:
         for k in range(LAST - FIRST):
@@ -49,6 +49,6 @@ def test_no_track_beyond_the_band_where_nobody_is(below, meeting_clip):
 
 
 def test_without_the_rules_the_same_frames_give_a_ghost(below, meeting_clip):
-    loose = with_overrides(below, detection={"person_rules": False}, tracker={"n_init_views": 1})
+    loose = with_overrides(below, detection={"rules": {"enabled": False}}, tracker={"n_init_views": 1})
     false, _ = beyond_band(loose, meeting_clip)
     assert false, "the scene no longer holds what the rules are there to drop: this test cannot fail any more"

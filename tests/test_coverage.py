@@ -49,10 +49,10 @@ def contains(boxes, yaw, pitch, w=W, h=H) -> bool:
 def test_the_layouts():
     dc = ApplianceConfig().detection
     assert coverage_views(dc) == []
-    below = coverage_views(dc.model_copy(update={"coverage": "below", "pole_rotations": 1}))
+    below = coverage_views(dc.model_copy(update={"coverage": "below", "views": dc.views.model_copy(update={"pole_rotations": 1})}))
     assert len(below) == 9 and below[0].pitch_deg == -90.0 and {v.pitch_deg for v in below[1:]} == {-40.0}
     assert sorted(round(v.yaw_deg) for v in below[1:]) == [-180, -135, -90, -45, 0, 45, 90, 135]
-    sphere = coverage_views(dc.model_copy(update={"coverage": "sphere", "pole_rotations": 1}))
+    sphere = coverage_views(dc.model_copy(update={"coverage": "sphere", "views": dc.views.model_copy(update={"pole_rotations": 1})}))
     assert len(sphere) == 18 and sphere[-1].pitch_deg == 90.0 and sum(v.pitch_deg == 40.0 for v in sphere) == 8
     # by default each pole in six views turned in 60-degree steps
     below = coverage_views(dc.model_copy(update={"coverage": "below"}))
@@ -61,35 +61,38 @@ def test_the_layouts():
     with pytest.raises(ConfigError, match="coverage"):
         with_overrides(ApplianceConfig(), detection={"coverage": "everywhere"})
     # the scheduler's tiles: 6 sections and 14 views below
-    assert len(with_overrides(ApplianceConfig(), detection={"coverage": "below", "tiles_per_call": 20}).detection.view_aims()) == 14
+    assert (
+        len(with_overrides(ApplianceConfig(), detection={"coverage": "below", "schedule": {"tiles_per_call": 20}}).detection.view_aims())
+        == 14
+    )
     with pytest.raises(ConfigError, match="must not exceed the tiles"):
-        with_overrides(ApplianceConfig(), detection={"coverage": "below", "tiles_per_call": 21})
+        with_overrides(ApplianceConfig(), detection={"coverage": "below", "schedule": {"tiles_per_call": 21}})
     with pytest.raises(ConfigError, match="pole_rotations"):
-        with_overrides(ApplianceConfig(), detection={"pole_rotations": 0})
-    with pytest.raises(ConfigError, match="view_size"):
-        with_overrides(ApplianceConfig(), detection={"view_size": 400})
+        with_overrides(ApplianceConfig(), detection={"views": {"pole_rotations": 0}})
+    with pytest.raises(ConfigError, match="views.size"):
+        with_overrides(ApplianceConfig(), detection={"views": {"size": 400}})
 
 
 def test_the_poles_views_have_their_own_size():
-    dc = with_overrides(ApplianceConfig(), detection={"coverage": "sphere", "pole_view_size": 256}).detection
+    dc = with_overrides(ApplianceConfig(), detection={"coverage": "sphere", "views": {"pole_size": 256}}).detection
     views = coverage_views(dc)
     poles = [(v.width, v.height) for v in views if abs(v.pitch_deg) == 90.0]
     rings = [(v.width, v.height) for v in views if abs(v.pitch_deg) != 90.0]
     assert len(poles) == 12 and set(poles) == {(256, 256)}
     assert len(rings) == 16 and set(rings) == {(416, 416)}
     # 0: the rings' size; by default 320
-    assert {v.width for v in coverage_views(dc.model_copy(update={"pole_view_size": 0}))} == {416}
+    assert {v.width for v in coverage_views(dc.model_copy(update={"views": dc.views.model_copy(update={"pole_size": 0})}))} == {416}
     below = coverage_views(with_overrides(ApplianceConfig(), detection={"coverage": "below"}).detection)
     assert sorted({(v.pitch_deg, v.width) for v in below}) == [(-90.0, 320), (-40.0, 416)]
     for bad in (32, 48, 100, -32, 1312):
-        with pytest.raises(ConfigError, match="pole_view_size"):
-            with_overrides(ApplianceConfig(), detection={"pole_view_size": bad})
+        with pytest.raises(ConfigError, match="pole_size"):
+            with_overrides(ApplianceConfig(), detection={"views": {"pole_size": bad}})
 
 
 def test_the_detector_gets_each_view_at_its_size_and_finds_a_person_under_the_camera():
     img = np.full((H, W, 3), 90, np.uint8)
     red_person(img, 30.0, -80.0)
-    det = detector("below", pole_view_size=288)
+    det = detector("below", views={"pole_size": 288})
     sizes = []
     infer = det.backend.infer
     det.backend.infer = lambda images, threads: sizes.extend(im.shape[:2] for im in images) or infer(images, threads)

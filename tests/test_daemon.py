@@ -53,7 +53,7 @@ def test_slow_detector_forces_planned_degradation():
     # a 90 ms detector against a 33 ms budget: detect every 3rd or 4th frame, carry the others
     assert 3 <= st["detect_interval"] <= 5
     assert st["frames_not_detected"] > st["frames_detected"]
-    assert st["tiles_per_frame"] == 1  # the motion detector runs, whatever detection.sections says
+    assert st["tiles_per_frame"] == 1  # the motion detector runs, whatever detection.band.sections says
     assert st["tiles_skipped"] == st["frames_not_detected"] * st["tiles_per_frame"]
     assert st["processed_fps"] > 15  # detecting every frame, a 90 ms detector allows at most 11
     assert st["frames_processed"] == st["frames_detected"] + st["frames_not_detected"]
@@ -335,7 +335,7 @@ def test_stats_report_the_detector_that_runs():
     from appliance.pipeline import Pipeline
 
     cfg = fast_config()
-    assert cfg.detection.sections == 6
+    assert cfg.detection.band.sections == 6
     svc = fast_service(cfg)
     svc.step((Frame(0, 0.0, np.full((320, 640, 3), 90, np.uint8)), time.time()), time.monotonic())
     assert svc.stats().as_dict()["tiles_per_frame"] == 1

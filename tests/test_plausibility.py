@@ -157,7 +157,7 @@ def test_bad_size_bounds_say_what_is_wrong():
 def test_on_real_footage_the_ghost_goes_and_the_people_stay(yolox_path, meeting_frames):
     """The meeting clip's first frame turned 55 degrees about the axis at yaw 225 (as tools/coverage_check.py turns
     it): the ring's view at yaw 90 sees tables and floor and calls the whole view a person (about 68 x 69 deg at
-    pitch -40). With detection.person_rules (the default) the detector publishes no such box (the near look finds
+    pitch -40). With detection.rules.enabled (the default) the detector publishes no such box (the near look finds
     nobody in it), and every person the views find without the rules is still found."""
     from appliance.config import ApplianceConfig, with_overrides
     from appliance.rotation import EquirectRotator, ypr_to_matrix
@@ -166,7 +166,7 @@ def test_on_real_footage_the_ghost_goes_and_the_people_stay(yolox_path, meeting_
     base = with_overrides(ApplianceConfig(), models_dir=str(yolox_path.parent))
     band = build_detector(with_overrides(base, detection={"coverage": "band"}))
     ruled = build_detector(with_overrides(base, detection={"coverage": "below"}))
-    unruled = build_detector(with_overrides(base, detection={"coverage": "below", "person_rules": False}))
+    unruled = build_detector(with_overrides(base, detection={"coverage": "below", "rules": {"enabled": False}}))
     frame = meeting_frames[0]
     h, w = frame.shape[:2]
     ghosts = people = 0

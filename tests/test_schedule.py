@@ -285,8 +285,8 @@ class _NoModel:
 @pytest.mark.parametrize("frame_w, frame_h", [(2880, 1440), (1280, 640), (3840, 1920)])
 def test_section_of_matches_detector_layout(frame_w, frame_h):
     cfg = ApplianceConfig()
-    c = cfg.detection
-    lay = SectionedDetector(_NoModel(), c, cfg.detector, "sequential", 1).layout_for(frame_w, frame_h)
+    c = cfg.detection.band
+    lay = SectionedDetector(_NoModel(), cfg.detection, cfg.detector, "sequential", 1).layout_for(frame_w, frame_h)
     band_w = lay.band_size[0]
     for k, start in enumerate(lay.starts):  # batch index k is section k of the band layout
         assert start == pytest.approx((k * c.section_stride % c.resize_width) * band_w / c.resize_width, abs=1)

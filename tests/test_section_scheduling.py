@@ -28,7 +28,7 @@ def people(i: int) -> dict[str, tuple[int, int, int, int]]:
 
 
 def pipeline(per_call: int) -> tuple[Pipeline, RedBlobBackend]:
-    cfg = with_overrides(fast_config(), ego={"estimate": False}, detection={"tiles_per_call": per_call})
+    cfg = with_overrides(fast_config(), ego={"estimate": False}, detection={"schedule": {"tiles_per_call": per_call}})
     backend = RedBlobBackend()
     return Pipeline(cfg, detector=SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1), embedder=None, fps=FPS), backend
 
@@ -91,7 +91,7 @@ def test_two_tiles_per_call_keep_every_id_and_find_a_newcomer_within_the_scan_pe
         assert {name for name, _ in per_run} == {"A", "B", "C"}
         assert all(len(ids[k]) == len([1 for name, _ in per_run if name == k]) for k in ids), "an id of one run is not another's"
     assert pipe.scheduler is not None and pipe.scheduler.per_call == 2
-    scan_s = pipe.cfg.detection.scan_period_s
+    scan_s = pipe.cfg.detection.schedule.scan_period_s
     call_frames = 1 if lag is None else lag + 1  # from a job's frame to the frame its result is applied at
     # a call on every frame, each on two sections, the model on those only (the last late one is never applied)
     assert backend.images == 2 * 150 and sum(pipe.scheduler.counts) == 2 * 150 - (0 if lag is None else 2)
@@ -112,7 +112,7 @@ def test_all_tiles_per_call_is_the_former_behaviour():
 
 def test_tiles_per_call_beyond_the_layout_is_refused():
     with pytest.raises(ConfigError, match="tiles_per_call"):
-        with_overrides(fast_config(), detection={"tiles_per_call": 7})
+        with_overrides(fast_config(), detection={"schedule": {"tiles_per_call": 7}})
 
 
 def test_the_old_name_sections_per_call_still_loads_with_a_warning(tmp_path, caplog):
@@ -122,17 +122,17 @@ def test_the_old_name_sections_per_call_still_loads_with_a_warning(tmp_path, cap
     path.write_text("[detection]\nsections_per_call = 3\n")
     with caplog.at_level(logging.WARNING, logger="appliance.config"):
         cfg = load_config(path)
-    assert cfg.detection.tiles_per_call == 3
-    assert "detection.sections_per_call is deprecated, it is now detection.tiles_per_call" in caplog.text
-    path.write_text("[detection]\nsections_per_call = 3\ntiles_per_call = 2\n")
-    with pytest.raises(ConfigError, match="sections_per_call is the old name of tiles_per_call"):
+    assert cfg.detection.schedule.tiles_per_call == 3
+    assert "detection.sections_per_call is deprecated, it is now detection.schedule.tiles_per_call" in caplog.text
+    path.write_text("[detection]\nsections_per_call = 3\n[detection.schedule]\ntiles_per_call = 2\n")
+    with pytest.raises(ConfigError, match="sections_per_call is the old name of schedule.tiles_per_call"):
         load_config(path)
 
 
 def test_stats_show_each_sections_detection_age_and_count():
     from service_helpers import fast_service, synthetic_factory, wait_for
 
-    cfg = fast_config(pipeline={"detection": "async"}, detection={"tiles_per_call": 3})
+    cfg = fast_config(pipeline={"detection": "async"}, detection={"schedule": {"tiles_per_call": 3}})
     detector = SectionedDetector(RedBlobBackend(), cfg.detection, cfg.detector, "sequential", 1)
     svc = fast_service(cfg, detector=detector, factory=synthetic_factory(fps=30.0))
     svc.start()
@@ -155,5 +155,5 @@ def test_beyond_the_band_a_call_takes_eight_tiles_unless_told():
     assert DetectionConfig().tiles_per_call_for(6) == 6  # the band: every section, as the paper
     assert DetectionConfig(coverage="below").tiles_per_call_for(20) == 8
     assert DetectionConfig(coverage="sphere").tiles_per_call_for(34) == 8
-    assert DetectionConfig(coverage="sphere", tiles_per_call=34).tiles_per_call_for(34) == 34  # every tile, asked for
-    assert DetectionConfig(coverage="below", tiles_per_call=3).tiles_per_call_for(20) == 3
+    assert DetectionConfig(coverage="sphere", schedule={"tiles_per_call": 34}).tiles_per_call_for(34) == 34  # every tile, asked for
+    assert DetectionConfig(coverage="below", schedule={"tiles_per_call": 3}).tiles_per_call_for(20) == 3

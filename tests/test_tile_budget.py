@@ -186,7 +186,7 @@ def counting_pipeline(fps: float | None, per_call: int = 0, sleep_s: float = 0.0
     and the pipeline measures the wall clock; 0: each call costs ``TILE_S`` a tile, as ``call_cost_s`` says."""
     cfg = with_overrides(
         ApplianceConfig(),
-        detection={"coverage": "below", "tiles_per_call": per_call},
+        detection={"coverage": "below", "schedule": {"tiles_per_call": per_call}},
         ego={"enabled": False},
         reid={"enabled": False},
         **sections,

@@ -96,17 +96,17 @@ def test_a_bad_zoom_check_says_which_value(bad, message):
         ZoomCheck(**bad)
 
 
-@pytest.mark.parametrize("key, value", [("zoom_size", 100), ("zoom_fill", 0.0), ("zoom_below_deg", 91.0), ("zoom_min_score", -0.1)])
+@pytest.mark.parametrize("key, value", [("size", 100), ("fill", 0.0), ("below_deg", 91.0), ("min_score", -0.1)])
 def test_a_bad_zoom_setting_is_a_config_error_that_names_it(key, value):
     with pytest.raises(ConfigError, match=key):
-        with_overrides(ApplianceConfig(), detection={"coverage": "below", key: value})
+        with_overrides(ApplianceConfig(), detection={"coverage": "below", "zoom": {key: value}})
 
 
 def test_the_config_gives_the_check_with_the_rules_only():
-    cfg = with_overrides(ApplianceConfig(), detection={"coverage": "below", "zoom_size": 320, "zoom_fill": 0.3})
+    cfg = with_overrides(ApplianceConfig(), detection={"coverage": "below", "zoom": {"size": 320, "fill": 0.3}})
     assert zoom_check(cfg) == ZoomCheck(below_deg=12.0, fill=0.3, size=320, min_score=0.4)
-    assert zoom_check(with_overrides(cfg, detection={"person_rules": False})) is None
-    assert zoom_check(with_overrides(cfg, detection={"zoom_below_deg": 0.0})) is None
+    assert zoom_check(with_overrides(cfg, detection={"rules": {"enabled": False}})) is None
+    assert zoom_check(with_overrides(cfg, detection={"zoom": {"below_deg": 0.0}})) is None
 
 
 class ViewsOnly(RedBlobBackend):
@@ -135,7 +135,7 @@ def test_the_coverage_detector_looks_again_at_small_boxes_beyond_the_band():
     dets = det.detect(img)
     assert len(dets) == 1 and det.zoomed == 1 and det.rejected["zoom"] >= 1  # each view's copy of it dropped
     assert dets.sphere.pitch_deg()[0] == pytest.approx(-60.0, abs=2.5)
-    off = with_overrides(cfg, detection={"zoom_below_deg": 0.0})
+    off = with_overrides(cfg, detection={"zoom": {"below_deg": 0.0}})
     assert len(CoverageDetector(band, blind, off.detection, 1, zoom=zoom_check(off)).detect(img)) == 2
 
 
@@ -156,12 +156,12 @@ class BlindInNearLooks(RedBlobBackend):
 def near_detector(mount_height_m: float = 0.0, ghost_yaw: float | None = None) -> CoverageDetector:
     """``below`` on the red stand-in with the person rules and both second looks; the poles' views at the rings' size
     (so that only a near look is ``NEAR_SIZE`` pixels); with ``ghost_yaw``, the ring view there sees a view-filling box."""
-    cfg = with_overrides(ApplianceConfig(), detection={"coverage": "below", "pole_view_size": 0}, mount={"height_m": mount_height_m})
+    cfg = with_overrides(ApplianceConfig(), detection={"coverage": "below", "views": {"pole_size": 0}}, mount={"height_m": mount_height_m})
     backend = BlindInNearLooks(ghost_yaw)
     band = SectionedDetector(backend, cfg.detection, cfg.detector, "sequential", 1)
     det = CoverageDetector(band, backend, cfg.detection, 1, person_rules(cfg), zoom_check(cfg))
     if ghost_yaw is not None:
-        ring = [k for k, v in enumerate(det.views) if v.pitch_deg == cfg.detection.view_pitch_deg and abs(v.yaw_deg - ghost_yaw) < 1.0]
+        ring = [k for k, v in enumerate(det.views) if v.pitch_deg == cfg.detection.views.pitch_deg and abs(v.yaw_deg - ghost_yaw) < 1.0]
         inner = det._infer
 
         def with_ghost(batch):
@@ -211,7 +211,7 @@ def test_a_person_walking_beside_the_camera_across_the_seam_keeps_one_id():
 
     cfg = with_overrides(
         ApplianceConfig(),
-        detection={"coverage": "below", "tiles_per_call": 0},
+        detection={"coverage": "below", "schedule": {"tiles_per_call": 0}},
         ego={"enabled": False},
         reid={"enabled": False},
     )

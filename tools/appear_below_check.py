@@ -89,13 +89,13 @@ def trial(coverage: str, per_call: int, appear_at: float, section_ms: float, vie
     cfg = with_overrides(
         ApplianceConfig(),
         source={"uri": "synthetic", "paced": True, "loop": False},
-        detection={"coverage": coverage, "tiles_per_call": per_call},
+        detection={"coverage": coverage, "schedule": {"tiles_per_call": per_call}},
         ego={"enabled": False},
         reid={"enabled": False},
         pipeline={"detection": "async"},
     )
     detector = red_detector(cfg)
-    sections = cfg.detection.sections
+    sections = cfg.detection.band.sections
     found: list[float] = []
     calls: list[tuple[int, float]] = []  # per call: tiles, seconds
     inner = detector.detect

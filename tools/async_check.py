@@ -6,7 +6,7 @@
 
 "inline" is the former default (target_fps 15, the loop detects every k-th frame itself);
 "async" the new one (every frame, detection on its worker, all six sections per call);
-"scheduled" async with ``detection.tiles_per_call`` sections per call (``--per-call``, default 3),
+"scheduled" async with ``detection.schedule.tiles_per_call`` sections per call (``--per-call``, default 3),
 chosen where the people are (vision.schedule). The modes take turns.
 """
 
@@ -40,7 +40,7 @@ def mode_overrides(mode: str, per_call: int) -> dict:
     return {
         "inline": {"pipeline": {"detection": "inline", "target_fps": 15.0}},
         "async": {"pipeline": {"detection": "async"}},
-        "scheduled": {"pipeline": {"detection": "async"}, "detection": {"tiles_per_call": per_call}},
+        "scheduled": {"pipeline": {"detection": "async"}, "detection": {"schedule": {"tiles_per_call": per_call}}},
     }[mode]
 
 
@@ -135,7 +135,7 @@ def appear(args) -> None:
             return band_sections(self.cfg, width, height)
 
         def detect(self, frame, tiles=None):
-            n = self.cfg.sections
+            n = self.cfg.band.sections
             time.sleep(self.delay * (n if tiles is None else len(tiles)) / n)
             dets = super().detect(frame)
             if tiles is None or not len(dets):

@@ -6,7 +6,7 @@
 The meeting clip's camera is static at about head height and every person is within the band, so a
 track centred outside the band (|pitch| > the band's edge, 40 degrees) is a false one: a ghost of the
 floor, the ceiling, a table, or a second track on a real person's legs. For each coverage, with and
-without ``detection.person_rules`` and for each ``tracker.n_init_views``: the false track-frames per
+without ``detection.rules.enabled`` and for each ``tracker.n_init_views``: the false track-frames per
 1,000 frames, the track IDs, and MOTA / IDF1 against the band's own tracks of the same frames (the
 paper's detection: what must not get worse). The detector runs once per frame and setting of the
 rules; the trackers replay its detections, so the settings are compared on the same boxes.
@@ -82,7 +82,7 @@ def main() -> int:
             break
     src.close()
     h, w = images[0].shape[:2]
-    edge = base.detection.band_pitch_top
+    edge = base.detection.band.pitch_top
     t0 = time.perf_counter()
     band_cfg = with_overrides(base, detection={"coverage": "band"})
     band = build_detector(band_cfg)
@@ -94,7 +94,7 @@ def main() -> int:
     print(f"{'coverage':8s}{'rules':>7s}{'n_init_views':>14s}{'false per 1000':>16s}{'ids':>5s}{'MOTA':>7s}{'IDF1':>7s}  vs band's tracks")
     for coverage in args.coverages.split(","):
         for rules in (False, True):
-            dcfg = with_overrides(base, detection={"coverage": coverage, "person_rules": rules})
+            dcfg = with_overrides(base, detection={"coverage": coverage, "rules": {"enabled": rules}})
             det = build_detector(dcfg)
             dets = [det.detect(im) for im in images]
             tiles = det.tiles_per_frame

@@ -4,7 +4,7 @@
     python tools/config_reference.py            # rewrite config/appliance.toml
     python tools/config_reference.py --check    # exit 1, saying so, when config/appliance.toml is not what it would write
 
-Every key of ``ApplianceConfig`` (appliance/config.py), in the order the model declares it, set to its default under
+Every key of ``ApplianceConfig`` (appliance/config/), in the order the model declares it, set to its default under
 its description (``Field(description=...)``) as comments wrapped at 100 columns; each section ``[name]`` opens with
 its class docstring. A key with an example (``json_schema_extra={TOML_EXAMPLE: ...}``) is shown by the example,
 commented out, instead: an optional key without a default, a list of tables (zones, tripwires, privacy sectors), whose
@@ -36,7 +36,7 @@ WIDTH = 100  # columns of a comment line, "# " included
 
 TITLE = "Default configuration of the 360-degree people-tracking appliance."
 NOTE = (
-    "This file is written by `python tools/config_reference.py` from appliance/config.py, where each key's "
+    "This file is written by `python tools/config_reference.py` from appliance/config/, where each key's "
     "description lives: edit them there, not here (`python tools/config_reference.py --check` fails when this file "
     "is stale, and the test suite runs that check). A copy of it elsewhere, given with --config or "
     "$APPLIANCE_CONFIG, is yours to edit."
@@ -205,8 +205,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     diff = list(difflib.unified_diff(current.splitlines(), text.splitlines(), shown_name, "from the model now", lineterm="", n=1))
     print(
-        f"{shown_name} is stale: it is not what appliance/config.py gives. Run `python tools/config_reference.py` to rewrite it "
-        "(and edit the descriptions and defaults in appliance/config.py, not in the file).",
+        f"{shown_name} is stale: it is not what appliance/config/ gives. Run `python tools/config_reference.py` to rewrite it "
+        "(and edit the descriptions and defaults in appliance/config/, not in the file).",
         file=sys.stderr,
     )
     print("\n".join(diff[:60] + ([f"... ({len(diff) - 60} more lines of difference)"] if len(diff) > 60 else [])), file=sys.stderr)

@@ -10,8 +10,8 @@ frames. Reference: the people the band finds in the frame as filmed (upright), c
 same turn. A detection matches a reference person when its centre lies within 0.6 of the person's
 width of theirs (greedy, nearest first); unmatched detections count against precision (some may be
 people the upright band missed). Cost: the detector's median ms per frame, the coverages taking turns
-on each frame. "no rules": the same coverage with ``detection.person_rules = false``; "no zoom": with
-the rules but ``detection.zoom_below_deg = 0`` (no second look at the views' small boxes).
+on each frame. "no rules": the same coverage with ``detection.rules.enabled = false``; "no zoom": with
+the rules but ``detection.zoom.below_deg = 0`` (no second look at the views' small boxes).
 """
 
 from __future__ import annotations
@@ -31,15 +31,15 @@ from appliance.rotation import EquirectRotator, pixels_to_vectors, ypr_to_matrix
 from appliance.vision.factory import build_detector
 
 COVERAGES = ("band", "below", "sphere")
-#: each coverage beyond the band also without detection.person_rules, and with them but without the second look at small
-#: boxes (detection.zoom_below_deg = 0): the effect of each, measured in the same run
+#: each coverage beyond the band also without detection.rules, and with them but without the second look at small
+#: boxes (detection.zoom.below_deg = 0): the effect of each, measured in the same run
 VARIANTS = {
     "band": {"coverage": "band"},
-    "below, no rules": {"coverage": "below", "person_rules": False},
-    "below, no zoom": {"coverage": "below", "zoom_below_deg": 0.0},
+    "below, no rules": {"coverage": "below", "rules": {"enabled": False}},
+    "below, no zoom": {"coverage": "below", "zoom": {"below_deg": 0.0}},
     "below": {"coverage": "below"},
-    "sphere, no rules": {"coverage": "sphere", "person_rules": False},
-    "sphere, no zoom": {"coverage": "sphere", "zoom_below_deg": 0.0},
+    "sphere, no rules": {"coverage": "sphere", "rules": {"enabled": False}},
+    "sphere, no zoom": {"coverage": "sphere", "zoom": {"below_deg": 0.0}},
     "sphere": {"coverage": "sphere"},
 }
 
@@ -76,10 +76,10 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=45)
     ap.add_argument("--tilt", type=float, default=55.0)
     ap.add_argument(
-        "--pole-rotations", type=int, default=None, help="detection.pole_rotations for below and sphere (default: the config's)"
+        "--pole-rotations", type=int, default=None, help="detection.views.pole_rotations for below and sphere (default: the config's)"
     )
     ap.add_argument(
-        "--pole-view-size", type=int, default=None, help="detection.pole_view_size for below and sphere (default: the config's)"
+        "--pole-view-size", type=int, default=None, help="detection.views.pole_size for below and sphere (default: the config's)"
     )
     args = ap.parse_args()
     clip = default_media()
@@ -88,10 +88,10 @@ def main() -> int:
         return 2
     models = shared_dir() / "models"
     base = with_overrides(ApplianceConfig(), models_dir=str(models))
-    poles = {"pole_rotations": args.pole_rotations} if args.pole_rotations else {}
+    poles: dict = {"pole_rotations": args.pole_rotations} if args.pole_rotations else {}
     if args.pole_view_size is not None:
-        poles["pole_view_size"] = args.pole_view_size
-    detectors = {c: build_detector(with_overrides(base, detection={**v, **poles})) for c, v in VARIANTS.items()}
+        poles["pole_size"] = args.pole_view_size
+    detectors = {c: build_detector(with_overrides(base, detection={**v, "views": poles})) for c, v in VARIANTS.items()}
     rotator = EquirectRotator(cache_size=8)
     places = ("below", "level", "above")
     # per coverage and place: [reference people found, reference people, detections matched, detections]

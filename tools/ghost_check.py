@@ -4,13 +4,13 @@
     python tools/ghost_check.py [--frames 48] [--negative-frames 150] [--overhead-frames 60] [--json out.json]
 
 The rules are applied to the published output of the coverage detector (``detection.coverage =
-"sphere"``, built without ``detection.person_rules`` so that it applies none itself), post hoc, one at
+"sphere"``, built without ``detection.rules`` so that it applies none itself), post hoc, one at
 a time and all together; "all, before the merge" also drops the views' boxes that fail them before the
 detector merges its boxes on the sphere (a ghost that fills a view can swallow the person inside it
 there), by wrapping the detector's ``views_to_sphere``. A published box came from a view when its centre
 is one that ``views_to_sphere`` gave (the band's are read off the panorama). "the detector's own" rows are
 a second detector as configured: its rules (the camera's frame) before the merge, then the second look at
-the views' small boxes (``detection.zoom_below_deg``, ``vision/verify.py``), and "... no zoom" the same
+the views' small boxes (``detection.zoom.below_deg``, ``vision/verify.py``), and "... no zoom" the same
 without the second look.
 
 (a) The turned meeting clip, as ``tools/coverage_check.py`` builds it (frame i turned ``--tilt``
@@ -54,7 +54,7 @@ from appliance.vision.plausibility import RULES, PlausibilityRules, plausible
 
 PLACES = ("below", "level", "above")
 #: the detector as configured (its own rules, camera frame), with and without the second look at small boxes
-OWN = {"the detector's own: rules, zoom": {}, "the detector's own: rules, no zoom": {"zoom_below_deg": 0.0}}
+OWN = {"the detector's own: rules, zoom": {}, "the detector's own: rules, no zoom": {"zoom": {"below_deg": 0.0}}}
 
 
 class ViewBoxes:
@@ -188,7 +188,7 @@ def turned_clip(clip: Path, frames: int, tilt: float, rules: PlausibilityRules, 
     """(a): the rules on the turned meeting clip; and the view score's trade-off. Returns (rules, score sweep, notes)."""
     base = with_overrides(ApplianceConfig(), models_dir=str(shared_dir() / "models"))
     band = build_detector(with_overrides(base, detection={"coverage": "band"}))
-    det = build_detector(with_overrides(base, detection={"coverage": "sphere", "person_rules": False}))
+    det = build_detector(with_overrides(base, detection={"coverage": "sphere", "rules": {"enabled": False}}))
     if not isinstance(det, CoverageDetector):
         raise SystemExit("error: the shared detector model is missing")
     own = {name: build_detector(with_overrides(base, detection={"coverage": "sphere", **extra})) for name, extra in OWN.items()}
@@ -241,9 +241,9 @@ def overhead(heights: list[float], frames: int, rules: PlausibilityRules) -> tup
         f"{'height':>7s} {'rules':36s} {'recall':>7s} {'precision':>10s} {'dets':>6s} {'removed true/false':>19s}",
     ]
     for hm in heights:
-        cfg = with_overrides(ApplianceConfig(), detection={"coverage": "sphere", "person_rules": False})
+        cfg = with_overrides(ApplianceConfig(), detection={"coverage": "sphere", "rules": {"enabled": False}})
         det = red_detector(cfg)
-        own = {name: red_detector(with_overrides(cfg, detection={"person_rules": True, **extra})) for name, extra in OWN.items()}
+        own = {name: red_detector(with_overrides(cfg, detection={"rules": {"enabled": True}, **extra})) for name, extra in OWN.items()}
         assert isinstance(det, CoverageDetector)
         boxes = ViewBoxes(det)
         scene = OverheadScene(camera_height_m=hm, frames=frames)
@@ -294,15 +294,15 @@ def overhead(heights: list[float], frames: int, rules: PlausibilityRules) -> tup
 def negative(clip: Path, frames: int, rules: PlausibilityRules, scores: list[float]) -> tuple[dict, list[str]]:
     """(c): view boxes beyond the band's own part on the clip as filmed, per 1,000 frames, before and after."""
     base = with_overrides(
-        ApplianceConfig(), models_dir=str(shared_dir() / "models"), detection={"coverage": "sphere", "person_rules": False}
+        ApplianceConfig(), models_dir=str(shared_dir() / "models"), detection={"coverage": "sphere", "rules": {"enabled": False}}
     )
     det = build_detector(base)
     if not isinstance(det, CoverageDetector):
         raise SystemExit("error: the shared detector model is missing")
-    own = {name: build_detector(with_overrides(base, detection={"person_rules": True, **extra})) for name, extra in OWN.items()}
+    own = {name: build_detector(with_overrides(base, detection={"rules": {"enabled": True}, **extra})) for name, extra in OWN.items()}
     boxes = ViewBoxes(det)
     dc = base.detection
-    mid, half = (dc.band_pitch_top + dc.band_pitch_bottom) / 2.0, (dc.band_pitch_top - dc.band_pitch_bottom) / 2.0
+    mid, half = (dc.band.pitch_top + dc.band.pitch_bottom) / 2.0, (dc.band.pitch_top - dc.band.pitch_bottom) / 2.0
     names = ["none", *RULES, "all", "all, before the merge", *OWN]
     names += [f"views' score >= {s:.2f} alone" for s in scores] + [f"size, max_pitch, score >= {s:.2f}" for s in scores]
     beyond = dict.fromkeys(names, 0)

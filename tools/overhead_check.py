@@ -12,7 +12,7 @@ and merged, how tracks live near the nadir), not a model's skill. Truth: each pe
 height up) and angular size. A detection matches a person when its centre (on the sphere) lies within
 half the person's larger angular size of theirs (greedy, nearest first); a track follows a person in a
 frame where it is the nearest within their larger size. ``--charts``: ``tracker.chart_beyond_deg``
-values to compare (90: tracks stay in panorama pixels everywhere). ``--pole-view-size``: ``detection.pole_view_size``
+values to compare (90: tracks stay in panorama pixels everywhere). ``--pole-view-size``: ``detection.views.pole_size``
 (default: the config's).
 """
 
@@ -34,7 +34,7 @@ COVERAGES = ("band", "below", "sphere")
 
 def run(coverage: str, height_m: float, frames: int, charts: float, pole_view_size: int | None = None) -> dict:
     scene = OverheadScene(camera_height_m=height_m, frames=frames)
-    p = overhead_pipeline(coverage, charts, **({} if pole_view_size is None else {"pole_view_size": pole_view_size}))
+    p = overhead_pipeline(coverage, charts, **({} if pole_view_size is None else {"views": {"pole_size": pole_view_size}}))
     w, h = scene.size
     found = people = matched = dets = 0
     ids: dict[int, set[int]] = {}

@@ -52,7 +52,7 @@ TRIPWIRES = [{"name": "seam_line", "yaw_deg": 180, "inertia": 3}, {"name": "fron
 def estimate_height(cfg, clip: Path, max_frames: int | None, person_m: float = 1.7) -> float:
     """The lens's height from boxes whose bottom and top both lie inside the band (feet and head seen)."""
     pipe = Pipeline(cfg, fps=30.0)
-    band = cfg.detection
+    band = cfg.detection.band
     heights = []
     try:
         for k, t, image in clip_frames(clip, 1, max_frames):
@@ -61,7 +61,7 @@ def estimate_height(cfg, clip: Path, max_frames: int | None, person_m: float = 1
             for tr in out.tracks:
                 top = 90.0 - tr.box[1] / h * 180.0
                 bottom = 90.0 - (tr.box[1] + tr.box[3]) / h * 180.0
-                if bottom < band.band_pitch_bottom + 2.0 or top > band.band_pitch_top - 2.0 or top <= 0.5 or bottom >= -0.5:
+                if bottom < band.pitch_bottom + 2.0 or top > band.pitch_top - 2.0 or top <= 0.5 or bottom >= -0.5:
                     continue
                 ta, fa = math.tan(math.radians(top)), math.tan(math.radians(-bottom))
                 heights.append(person_m / ta / (1.0 / fa + 1.0 / ta))

@@ -4,7 +4,7 @@
     python tools/pole_rotation_check.py [--frames 30] [--angles 0,30,45,60,90,135,180]
 
 Seen from above, people lie radially around the nadir, head outward: in one view of the nadir a person
-at azimuth a lies turned by a from upright. ``detection.pole_rotations = K`` renders the nadir (and the
+at azimuth a lies turned by a from upright. ``detection.views.pole_rotations = K`` renders the nadir (and the
 zenith) in K views turned in steps of 360/K and keeps each box from the view where the person is within
 180/K (+10) degrees of upright. Which K is worth its cost depends on how fast the model's recall falls
 with the angle, measured here on real people: for each person the band finds (score >= 0.5) in frames
@@ -45,7 +45,7 @@ def main() -> int:
     if not isinstance(detector, CoverageDetector):
         print("error: the shared detector model is missing", file=sys.stderr)
         return 2
-    backend, size = detector.backend, cfg.detection.view_size
+    backend, size = detector.backend, cfg.detection.views.size
     renderer = ViewRenderer(cache_size=len(angles) * 8)
     found = {a: 0 for a in angles}
     people = 0

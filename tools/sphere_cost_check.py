@@ -11,10 +11,10 @@ occupied tiles first, every tile within ``scan_period_s``). Per setting: the det
 frame and their ratio to the band's, the frames per second of the whole pipeline, MOTA / IDF1 against the
 band's own tracks (what the paper's detection gives: everybody here is within the band), and the false
 track-frames beyond the band (|pitch| > 40) per 1,000 frames, and the zoomed views per frame (the views'
-small boxes looked at again, ``detection.zoom_below_deg``). The scheduler's bound on the time from a person appearing in a
+small boxes looked at again, ``detection.zoom.below_deg``). The scheduler's bound on the time from a person appearing in a
 tile to their first detection (``worst_case_scan_s``) is given for the calls measured. ``--without-zoom``:
-each setting beyond the band also with ``zoom_below_deg = 0`` ("-zoom"), in the same run. A coverage written
-``below@320`` has ``detection.pole_view_size = 320`` (the poles' views 320 pixels square).
+each setting beyond the band also with ``detection.zoom.below_deg = 0`` ("-zoom"), in the same run. A coverage written
+``below@320`` has ``detection.views.pole_size = 320`` (the poles' views 320 pixels square).
 """
 
 from __future__ import annotations
@@ -43,13 +43,13 @@ def parse_per_call(spec: list[str], without_zoom: bool = False) -> list[tuple[st
 
 
 def detection_of(setting: tuple[str, int, bool]) -> dict:
-    """The ``detection`` overrides of a setting: ``coverage@size`` sets ``pole_view_size`` too."""
+    """The ``detection`` overrides of a setting: ``coverage@size`` sets ``views.pole_size`` too."""
     coverage, _, size = setting[0].partition("@")
     return {
         "coverage": coverage,
-        "tiles_per_call": setting[1],
-        **({"pole_view_size": int(size)} if size else {}),
-        **({} if setting[2] else {"zoom_below_deg": 0.0}),
+        "schedule": {"tiles_per_call": setting[1]},
+        **({"views": {"pole_size": int(size)}} if size else {}),
+        **({} if setting[2] else {"zoom": {"below_deg": 0.0}}),
     }
 
 
@@ -57,7 +57,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--per-call", nargs="+", default=["below:0,8,10", "sphere:0,8,10"])
-    ap.add_argument("--without-zoom", action="store_true", help="each setting also with detection.zoom_below_deg = 0")
+    ap.add_argument("--without-zoom", action="store_true", help="each setting also with detection.zoom.below_deg = 0")
     args = ap.parse_args()
     clip = default_media()
     if clip is None:

@@ -59,7 +59,7 @@ def overhead_pipeline(coverage: str = "below", chart_beyond_deg: float = 50.0, p
     (``detection``: more of the detection settings)."""
     cfg = with_overrides(
         ApplianceConfig(),
-        detection={"coverage": coverage, "tiles_per_call": per_call, **detection},
+        detection={"coverage": coverage, **detection, "schedule": {"tiles_per_call": per_call}},
         tracker={"chart_beyond_deg": chart_beyond_deg},
         ego={"enabled": False},
         reid={"enabled": False},

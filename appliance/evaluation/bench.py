@@ -122,7 +122,7 @@ def _detect_header(frames: list[np.ndarray], threads: int, cfg: ApplianceConfig)
         "frame_size": f"{w}x{h}",
         "frames": len(frames),
         "threads": threads,
-        "sections": cfg.detection.sections,
+        "sections": cfg.detection.band.sections,
         "input": f"{dc.input_width}x{dc.input_height}",
         "variants": {},
     }

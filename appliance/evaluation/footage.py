@@ -8,7 +8,7 @@ cylinder (the panorama's width), as ``appliance eval --width`` does:
 
 * **all**: the whole clip;
 * **per region**, by where a box's centre is: *below* the band (pitch under
-  ``detection.band_pitch_bottom``), *level* (in the band) or *above* it;
+  ``detection.band.pitch_bottom``), *level* (in the band) or *above* it;
 * **per distance**, with the box's angular height as its proxy: *near* (at least
   ``NEAR_DEG``), *mid*, *far* (under ``FAR_DEG``).
 
@@ -301,7 +301,7 @@ def score_clip(
 def evaluate_clip(cfg: ApplianceConfig, clip: Clip, max_frames: int | None = None) -> ClipResult:
     gt = load_mot(clip.gt, True)
     res, size, frames, ms, detect_ms = track_clip(cfg, clip, max_frames)
-    band = (cfg.detection.band_pitch_top, cfg.detection.band_pitch_bottom)
+    band = (cfg.detection.band.pitch_top, cfg.detection.band.pitch_bottom)
     by_subset, counts, ghosts, ttt = score_clip(clip, gt, res, size, frames, band)
     return ClipResult(clip, frames, size, by_subset, counts, ghosts, ttt, ms, detect_ms, res)
 

@@ -86,7 +86,7 @@ class DetectionStage:
         """``tracker``'s update with one frame's ``inputs`` (already predicted to the frame)."""
         dets = inputs.detections
         # the tiles are the band's sections, then the views: a view's box starts a track that must prove itself longer
-        from_view = dets.tiles >= self.cfg.detection.sections if len(dets.tiles) == len(dets) else None
+        from_view = dets.tiles >= self.cfg.detection.band.sections if len(dets.tiles) == len(dets) else None
         tracker.update(
             dets.boxes,
             dets.scores,

@@ -64,8 +64,8 @@ class FloorPositions:
         dc = self.cfg.detection
         # a box that ends at the detection band's edge was cut there: its bottom is not the feet, its top not the head
         # (with "below" or "sphere" the views find the rest of the person as a box of its own)
-        feet_cut = abs(bottom_pitch - dc.band_pitch_bottom) <= 1.0
-        head_cut = abs(top_pitch_cam - dc.band_pitch_top) <= 1.0
+        feet_cut = abs(bottom_pitch - dc.band.pitch_bottom) <= 1.0
+        head_cut = abs(top_pitch_cam - dc.band.pitch_top) <= 1.0
         return self.tracks.step(
             track_id,
             last_seen,

@@ -55,8 +55,10 @@ class TilePlanner:
             return None
         n, dc = self.detector.tile_count(*size), self.cfg.detection
         per_call = dc.tiles_per_call_for(n)  # tiles_per_call, or where it is 0 the coverage's floor share
-        budget = None if dc.tiles_per_call else self.budget_s(frame_interval)  # 0: as many as fit into a frame's time
-        return TileScheduler(n, per_call=per_call, budget_s=budget, scan_period_s=dc.scan_period_s, track_period_s=dc.track_period_s)
+        budget = None if dc.schedule.tiles_per_call else self.budget_s(frame_interval)  # 0: as many as fit into a frame's time
+        return TileScheduler(
+            n, per_call=per_call, budget_s=budget, scan_period_s=dc.schedule.scan_period_s, track_period_s=dc.schedule.track_period_s
+        )
 
     def plan(self, tracker: Tracker, size: tuple[int, int] | None, clock: float, frame_interval: float) -> tuple[int, ...] | None:
         """The tiles the detection of the frame at ``clock`` takes, the tiles ``tracker``'s tracks are in claiming

@@ -187,7 +187,7 @@ class ServiceStats:
     detections_failed: int
     tiles_per_frame: int
     tiles_skipped: int
-    #: the tiles the next call takes: detection.tiles_per_call, or where it is 0 what fits into tile_budget_ms; None: no scheduler
+    #: the tiles the next call takes: detection.schedule.tiles_per_call, or where it is 0 what fits into tile_budget_ms; None: no scheduler
     tiles_per_call: int | None
     #: the frame's time the count fits into (tiles_per_call 0); None: a fixed count, an unbounded budget or no scheduler
     tile_budget_ms: float | None

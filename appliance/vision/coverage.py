@@ -71,8 +71,8 @@ def fit_to_input(image: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, 
 def coverage_views(dc: DetectionConfig) -> list[View]:
     """The perspective views the coverage setting adds to the band (``DetectionConfig.view_aims``), lowest first: the
     rings' ``view_size`` pixels square, the poles' ``pole_view_size`` (0: ``view_size``)."""
-    pole = dc.pole_view_size or dc.view_size
-    sizes = [pole if abs(a.pitch_deg) == 90.0 else dc.view_size for a in dc.view_aims()]
+    pole = dc.views.pole_size or dc.views.size
+    sizes = [pole if abs(a.pitch_deg) == 90.0 else dc.views.size for a in dc.view_aims()]
     return [View(a.yaw_deg, a.pitch_deg, a.roll_deg, a.fov_deg, n, n) for a, n in zip(dc.view_aims(), sizes)]
 
 
@@ -204,7 +204,7 @@ class CoverageDetector:
         self.timing = StageTimes()
         self.renderer = ViewRenderer(cache_size=max(8, len(self.views)))
         self._zoom_renderer = ViewRenderer(cache_size=4)  # the zoomed views change every frame: not in the views' cache
-        top, bottom = dc.band_pitch_top, dc.band_pitch_bottom
+        top, bottom = dc.band.pitch_top, dc.band.pitch_bottom
         self._sources = _Sources(
             np.array([v.matrix[:, 2] for v in self.views]).reshape(-1, 3),  # each view's optical axis
             np.array([v.hfov_deg / 2.0 for v in self.views]),
@@ -228,7 +228,7 @@ class CoverageDetector:
 
     def render_views(self, frame: np.ndarray, which: Sequence[int] | None = None) -> list[np.ndarray]:
         """(size, size, 3) uint8 each: the views ``which`` (indices into ``views``; default all) of the panorama
-        (the poles' may be of another size than the rings', ``detection.pole_view_size``)."""
+        (the poles' may be of another size than the rings', ``detection.views.pole_size``)."""
         chosen = range(len(self.views)) if which is None else which
         return [self.renderer.render(frame, self.views[k]) for k in chosen]
 
@@ -283,8 +283,8 @@ class CoverageDetector:
 
     def _upright_enough(self, tilt_deg: float) -> bool:
         """A box of a pole's view counts where people stand upright in it (``tilt_deg`` off upright), within half a
-        rotation step and a margin: ``detection.pole_rotations`` views of each pole, turned in steps, share the people around it."""
-        return self.cfg.pole_rotations == 1 or tilt_deg <= 180.0 / self.cfg.pole_rotations + POLE_SECTOR_MARGIN_DEG
+        rotation step and a margin: ``detection.views.pole_rotations`` views of each pole, turned in steps, share the people around it."""
+        return self.cfg.views.pole_rotations == 1 or tilt_deg <= 180.0 / self.cfg.views.pole_rotations + POLE_SECTOR_MARGIN_DEG
 
     def _beyond_band_own(self, pitch_deg: np.ndarray) -> np.ndarray:
         """(N,) bool: box centres at ``pitch_deg`` (N,) outside the band's own part (``BAND_INNER``), where views' boxes count."""
@@ -304,7 +304,7 @@ class CoverageDetector:
         band_own = np.abs(pitch - self._sources.band_mid) < BAND_INNER * self._sources.band_half
         to_view = ~band_own & (np.argmin(off, axis=1) > 0)
         view = np.argmin(off[:, 1:], axis=1)
-        if self.cfg.pole_rotations > 1:  # a pole's turned views share its axis: the one where the person stands upright
+        if self.cfg.views.pole_rotations > 1:  # a pole's turned views share its axis: the one where the person stands upright
             for i in np.flatnonzero(to_view & (np.abs([self.views[k].pitch_deg for k in view]) == 90.0)):
                 same = [k for k, v in enumerate(self.views) if v.pitch_deg == self.views[view[i]].pitch_deg]
                 off_up = [self._off_upright_deg(k, *view_vectors_to_pixels(d[i], self.views[k])[:2]) for k in same]
@@ -320,7 +320,7 @@ class CoverageDetector:
         chosen = sorted(set(int(k) for k in chosen))
         band_chosen = [k for k in chosen if k < nb]
         _, pitch = directions_to_angles(d)
-        in_band = (pitch <= self.cfg.band_pitch_top) & (pitch >= self.cfg.band_pitch_bottom)
+        in_band = (pitch <= self.cfg.band.pitch_top) & (pitch >= self.cfg.band.pitch_bottom)
         seen = np.zeros(len(d), dtype=bool)
         kept = np.zeros(len(d), dtype=bool)
         if band_chosen:
@@ -405,7 +405,7 @@ class CoverageDetector:
         secs = np.concatenate([band.tiles, self.band.tiles_per_frame + vi])[keep]
         # a view's box mostly inside a larger box is a part of a person, one around a band's box is that person
         inside = drop_contained(geometry.clip_boxes(boxes, w, h), w, settled=source[keep] == 0)
-        dets = finish_boxes(boxes[inside], scores[inside], secs[inside], w, h, self.cfg.merge_iou, 0.0, sphere=sphere.take(inside))
+        dets = finish_boxes(boxes[inside], scores[inside], secs[inside], w, h, self.cfg.band.merge_iou, 0.0, sphere=sphere.take(inside))
         t4 = time.perf_counter()
         self.timing = StageTimes(bt.preprocess_ms + (t2 - t1) * 1e3, bt.inference_ms + (t3 - t2) * 1e3, bt.postprocess_ms + (t4 - t3) * 1e3)
         return dets

@@ -52,13 +52,13 @@ def band_sections(dc: DetectionConfig, width: int, height: int) -> list[geometry
     return geometry.section_layout(
         width,
         height,
-        dc.band_pitch_top,
-        dc.band_pitch_bottom,
-        dc.resize_width,
-        dc.sections,
-        dc.section_width,
-        dc.section_stride,
-        dc.keep_fraction,
+        dc.band.pitch_top,
+        dc.band.pitch_bottom,
+        dc.band.resize_width,
+        dc.band.sections,
+        dc.band.section_width,
+        dc.band.section_stride,
+        dc.band.keep_fraction,
     )
 
 
@@ -102,7 +102,7 @@ class SectionedDetector(BandTiles):
 
     @property
     def tiles_per_frame(self) -> int:
-        return self.cfg.sections
+        return self.cfg.band.sections
 
     @property
     def description(self) -> str:
@@ -122,10 +122,10 @@ class SectionedDetector(BandTiles):
             in_w, in_h = self.detector_cfg.input_width, self.detector_cfg.input_height
         # One resize straight from the input band to the size the sections are fed at:
         # the same pixels as the paper's 2880x720 resize followed by a letterbox per section.
-        scale = min(in_w / c.section_width, in_h / c.resize_height)
-        band_w = int(round(c.resize_width * scale))
-        band_h = min(in_h, int(round(c.resize_height * scale)))
-        sec_w = min(in_w, int(round(c.section_width * scale)))
+        scale = min(in_w / c.band.section_width, in_h / c.band.resize_height)
+        band_w = int(round(c.band.resize_width * scale))
+        band_h = min(in_h, int(round(c.band.resize_height * scale)))
+        sec_w = min(in_w, int(round(c.band.section_width * scale)))
         r = band_w / width  # input pixels -> resized-band pixels
         starts = tuple(int(round(sec.x0 * r)) % band_w for sec in sections)
         first = sections[0]
@@ -139,7 +139,7 @@ class SectionedDetector(BandTiles):
         if self._layout is None or self._layout.frame_size != (w, h):
             self._layout = self.layout_for(w, h)
             in_w, in_h = self._layout.input_size
-            self._batch = np.full((self.cfg.sections, in_h, in_w, 3), PAD_VALUE, dtype=np.uint8)
+            self._batch = np.full((self.cfg.band.sections, in_h, in_w, 3), PAD_VALUE, dtype=np.uint8)
         lay, batch = self._layout, self._batch
         assert batch is not None
         band = cv2.resize(frame[lay.y0 : lay.y1], lay.band_size, interpolation=cv2.INTER_LINEAR)
@@ -197,7 +197,13 @@ class SectionedDetector(BandTiles):
         if not boxes:
             return Detections.empty()
         return finish_boxes(
-            np.concatenate(boxes), np.concatenate(scores), np.concatenate(secs), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height
+            np.concatenate(boxes),
+            np.concatenate(scores),
+            np.concatenate(secs),
+            w,
+            h,
+            self.cfg.band.merge_iou,
+            self.detector_cfg.min_box_height,
         )
 
     def detect(self, frame: np.ndarray, tiles: Sequence[int] | None = None) -> Detections:
@@ -238,7 +244,7 @@ class BandDetector:
     def detect(self, frame: np.ndarray) -> Detections:
         t0 = time.perf_counter()
         h, w = frame.shape[:2]
-        y0, y1 = geometry.band_rows(self.cfg.band_pitch_top, self.cfg.band_pitch_bottom, h)
+        y0, y1 = geometry.band_rows(self.cfg.band.pitch_top, self.cfg.band.pitch_bottom, h)
         if self.backend.fixed_input_size:
             in_w, in_h = self.backend.fixed_input_size
             scale = min(in_w / w, in_h / (y1 - y0))
@@ -256,7 +262,7 @@ class BandDetector:
             b = det[:, :4] / np.array([bw / w, bh / (y1 - y0), bw / w, bh / (y1 - y0)])
             b[:, 1] += y0
             out = finish_boxes(
-                b, det[:, 4].copy(), np.full(len(det), -1), w, h, self.cfg.merge_iou, self.detector_cfg.min_box_height, cylinder=False
+                b, det[:, 4].copy(), np.full(len(det), -1), w, h, self.cfg.band.merge_iou, self.detector_cfg.min_box_height, cylinder=False
             )
         else:
             out = Detections.empty()

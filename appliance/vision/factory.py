@@ -35,24 +35,24 @@ def build_detector(cfg: ApplianceConfig, mode: str | None = None) -> Detector:
     backend = load_backend(dc.backend, path, dc.person_class, dc.score_threshold, dc.nms_iou, dc.provider, dc.precision)
     if mode == "baseline":
         return BandDetector(backend, cfg.detection, dc, threads)
-    band = SectionedDetector(backend, cfg.detection, dc, resolve_strategy(cfg.detection.parallel), threads)
+    band = SectionedDetector(backend, cfg.detection, dc, resolve_strategy(cfg.detection.schedule.parallel), threads)
     if cfg.detection.coverage == "band":
         return band
     return CoverageDetector(band, backend, cfg.detection, threads, person_rules(cfg), zoom_check(cfg))
 
 
 def person_rules(cfg: ApplianceConfig) -> PlausibilityRules | None:
-    """The rules a view's box must pass to be a person (``detection.person_rules``), judged in the detector's frame
+    """The rules a view's box must pass to be a person (``detection.rules.enabled``), judged in the detector's frame
     (``max_pitch_deg`` is the pipeline's: it needs the camera's orientation)."""
     dc = cfg.detection
-    if not dc.person_rules:
+    if not dc.rules.enabled:
         return None
-    return PlausibilityRules(mount_height_m=cfg.mount.height_m or None, view_min_score=dc.view_min_score)
+    return PlausibilityRules(mount_height_m=cfg.mount.height_m or None, view_min_score=dc.rules.min_score)
 
 
 def zoom_check(cfg: ApplianceConfig) -> ZoomCheck | None:
-    """The second look at a view's small boxes (``detection.zoom_below_deg``, with ``person_rules``); None: none."""
+    """The second look at a view's small boxes (``detection.zoom.below_deg``, with ``person_rules``); None: none."""
     dc = cfg.detection
-    if not dc.person_rules or dc.zoom_below_deg <= 0.0:
+    if not dc.rules.enabled or dc.zoom.below_deg <= 0.0:
         return None
-    return ZoomCheck(below_deg=dc.zoom_below_deg, fill=dc.zoom_fill, size=dc.zoom_size, min_score=dc.zoom_min_score)
+    return ZoomCheck(below_deg=dc.zoom.below_deg, fill=dc.zoom.fill, size=dc.zoom.size, min_score=dc.zoom.min_score)

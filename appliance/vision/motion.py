@@ -36,7 +36,7 @@ class MotionDetector:
     def detect(self, frame: np.ndarray) -> Detections:
         t0 = time.perf_counter()
         h, w = frame.shape[:2]
-        y0, y1 = geometry.band_rows(self.cfg.band_pitch_top, self.cfg.band_pitch_bottom, h)
+        y0, y1 = geometry.band_rows(self.cfg.band.pitch_top, self.cfg.band.pitch_bottom, h)
         s = self.work_width / w
         small = cv2.resize(frame[y0:y1], (self.work_width, max(1, int(round((y1 - y0) * s)))), interpolation=cv2.INTER_AREA)
         t1 = time.perf_counter()
