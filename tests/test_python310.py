@@ -27,7 +27,7 @@ def _guarded(node: ast.AST, parents: dict[ast.AST, ast.AST]) -> bool:
 
 
 def test_the_sources_are_found():
-    assert len(SOURCES) > 50 and ROOT / "appliance" / "config.py" in SOURCES
+    assert len(SOURCES) > 50 and ROOT / "appliance" / "config" / "base.py" in SOURCES
 
 
 @pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))

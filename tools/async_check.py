@@ -32,7 +32,7 @@ def mode_toml(mode: str, per_call: int) -> str:
     return {
         "inline": '[pipeline]\ndetection = "inline"\ntarget_fps = 15.0\n',
         "async": '[pipeline]\ndetection = "async"\n',
-        "scheduled": f'[pipeline]\ndetection = "async"\n[detection]\ntiles_per_call = {per_call}\n',
+        "scheduled": f'[pipeline]\ndetection = "async"\n[detection.schedule]\ntiles_per_call = {per_call}\n',
     }[mode]
 
 
