@@ -83,8 +83,9 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     ax2, ay2 = ax1 + a[:, 2:3], ay1 + a[:, 3:4]
     bx1, by1 = b[:, 0], b[:, 1]
     bx2, by2 = bx1 + b[:, 2], by1 + b[:, 3]
-    iw = np.clip(np.minimum(ax2, bx2) - np.maximum(ax1, bx1), 0.0, None)
-    ih = np.clip(np.minimum(ay2, by2) - np.maximum(ay1, by1), 0.0, None)
+    # np.maximum(x, 0.0), not np.clip: the same overlaps at a fraction of the call's cost
+    iw = np.maximum(np.minimum(ax2, bx2) - np.maximum(ax1, bx1), 0.0)
+    ih = np.maximum(np.minimum(ay2, by2) - np.maximum(ay1, by1), 0.0)
     inter = iw * ih
     union = a[:, 2:3] * a[:, 3:4] + b[:, 2] * b[:, 3] - inter
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)
@@ -113,8 +114,8 @@ def cylinder_iou(a: np.ndarray, b: np.ndarray, width: float) -> np.ndarray:
     dcx = np.mod(bcx - acx + width / 2, width) - width / 2  # (N, M) center offset the short way
     ax1 = a[:, 0:1]
     bx1 = ax1 + a[:, 2:3] / 2 + dcx - b[:, 2] / 2  # b's left edge placed next to a
-    iw = np.clip(np.minimum(ax1 + a[:, 2:3], bx1 + b[:, 2]) - np.maximum(ax1, bx1), 0.0, None)
-    ih = np.clip(np.minimum(a[:, 1:2] + a[:, 3:4], b[:, 1] + b[:, 3]) - np.maximum(a[:, 1:2], b[:, 1]), 0.0, None)
+    iw = np.maximum(np.minimum(ax1 + a[:, 2:3], bx1 + b[:, 2]) - np.maximum(ax1, bx1), 0.0)
+    ih = np.maximum(np.minimum(a[:, 1:2] + a[:, 3:4], b[:, 1] + b[:, 3]) - np.maximum(a[:, 1:2], b[:, 1]), 0.0)
     inter = iw * ih
     union = a[:, 2:3] * a[:, 3:4] + b[:, 2] * b[:, 3] - inter
     return np.where(union > 0, inter / np.maximum(union, 1e-12), 0.0)

@@ -121,7 +121,10 @@ def pixels_to_vectors(x, y, width: float, height: float) -> np.ndarray:
     yaw = x / width * (2.0 * math.pi) - math.pi
     pitch = math.pi / 2.0 - y / height * math.pi
     cp = np.cos(pitch)
-    return np.stack(np.broadcast_arrays(cp * np.sin(yaw), np.sin(pitch), cp * np.cos(yaw)), axis=-1)
+    parts: tuple[np.ndarray, ...] = (cp * np.sin(yaw), np.sin(pitch), cp * np.cos(yaw))
+    if parts[0].shape != parts[1].shape:
+        parts = tuple(np.broadcast_arrays(*parts))
+    return np.stack(parts, axis=-1)
 
 
 def vectors_to_pixels(v, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:

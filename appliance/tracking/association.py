@@ -28,7 +28,7 @@ from .. import charts as sphere_charts
 from ..charts import SphereBoxes
 from . import distances, matching
 from .detections import Detections
-from .kalman import CHI2INV95, KalmanFilter
+from .kalman import CHI2INV95, KalmanFilter, squared_mahalanobis
 from .pole_charts import PoleCharts
 from .reach import Reach
 from .track import Track, boxes_to_xyah, xyah_to_boxes
@@ -106,23 +106,39 @@ class Association:
         self._last: PairCosts | None = None
 
     # -- costs ------------------------------------------------------------------------------
-    def costs(self, tracks: list[Track], boxes: np.ndarray, sphere: SphereBoxes | None, now: float, frame: int) -> PairCosts:
-        """The ``PairCosts`` of ``tracks`` (N > 0) with detections ``boxes`` (M > 0, 4), on ``sphere`` where given: those
-        last computed where they are of the same boxes, frame and time and the tracks did not change since (``forget``)."""
+    def costs(
+        self,
+        tracks: list[Track],
+        states: tuple[np.ndarray, np.ndarray],
+        boxes: np.ndarray,
+        sphere: SphereBoxes | None,
+        now: float,
+        frame: int,
+    ) -> PairCosts:
+        """The ``PairCosts`` of ``tracks`` (N > 0), whose ``states`` are (N, 8) means and (N, 8, 8) covariances, with
+        detections ``boxes`` (M > 0, 4), on ``sphere`` where given: those last computed where they are of the same
+        boxes, frame and time and the tracks did not change since (``forget``)."""
         last = self._last
         if last is not None and last.holds(frame, now, boxes):
             return last
-        self._last = self._costs(tracks, boxes, sphere, now, frame)
+        self._last = self._costs(tracks, states, boxes, sphere, now, frame)
         return self._last
 
     def forget(self) -> None:
         """The tracks changed (carried through a turn, into or out of charts): the next costs are computed anew."""
         self._last = None
 
-    def _costs(self, tracks: list[Track], boxes: np.ndarray, sphere: SphereBoxes | None, now: float, frame: int) -> PairCosts:
+    def _costs(
+        self,
+        tracks: list[Track],
+        states: tuple[np.ndarray, np.ndarray],
+        boxes: np.ndarray,
+        sphere: SphereBoxes | None,
+        now: float,
+        frame: int,
+    ) -> PairCosts:
         """``costs`` computed anew."""
-        mean = np.stack([t.mean for t in tracks])
-        cov = np.stack([t.cov for t in tracks])
+        mean, cov = states
         meas = boxes_to_xyah(boxes, self.width)
         track_boxes = xyah_to_boxes(mean[:, :4], self.width)
         iou_cost = distances.iou_cost(track_boxes, boxes, self.width)
@@ -168,10 +184,14 @@ class Association:
     ) -> np.ndarray:
         """(N, M) gating distances of states ``mean`` (N, 8), ``cov`` (N, 8, 8) to ``meas`` (``PairCosts.meas``), given
         their projections ``full`` and ``centre_only`` (``KalmanFilter.innovation_inverses``); inf where ``far``."""
-        gating = self.kf.gating_distance(mean, cov, meas, self.position_only, projected=centre_only if self.position_only else full)
-        if self.gate == "either":  # within the box's gate or the centre's, scaled to the same threshold
-            centre = self.kf.gating_distance(mean, cov, meas, True, projected=centre_only)
-            gating = np.minimum(gating, centre * (CHI2INV95[4] / CHI2INV95[2]))
+        if self.position_only:
+            gating = squared_mahalanobis(self.kf.offsets(meas, centre_only[0]), centre_only[1])
+        else:
+            offsets = self.kf.offsets(meas, full[0])
+            gating = squared_mahalanobis(offsets, full[1])
+            if self.gate == "either":  # within the box's gate or the centre's, scaled to the same threshold
+                centre = squared_mahalanobis(np.ascontiguousarray(offsets[..., :2]), centre_only[1])
+                gating = np.minimum(gating, centre * (CHI2INV95[4] / CHI2INV95[2]))
         if far is not None:
             if not self.position_only:  # a chart's rows gate on the centre alone, scaled to the same threshold
                 rows = np.array(charted)
@@ -223,29 +243,38 @@ class Association:
         """DeepSORT's association of ``tracks`` (the rows of ``costs``) with all detections ``dets``: (matches,
         unmatched tracks, unmatched detections), tracks as indices into ``tracks``."""
         feats, has_feat = dets.feats, dets.has_feat
-        # Pairs whose match is certain and that were not embedded: matched directly.
-        direct = [(t, d) for t, d in self.unambiguous_pairs(costs, tracks) if not has_feat[d]]
+        # Pairs whose match is certain and that were not embedded: matched directly (none where all were embedded).
+        direct = [] if has_feat.all() else [(t, d) for t, d in self.unambiguous_pairs(costs, tracks) if not has_feat[d]]
         taken_t = {t for t, _ in direct}
         taken_d = {d for _, d in direct}
         unmatched_d = [d for d in range(len(has_feat)) if d not in taken_d]
-        confirmed = [i for i, t in enumerate(tracks) if t.is_confirmed() and i not in taken_t]
-        unconfirmed = [i for i, t in enumerate(tracks) if not t.is_confirmed()]
+        confirmed, unconfirmed = [], []
+        for i, t in enumerate(tracks):
+            if not t.is_confirmed():
+                unconfirmed.append(i)
+            elif i not in taken_t:
+                confirmed.append(i)
 
-        gated = self._gated_appearance(costs, feats, has_feat, tracks)
-        m_a, um_a, unmatched_d = matching.matching_cascade(
-            lambda ti, di: gated[np.ix_(ti, di)],
-            self.max_cosine_distance,
-            [tracks[i].time_since_update for i in confirmed],
-            confirmed,
-            unmatched_d,
-        )
+        m_a: Pairs = []
+        um_a: list[int] = []
+        if confirmed:  # no confirmed track: no appearance cost to compute, no cascade
+            gated = self._gated_appearance(costs, feats, has_feat, tracks)
+            m_a, um_a, unmatched_d = matching.matching_cascade(
+                lambda ti, di: gated[ti][:, di],
+                self.max_cosine_distance,
+                [tracks[i].time_since_update for i in confirmed],
+                confirmed,
+                unmatched_d,
+            )
         # DeepSORT gives the IoU stage only tracks missed for one frame; a track with no
         # appearance evidence (re-id off or missing) could never come back otherwise.
         second = [i for i in um_a if tracks[i].time_since_update == 1 or tracks[i].gallery_size == 0]
-        um_a = [i for i in um_a if i not in set(second)]
+        if second:
+            taken = set(second)
+            um_a = [i for i in um_a if i not in taken]
         iou = costs.iou_cost
         m_b, um_b, unmatched_d = matching.min_cost_matching(
-            lambda ti, di: iou[np.ix_(ti, di)],
+            lambda ti, di: iou[ti][:, di],
             self.max_iou_distance,
             unconfirmed + second,
             unmatched_d,

@@ -45,10 +45,19 @@ def nearest_cosine_cost(
     """
     n, m = len(galleries), len(features)
     cost = np.full((n, m), fill, dtype=np.float64)
+    if allowed is None:
+        allowed = np.ones((n, m), dtype=bool)
+    # the pairs allowed, row by row: one nonzero over the whole mask, not one per track
+    rows, cols = np.nonzero(allowed)
+    bounds = np.searchsorted(rows, np.arange(n + 1)).tolist()
     for i, g in enumerate(galleries):
-        if not len(g):
+        lo, hi = bounds[i], bounds[i + 1]
+        if lo == hi or not len(g):
             continue
-        cols = np.arange(m) if allowed is None else np.flatnonzero(allowed[i])
-        if len(cols):
-            cost[i, cols] = 1.0 - (g @ features[cols].T).max(axis=0)
+        if hi - lo == 1:  # the usual case: one detection in the gate, one matrix-vector product (the same sums)
+            j = int(cols[lo])
+            cost[i, j] = 1.0 - (g @ features[j]).max()
+            continue
+        c = cols[lo:hi]
+        cost[i, c] = 1.0 - (g @ features[c].T).max(axis=0)
     return cost

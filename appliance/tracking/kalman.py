@@ -18,6 +18,12 @@ import numpy as np
 CHI2INV95 = {1: 3.8415, 2: 5.9915, 3: 7.8147, 4: 9.4877, 5: 11.070, 6: 12.592, 7: 14.067, 8: 15.507, 9: 16.919}
 
 
+def _diagonals(m: np.ndarray) -> np.ndarray:
+    """The diagonals of square matrices (N, k, k) as a writable (N, k) view (one strided view, not fancy indexing)."""
+    n, k = m.shape[0], m.shape[-1]
+    return m.reshape(n, k * k)[:, :: k + 1]
+
+
 class KalmanFilter:
     def __init__(self, width: float | None = None, std_weight_position: float = 1.0 / 20, std_weight_velocity: float = 1.0 / 160):
         self.width = width
@@ -26,6 +32,10 @@ class KalmanFilter:
         self.F = np.eye(8)
         self.F[:4, 4:] = np.eye(4)
         self.H = np.eye(4, 8)
+        p, v = std_weight_position, std_weight_velocity
+        # the noise standard deviations per unit of box height; the aspect's (zero here) are constants set apart
+        self._predict_weights = np.array([p, p, 0.0, p, v, v, 0.0, v])
+        self._project_weights = np.array([p, p, 0.0, p])
 
     # -- helpers --------------------------------------------------------------------------
     def _wrap_state(self, mean: np.ndarray) -> np.ndarray:
@@ -61,9 +71,8 @@ class KalmanFilter:
         F = [[I, I], [0, I]] written out: with P = [[A, B], [C, D]] in 4x4 blocks,
         F P F^T = [[A + B + C + D, B + D], [C + D, D]] (small batched matmuls cost more).
         """
-        h = mean[:, 3]
-        p, v = self.std_pos, self.std_vel
-        std = np.stack([p * h, p * h, np.full_like(h, 1e-2), p * h, v * h, v * h, np.full_like(h, 1e-5), v * h], axis=1)
+        std = mean[:, 3:4] * self._predict_weights
+        std[:, 2], std[:, 6] = 1e-2, 1e-5
         mean = mean.copy()
         mean[:, :4] += mean[:, 4:]
         A, B, C, D = cov[:, :4, :4], cov[:, :4, 4:], cov[:, 4:, :4], cov[:, 4:, 4:]
@@ -72,18 +81,15 @@ class KalmanFilter:
         out[:, :4, 4:] = B + D
         out[:, 4:, :4] = C + D
         out[:, 4:, 4:] = D
-        idx = np.arange(8)
-        out[:, idx, idx] += std**2
+        _diagonals(out)[:] += std**2
         return self._wrap_state(mean), out
 
     def project(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """State -> measurement space: (N, 4) means and (N, 4, 4) innovation covariances."""
-        h = mean[:, 3]
-        p = self.std_pos
-        std = np.stack([p * h, p * h, np.full_like(h, 1e-1), p * h], axis=1)
+        std = mean[:, 3:4] * self._project_weights
+        std[:, 2] = 1e-1
         S = cov[:, :4, :4].copy()
-        idx = np.arange(4)
-        S[:, idx, idx] += std**2
+        _diagonals(S)[:] += std**2
         return mean[:, :4].copy(), S
 
     def update(
@@ -130,7 +136,18 @@ class KalmanFilter:
         ``measurements``: (M, 4), the same for every track, or (N, M, 4), each track's own (a track in a chart
         measures the detections in it)."""
         proj, S_inv = projected or self.innovation_inverse(mean, cov, only_position)
+        return squared_mahalanobis(self.offsets(measurements, proj), S_inv)
+
+    def offsets(self, measurements: np.ndarray, projected: np.ndarray) -> np.ndarray:
+        """(N, M, k) innovations of measurements (M, 4) or (N, M, 4) from projected means (N, k), in the first k
+        of (cx, cy, a, h); its first two columns are the innovations of the position alone."""
         z = np.asarray(measurements, dtype=np.float64)
-        z = z[..., : proj.shape[1]] if z.ndim == 3 else z.reshape(-1, 4)[None, :, : proj.shape[1]]
-        d = self.innovation(z, proj[:, None, :])  # (N, M, k)
-        return np.einsum("nmi,nij,nmj->nm", d, S_inv, d)
+        k = projected.shape[1]
+        z = z[..., :k] if z.ndim == 3 else z.reshape(-1, 4)[None, :, :k]
+        return self.innovation(z, projected[:, None, :])
+
+
+def squared_mahalanobis(offsets: np.ndarray, S_inv: np.ndarray) -> np.ndarray:
+    """(N, M) d^T S^-1 d of innovations (N, M, k) with inverse covariances (N, k, k) (contiguous, as ``offsets``
+    makes them: the sum's order then does not depend on the caller)."""
+    return np.einsum("nmi,nij,nmj->nm", offsets, S_inv, offsets)

@@ -78,5 +78,6 @@ class Reach:
             charts = np.stack([c for c in (tracks[k].chart for k in charted) if c is not None])
             dirs[charted] = sphere_charts.chart_centres(mean[charted, :2], charts, W, H)
             width[charted] = mean[charted, 2] * mean[charted, 3] * 360.0 / W
-        for t, d, w in zip(tracks, dirs, width):
-            t.remember_hit(d, float(w), now)
+        now = float(now)
+        for t, d, w in zip(tracks, dirs, width.tolist()):
+            t.remember_hit(d, w, now)

@@ -6,8 +6,6 @@ from enum import IntEnum
 
 import numpy as np
 
-from .. import geometry
-
 
 class TrackState(IntEnum):
     TENTATIVE = 1
@@ -89,8 +87,9 @@ class Track:
         self.last_feature_frame = frame
 
     def remember_hit(self, direction: np.ndarray, width_deg: float, time_s: float) -> None:
-        """Where (a unit direction (3,)), how wide (degrees) and when (seconds) it was hit: what bounds its reach."""
-        self.hit_direction = np.asarray(direction, dtype=np.float64).reshape(3).copy()
+        """Where (a unit direction (3,), kept as given: not to be written to), how wide (degrees) and when (seconds) it
+        was hit: what bounds its reach."""
+        self.hit_direction = direction
         self.hit_width_deg = float(width_deg)
         self.hit_time_s = float(time_s)
 
@@ -106,13 +105,15 @@ class Track:
         """Corrected by a detection: the new state ``mean`` (8,), ``cov`` (8, 8), the detection's score and unit
         feature (D,) (None: not embedded), the caller's frame index ``seen`` and the tracker's ``frame``; confirmed
         at ``n_init`` hits. On a cylinder of circumference ``width`` it counts its crossings of the seam."""
+        cx = float(mean[0])
         if width and self.chart is None:
             # the short way from the last corrected center to this one leaves [0, W): it crossed the seam
-            moved = self.last_cx + geometry.circular_dx(mean[0], self.last_cx, width)
+            # (``geometry.circular_dx`` in Python floats: Python's % rounds as np.mod does)
+            moved = self.last_cx + ((cx - self.last_cx + width / 2.0) % width - width / 2.0)
             if moved < 0 or moved >= width:
                 self.seam_crossings += 1
         self.mean, self.cov = mean, cov
-        self.last_cx = float(mean[0])
+        self.last_cx = cx
         self.score = float(score)
         self.hits += 1
         self.time_since_update = 0

@@ -155,6 +155,8 @@ class Tracker:
         self._births = Births(self.kf, n_init, self.n_init_views, nn_budget, first_id)
         self.tracks: list[Track] = []
         self.frame = 0
+        #: the states ``predict`` made, stacked, and the rows it handed each track (``states`` reuses them)
+        self._stacked: tuple[np.ndarray, np.ndarray, list[np.ndarray], list[np.ndarray]] | None = None
 
     @property
     def gate_position_only(self) -> bool:
@@ -178,9 +180,15 @@ class Tracker:
         if not self.tracks:
             return
         mean, cov = self.kf.predict(*self.states())
-        steps = miss_steps(len(self.tracks), detection_follows, footprint)
-        for t, m, c, step in zip(self.tracks, mean, cov, steps):
-            t.advance(m, c, int(step))
+        means, covs = list(mean), list(cov)
+        if footprint is None:
+            step = 1 if detection_follows else 0
+            for t, m, c in zip(self.tracks, means, covs):
+                t.advance(m, c, step)
+        else:
+            for t, m, c, s in zip(self.tracks, means, covs, miss_steps(len(self.tracks), detection_follows, footprint).tolist()):
+                t.advance(m, c, s)
+        self._stacked = (mean, cov, means, covs)
 
     def directions(self) -> np.ndarray:
         """(N, 3) unit directions of every track's centre at the next frame (the motion model's prediction), in the
@@ -192,9 +200,16 @@ class Tracker:
         return self._poles.directions(self.tracks, self.kf.predict(*self.states())[0])
 
     def states(self) -> tuple[np.ndarray, np.ndarray]:
-        """All tracks' Kalman means (N, 8) and covariances (N, 8, 8), in ``self.tracks`` order."""
+        """All tracks' Kalman means (N, 8) and covariances (N, 8, 8), in ``self.tracks`` order (to read: after
+        ``predict`` their rows are the tracks' own states)."""
         if not self.tracks:
             return np.zeros((0, 8)), np.zeros((0, 8, 8))
+        st = self._stacked
+        # what predict stacked, while every track still holds the very rows it was given (a hit, a birth, a chart or a
+        # turn gives tracks states of their own)
+        if st is not None and len(st[2]) == len(self.tracks):
+            if all(t.mean is m and t.cov is c for t, m, c in zip(self.tracks, st[2], st[3])):
+                return st[0], st[1]
         return np.stack([t.mean for t in self.tracks]), np.stack([t.cov for t in self.tracks])
 
     def rotate(self, R: np.ndarray) -> None:
@@ -292,13 +307,15 @@ class Tracker:
 
     def _correct(self, matches: Pairs, ctx: PairCosts, dets: Detections, seen: int) -> list[Track]:
         """The tracks of ``matches`` (into ``self.tracks`` x ``dets``) corrected by their detections, in that order."""
-        ti = np.array([t for t, _ in matches])
-        di = np.array([d for _, d in matches])
+        ti = [t for t, _ in matches]
+        di = [d for _, d in matches]
         z = ctx.meas[ti, di] if ctx.meas.ndim == 3 else dets.meas[di]
         new_mean, new_cov = self.kf.update(ctx.mean[ti], ctx.cov[ti], z, ctx.S_inv[ti])
-        for k, (i, d) in enumerate(zip(ti, di)):
-            self.tracks[i].mark_hit(new_mean[k], new_cov[k], dets.scores[d], dets.feature(d), seen, self.frame, self.width)
-        return [self.tracks[i] for i in ti]
+        scores, has_feat = dets.scores.tolist(), dets.has_feat.tolist()
+        hit = [self.tracks[i] for i in ti]
+        for t, m, c, d in zip(hit, new_mean, new_cov, di):
+            t.mark_hit(m, c, scores[d], dets.feats[d] if has_feat[d] else None, seen, self.frame, self.width)
+        return hit
 
     def _settle_charts(self) -> None:
         """Tracks into charts and out of them (``PoleCharts.settle``); the frame's costs are stale then."""
@@ -324,7 +341,7 @@ class Tracker:
     def _context(self, boxes: np.ndarray, sphere: SphereBoxes | None, now: float) -> PairCosts:
         """Gate and IoU of all tracks x detections ``boxes`` (M, 4) at time ``now`` (``Association.costs``), computed
         once per frame: needs_embedding and update share them."""
-        return self._association.costs(self.tracks, boxes, sphere, now, self.frame)
+        return self._association.costs(self.tracks, self.states(), boxes, sphere, now, self.frame)
 
     def _now(self, time_s: float | None) -> float:
         """The frame's time in seconds: the caller's, else the frame count over ``fps``."""
