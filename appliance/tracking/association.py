@@ -114,14 +114,18 @@ class Association:
         sphere: SphereBoxes | None,
         now: float,
         frame: int,
+        meas: np.ndarray | None = None,
     ) -> PairCosts:
         """The ``PairCosts`` of ``tracks`` (N > 0), whose ``states`` are (N, 8) means and (N, 8, 8) covariances, with
-        detections ``boxes`` (M > 0, 4), on ``sphere`` where given: those last computed where they are of the same
-        boxes, frame and time and the tracks did not change since (``forget``)."""
+        detections ``boxes`` (M > 0, 4) (``meas``: the same as xyah, where the caller has them), on ``sphere`` where
+        given: those last computed where they are of the same boxes, frame and time and the tracks did not change
+        since (``forget``)."""
         last = self._last
         if last is not None and last.holds(frame, now, boxes):
             return last
-        self._last = self._costs(tracks, states, boxes, sphere, now, frame)
+        if meas is None:
+            meas = boxes_to_xyah(boxes, self.width)
+        self._last = self._costs(tracks, states, boxes, meas, sphere, now, frame)
         return self._last
 
     def forget(self) -> None:
@@ -133,13 +137,13 @@ class Association:
         tracks: list[Track],
         states: tuple[np.ndarray, np.ndarray],
         boxes: np.ndarray,
+        meas: np.ndarray,
         sphere: SphereBoxes | None,
         now: float,
         frame: int,
     ) -> PairCosts:
         """``costs`` computed anew."""
         mean, cov = states
-        meas = boxes_to_xyah(boxes, self.width)
         track_boxes = xyah_to_boxes(mean[:, :4], self.width)
         iou_cost = distances.iou_cost(track_boxes, boxes, self.width)
         charted = self.poles.charted(tracks)

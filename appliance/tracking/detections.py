@@ -33,8 +33,11 @@ class Detections:
         boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         m = len(boxes)
-        has_feat = np.zeros(m, dtype=bool) if features is None else ~np.isnan(features).any(axis=1)
-        feats = np.zeros((m, 0), np.float32) if features is None else distances.normalize(np.where(has_feat[:, None], features, 0.0))
+        if features is None:
+            has_feat, feats = np.zeros(m, dtype=bool), np.zeros((m, 0), np.float32)
+        else:
+            has_feat = ~np.isnan(features).any(axis=1)
+            feats = distances.normalize(features if has_feat.all() else np.where(has_feat[:, None], features, 0.0))
         return cls(boxes, boxes_to_xyah(boxes, width), scores, feats, has_feat, from_view)
 
     def __len__(self) -> int:

@@ -30,7 +30,7 @@ def offset_iou_cost(track_xyah: np.ndarray, centres: np.ndarray, width: float | 
 def normalize(features: np.ndarray) -> np.ndarray:
     """Rows scaled to unit length (zero rows stay zero)."""
     f = np.asarray(features, dtype=np.float32)
-    n = np.linalg.norm(f, axis=1, keepdims=True)
+    n = np.sqrt(np.add.reduce(f * f, axis=1, keepdims=True))  # np.linalg.norm's own sums, without its dispatch
     return f / np.maximum(n, 1e-12)
 
 

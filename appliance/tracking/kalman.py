@@ -34,6 +34,7 @@ class KalmanFilter:
         self.H = np.eye(4, 8)
         p, v = std_weight_position, std_weight_velocity
         # the noise standard deviations per unit of box height; the aspect's (zero here) are constants set apart
+        self._initiate_weights = np.array([2 * p, 2 * p, 0.0, 2 * p, 10 * v, 10 * v, 0.0, 10 * v])
         self._predict_weights = np.array([p, p, 0.0, p, v, v, 0.0, v])
         self._project_weights = np.array([p, p, 0.0, p])
 
@@ -55,14 +56,10 @@ class KalmanFilter:
         """(N, 4) measurements (cx, cy, a, h) -> new tracks' means (N, 8) and covariances (N, 8, 8)."""
         z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
         mean = np.concatenate([z, np.zeros_like(z)], axis=1)
-        h = z[:, 3]
-        p, v = self.std_pos, self.std_vel
-        std = np.stack(
-            [2 * p * h, 2 * p * h, np.full_like(h, 1e-2), 2 * p * h, 10 * v * h, 10 * v * h, np.full_like(h, 1e-5), 10 * v * h], axis=1
-        )
+        std = z[:, 3:4] * self._initiate_weights
+        std[:, 2], std[:, 6] = 1e-2, 1e-5
         cov = np.zeros((len(z), 8, 8))
-        idx = np.arange(8)
-        cov[:, idx, idx] = std**2
+        _diagonals(cov)[:] = std**2
         return self._wrap_state(mean), cov
 
     def predict(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

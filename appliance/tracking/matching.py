@@ -20,14 +20,16 @@ def min_cost_matching(cost_fn: CostFn, max_distance: float, track_idx: Sequence[
     if len(track_idx) == 0 or len(det_idx) == 0:
         return [], list(track_idx), list(det_idx)
     cost = cost_fn(track_idx, det_idx)
+    if cost.shape == (1, 1):  # one pair: the assignment is that pair (no solver call)
+        if cost[0, 0] <= max_distance:
+            return [(track_idx[0], det_idx[0])], [], []
+        return [], list(track_idx), list(det_idx)
     cost = np.where(cost > max_distance, max_distance + 1e-5, cost)
     rows, cols = linear_sum_assignment(cost)
-    matches, matched_t, matched_d = [], set(), set()
-    for r, c in zip(rows, cols):
-        if cost[r, c] <= max_distance:
-            matches.append((track_idx[r], det_idx[c]))
-            matched_t.add(r)
-            matched_d.add(c)
+    kept = (cost[rows, cols] <= max_distance).tolist()
+    matched_t = {r for r, k in zip(rows.tolist(), kept) if k}
+    matched_d = {c for c, k in zip(cols.tolist(), kept) if k}
+    matches = [(track_idx[r], det_idx[c]) for r, c, k in zip(rows.tolist(), cols.tolist(), kept) if k]
     unmatched_t = [t for i, t in enumerate(track_idx) if i not in matched_t]
     unmatched_d = [d for i, d in enumerate(det_idx) if i not in matched_d]
     return matches, unmatched_t, unmatched_d

@@ -29,7 +29,8 @@ def reach_deg(width_deg, gap_s, max_speed_mps: float, person_width_m: float, mar
     (the way that changes their direction most at that distance), they turn ``max_speed_mps * gap / distance``
     radians; ``margin_deg`` on top for the box's own jitter. At most 180: anywhere.
     """
-    half = np.radians(np.clip(np.asarray(width_deg, dtype=np.float64), 1e-6, 179.0)) / 2.0
+    # np.minimum(np.maximum()), not np.clip: the same values at a fraction of the call's cost
+    half = np.radians(np.minimum(np.maximum(np.asarray(width_deg, dtype=np.float64), 1e-6), 179.0)) / 2.0
     distance = person_width_m / (2.0 * np.tan(half))
     turn = np.degrees(max_speed_mps * np.maximum(np.asarray(gap_s, dtype=np.float64), 0.0) / distance)
     return np.minimum(margin_deg + turn, 180.0)
@@ -61,7 +62,7 @@ class Reach:
         width = np.array([t.hit_width_deg for t in tracks])
         gap = now - np.array([t.hit_time_s for t in tracks])
         reach = reach_deg(width, gap, self.max_speed_mps, self.person_width_m, self.margin_deg)
-        cos = np.clip(last @ centres.T, -1.0, 1.0)
+        cos = np.minimum(np.maximum(last @ centres.T, -1.0), 1.0)
         return cos >= np.cos(np.radians(reach))[:, None] - 1e-12
 
     def remember_hits(self, tracks: list[Track], now: float) -> None:

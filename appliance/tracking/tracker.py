@@ -286,7 +286,7 @@ class Tracker:
         unmatched_t = [int(i) for i in candidates]
         unmatched_d = list(range(len(dets)))
         if len(candidates) and len(dets):
-            ctx = self._context(dets.boxes, sphere, now)  # the reach takes the detections' centres from the caller's sphere
+            ctx = self._context(dets.boxes, sphere, now, dets.meas)  # the reach takes the detections' centres from the caller's sphere
             sub_m, sub_t, unmatched_d = self._association.match(ctx.rows(candidates), dets, [self.tracks[i] for i in candidates])
             matches = [(int(candidates[t]), d) for t, d in sub_m]
             unmatched_t = [int(candidates[t]) for t in sub_t]
@@ -338,10 +338,10 @@ class Tracker:
         """DeepSORT's output rule (deep_sort_app): confirmed tracks updated this frame or missed for one frame only."""
         return [t for t in self.tracks if t.is_confirmed() and t.time_since_update <= 1]
 
-    def _context(self, boxes: np.ndarray, sphere: SphereBoxes | None, now: float) -> PairCosts:
-        """Gate and IoU of all tracks x detections ``boxes`` (M, 4) at time ``now`` (``Association.costs``), computed
-        once per frame: needs_embedding and update share them."""
-        return self._association.costs(self.tracks, self.states(), boxes, sphere, now, self.frame)
+    def _context(self, boxes: np.ndarray, sphere: SphereBoxes | None, now: float, meas: np.ndarray | None = None) -> PairCosts:
+        """Gate and IoU of all tracks x detections ``boxes`` (M, 4) (``meas``: as xyah, where known) at time ``now``
+        (``Association.costs``), computed once per frame: needs_embedding and update share them."""
+        return self._association.costs(self.tracks, self.states(), boxes, sphere, now, self.frame, meas)
 
     def _now(self, time_s: float | None) -> float:
         """The frame's time in seconds: the caller's, else the frame count over ``fps``."""
