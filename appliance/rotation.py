@@ -121,10 +121,12 @@ def pixels_to_vectors(x, y, width: float, height: float) -> np.ndarray:
     yaw = x / width * (2.0 * math.pi) - math.pi
     pitch = math.pi / 2.0 - y / height * math.pi
     cp = np.cos(pitch)
-    parts: tuple[np.ndarray, ...] = (cp * np.sin(yaw), np.sin(pitch), cp * np.cos(yaw))
-    if parts[0].shape != parts[1].shape:
-        parts = tuple(np.broadcast_arrays(*parts))
-    return np.stack(parts, axis=-1)
+    x_part = cp * np.sin(yaw)
+    out = np.empty(x_part.shape + (3,))  # filled column by column: cheaper than stacking (and broadcasting) three
+    out[..., 0] = x_part
+    out[..., 1] = np.sin(pitch)
+    out[..., 2] = cp * np.cos(yaw)
+    return out
 
 
 def vectors_to_pixels(v, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:

@@ -14,7 +14,9 @@ Re-id cost is bounded by not embedding a detection whose match is unambiguous
 (``unambiguous_pairs``): a confirmed track seen last frame whose gate and overlap hold exactly one
 detection, which no other track's gate or overlap holds, and whose IoU with it passes the IoU stage.
 Full DeepSORT would match that pair whatever its appearance (in the cascade, or else in the IoU
-stage), so the outcome is the same; only the gallery is not refreshed.
+stage), so the outcome is the same; only the gallery is not refreshed. For the same reason ``match``
+pairs them before the cascade, embedded or not: their appearance costs are never computed (a
+feature they carry still joins the gallery).
 """
 
 from __future__ import annotations
@@ -215,14 +217,13 @@ class Association:
         """(track, detection) pairs, indices into ``tracks`` (the rows of ``costs``), that DeepSORT would match whatever
         their appearance."""
         near = self.near(costs)  # (N, M)
-        per_track = near.sum(axis=1)
-        per_det = near.sum(axis=0)
+        only = near.argmax(axis=1)  # each track's one detection, where it has one
+        alone = (near.sum(axis=1) == 1) & (near.sum(axis=0)[only] == 1)
+        alone &= costs.iou_cost[np.arange(len(only)), only] <= self.max_iou_distance
         pairs = []
-        for ti, t in enumerate(tracks):
-            if not t.is_confirmed() or t.time_since_update != 1 or per_track[ti] != 1:
-                continue
-            di = int(np.argmax(near[ti]))
-            if per_det[di] == 1 and costs.iou_cost[ti, di] <= self.max_iou_distance:
+        for ti, di in zip(np.flatnonzero(alone).tolist(), only[alone].tolist()):
+            t = tracks[ti]
+            if t.is_confirmed() and t.time_since_update == 1:
                 pairs.append((ti, di))
         return pairs
 
@@ -247,8 +248,8 @@ class Association:
         """DeepSORT's association of ``tracks`` (the rows of ``costs``) with all detections ``dets``: (matches,
         unmatched tracks, unmatched detections), tracks as indices into ``tracks``."""
         feats, has_feat = dets.feats, dets.has_feat
-        # Pairs whose match is certain and that were not embedded: matched directly (none where all were embedded).
-        direct = [] if has_feat.all() else [(t, d) for t, d in self.unambiguous_pairs(costs, tracks) if not has_feat[d]]
+        # Pairs whose match is certain: matched directly, whatever their appearance.
+        direct = self.unambiguous_pairs(costs, tracks)
         taken_t = {t for t, _ in direct}
         taken_d = {d for _, d in direct}
         unmatched_d = [d for d in range(len(has_feat)) if d not in taken_d]
@@ -262,7 +263,7 @@ class Association:
         m_a: Pairs = []
         um_a: list[int] = []
         if confirmed:  # no confirmed track: no appearance cost to compute, no cascade
-            gated = self._gated_appearance(costs, feats, has_feat, tracks)
+            gated = self._gated_appearance(costs, feats, has_feat, tracks, confirmed, unmatched_d)
             m_a, um_a, unmatched_d = matching.matching_cascade(
                 lambda ti, di: gated[ti][:, di],
                 self.max_cosine_distance,
@@ -285,11 +286,16 @@ class Association:
         )
         return direct + m_a + m_b, um_a + um_b, unmatched_d
 
-    def _gated_appearance(self, costs: PairCosts, feats: np.ndarray | None, has_feat: np.ndarray, tracks: list[Track]) -> np.ndarray:
-        """(N, M) appearance cost of confirmed tracks, computed only inside the gate; INFTY elsewhere."""
+    def _gated_appearance(
+        self, costs: PairCosts, feats: np.ndarray | None, has_feat: np.ndarray, tracks: list[Track], rows: list[int], cols: list[int]
+    ) -> np.ndarray:
+        """(N, M) appearance cost of the tracks ``rows`` (confirmed ones) to the detections ``cols``, computed only
+        inside the gate; INFTY elsewhere (and in every other row and column: the cascade reads none of them)."""
         n, m = costs.gating.shape
         if feats is None or not has_feat.any():
             return np.full((n, m), matching.INFTY_COST)
-        allowed = (costs.gating <= self.gating_threshold) & has_feat[None, :]
+        wanted = np.zeros((n, m), dtype=bool)
+        wanted[np.ix_(rows, cols)] = True
+        allowed = (costs.gating <= self.gating_threshold) & has_feat[None, :] & wanted
         galleries = [t.gallery if t.is_confirmed() else t.gallery[:0] for t in tracks]
         return distances.nearest_cosine_cost(galleries, feats, allowed, fill=matching.INFTY_COST)

@@ -29,8 +29,11 @@ def boxes_to_xyah(boxes: np.ndarray, width: float | None) -> np.ndarray:
 def xyah_to_boxes(xyah: np.ndarray, width: float | None) -> np.ndarray:
     """Inverse of boxes_to_xyah; x wrapped into [0, W) on a cylinder."""
     s = np.asarray(xyah, dtype=np.float64).reshape(-1, 4)
-    w = s[:, 2] * s[:, 3]
-    out = np.stack([s[:, 0] - w / 2, s[:, 1] - s[:, 3] / 2, w, s[:, 3]], axis=1)
+    out = np.empty_like(s)  # column by column: cheaper than stacking four columns
+    out[:, 2] = s[:, 2] * s[:, 3]
+    out[:, 0] = s[:, 0] - out[:, 2] / 2
+    out[:, 1] = s[:, 1] - s[:, 3] / 2
+    out[:, 3] = s[:, 3]
     if width:
         out[:, 0] = np.mod(out[:, 0], width)
     return out
