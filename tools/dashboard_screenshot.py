@@ -10,7 +10,7 @@ import argparse
 import time
 from pathlib import Path
 
-from appliance.devkit import Daemon, chromium_binaries, chromium_driver
+from appliance.devkit import Daemon, chromium_driver
 from appliance.resources import PROJECT_ROOT as ROOT
 
 
@@ -20,10 +20,9 @@ def main() -> None:
     p.add_argument("--out", default="out/dashboard.png")
     p.add_argument("--wait", type=float, default=20.0, help="seconds of tracking before the screenshot")
     args = p.parse_args()
-    chromium_binaries(install=True)
+    driver = chromium_driver(window=(1500, 820), install=True)
     daemon = Daemon(args.source).start()
     port = daemon.port
-    driver = chromium_driver(window=(1500, 820))
     try:
         driver.get(f"http://127.0.0.1:{port}/")
         time.sleep(args.wait)
