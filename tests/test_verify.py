@@ -216,6 +216,9 @@ def test_a_person_walking_beside_the_camera_across_the_seam_keeps_one_id():
         reid={"enabled": False},
     )
     pipe = Pipeline(cfg, detector=red_detector(cfg), embedder=None, fps=15.0)
+    # the real model's cost per tile (about 12 ms), not the stand-in's wall clock: the tiles a call takes do not hang
+    # on how loaded the machine is
+    pipe.call_cost_s = lambda tiles, times: 0.012 * len(tiles)
     ids: list[list[int]] = []
     try:
         for i in range(21):
