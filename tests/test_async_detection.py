@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -203,3 +204,38 @@ def test_the_worker_thread_stops_with_the_service():
     assert wait_for(lambda: svc.figures.frames_detected > 3, timeout=20)
     svc.stop()
     assert not any(t.name == "detection" and t.is_alive() for t in threading.enumerate())
+
+
+class PriorityDetector(MotionDetector):
+    """Notes the niceness of the thread each detection runs on."""
+
+    seen: list[int]
+
+    def detect(self, frame: np.ndarray) -> Detections:
+        self.seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        return super().detect(frame)
+
+
+@pytest.mark.skipif(not hasattr(os, "getpriority"), reason="thread priorities are a POSIX feature")
+def test_detection_runs_below_the_loop_at_its_own_niceness():
+    """The loop gets a core first when a frame comes (pipeline.nice); detection takes what is left (detection_nice)."""
+    cfg = fast_config(pipeline={"detection": "async", "nice": 3, "detection_nice": 11})
+    det = PriorityDetector(cfg.detection)
+    det.seen = []
+    svc = fast_service(cfg, detector=det, factory=synthetic_factory(fps=30.0))
+    loop_nice: list[int] = []
+    step = svc.step
+
+    def noting_step(item, now):
+        loop_nice.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        return step(item, now)
+
+    svc.step = noting_step  # type: ignore[method-assign]
+    svc.start()
+    try:
+        assert wait_for(lambda: len(det.seen) > 2 and len(loop_nice) > 2, timeout=20)
+    finally:
+        svc.stop()
+    floor = os.getpriority(os.PRIO_PROCESS, 0)  # a thread is never niced below the process it is in
+    assert set(loop_nice) == {max(3, floor)}
+    assert set(det.seen) == {max(11, floor)}

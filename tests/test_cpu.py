@@ -10,7 +10,7 @@ from fastapi.testclient import TestClient
 from service_helpers import fast_service, wait_for
 
 from appliance.service.api import create_app
-from appliance.service.cpu import CpuAccount, part_of, process_seconds
+from appliance.service.cpu import CpuAccount, _schedstat_wait_seconds, part_of, process_seconds
 
 pytestmark = pytest.mark.skipif(process_seconds() is None, reason="no /proc here: the account needs Linux")
 
@@ -54,6 +54,47 @@ def test_a_busy_thread_is_counted_for_its_part_and_kept_after_it_ends():
     assert list(per_frame)[-1] == "total"
 
 
+def _spin_wall(seconds: float, busy: list[float], release: threading.Event) -> None:
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        pass
+    busy.append(time.perf_counter() - t0)
+    release.wait(10)  # alive until sampled: a thread's last reading is what it keeps once ended
+
+
+needs_schedstat = pytest.mark.skipif(
+    _schedstat_wait_seconds("/proc/self/schedstat") is None, reason="this kernel keeps no scheduler statistics (schedstat)"
+)
+
+
+@needs_schedstat
+def test_a_loop_that_shares_the_interpreter_lock_is_seen_waiting_for_it():
+    """Three Python threads that never sleep share one lock: the loop's wall time is split into on a core,
+    waiting for a core and waiting for the lock, and the three add up to it."""
+    account = CpuAccount(every_s=0.0)
+    busy: list[float] = []
+    release = threading.Event()
+    names = ("processing", "detection", "render_0")
+    threads = [threading.Thread(target=_spin_wall, args=(1.0, busy if n == "processing" else [], release), name=n) for n in names]
+    for t in threads:
+        t.start()
+    account.sample(frames=0, loop_busy_s=0.0)
+    assert wait_for(lambda: len(busy) > 0, timeout=30, step=0.001)  # the loop's thread has spun its second
+    account.sample(frames=10, loop_busy_s=busy[0])
+    release.set()
+    for t in threads:
+        t.join()
+    loop = account.loop_ms_per_frame()
+    waits = account.wait_ms_per_frame()
+    assert set(loop) == {"wall", "on_core", "waiting_for_core", "waiting_for_lock"}
+    assert loop["wall"] == pytest.approx(100.0, abs=10.0)  # the whole spin (1 s) over 10 frames
+    assert loop["on_core"] < 0.8 * loop["wall"]  # it held the lock for about a third of the time
+    assert loop["waiting_for_core"] + loop["waiting_for_lock"] > 0.2 * loop["wall"]
+    assert loop["on_core"] + loop["waiting_for_core"] + loop["waiting_for_lock"] >= 0.95 * loop["wall"]
+    assert waits["loop"] == pytest.approx(loop["waiting_for_core"], abs=0.01)
+    assert account.wait_totals()["loop"] >= 0
+
+
 def test_samples_are_taken_at_most_once_a_period():
     account = CpuAccount(every_s=60.0)
     assert account.sample(frames=0) is not None
@@ -73,3 +114,8 @@ def test_the_service_reports_cpu_per_frame_by_part():
         assert 0 < cores["total"] <= 2.5  # a share of a core per part; this machine has few
         metrics = c.get("/metrics").text
         assert 'appliance_cpu_seconds_total{part="loop"}' in metrics
+        if _schedstat_wait_seconds("/proc/self/schedstat") is not None:
+            assert 'appliance_cpu_wait_seconds_total{part="loop"}' in metrics
+            assert "loop" in stats["wait_ms_per_frame"]
+            assert set(stats["loop_ms_per_frame"]) == {"wall", "on_core", "waiting_for_core", "waiting_for_lock"}
+            assert stats["loop_ms_per_frame"]["wall"] > 0

@@ -399,7 +399,17 @@ def cpu_account_line(stats: dict) -> str:
     if not per_frame:
         return "CPU per frame: not reported"
     parts = ", ".join(f"{part} {ms:.1f}" for part, ms in per_frame.items() if part != "total" and ms >= 0.05)
-    return f"CPU per processed frame (ms, last 10 s): {parts}; total {per_frame.get('total', float('nan')):.1f}"
+    line = f"CPU per processed frame (ms, last 10 s): {parts}; total {per_frame.get('total', float('nan')):.1f}"
+    waits = ", ".join(f"{part} {ms:.1f}" for part, ms in (stats.get("wait_ms_per_frame") or {}).items() if ms >= 0.05)
+    if waits:
+        line += f"\n  waiting for a free core per frame (ms): {waits}"
+    loop = stats.get("loop_ms_per_frame") or {}
+    if loop:
+        line += (
+            f"\n  the loop's wall time in its steps per frame: {loop['wall']:.1f} ms = {loop['on_core']:.1f} on a core "
+            f"+ {loop['waiting_for_core']:.1f} waiting for one + {loop['waiting_for_lock']:.1f} waiting for the interpreter lock"
+        )
+    return line
 
 
 class Profiler:

@@ -43,5 +43,14 @@ class PipelineConfig(Table):
         5,
         ge=0,
         le=19,
-        description="Niceness of the processing threads (0-19): API requests are answered first, the pipeline takes the rest of the CPU.",
+        description="Niceness of the processing loop (0-19): API requests are answered first, the loop takes the rest of the CPU.",
+    )
+    detection_nice: int = Field(
+        10,
+        ge=0,
+        le=19,
+        description=(
+            "async: the niceness of the detection threads (0-19). Above pipeline.nice, the loop gets a core first when a "
+            'frame comes and detection takes what is left; docs/benchmarks.md, "CPU per frame with every outlet on".'
+        ),
     )

@@ -8,6 +8,15 @@ processed frame over that window, ``cores`` its share of one core. The process's
 thread is ``native``: threads that libraries start themselves (onnxruntime's and OpenCV's pools, Cyclone DDS, the
 Foxglove SDK). A thread that ends keeps its CPU in its part's total, so the totals only grow (Prometheus counters).
 Where ``/proc`` cannot be read (not Linux) the account stays empty.
+
+Beside its CPU, each Python thread's *wait for a core* is read too (``/proc/self/task/<tid>/schedstat``: the time
+it was runnable but no core was free): ``wait_ms_per_frame`` by part. Set against the loop's wall time per frame
+(``/stats`` ``frame_ms``) it tells whether the loop is short of cores or of the interpreter lock: what is left of
+the wall time after its CPU and its wait for a core, it slept, and the loop sleeps for nothing but the lock. The
+kernel counts that wait only where it keeps scheduler statistics; elsewhere ``wait_ms_per_frame`` is ``{}``.
+``loop_ms_per_frame`` does that sum: the loop's wall time in its steps per frame, on a core, waiting for one, and
+the rest, waiting for the lock (a lower bound: the wait for a core on waking for a frame is counted although the
+step's clock has not started).
 """
 
 from __future__ import annotations
@@ -68,21 +77,31 @@ def _stat_seconds(path: str) -> float | None:
         return None
 
 
+def _schedstat_wait_seconds(path: str) -> float | None:
+    """The run-queue wait of a /proc schedstat file (its second field, ns), seconds; None when gone or unreadable."""
+    try:
+        with open(path, "rb") as f:
+            fields = f.read().split()
+        return int(fields[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def process_seconds() -> float | None:
     """The whole process's CPU seconds (every thread, Python's or not)."""
     return _stat_seconds("/proc/self/stat")
 
 
-def thread_seconds(threads: Iterable[threading.Thread]) -> dict[int, tuple[str, float]]:
-    """Each live thread's native id -> (its name, its CPU seconds so far)."""
-    out: dict[int, tuple[str, float]] = {}
+def thread_seconds(threads: Iterable[threading.Thread]) -> dict[int, tuple[str, float, float | None]]:
+    """Each live thread's native id -> (its name, its CPU seconds so far, its seconds waiting for a core so far or None)."""
+    out: dict[int, tuple[str, float, float | None]] = {}
     for t in threads:
         tid = t.native_id
         if tid is None:
             continue
         seconds = _stat_seconds(f"/proc/self/task/{tid}/stat")
         if seconds is not None:
-            out[tid] = (t.name, seconds)
+            out[tid] = (t.name, seconds, _schedstat_wait_seconds(f"/proc/self/task/{tid}/schedstat"))
     return out
 
 
@@ -91,6 +110,8 @@ class CpuSample:
     time: float  # monotonic seconds
     frames: int  # frames processed so far
     seconds: dict[str, float]  # CPU seconds so far by part, with "native" and "total"
+    waits: dict[str, float]  # seconds waiting for a core so far, by part of the Python threads ({} where not counted)
+    loop_busy: float = 0.0  # the loop's wall seconds in its steps so far
 
 
 class CpuFields(TypedDict):
@@ -98,6 +119,8 @@ class CpuFields(TypedDict):
 
     cpu_ms_per_frame: dict[str, float]
     cpu_cores: dict[str, float]
+    wait_ms_per_frame: dict[str, float]
+    loop_ms_per_frame: dict[str, float]
 
 
 class CpuAccount:
@@ -116,12 +139,14 @@ class CpuAccount:
         self._threads = threads
         self._lock = threading.Lock()
         self._samples: deque[CpuSample] = deque()
-        self._live: dict[int, tuple[str, float]] = {}  # the last reading of each thread still running
+        self._live: dict[int, tuple[str, float, float | None]] = {}  # the last reading of each thread still running
         self._ended: dict[str, float] = {}  # CPU seconds of the threads that have ended, by part
+        self._ended_waits: dict[str, float] = {}  # their seconds waiting for a core, by part
         self.available = process_seconds() is not None
 
-    def sample(self, frames: int, now: float | None = None) -> CpuSample | None:
-        """Read the counters when the last sample is ``every_s`` old (None otherwise, or where /proc is missing)."""
+    def sample(self, frames: int, now: float | None = None, *, loop_busy_s: float = 0.0) -> CpuSample | None:
+        """Read the counters when the last sample is ``every_s`` old (None otherwise, or where /proc is missing);
+        ``loop_busy_s``: the loop's wall seconds in its steps so far."""
         if not self.available:
             return None
         now = self._clock() if now is None else now
@@ -132,17 +157,20 @@ class CpuAccount:
             live = thread_seconds(self._threads())
             if total is None:
                 return None
-            for tid, (name, seconds) in self._live.items():
+            for tid, (name, seconds, wait) in self._live.items():
                 if tid not in live:  # ended since the last reading: its time stays with its part
-                    self._ended[part_of(name)] = self._ended.get(part_of(name), 0.0) + seconds
+                    _add(self._ended, part_of(name), seconds)
+                    _add(self._ended_waits, part_of(name), wait)
             self._live = live
-            by_part = dict(self._ended)
-            for name, seconds in live.values():
-                by_part[part_of(name)] = by_part.get(part_of(name), 0.0) + seconds
+            by_part, waits = dict(self._ended), dict(self._ended_waits)
+            counted = all(wait is not None for _, _, wait in live.values())
+            for name, seconds, wait in live.values():
+                _add(by_part, part_of(name), seconds)
+                _add(waits, part_of(name), wait)
             python = sum(by_part.values())
             by_part["native"] = max(0.0, total - python)
             by_part["total"] = max(total, python)
-            s = CpuSample(now, frames, by_part)
+            s = CpuSample(now, frames, by_part, waits if counted else {}, loop_busy_s)
             self._samples.append(s)
             while len(self._samples) > 2 and now - self._samples[1].time >= self.window_s:
                 self._samples.popleft()
@@ -163,6 +191,31 @@ class CpuAccount:
         frames = last.frames - first.frames
         return _ordered({p: (last.seconds.get(p, 0.0) - first.seconds.get(p, 0.0)) * 1e3 / frames for p in last.seconds})
 
+    def wait_ms_per_frame(self) -> dict[str, float]:
+        """Each Python part's milliseconds waiting for a core per processed frame over the window ({} where not counted)."""
+        span = self._span()
+        if span is None or span[1].frames <= span[0].frames or not span[0].waits or not span[1].waits:
+            return {}
+        first, last = span
+        frames = last.frames - first.frames
+        return _ordered({p: (last.waits[p] - first.waits.get(p, 0.0)) * 1e3 / frames for p in last.waits})
+
+    def loop_ms_per_frame(self) -> dict[str, float]:
+        """The loop's wall ms in its steps per frame and where it went: on a core, waiting for a free core, and the
+        rest, waiting for the interpreter lock ({} before two samples, or where the wait for a core is not counted)."""
+        span = self._span()
+        if span is None or span[1].frames <= span[0].frames or "loop" not in span[1].waits or not span[0].waits:
+            return {}
+        first, last = span
+        frames = last.frames - first.frames
+        wall = (last.loop_busy - first.loop_busy) * 1e3 / frames
+        on_core = (last.seconds.get("loop", 0.0) - first.seconds.get("loop", 0.0)) * 1e3 / frames
+        waiting = (last.waits["loop"] - first.waits.get("loop", 0.0)) * 1e3 / frames
+        rest = max(0.0, wall - on_core - waiting)
+        return {
+            k: round(v, 3) for k, v in (("wall", wall), ("on_core", on_core), ("waiting_for_core", waiting), ("waiting_for_lock", rest))
+        }
+
     def cores(self) -> dict[str, float]:
         """Each part's share of one core over the window (1.0 = a whole core)."""
         span = self._span()
@@ -173,13 +226,28 @@ class CpuAccount:
         return _ordered({p: (last.seconds.get(p, 0.0) - first.seconds.get(p, 0.0)) / dt for p in last.seconds})
 
     def stats_fields(self) -> CpuFields:
-        """Each part's CPU per frame and share of a core over the window."""
-        return CpuFields(cpu_ms_per_frame=self.per_frame_ms(), cpu_cores=self.cores())
+        """Each part's CPU per frame, share of a core and wait for a core per frame over the window."""
+        return CpuFields(
+            cpu_ms_per_frame=self.per_frame_ms(),
+            cpu_cores=self.cores(),
+            wait_ms_per_frame=self.wait_ms_per_frame(),
+            loop_ms_per_frame=self.loop_ms_per_frame(),
+        )
 
     def totals(self) -> dict[str, float]:
         """CPU seconds so far by part, at the last sample (what /metrics exports as counters)."""
         with self._lock:
             return _ordered(dict(self._samples[-1].seconds)) if self._samples else {}
+
+    def wait_totals(self) -> dict[str, float]:
+        """Seconds waiting for a core so far by part of the Python threads, at the last sample ({} where not counted)."""
+        with self._lock:
+            return _ordered(dict(self._samples[-1].waits)) if self._samples else {}
+
+
+def _add(into: dict[str, float], part: str, seconds: float | None) -> None:
+    if seconds is not None:
+        into[part] = into.get(part, 0.0) + seconds
 
 
 def _ordered(values: dict[str, float]) -> dict[str, float]:

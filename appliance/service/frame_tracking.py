@@ -50,7 +50,9 @@ class FrameTracking:
         self.cfg = cfg
         self.pipeline = pipeline
         self.figures = figures
-        self.worker = DetectionWorker(pipeline.run_detection, lambda: lower_thread_priority(cfg.nice)) if cfg.detection == "async" else None
+        self.worker = (
+            DetectionWorker(pipeline.run_detection, lambda: lower_thread_priority(cfg.detection_nice)) if cfg.detection == "async" else None
+        )
         self._since_detect = math.inf
 
     def start(self) -> None:

@@ -122,6 +122,7 @@ class Service:
         self.metrics = ServiceMetrics(self)
         self._process = ProcessCollector(registry=None)
         self.cpu = CpuAccount()
+        self.busy_s = 0.0  # the loop's wall seconds in its steps (the CPU account's loop_ms_per_frame)
         self.heading = ExternalHeading(cfg.ego.external_max_age_s, cfg.ego.max_rate_deg_s)
         self.outlets = FanOut(cfg, lambda: self.stats().as_dict(), self.heading, self.pipeline.fps)
         self.published: Published | None = None
@@ -227,8 +228,11 @@ class Service:
             item = self.slot.get(timeout=0.5)
             self.heartbeat = time.monotonic()
             if item is not None:
+                t0 = time.perf_counter()
                 self.step(item, time.monotonic())
-            self.cpu.sample(self.figures.frames_processed)  # reads the threads' counters about once a second
+                self.busy_s += time.perf_counter() - t0
+            # reads the threads' counters about once a second
+            self.cpu.sample(self.figures.frames_processed, loop_busy_s=self.busy_s)
 
     def step(self, item: tuple[Frame, float], now: float) -> TrackedFrame | None:
         """One frame from the slot at monotonic time ``now``: rate cap, track (and detect or coast), account, publish.
@@ -309,8 +313,13 @@ class Service:
 
     def cpu_totals(self) -> dict[str, float]:
         """CPU seconds so far by part (/metrics' appliance_cpu_seconds_total)."""
-        self.cpu.sample(self.figures.frames_processed)
+        self.cpu.sample(self.figures.frames_processed, loop_busy_s=self.busy_s)
         return self.cpu.totals()
+
+    def cpu_wait_totals(self) -> dict[str, float]:
+        """Seconds waiting for a core so far by part (/metrics' appliance_cpu_wait_seconds_total)."""
+        self.cpu.sample(self.figures.frames_processed, loop_busy_s=self.busy_s)
+        return self.cpu.wait_totals()
 
     def health(self) -> dict:
         return health_report(self, time.monotonic())

@@ -68,6 +68,8 @@ class ServiceFigures(Protocol):
 
     def cpu_totals(self) -> dict[str, float]: ...
 
+    def cpu_wait_totals(self) -> dict[str, float]: ...
+
 
 class ServiceMetrics(Collector):
     """The service's figures for Prometheus, plus the latency histograms the loop feeds."""
@@ -126,6 +128,14 @@ class ServiceMetrics(Collector):
                 if part != "total":  # process_cpu_seconds_total is the total
                     seconds.add_metric([part], value)
             yield seconds
+        waits = self.service.cpu_wait_totals()
+        if waits:  # runnable with no core free: beside the CPU, whether the machine is short of cores (service/cpu.py)
+            waited = CounterMetricFamily(
+                "appliance_cpu_wait_seconds", "seconds the daemon's threads waited for a free core, by part", labels=["part"]
+            )
+            for part, value in waits.items():
+                waited.add_metric([part], value)
+            yield waited
         health = self.service.health()
         yield GaugeMetricFamily("appliance_up", "1 when healthy, 0 when degraded", value=1.0 if health["status"] == "ok" else 0.0)
         yield GaugeMetricFamily("appliance_camera_connected", "1 while frames come", value=1.0 if health["camera_connected"] else 0.0)
