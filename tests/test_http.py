@@ -19,6 +19,7 @@ from packaging.requirements import Requirement
 from uvicorn.server import ServerState
 
 from appliance.config import tomllib
+from appliance.devkit.process import wait_until
 from appliance.errors import ApplianceError
 from appliance.service import http
 
@@ -69,12 +70,16 @@ class FakeTransport(asyncio.Transport):
     def __init__(self, port: int = 50000):
         super().__init__()
         self.port, self.written, self.closed, self.aborted = port, b"", False, False
+        self.writes = 0  # sends: write calls
 
     def get_extra_info(self, name, default=None):
         return {"peername": ("127.0.0.1", self.port), "sockname": ("127.0.0.1", 8080)}.get(name, default)
 
     def write(self, data) -> None:
+        if self.closed:
+            raise RuntimeError("write after close")
         self.written += bytes(data)
+        self.writes += 1
 
     def close(self) -> None:
         self.closed = True
@@ -84,6 +89,9 @@ class FakeTransport(asyncio.Transport):
 
     def is_closing(self) -> bool:
         return self.closed
+
+    def get_write_buffer_size(self) -> int:
+        return 0
 
     def pause_reading(self) -> None: ...
 
@@ -112,17 +120,73 @@ def test_a_connected_protocol_has_the_attributes_and_serves_through_the_override
         state = ServerState()
         proto, transport = connect(http.bounded_protocol(4096, 5.0, 16), state)
         assert http.instance_mismatches(proto) == [], f"uvicorn {uvicorn.__version__}: {http.instance_mismatches(proto)}"
-        assert proto.connections is state.connections and proto in state.connections and proto.transport is transport
+        assert proto.connections is state.connections and proto in state.connections and proto.transport.transport is transport
         proto.data_received(b"GET /health HTTP/1.1\r\nHost: x\r\n\r\n")  # the parser calls the overrides, then the app runs
         for _ in range(50):
             if b"ok" in transport.written:
                 break
             await asyncio.sleep(0.01)
         assert transport.written.startswith(b"HTTP/1.1 200") and transport.written.endswith(b"ok")
+        assert transport.writes == 1  # the status line, the headers and the body in one send
         proto.connection_lost(None)
         assert proto not in state.connections
 
     run(go())
+
+
+def test_writes_in_one_turn_leave_as_one_and_a_close_sends_what_is_held_first():
+    async def go():
+        loop = asyncio.get_running_loop()
+        transport = FakeTransport()
+        coalesced = http.CoalescedWrites(transport, loop)
+        coalesced.write(b"HTTP/1.1 200 OK\r\n\r\n")
+        coalesced.writelines([b"o", bytearray(b"k"), b""])
+        assert transport.writes == 0 and coalesced.get_write_buffer_size() == len(b"HTTP/1.1 200 OK\r\n\r\nok")
+        await asyncio.sleep(0)
+        assert transport.writes == 1 and transport.written == b"HTTP/1.1 200 OK\r\n\r\nok"
+        coalesced.write(b"bye")
+        coalesced.close()  # not lost to the close, nor written after it
+        assert transport.written.endswith(b"bye") and transport.closed and transport.writes == 2
+        await asyncio.sleep(0)
+        assert transport.writes == 2
+        aborted = http.CoalescedWrites(FakeTransport(), loop)
+        aborted.write(b"half an answer")
+        aborted.abort()  # an abort drops what is not sent, as the transport's own does
+        await asyncio.sleep(0)
+        assert aborted.transport.written == b"" and aborted.transport.aborted
+        assert coalesced.get_extra_info("sockname") == ("127.0.0.1", 8080)  # the rest is the transport's
+
+    run(go())
+
+
+def test_a_websocket_upgrade_sends_each_message_once_through_the_coalesced_transport():
+    """A real server: uvicorn hands the connection's transport to its WebSocket protocol on the upgrade."""
+    import threading
+
+    import websockets.sync.client as ws_client
+
+    async def app(scope, receive, send):
+        if scope["type"] == "websocket":
+            await receive()
+            await send({"type": "websocket.accept"})
+            for i in range(3):
+                await send({"type": "websocket.send", "text": f"m{i}"})
+            await send({"type": "websocket.close", "code": 1000})
+
+    protocol = http.bounded_protocol(4096, 5.0, 16)
+    config = uvicorn.Config(app, host="127.0.0.1", port=0, log_level="warning", lifespan="off", ws="websockets-sansio", http=protocol)
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        assert wait_until(lambda: server.started and server.servers, 10, 0.02)
+        port = server.servers[0].sockets[0].getsockname()[1]
+        with ws_client.connect(f"ws://127.0.0.1:{port}/") as ws:
+            got = [ws.recv(timeout=5) for _ in range(3)]
+        assert got == ["m0", "m1", "m2"]
+    finally:
+        server.should_exit = True
+        thread.join(10)
 
 
 def test_a_header_block_past_the_bound_gets_431_and_a_close():

@@ -368,7 +368,8 @@ def descendants(pid: int) -> list[int]:
 
 class CpuShare:
     """CPU used between two calls by the server, by this tool and by the other processes it started (the broker,
-    chromedriver, Chromium), in % of one core; and the machine's idle share (/proc/stat)."""
+    chromedriver, Chromium), in % of one core; and the machine's idle share and the share a virtual machine's host
+    took for others (steal, /proc/stat)."""
 
     def __init__(self, server_pid: int):
         self.server_pid = server_pid
@@ -387,9 +388,10 @@ class CpuShare:
         others = sum(v - kids0.get(p, 0.0) for p, v in kids1.items())
         d = [b - a for a, b in zip(ticks0, ticks1)]
         idle = 100 * (d[3] + d[4]) / max(sum(d), 1) * (os.cpu_count() or 1)
+        steal = 100 * d[7] / max(sum(d), 1) * (os.cpu_count() or 1)
         return (
             f"CPU (% of one core, {os.cpu_count()} cores): server {100 * (srv1 - srv0) / dt:.0f}%, this tool {100 * (me1 - me0) / dt:.0f}%, "
-            f"the broker, chromedriver and Chromium {100 * others / dt:.0f}%, idle {idle:.0f}%"
+            f"the broker, chromedriver and Chromium {100 * others / dt:.0f}%, idle {idle:.0f}%, stolen by the host {steal:.0f}%"
         )
 
 

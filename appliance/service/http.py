@@ -109,6 +109,59 @@ def check_protocol(base: type = HttpToolsProtocol) -> None:
         )
 
 
+class CoalescedWrites:
+    """A connection's transport whose writes in one turn of the event loop leave as one send.
+
+    uvicorn writes a response's status line and headers, then its body, each straight to the socket: two sends,
+    two segments and two wake-ups of the client for every answer. Held until the end of the turn, they go out
+    together. ``close`` and ``write_eof`` send what is held first; ``abort`` drops it, as a transport's abort
+    does. Everything else is the transport's own.
+    """
+
+    def __init__(self, transport: asyncio.Transport, loop: asyncio.AbstractEventLoop):
+        self.transport = transport
+        self._loop = loop
+        self._held: list[bytes] = []
+
+    def write(self, data: bytes | bytearray | memoryview) -> None:
+        if not data:
+            return
+        if not self._held:
+            self._loop.call_soon(self.flush)
+        self._held.append(bytes(data))
+
+    def writelines(self, lines: Any) -> None:
+        for data in lines:
+            self.write(data)
+
+    def flush(self) -> None:
+        """Send what is held (nothing when the connection is closing: the peer is gone)."""
+        if not self._held:
+            return
+        data = self._held[0] if len(self._held) == 1 else b"".join(self._held)
+        self._held.clear()
+        if not self.transport.is_closing():
+            self.transport.write(data)
+
+    def close(self) -> None:
+        self.flush()
+        self.transport.close()
+
+    def write_eof(self) -> None:
+        self.flush()
+        self.transport.write_eof()
+
+    def abort(self) -> None:
+        self._held.clear()
+        self.transport.abort()
+
+    def get_write_buffer_size(self) -> int:
+        return self.transport.get_write_buffer_size() + sum(len(d) for d in self._held)
+
+    def __getattr__(self, name: str) -> Any:  # is_closing, get_extra_info, pause_reading, set_protocol, ...
+        return getattr(self.transport, name)
+
+
 class BoundedHttpToolsProtocol(HttpToolsProtocol):
     """uvicorn's httptools protocol with the module's bounds; ``bounded_protocol`` makes a subclass with their values."""
 
@@ -131,7 +184,8 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
         self._body_bytes = 0
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
-        super().connection_made(transport)
+        # a WebSocket upgrade hands this transport on: its frames are coalesced the same way
+        super().connection_made(CoalescedWrites(transport, asyncio.get_running_loop()))  # type: ignore[arg-type]
         self._opened_at = self.loop.time()
         if len(self.connections) > self.max_connections:
             idle = [c for c in self.connections if isinstance(c, BoundedHttpToolsProtocol) and c is not self and not c._busy]
