@@ -10,13 +10,11 @@ Foxglove SDK). A thread that ends keeps its CPU in its part's total, so the tota
 Where ``/proc`` cannot be read (not Linux) the account stays empty.
 
 Beside its CPU, each Python thread's *wait for a core* is read too (``/proc/self/task/<tid>/schedstat``: the time
-it was runnable but no core was free): ``wait_ms_per_frame`` by part. Set against the loop's wall time per frame
-(``/stats`` ``frame_ms``) it tells whether the loop is short of cores or of the interpreter lock: what is left of
-the wall time after its CPU and its wait for a core, it slept, and the loop sleeps for nothing but the lock. The
-kernel counts that wait only where it keeps scheduler statistics; elsewhere ``wait_ms_per_frame`` is ``{}``.
-``loop_ms_per_frame`` does that sum: the loop's wall time in its steps per frame, on a core, waiting for one, and
-the rest, waiting for the lock (a lower bound: the wait for a core on waking for a frame is counted although the
-step's clock has not started).
+it was runnable with no core free): ``wait_ms_per_frame`` by part. ``loop_ms_per_frame`` splits the loop's wall
+time in its steps per frame into its CPU, its wait for a core, and the rest. In a step the loop sleeps for nothing
+but the interpreter lock, so the rest is its wait for the lock: whether the loop is short of cores or of the lock
+(a lower bound: the wait for a core on waking for a frame is counted although the step's clock has not started).
+Where the kernel keeps no scheduler statistics both are ``{}``.
 """
 
 from __future__ import annotations

@@ -13,6 +13,8 @@ cut with 413 where it passes the cap, and a body not complete within ``body_time
 of its headers closes the connection (a half-sent body holds a slot that counts against
 ``limit_concurrency`` for as long as the client likes).
 
+Its transport is wrapped in ``CoalescedWrites``, so that an answer's headers and body leave in one send.
+
 The bounds subclass uvicorn's ``httptools_impl.HttpToolsProtocol``, which is not
 public API. This module is the one place that names it; ``PROTOCOL_HOOKS`` and
 ``PROTOCOL_ATTRIBUTES`` list what the subclass relies on, and
