@@ -71,16 +71,16 @@ needs_schedstat = pytest.mark.skipif(
 def test_a_loop_that_shares_the_interpreter_lock_is_seen_waiting_for_it():
     """Three Python threads that never sleep share one lock: the loop's wall time is split into on a core,
     waiting for a core and waiting for the lock, and the three add up to it."""
-    account = CpuAccount(every_s=0.0)
     busy: list[float] = []
+    account = CpuAccount(every_s=0.0, loop_busy=lambda: busy[0] if busy else 0.0)
     release = threading.Event()
     names = ("processing", "detection", "render_0")
     threads = [threading.Thread(target=_spin_wall, args=(1.0, busy if n == "processing" else [], release), name=n) for n in names]
     for t in threads:
         t.start()
-    account.sample(frames=0, loop_busy_s=0.0)
+    account.sample(frames=0)
     assert wait_for(lambda: len(busy) > 0, timeout=30, step=0.001)  # the loop's thread has spun its second
-    account.sample(frames=10, loop_busy_s=busy[0])
+    account.sample(frames=10)
     release.set()
     for t in threads:
         t.join()

@@ -130,11 +130,13 @@ class CpuAccount:
         every_s: float = SAMPLE_EVERY_S,
         clock: Callable[[], float] = time.monotonic,
         threads: Callable[[], Iterable[threading.Thread]] = threading.enumerate,
+        loop_busy: Callable[[], float] = lambda: 0.0,
     ):
         self.window_s = window_s
         self.every_s = every_s
         self._clock = clock
         self._threads = threads
+        self._loop_busy = loop_busy  # the loop's wall seconds in its steps so far
         self._lock = threading.Lock()
         self._samples: deque[CpuSample] = deque()
         self._live: dict[int, tuple[str, float, float | None]] = {}  # the last reading of each thread still running
@@ -142,9 +144,8 @@ class CpuAccount:
         self._ended_waits: dict[str, float] = {}  # their seconds waiting for a core, by part
         self.available = process_seconds() is not None
 
-    def sample(self, frames: int, now: float | None = None, *, loop_busy_s: float = 0.0) -> CpuSample | None:
-        """Read the counters when the last sample is ``every_s`` old (None otherwise, or where /proc is missing);
-        ``loop_busy_s``: the loop's wall seconds in its steps so far."""
+    def sample(self, frames: int, now: float | None = None) -> CpuSample | None:
+        """Read the counters when the last sample is ``every_s`` old (None otherwise, or where /proc is missing)."""
         if not self.available:
             return None
         now = self._clock() if now is None else now
@@ -168,7 +169,7 @@ class CpuAccount:
             python = sum(by_part.values())
             by_part["native"] = max(0.0, total - python)
             by_part["total"] = max(total, python)
-            s = CpuSample(now, frames, by_part, waits if counted else {}, loop_busy_s)
+            s = CpuSample(now, frames, by_part, waits if counted else {}, self._loop_busy())
             self._samples.append(s)
             while len(self._samples) > 2 and now - self._samples[1].time >= self.window_s:
                 self._samples.popleft()

@@ -187,7 +187,7 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
 
     def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         # a WebSocket upgrade hands this transport on: its frames are coalesced the same way
-        super().connection_made(CoalescedWrites(transport, asyncio.get_running_loop()))  # type: ignore[arg-type]
+        super().connection_made(CoalescedWrites(transport, self.loop))  # type: ignore[arg-type]
         self._opened_at = self.loop.time()
         if len(self.connections) > self.max_connections:
             idle = [c for c in self.connections if isinstance(c, BoundedHttpToolsProtocol) and c is not self and not c._busy]

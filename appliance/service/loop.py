@@ -121,8 +121,8 @@ class Service:
         self.seams = SeamKeeper(cfg.stitch, self.capture, self._stop)
         self.metrics = ServiceMetrics(self)
         self._process = ProcessCollector(registry=None)
-        self.cpu = CpuAccount()
         self.busy_s = 0.0  # the loop's wall seconds in its steps (the CPU account's loop_ms_per_frame)
+        self.cpu = CpuAccount(loop_busy=lambda: self.busy_s)
         self.heading = ExternalHeading(cfg.ego.external_max_age_s, cfg.ego.max_rate_deg_s)
         self.outlets = FanOut(cfg, lambda: self.stats().as_dict(), self.heading, self.pipeline.fps)
         self.published: Published | None = None
@@ -231,8 +231,7 @@ class Service:
                 t0 = time.perf_counter()
                 self.step(item, time.monotonic())
                 self.busy_s += time.perf_counter() - t0
-            # reads the threads' counters about once a second
-            self.cpu.sample(self.figures.frames_processed, loop_busy_s=self.busy_s)
+            self.cpu.sample(self.figures.frames_processed)  # reads the threads' counters about once a second
 
     def step(self, item: tuple[Frame, float], now: float) -> TrackedFrame | None:
         """One frame from the slot at monotonic time ``now``: rate cap, track (and detect or coast), account, publish.
@@ -311,15 +310,11 @@ class Service:
             seams=self.seams.stats(),
         )
 
-    def cpu_totals(self) -> dict[str, float]:
-        """CPU seconds so far by part (/metrics' appliance_cpu_seconds_total)."""
-        self.cpu.sample(self.figures.frames_processed, loop_busy_s=self.busy_s)
-        return self.cpu.totals()
-
-    def cpu_wait_totals(self) -> dict[str, float]:
-        """Seconds waiting for a core so far by part (/metrics' appliance_cpu_wait_seconds_total)."""
-        self.cpu.sample(self.figures.frames_processed, loop_busy_s=self.busy_s)
-        return self.cpu.wait_totals()
+    def cpu_totals(self) -> tuple[dict[str, float], dict[str, float]]:
+        """CPU seconds and seconds waiting for a core so far, by part (/metrics' appliance_cpu_seconds_total and
+        appliance_cpu_wait_seconds_total), from one reading of the counters."""
+        self.cpu.sample(self.figures.frames_processed)
+        return self.cpu.totals(), self.cpu.wait_totals()
 
     def health(self) -> dict:
         return health_report(self, time.monotonic())

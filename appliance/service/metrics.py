@@ -66,9 +66,7 @@ class ServiceFigures(Protocol):
 
     def health(self) -> dict: ...
 
-    def cpu_totals(self) -> dict[str, float]: ...
-
-    def cpu_wait_totals(self) -> dict[str, float]: ...
+    def cpu_totals(self) -> tuple[dict[str, float], dict[str, float]]: ...
 
 
 class ServiceMetrics(Collector):
@@ -121,14 +119,13 @@ class ServiceMetrics(Collector):
                 dropped.add_metric([rule], float(n))
             yield dropped
             yield CounterMetricFamily("appliance_zoomed_views", "view boxes looked at again, zoomed in", value=float(st.zoomed_views))
-        cpu = self.service.cpu_totals()
+        cpu, waits = self.service.cpu_totals()
         if cpu:  # by part, so that rate() gives each part's cores and rate() / rate(frames_processed) its CPU per frame
             seconds = CounterMetricFamily("appliance_cpu_seconds", "CPU seconds by part of the daemon (service/cpu.py)", labels=["part"])
             for part, value in cpu.items():
                 if part != "total":  # process_cpu_seconds_total is the total
                     seconds.add_metric([part], value)
             yield seconds
-        waits = self.service.cpu_wait_totals()
         if waits:  # runnable with no core free: beside the CPU, whether the machine is short of cores (service/cpu.py)
             waited = CounterMetricFamily(
                 "appliance_cpu_wait_seconds", "seconds the daemon's threads waited for a free core, by part", labels=["part"]

@@ -213,7 +213,7 @@ class ServiceStats:
     cpu_ms_per_frame: dict[str, float]
     cpu_cores: dict[str, float]
     #: milliseconds per processed frame each part's threads were runnable with no core free (the kernel's schedstat);
-    #: with frame_ms, whether the loop is short of cores or of the interpreter lock (service/cpu.py); {} where not counted
+    #: loop_ms_per_frame sets the loop's against its wall time (service/cpu.py); {} where not counted
     wait_ms_per_frame: dict[str, float]
     #: the loop's wall ms in its steps per processed frame: on_core, waiting_for_core, waiting_for_lock (the rest:
     #: the interpreter lock) over the last 10 s; {} where the wait for a core is not counted
