@@ -28,12 +28,12 @@ import numpy as np
 
 from .. import charts as sphere_charts
 from ..charts import SphereBoxes
-from . import distances, matching
+from . import distances, kernels, matching
 from .detections import Detections
-from .kalman import CHI2INV95, KalmanFilter, squared_mahalanobis
+from .kalman import CHI2INV95, KalmanFilter
 from .pole_charts import PoleCharts
 from .reach import Reach
-from .track import Track, boxes_to_xyah, xyah_to_boxes
+from .track import Track, boxes_to_xyah
 
 #: what ``Tracker(gate=...)`` takes
 GATES = ("box", "position", "either")
@@ -100,6 +100,7 @@ class Association:
         self.gate = gate
         self.position_only = gate == "position"
         self.gating_threshold = CHI2INV95[2 if self.position_only else 4]
+        self._gate_mode = {"box": kernels.GATE_BOX, "position": kernels.GATE_POSITION, "either": kernels.GATE_EITHER}[gate]
         self.max_iou_distance = max_iou_distance
         self.max_cosine_distance = max_cosine_distance
         self.poles = poles
@@ -146,17 +147,18 @@ class Association:
     ) -> PairCosts:
         """``costs`` computed anew."""
         mean, cov = states
-        track_boxes = xyah_to_boxes(mean[:, :4], self.width)
-        iou_cost = distances.iou_cost(track_boxes, boxes, self.width)
+        cylinder = float(self.width or 0.0)
+        iou_cost = kernels.iou_cost(mean, boxes, cylinder)
         charted = self.poles.charted(tracks)
         far = None
+        panorama_meas = meas
         if charted:
             sphere = self.poles.sphere(boxes, sphere, tracks) or SphereBoxes.from_panorama(boxes, self.poles.width, self.poles.height)
             meas, far = self._measure_in_charts(tracks, charted, mean, sphere, meas, iou_cost)
         full, centre_only = self.kf.innovation_inverses(mean, cov)
-        gating = self._gating(mean, cov, meas, full, centre_only, charted, far)
+        gating = self._gating(meas, full, centre_only, charted, far)
         if self.reach is not None:
-            beyond = ~self.reach.within(tracks, self.reach.detection_directions(boxes, sphere), now)
+            beyond = self.reach.beyond(tracks, self.reach.detection_directions(panorama_meas, sphere), now)
             gating[beyond] = np.inf
             iou_cost[beyond] = matching.INFTY_COST
         return PairCosts(frame, now, boxes.copy(), mean, cov, full[1], meas, gating, iou_cost)
@@ -180,31 +182,24 @@ class Association:
 
     def _gating(
         self,
-        mean: np.ndarray,
-        cov: np.ndarray,
         meas: np.ndarray,
         full: tuple[np.ndarray, np.ndarray],
         centre_only: tuple[np.ndarray, np.ndarray],
         charted: list[int],
         far: np.ndarray | None,
     ) -> np.ndarray:
-        """(N, M) gating distances of states ``mean`` (N, 8), ``cov`` (N, 8, 8) to ``meas`` (``PairCosts.meas``), given
-        their projections ``full`` and ``centre_only`` (``KalmanFilter.innovation_inverses``); inf where ``far``."""
-        if self.position_only:
-            gating = squared_mahalanobis(self.kf.offsets(meas, centre_only[0]), centre_only[1])
-        else:
-            offsets = self.kf.offsets(meas, full[0])
-            gating = squared_mahalanobis(offsets, full[1])
-            if self.gate == "either":  # within the box's gate or the centre's, scaled to the same threshold
-                centre = squared_mahalanobis(np.ascontiguousarray(offsets[..., :2]), centre_only[1])
-                gating = np.minimum(gating, centre * (CHI2INV95[4] / CHI2INV95[2]))
+        """(N, M) gating distances of the tracks to ``meas`` (``PairCosts.meas``), given their projections ``full``
+        and ``centre_only`` (``KalmanFilter.innovation_inverses``); inf where ``far``. A chart's rows gate on the
+        centre alone, scaled to the box's threshold."""
+        proj, S_inv = full
+        n = len(proj)
+        centre_rows = np.zeros(n, dtype=bool)
+        if not self.position_only:
+            centre_rows[charted] = True
+        gating = kernels.gating(
+            proj, S_inv, centre_only[1], meas if meas.ndim == 3 else meas[None], float(self.width or 0.0), self._gate_mode, centre_rows, CHI2INV95[4] / CHI2INV95[2]
+        )
         if far is not None:
-            if not self.position_only:  # a chart's rows gate on the centre alone, scaled to the same threshold
-                rows = np.array(charted)
-                pos = self.kf.gating_distance(
-                    mean[rows], cov[rows], meas[rows], True, projected=(centre_only[0][rows], centre_only[1][rows])
-                )
-                gating[rows] = pos * (CHI2INV95[4] / CHI2INV95[2])
             gating[far] = np.inf
         return gating
 
@@ -216,15 +211,13 @@ class Association:
     def unambiguous_pairs(self, costs: PairCosts, tracks: list[Track]) -> Pairs:
         """(track, detection) pairs, indices into ``tracks`` (the rows of ``costs``), that DeepSORT would match whatever
         their appearance."""
-        near = self.near(costs)  # (N, M)
-        only = near.argmax(axis=1)  # each track's one detection, where it has one
-        alone = (near.sum(axis=1) == 1) & (near.sum(axis=0)[only] == 1)
-        alone &= costs.iou_cost[np.arange(len(only)), only] <= self.max_iou_distance
+        only = kernels.lone_pairs(costs.gating, costs.iou_cost, self.gating_threshold, self.max_iou_distance)
         pairs = []
-        for ti, di in zip(np.flatnonzero(alone).tolist(), only[alone].tolist()):
-            t = tracks[ti]
-            if t.is_confirmed() and t.time_since_update == 1:
-                pairs.append((ti, di))
+        for ti, di in enumerate(only.tolist()):
+            if di >= 0:
+                t = tracks[ti]
+                if t.is_confirmed() and t.time_since_update == 1:
+                    pairs.append((ti, di))
         return pairs
 
     def embedding_needs(self, costs: PairCosts, tracks: list[Track], limit: int, skip_unambiguous: bool, refresh_frames: int) -> np.ndarray:
@@ -294,8 +287,5 @@ class Association:
         n, m = costs.gating.shape
         if feats is None or not has_feat.any():
             return np.full((n, m), matching.INFTY_COST)
-        wanted = np.zeros((n, m), dtype=bool)
-        wanted[np.ix_(rows, cols)] = True
-        allowed = (costs.gating <= self.gating_threshold) & has_feat[None, :] & wanted
-        galleries = [t.gallery if t.is_confirmed() else t.gallery[:0] for t in tracks]
-        return distances.nearest_cosine_cost(galleries, feats, allowed, fill=matching.INFTY_COST)
+        allowed = kernels.appearance_pairs(costs.gating, self.gating_threshold, has_feat, np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64))
+        return distances.nearest_cosine_cost([t.gallery for t in tracks], feats, allowed, fill=matching.INFTY_COST)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import distances
+from . import kernels
 from .track import boxes_to_xyah
 
 
@@ -36,8 +36,7 @@ class Detections:
         if features is None:
             has_feat, feats = np.zeros(m, dtype=bool), np.zeros((m, 0), np.float32)
         else:
-            has_feat = ~np.isnan(features).any(axis=1)
-            feats = distances.normalize(features if has_feat.all() else np.where(has_feat[:, None], features, 0.0))
+            feats, has_feat = kernels.unit_features(np.asarray(features, dtype=np.float32))
         return cls(boxes, boxes_to_xyah(boxes, width), scores, feats, has_feat, from_view)
 
     def __len__(self) -> int:

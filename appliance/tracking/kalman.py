@@ -14,14 +14,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels
+
 # 0.95 quantile of the chi-square distribution, by degrees of freedom (DeepSORT's gate).
 CHI2INV95 = {1: 3.8415, 2: 5.9915, 3: 7.8147, 4: 9.4877, 5: 11.070, 6: 12.592, 7: 14.067, 8: 15.507, 9: 16.919}
-
-
-def _diagonals(m: np.ndarray) -> np.ndarray:
-    """The diagonals of square matrices (N, k, k) as a writable (N, k) view (one strided view, not fancy indexing)."""
-    n, k = m.shape[0], m.shape[-1]
-    return m.reshape(n, k * k)[:, :: k + 1]
 
 
 class KalmanFilter:
@@ -36,14 +32,8 @@ class KalmanFilter:
         # the noise standard deviations per unit of box height; the aspect's (zero here) are constants set apart
         self._initiate_weights = np.array([2 * p, 2 * p, 0.0, 2 * p, 10 * v, 10 * v, 0.0, 10 * v])
         self._predict_weights = np.array([p, p, 0.0, p, v, v, 0.0, v])
-        self._project_weights = np.array([p, p, 0.0, p])
 
     # -- helpers --------------------------------------------------------------------------
-    def _wrap_state(self, mean: np.ndarray) -> np.ndarray:
-        if self.width:
-            mean[..., 0] = np.mod(mean[..., 0], self.width)
-        return mean
-
     def innovation(self, measurements: np.ndarray, projected: np.ndarray) -> np.ndarray:
         """measurements - projected, broadcasting; x the short way round on a cylinder."""
         d = measurements - projected
@@ -55,39 +45,15 @@ class KalmanFilter:
     def initiate(self, measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, 4) measurements (cx, cy, a, h) -> new tracks' means (N, 8) and covariances (N, 8, 8)."""
         z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
-        mean = np.concatenate([z, np.zeros_like(z)], axis=1)
-        std = z[:, 3:4] * self._initiate_weights
-        std[:, 2], std[:, 6] = 1e-2, 1e-5
-        cov = np.zeros((len(z), 8, 8))
-        _diagonals(cov)[:] = std**2
-        return self._wrap_state(mean), cov
+        return kernels.initiate(z, self._initiate_weights, float(self.width or 0.0))
 
     def predict(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One step ahead for all tracks: (N, 8), (N, 8, 8) -> same shapes.
-
-        F = [[I, I], [0, I]] written out: with P = [[A, B], [C, D]] in 4x4 blocks,
-        F P F^T = [[A + B + C + D, B + D], [C + D, D]] (small batched matmuls cost more).
-        """
-        std = mean[:, 3:4] * self._predict_weights
-        std[:, 2], std[:, 6] = 1e-2, 1e-5
-        mean = mean.copy()
-        mean[:, :4] += mean[:, 4:]
-        A, B, C, D = cov[:, :4, :4], cov[:, :4, 4:], cov[:, 4:, :4], cov[:, 4:, 4:]
-        out = np.empty_like(cov)
-        out[:, :4, :4] = A + B + C + D
-        out[:, :4, 4:] = B + D
-        out[:, 4:, :4] = C + D
-        out[:, 4:, 4:] = D
-        _diagonals(out)[:] += std**2
-        return self._wrap_state(mean), out
+        """One step ahead for all tracks: (N, 8), (N, 8, 8) -> same shapes (``kernels.predict``)."""
+        return kernels.predict(mean, cov, self._predict_weights, float(self.width or 0.0))
 
     def project(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """State -> measurement space: (N, 4) means and (N, 4, 4) innovation covariances."""
-        std = mean[:, 3:4] * self._project_weights
-        std[:, 2] = 1e-1
-        S = cov[:, :4, :4].copy()
-        _diagonals(S)[:] += std**2
-        return mean[:, :4].copy(), S
+        return mean[:, :4].copy(), kernels.innovation_covariances(mean, cov, float(self.std_pos))
 
     def update(
         self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, S_inv: np.ndarray | None = None
@@ -96,29 +62,20 @@ class KalmanFilter:
 
         ``S_inv``: the innovation covariances' inverses if already computed (the gate has them).
         """
-        proj = mean[:, :4]
         if S_inv is None:
-            _, S = self.project(mean, cov)
-            S_inv = np.linalg.inv(S)
-        PHt = cov[:, :, :4]  # P @ H.T, H selecting the first four states
-        K = PHt @ S_inv  # (N, 8, 4)
-        innov = self.innovation(np.asarray(measurements, dtype=np.float64), proj)
-        new_mean = mean + np.einsum("nij,nj->ni", K, innov)
-        new_cov = cov - K @ PHt.transpose(0, 2, 1)  # K S K^T = K (P H^T)^T
-        return self._wrap_state(new_mean), new_cov
+            S_inv = kernels.innovation_inverses(mean, cov, float(self.std_pos))[0]
+        return kernels.correct(mean, cov, np.asarray(measurements, dtype=np.float64), S_inv, float(self.width or 0.0))
 
     def innovation_inverse(self, mean: np.ndarray, cov: np.ndarray, only_position: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Projected means (N, k) and inverse innovation covariances (N, k, k); k = 2 for position only."""
-        proj, S = self.project(mean, cov)
-        if only_position:
-            proj, S = proj[:, :2], S[:, :2, :2]
-        return proj, np.linalg.inv(S)
+        full, centre = self.innovation_inverses(mean, cov)
+        return centre if only_position else full
 
     def innovation_inverses(self, mean: np.ndarray, cov: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
         """``innovation_inverse`` of the whole measurement and of the position alone, projecting once:
-        ((N, 4) means, (N, 4, 4) inverses), ((N, 2) means, (N, 2, 2) inverses)."""
-        proj, S = self.project(mean, cov)
-        return (proj, np.linalg.inv(S)), (proj[:, :2], np.linalg.inv(S[:, :2, :2]))
+        ((N, 4) means, (N, 4, 4) inverses), ((N, 2) means, (N, 2, 2) inverses) (the means views of ``mean``)."""
+        S_inv, S2_inv = kernels.innovation_inverses(mean, cov, float(self.std_pos))
+        return (mean[:, :4], S_inv), (mean[:, :2], S2_inv)
 
     def gating_distance(
         self,

@@ -17,23 +17,19 @@ import numpy as np
 
 from .. import charts as sphere_charts
 from ..charts import SphereBoxes
-from ..rotation import pixels_to_vectors
+from . import kernels
 from .track import Track
 
 
-def reach_deg(width_deg, gap_s, max_speed_mps: float, person_width_m: float, margin_deg: float) -> np.ndarray:
-    """Degrees a person can have moved in ``gap_s`` seconds, seen ``width_deg`` wide when last hit (arrays broadcast).
+def reach_deg(width_deg: float, gap_s: float, max_speed_mps: float, person_width_m: float, margin_deg: float) -> float:
+    """Degrees a person can have moved in ``gap_s`` seconds, seen ``width_deg`` wide when last hit.
 
     Their distance is that at which a person ``person_width_m`` across is ``width_deg`` wide,
     ``person_width_m / (2 tan(width / 2))``; walking at most ``max_speed_mps`` along the circle around the camera
     (the way that changes their direction most at that distance), they turn ``max_speed_mps * gap / distance``
-    radians; ``margin_deg`` on top for the box's own jitter. At most 180: anywhere.
+    radians; ``margin_deg`` on top for the box's own jitter. At most 180: anywhere (``kernels.reach_deg``).
     """
-    # np.minimum(np.maximum()), not np.clip: the same values at a fraction of the call's cost
-    half = np.radians(np.minimum(np.maximum(np.asarray(width_deg, dtype=np.float64), 1e-6), 179.0)) / 2.0
-    distance = person_width_m / (2.0 * np.tan(half))
-    turn = np.degrees(max_speed_mps * np.maximum(np.asarray(gap_s, dtype=np.float64), 0.0) / distance)
-    return np.minimum(margin_deg + turn, 180.0)
+    return float(kernels.reach_deg(float(width_deg), float(gap_s), float(max_speed_mps), float(person_width_m), float(margin_deg)))
 
 
 @dataclass(frozen=True)
@@ -46,34 +42,29 @@ class Reach:
     person_width_m: float
     margin_deg: float
 
-    def detection_directions(self, boxes: np.ndarray, sphere: SphereBoxes | None) -> np.ndarray:
-        """(M, 3) unit directions of the centres of detections ``boxes`` (M, 4): the sphere's where given, else the
-        panorama boxes'."""
+    def detection_directions(self, meas: np.ndarray, sphere: SphereBoxes | None) -> np.ndarray:
+        """(M, 3) unit directions of the centres of detections ``meas`` (M, 4) (centre x, centre y, aspect, height
+        in the panorama's pixels): the sphere's where given, else the panorama's."""
         if sphere is not None:
-            if len(sphere) != len(boxes):
-                raise ValueError(f"{len(sphere)} sphere boxes for {len(boxes)} boxes")
+            if len(sphere) != len(meas):
+                raise ValueError(f"{len(sphere)} sphere boxes for {len(meas)} boxes")
             return np.asarray(sphere.centres, dtype=np.float64)
-        W, H = self.width, self.height
-        return pixels_to_vectors(np.mod(boxes[:, 0] + boxes[:, 2] / 2.0, W), boxes[:, 1] + boxes[:, 3] / 2.0, W, H).reshape(-1, 3)
+        return kernels.pixel_directions(meas[:, 0], meas[:, 1], self.width, self.height)
 
-    def within(self, tracks: list[Track], centres: np.ndarray, now: float) -> np.ndarray:
-        """(N, M) bool: whether each detection centre (M, 3) lies within each track's reach of where it was last hit."""
-        last = np.stack([t.hit_direction for t in tracks])
+    def beyond(self, tracks: list[Track], centres: np.ndarray, now: float) -> np.ndarray:
+        """(N, M) bool: whether each detection centre (M, 3) lies beyond each track's reach of where it was last hit."""
+        last = np.array([t.hit_direction for t in tracks])
         width = np.array([t.hit_width_deg for t in tracks])
         gap = now - np.array([t.hit_time_s for t in tracks])
-        reach = reach_deg(width, gap, self.max_speed_mps, self.person_width_m, self.margin_deg)
-        cos = np.minimum(np.maximum(last @ centres.T, -1.0), 1.0)
-        return cos >= np.cos(np.radians(reach))[:, None] - 1e-12
+        return kernels.beyond_reach(last, width, gap, centres, self.max_speed_mps, self.person_width_m, self.margin_deg)
 
     def remember_hits(self, tracks: list[Track], now: float) -> None:
         """Each of ``tracks`` (hit or born this frame) remembers its centre's direction and angular width, and ``now``."""
         if not tracks:
             return
         W, H = self.width, self.height
-        mean = np.stack([t.mean for t in tracks])
-        dirs = pixels_to_vectors(mean[:, 0], mean[:, 1], W, H).reshape(-1, 3)
-        # a panorama box's width in arc: its yaw extent times cos(pitch); a chart measures arc already
-        width = mean[:, 2] * mean[:, 3] * 360.0 / W * np.hypot(dirs[:, 0], dirs[:, 2])
+        mean = np.array([t.mean for t in tracks])
+        dirs, width = kernels.hit_directions(mean, W, H)
         charted = [k for k, t in enumerate(tracks) if t.chart is not None]
         if charted:
             charts = np.stack([c for c in (tracks[k].chart for k in charted) if c is not None])

@@ -6,6 +6,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from . import kernels
+
 
 class TrackState(IntEnum):
     TENTATIVE = 1
@@ -15,15 +17,7 @@ class TrackState(IntEnum):
 
 def boxes_to_xyah(boxes: np.ndarray, width: float | None) -> np.ndarray:
     """(N, 4) x, y, w, h -> (N, 4) center x, center y, aspect w/h, height (center x wrapped on a cylinder)."""
-    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
-    out = np.empty_like(b)
-    out[:, 0] = b[:, 0] + b[:, 2] / 2
-    out[:, 1] = b[:, 1] + b[:, 3] / 2
-    out[:, 2] = b[:, 2] / np.maximum(b[:, 3], 1e-9)
-    out[:, 3] = b[:, 3]
-    if width:
-        out[:, 0] = np.mod(out[:, 0], width)
-    return out
+    return kernels.box_measurements(np.asarray(boxes, dtype=np.float64).reshape(-1, 4), float(width or 0.0))
 
 
 def xyah_to_boxes(xyah: np.ndarray, width: float | None) -> np.ndarray:

@@ -210,7 +210,7 @@ class Tracker:
         if st is not None and len(st[2]) == len(self.tracks):
             if all(t.mean is m and t.cov is c for t, m, c in zip(self.tracks, st[2], st[3])):
                 return st[0], st[1]
-        return np.stack([t.mean for t in self.tracks]), np.stack([t.cov for t in self.tracks])
+        return np.array([t.mean for t in self.tracks]), np.array([t.cov for t in self.tracks])  # np.stack's result, at a third of its cost
 
     def rotate(self, R: np.ndarray) -> None:
         """The camera turned by R (``v_cur = R @ v_prev``, ``appliance.rotation``): tracks in the panorama are carried
