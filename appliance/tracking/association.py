@@ -194,10 +194,17 @@ class Association:
         proj, S_inv = full
         n = len(proj)
         centre_rows = np.zeros(n, dtype=bool)
-        if not self.position_only:
+        if charted and not self.position_only:
             centre_rows[charted] = True
         gating = kernels.gating(
-            proj, S_inv, centre_only[1], meas if meas.ndim == 3 else meas[None], float(self.width or 0.0), self._gate_mode, centre_rows, CHI2INV95[4] / CHI2INV95[2]
+            proj,
+            S_inv,
+            centre_only[1],
+            meas if meas.ndim == 3 else meas[None],
+            float(self.width or 0.0),
+            self._gate_mode,
+            centre_rows,
+            CHI2INV95[4] / CHI2INV95[2],
         )
         if far is not None:
             gating[far] = np.inf
@@ -287,5 +294,7 @@ class Association:
         n, m = costs.gating.shape
         if feats is None or not has_feat.any():
             return np.full((n, m), matching.INFTY_COST)
-        allowed = kernels.appearance_pairs(costs.gating, self.gating_threshold, has_feat, np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64))
+        allowed = kernels.appearance_pairs(
+            costs.gating, self.gating_threshold, has_feat, np.array(rows, dtype=np.int64), np.array(cols, dtype=np.int64)
+        )
         return distances.nearest_cosine_cost([t.gallery for t in tracks], feats, allowed, fill=matching.INFTY_COST)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import geometry
+from . import kernels
 
 
 def iou_cost(track_boxes: np.ndarray, det_boxes: np.ndarray, width: float | None) -> np.ndarray:
@@ -47,9 +48,9 @@ def nearest_cosine_cost(
     cost = np.full((n, m), fill, dtype=np.float64)
     if allowed is None:
         allowed = np.ones((n, m), dtype=bool)
-    # the pairs allowed, row by row: one nonzero over the whole mask, not one per track
-    rows, cols = np.nonzero(allowed)
-    bounds = np.searchsorted(rows, np.arange(n + 1)).tolist()
+    # the pairs allowed, row by row, in one pass over the whole mask
+    starts, cols = kernels.pairs_by_row(np.asarray(allowed, dtype=bool))
+    bounds = starts.tolist()
     for i, g in enumerate(galleries):
         lo, hi = bounds[i], bounds[i + 1]
         if lo == hi or not len(g):

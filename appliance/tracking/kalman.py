@@ -58,13 +58,23 @@ class KalmanFilter:
     def update(
         self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, S_inv: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Correct N tracks with N matched measurements (row i with row i).
+        """Correct N tracks with N matched measurements (row i with row i): new arrays.
 
         ``S_inv``: the innovation covariances' inverses if already computed (the gate has them).
         """
+        mean, cov = mean.copy(), cov.copy()
+        self.update_rows(mean, cov, measurements, np.arange(len(mean)), S_inv)
+        return mean, cov
+
+    def update_rows(
+        self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, rows: np.ndarray, S_inv: np.ndarray | None = None
+    ) -> None:
+        """Correct the tracks ``rows`` (K,) of ``mean`` (N, 8) and ``cov`` (N, 8, 8) in place with measurements (K, 4),
+        row k with track rows[k]; ``S_inv``: all N tracks' inverse innovation covariances if already computed."""
         if S_inv is None:
             S_inv = kernels.innovation_inverses(mean, cov, float(self.std_pos))[0]
-        return kernels.correct(mean, cov, np.asarray(measurements, dtype=np.float64), S_inv, float(self.width or 0.0))
+        z = np.asarray(measurements, dtype=np.float64).reshape(-1, 4)
+        kernels.correct_rows(mean, cov, z, S_inv, np.asarray(rows, dtype=np.int64), float(self.width or 0.0))
 
     def innovation_inverse(self, mean: np.ndarray, cov: np.ndarray, only_position: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Projected means (N, k) and inverse innovation covariances (N, k, k); k = 2 for position only."""

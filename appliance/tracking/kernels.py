@@ -132,38 +132,38 @@ def innovation_inverses(mean: np.ndarray, cov: np.ndarray, weight: float) -> tup
 
 
 @_jit
-def correct(
-    mean: np.ndarray, cov: np.ndarray, z: np.ndarray, S_inv: np.ndarray, width: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """The Kalman correction of N tracks by N measurements ``z`` (N, 4), row with row, given the inverse innovation
-    covariances ``S_inv`` (N, 4, 4): K = P H^T S^-1, mean + K (z - H mean) (x the short way), P - K (P H^T)^T."""
-    n = mean.shape[0]
-    new_mean = np.empty_like(mean)
-    new_cov = np.empty_like(cov)
-    K = np.empty((8, 4))
+def correct_rows(mean: np.ndarray, cov: np.ndarray, z: np.ndarray, S_inv: np.ndarray, rows: np.ndarray, width: float) -> None:
+    """The Kalman correction, in place, of the tracks ``rows`` (K,) of ``mean`` (N, 8) and ``cov`` (N, 8, 8) by the
+    measurements ``z`` (K, 4), row k with track rows[k], given all N inverse innovation covariances ``S_inv``
+    (N, 4, 4): K = P H^T S^-1, mean + K (z - H mean) (x the short way), P - K (P H^T)^T."""
+    gain = np.empty((8, 4))
     innov = np.empty(4)
-    for t in range(n):
+    new_mean = np.empty(8)
+    new_cov = np.empty((8, 8))
+    for k in range(rows.shape[0]):
+        t = rows[k]
         for i in range(8):
             for j in range(4):
                 acc = 0.0
-                for k in range(4):
-                    acc += cov[t, i, k] * S_inv[t, k, j]
-                K[i, j] = acc
+                for q in range(4):
+                    acc += cov[t, i, q] * S_inv[t, q, j]
+                gain[i, j] = acc
         for i in range(4):
-            innov[i] = z[t, i] - mean[t, i]
+            innov[i] = z[k, i] - mean[t, i]
         innov[0] = _short_way(innov[0], width)
         for i in range(8):
             acc = 0.0
             for j in range(4):
-                acc += K[i, j] * innov[j]
-            new_mean[t, i] = mean[t, i] + acc
+                acc += gain[i, j] * innov[j]
+            new_mean[i] = mean[t, i] + acc
             for j in range(8):
                 acc = 0.0
-                for k in range(4):
-                    acc += K[i, k] * cov[t, j, k]
-                new_cov[t, i, j] = cov[t, i, j] - acc
-        new_mean[t, 0] = _wrap(new_mean[t, 0], width)
-    return new_mean, new_cov
+                for q in range(4):
+                    acc += gain[i, q] * cov[t, j, q]
+                new_cov[i, j] = cov[t, i, j] - acc
+        new_mean[0] = _wrap(new_mean[0], width)
+        mean[t] = new_mean
+        cov[t] = new_cov
 
 
 @_jit
@@ -277,18 +277,20 @@ def reach_deg(width_deg: float, gap_s: float, max_speed_mps: float, person_width
 def beyond_reach(
     last: np.ndarray,
     width_deg: np.ndarray,
-    gap_s: np.ndarray,
+    hit_time_s: np.ndarray,
+    now_s: float,
     centres: np.ndarray,
     max_speed_mps: float,
     person_width_m: float,
     margin_deg: float,
 ) -> np.ndarray:
-    """(N, M) bool: the detection centres (M, 3) that lie beyond the reach of tracks last hit at unit directions
-    ``last`` (N, 3), ``width_deg`` (N,) wide, ``gap_s`` (N,) seconds ago."""
+    """(N, M) bool: the detection centres (M, 3) that lie beyond the reach at ``now_s`` of tracks last hit at unit
+    directions ``last`` (N, 3), ``width_deg`` (N,) wide, at ``hit_time_s`` (N,)."""
     n, m = last.shape[0], centres.shape[0]
     out = np.empty((n, m), dtype=np.bool_)
     for t in range(n):
-        limit = math.cos(math.radians(reach_deg(width_deg[t], gap_s[t], max_speed_mps, person_width_m, margin_deg))) - 1e-12
+        reach = reach_deg(width_deg[t], now_s - hit_time_s[t], max_speed_mps, person_width_m, margin_deg)
+        limit = math.cos(math.radians(reach)) - 1e-12
         for j in range(m):
             c = last[t, 0] * centres[j, 0] + last[t, 1] * centres[j, 1] + last[t, 2] * centres[j, 2]
             out[t, j] = min(max(c, -1.0), 1.0) < limit
@@ -453,7 +455,9 @@ def initiate(z: np.ndarray, weights: np.ndarray, width: float) -> tuple[np.ndarr
 
 
 @_jit
-def appearance_pairs(gating: np.ndarray, gating_threshold: float, has_feature: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def appearance_pairs(
+    gating: np.ndarray, gating_threshold: float, has_feature: np.ndarray, rows: np.ndarray, cols: np.ndarray
+) -> np.ndarray:
     """(N, M) bool: the pairs of tracks ``rows`` and detections ``cols`` (index arrays) within the gate whose
     detection has a feature (the pairs whose appearance the cascade reads)."""
     n, m = gating.shape
@@ -462,3 +466,20 @@ def appearance_pairs(gating: np.ndarray, gating_threshold: float, has_feature: n
         for d in cols:
             out[t, d] = has_feature[d] and gating[t, d] <= gating_threshold
     return out
+
+
+@_jit
+def pairs_by_row(allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The true pairs of ``allowed`` (N, M), row by row: (N + 1,) bounds into (P,) columns (row i's are
+    cols[bounds[i]:bounds[i + 1]], in order)."""
+    n, m = allowed.shape
+    bounds = np.zeros(n + 1, dtype=np.int64)
+    cols = np.empty(n * m, dtype=np.int64)
+    p = 0
+    for t in range(n):
+        for d in range(m):
+            if allowed[t, d]:
+                cols[p] = d
+                p += 1
+        bounds[t + 1] = p
+    return bounds, cols[:p]

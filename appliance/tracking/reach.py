@@ -55,8 +55,8 @@ class Reach:
         """(N, M) bool: whether each detection centre (M, 3) lies beyond each track's reach of where it was last hit."""
         last = np.array([t.hit_direction for t in tracks])
         width = np.array([t.hit_width_deg for t in tracks])
-        gap = now - np.array([t.hit_time_s for t in tracks])
-        return kernels.beyond_reach(last, width, gap, centres, self.max_speed_mps, self.person_width_m, self.margin_deg)
+        hit_time = np.array([t.hit_time_s for t in tracks])
+        return kernels.beyond_reach(last, width, hit_time, float(now), centres, self.max_speed_mps, self.person_width_m, self.margin_deg)
 
     def remember_hits(self, tracks: list[Track], now: float) -> None:
         """Each of ``tracks`` (hit or born this frame) remembers its centre's direction and angular width, and ``now``."""

@@ -282,14 +282,18 @@ class Tracker:
         on_sphere = self._poles.sphere(dets.boxes, sphere, self.tracks)
 
         matches: Pairs = []
-        candidates = np.arange(len(self.tracks)) if footprint is None else np.flatnonzero(footprint.seen)
-        unmatched_t = [int(i) for i in candidates]
+        candidates = list(range(len(self.tracks))) if footprint is None else np.flatnonzero(footprint.seen).tolist()
+        unmatched_t = candidates
         unmatched_d = list(range(len(dets)))
-        if len(candidates) and len(dets):
+        if candidates and len(dets):
             ctx = self._context(dets.boxes, sphere, now, dets.meas)  # the reach takes the detections' centres from the caller's sphere
-            sub_m, sub_t, unmatched_d = self._association.match(ctx.rows(candidates), dets, [self.tracks[i] for i in candidates])
-            matches = [(int(candidates[t]), d) for t, d in sub_m]
-            unmatched_t = [int(candidates[t]) for t in sub_t]
+            if footprint is None:  # every track a candidate: the costs' rows are the tracks'
+                matches, unmatched_t, unmatched_d = self._association.match(ctx, dets, self.tracks)
+            else:
+                rows = np.array(candidates, dtype=np.int64)
+                sub_m, sub_t, unmatched_d = self._association.match(ctx.rows(rows), dets, [self.tracks[i] for i in candidates])
+                matches = [(candidates[t], d) for t, d in sub_m]
+                unmatched_t = [candidates[t] for t in sub_t]
         if footprint is not None:
             unmatched_t = [i for i in unmatched_t if footprint.expected[i]]
 
@@ -310,11 +314,15 @@ class Tracker:
         ti = [t for t, _ in matches]
         di = [d for _, d in matches]
         z = ctx.meas[ti, di] if ctx.meas.ndim == 3 else dets.meas[di]
-        new_mean, new_cov = self.kf.update(ctx.mean[ti], ctx.cov[ti], z, ctx.S_inv[ti])
+        # in place, in the states the costs were computed from: where those are the rows the tracks hold (``states``),
+        # they hold their corrected states already, and the next frame need not stack them anew
+        self.kf.update_rows(ctx.mean, ctx.cov, z, np.array(ti, dtype=np.int64), ctx.S_inv)
+        st = self._stacked
+        means, covs = (st[2], st[3]) if st is not None and st[0] is ctx.mean and st[1] is ctx.cov else (list(ctx.mean), list(ctx.cov))
         scores, has_feat = dets.scores.tolist(), dets.has_feat.tolist()
         hit = [self.tracks[i] for i in ti]
-        for t, m, c, d in zip(hit, new_mean, new_cov, di):
-            t.mark_hit(m, c, scores[d], dets.feats[d] if has_feat[d] else None, seen, self.frame, self.width)
+        for t, i, d in zip(hit, ti, di):
+            t.mark_hit(means[i], covs[i], scores[d], dets.feats[d] if has_feat[d] else None, seen, self.frame, self.width)
         return hit
 
     def _settle_charts(self) -> None:
