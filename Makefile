@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test check bench clean
+.PHONY: install kernels run test check bench clean
 
 install: $(STAMP)
 
@@ -21,6 +21,11 @@ $(STAMP): pyproject.toml Makefile
 	$(BIN)/python -m pip install --quiet --no-deps 'trackeval>=1.3,<1.4'
 	touch $(STAMP)
 
+# The tracker's compiled kernels into numba's cache (beside their source): some twenty seconds the first time and
+# after each change to appliance/tracking/kernels.py, a second once cached; the suite's daemons then start warm.
+kernels: install
+	$(BIN)/python -m appliance.tracking.warm
+
 run: install
 	$(BIN)/appliance serve
 
@@ -31,7 +36,7 @@ check: install
 	$(BIN)/mypy
 	$(BIN)/lint-imports
 
-test: check
+test: check kernels
 	$(BIN)/python -m pytest
 
 bench: install

@@ -39,6 +39,7 @@ from ..camera.sources import SYNTHETIC, describe_source
 from ..config import ApplianceConfig
 from ..pipeline import Pipeline, TrackedFrame
 from ..pipeline.messages import FrameMessages
+from ..tracking.warm import compile_kernels
 from .capture import CaptureThread, LatestFrame, SourceFactory, SourceOpener
 from .cpu import CpuAccount
 from .detection import DetectionWorker
@@ -182,6 +183,9 @@ class Service:
         return 1000.0 / fps
 
     def start(self) -> None:
+        # the tracker's kernels compiled or loaded now, not on the loop's first frames (where the watchdog would
+        # take the seconds for a stuck loop)
+        log.info("tracker kernels ready in %.1f s", compile_kernels())
         self.started_at = time.monotonic()
         self.tracking.start()
         self.capture.start()

@@ -156,7 +156,7 @@ class Association:
             sphere = self.poles.sphere(boxes, sphere, tracks) or SphereBoxes.from_panorama(boxes, self.poles.width, self.poles.height)
             meas, far = self._measure_in_charts(tracks, charted, mean, sphere, meas, iou_cost)
         full, centre_only = self.kf.innovation_inverses(mean, cov)
-        gating = self._gating(meas, full, centre_only, charted, far)
+        gating = self._gating(mean, meas, full[1], centre_only[1], charted, far)
         if self.reach is not None:
             beyond = self.reach.beyond(tracks, self.reach.detection_directions(panorama_meas, sphere), now)
             gating[beyond] = np.inf
@@ -181,25 +181,19 @@ class Association:
         return meas, far
 
     def _gating(
-        self,
-        meas: np.ndarray,
-        full: tuple[np.ndarray, np.ndarray],
-        centre_only: tuple[np.ndarray, np.ndarray],
-        charted: list[int],
-        far: np.ndarray | None,
+        self, mean: np.ndarray, meas: np.ndarray, S_inv: np.ndarray, S2_inv: np.ndarray, charted: list[int], far: np.ndarray | None
     ) -> np.ndarray:
-        """(N, M) gating distances of the tracks to ``meas`` (``PairCosts.meas``), given their projections ``full``
-        and ``centre_only`` (``KalmanFilter.innovation_inverses``); inf where ``far``. A chart's rows gate on the
-        centre alone, scaled to the box's threshold."""
-        proj, S_inv = full
-        n = len(proj)
-        centre_rows = np.zeros(n, dtype=bool)
+        """(N, M) gating distances of the tracks' states ``mean`` (N, 8) to ``meas`` (``PairCosts.meas``), given the
+        inverse innovation covariances of the whole measurement ``S_inv`` (N, 4, 4) and of the centre ``S2_inv``
+        (N, 2, 2) (``KalmanFilter.innovation_inverses``); inf where ``far``. A chart's rows gate on the centre
+        alone, scaled to the box's threshold."""
+        centre_rows = np.zeros(len(mean), dtype=bool)
         if charted and not self.position_only:
             centre_rows[charted] = True
         gating = kernels.gating(
-            proj,
+            mean,
             S_inv,
-            centre_only[1],
+            S2_inv,
             meas if meas.ndim == 3 else meas[None],
             float(self.width or 0.0),
             self._gate_mode,

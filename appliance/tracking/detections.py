@@ -30,13 +30,13 @@ class Detections:
     ) -> Detections:
         """From a detector's boxes (M, 4), scores (M,) and features (M, D) with NaN rows where absent (None: none), on a
         cylinder of circumference ``width`` (None: a plain image)."""
-        boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+        boxes = np.ascontiguousarray(np.asarray(boxes, dtype=np.float64).reshape(-1, 4))  # one layout for the kernels
         scores = np.asarray(scores, dtype=np.float64).reshape(-1)
         m = len(boxes)
         if features is None:
             has_feat, feats = np.zeros(m, dtype=bool), np.zeros((m, 0), np.float32)
         else:
-            feats, has_feat = kernels.unit_features(np.asarray(features, dtype=np.float32))
+            feats, has_feat = kernels.unit_features(np.ascontiguousarray(features, dtype=np.float32))
         return cls(boxes, boxes_to_xyah(boxes, width), scores, feats, has_feat, from_view)
 
     def __len__(self) -> int:

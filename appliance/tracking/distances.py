@@ -53,12 +53,6 @@ def nearest_cosine_cost(
     bounds = starts.tolist()
     for i, g in enumerate(galleries):
         lo, hi = bounds[i], bounds[i + 1]
-        if lo == hi or not len(g):
-            continue
-        if hi - lo == 1:  # the usual case: one detection in the gate, one matrix-vector product (the same sums)
-            j = int(cols[lo])
-            cost[i, j] = 1.0 - (g @ features[j]).max()
-            continue
-        c = cols[lo:hi]
-        cost[i, c] = 1.0 - (g @ features[c].T).max(axis=0)
+        if lo < hi and len(g):
+            kernels.nearest_cosine(cost, i, g, features, cols[lo:hi])
     return cost

@@ -7,8 +7,8 @@ the gate and the reach. The formulas and the order of their sums are those of th
 (``KalmanFilter``, ``geometry.cylinder_iou``, ``reach_deg``); ``tests/test_kernels.py`` checks each against
 a plain numpy formulation.
 
-Compiled once per machine into numba's cache (beside this file, or ``NUMBA_CACHE_DIR``; the service unit
-points it at the cache directory systemd gives it). The kernels release the interpreter lock (``nogil``): the
+Compiled once per machine into numba's cache (beside this file, or ``NUMBA_CACHE_DIR``: the service unit points it
+at the cache directory systemd gives it); the first frame of a process loads them (about half a second). The kernels release the interpreter lock (``nogil``): the
 loop's other threads run while one tracks.
 
 Shapes: N tracks, M detections; ``mean`` (N, 8) and ``cov`` (N, 8, 8) Kalman states on (cx, cy, aspect,
@@ -25,7 +25,21 @@ import numpy as np
 #: gate modes (``association.GATES``): the box's four numbers, the centre's two, or the better of the two
 GATE_BOX, GATE_POSITION, GATE_EITHER = 0, 1, 2
 
-_jit = numba.njit(cache=True, nogil=True)
+
+def _compiled(**options):
+    """A kernel compiled on first call, into numba's cache where one is writable; where none is (a read-only install
+    with no ``NUMBA_CACHE_DIR``), compiled anew in each process rather than failing at import."""
+
+    def compile_(kernel):
+        try:
+            return numba.njit(cache=True, nogil=True, **options)(kernel)
+        except RuntimeError:  # numba: "cannot cache function ...: no locator available"
+            return numba.njit(nogil=True, **options)(kernel)
+
+    return compile_
+
+
+_jit = _compiled()
 
 
 @_jit
@@ -236,7 +250,8 @@ def gating(
     centre_scale: float,
 ) -> np.ndarray:
     """(N, M) squared Mahalanobis distances of the measurements ``meas`` (N, M, 4), each track's own (a chart
-    measures the detections in it), or (1, M, 4), the same for all, from the tracks' projected means ``proj`` (N, >= 4), with inverse innovation
+    measures the detections in it), or (1, M, 4), the same for all, from the tracks' projected means, the first
+    four columns of ``proj`` (N, >= 4) (their states, whole: a slice's layout would depend on N), with inverse innovation
     covariances of the whole measurement ``S_inv`` (N, 4, 4) and of the centre ``S2_inv`` (N, 2, 2).
 
     ``mode``: ``GATE_BOX``, ``GATE_POSITION`` or ``GATE_EITHER`` (the smaller of the box's and the centre's times
@@ -298,14 +313,14 @@ def beyond_reach(
 
 
 @_jit
-def pixel_directions(x: np.ndarray, y: np.ndarray, width: float, height: float) -> np.ndarray:
-    """(K, 3) unit directions of equirectangular pixels (x (K,), y (K,)) of a ``width`` x ``height`` panorama
-    (``rotation.pixels_to_vectors``)."""
-    k = x.shape[0]
+def pixel_directions(xy: np.ndarray, width: float, height: float) -> np.ndarray:
+    """(K, 3) unit directions of equirectangular pixels, the first two columns (x, y) of ``xy`` (K, >= 2), in a
+    ``width`` x ``height`` panorama (``rotation.pixels_to_vectors``)."""
+    k = xy.shape[0]
     out = np.empty((k, 3))
     for i in range(k):
-        yaw = x[i] / width * (2.0 * math.pi) - math.pi
-        pitch = math.pi / 2.0 - y[i] / height * math.pi
+        yaw = xy[i, 0] / width * (2.0 * math.pi) - math.pi
+        pitch = math.pi / 2.0 - xy[i, 1] / height * math.pi
         cp = math.cos(pitch)
         out[i, 0] = cp * math.sin(yaw)
         out[i, 1] = math.sin(pitch)
@@ -318,7 +333,7 @@ def hit_directions(mean: np.ndarray, width: float, height: float) -> tuple[np.nd
     """Where tracks in the panorama's pixels were hit: the unit directions (N, 3) of their centres and their
     angular widths (N,) in degrees (a panorama box's yaw extent times the cosine of its pitch)."""
     n = mean.shape[0]
-    dirs = pixel_directions(mean[:, 0], mean[:, 1], width, height)
+    dirs = pixel_directions(mean, width, height)
     widths = np.empty(n)
     for t in range(n):
         widths[t] = mean[t, 2] * mean[t, 3] * 360.0 / width * math.hypot(dirs[t, 0], dirs[t, 2])
@@ -483,3 +498,25 @@ def pairs_by_row(allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 p += 1
         bounds[t + 1] = p
     return bounds, cols[:p]
+
+
+@_compiled(fastmath={"reassoc", "nsz", "contract"})
+def _best_dot(gallery: np.ndarray, feature: np.ndarray) -> np.float32:
+    """The largest dot product (float32) of ``feature`` (D,) with the rows of ``gallery`` (k >= 1, D): summed in
+    whatever order the vector unit likes (``reassoc``), as a BLAS would; no NaN or infinity assumed away."""
+    best = np.float32(0.0)
+    for k in range(gallery.shape[0]):
+        acc = np.float32(0.0)
+        for j in range(feature.shape[0]):
+            acc += gallery[k, j] * feature[j]
+        if k == 0 or acc > best:
+            best = acc
+    return best
+
+
+@_jit
+def nearest_cosine(cost: np.ndarray, row: int, gallery: np.ndarray, features: np.ndarray, cols: np.ndarray) -> None:
+    """cost[row, c] = 1 - the largest cosine of feature c (of ``features`` (M, D), unit rows) with the unit rows of
+    ``gallery`` (k >= 1, D), for each c in ``cols``; in float32, as the features are."""
+    for c in cols:
+        cost[row, c] = np.float32(1.0) - _best_dot(gallery, features[c])

@@ -48,8 +48,8 @@ class Reach:
         if sphere is not None:
             if len(sphere) != len(meas):
                 raise ValueError(f"{len(sphere)} sphere boxes for {len(meas)} boxes")
-            return np.asarray(sphere.centres, dtype=np.float64)
-        return kernels.pixel_directions(meas[:, 0], meas[:, 1], self.width, self.height)
+            return np.ascontiguousarray(sphere.centres, dtype=np.float64)
+        return kernels.pixel_directions(meas, self.width, self.height)
 
     def beyond(self, tracks: list[Track], centres: np.ndarray, now: float) -> np.ndarray:
         """(N, M) bool: whether each detection centre (M, 3) lies beyond each track's reach of where it was last hit."""

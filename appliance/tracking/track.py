@@ -17,7 +17,7 @@ class TrackState(IntEnum):
 
 def boxes_to_xyah(boxes: np.ndarray, width: float | None) -> np.ndarray:
     """(N, 4) x, y, w, h -> (N, 4) center x, center y, aspect w/h, height (center x wrapped on a cylinder)."""
-    return kernels.box_measurements(np.asarray(boxes, dtype=np.float64).reshape(-1, 4), float(width or 0.0))
+    return kernels.box_measurements(np.ascontiguousarray(np.asarray(boxes, dtype=np.float64).reshape(-1, 4)), float(width or 0.0))
 
 
 def xyah_to_boxes(xyah: np.ndarray, width: float | None) -> np.ndarray:
