@@ -51,7 +51,7 @@ def box_area(boxes: np.ndarray) -> np.ndarray:
 class PairCosts:
     """Gate and IoU of N tracks x M detections at tracker frame ``frame`` and time ``now``, for ``boxes`` (M, 4).
 
-    ``mean`` (N, 8) and ``cov`` (N, 8, 8): the tracks' predicted states; ``S_inv`` (N, 4, 4): their inverse
+    ``mean`` (N, 8) and ``cov`` (N, 8, 8): the tracks' predicted states (the update corrects the matched rows in place); ``S_inv`` (N, 4, 4): their inverse
     innovation covariances; ``meas``: the detections in each track's pixels, (M, 4) where all tracks are in the
     panorama, else (N, M, 4), a chart's rows measured in that chart. ``gating`` (N, M): squared Mahalanobis
     distances, inf where a detection is too far from a track's chart to be measured in it or beyond the track's

@@ -4,15 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .. import geometry
 from . import kernels
-
-
-def iou_cost(track_boxes: np.ndarray, det_boxes: np.ndarray, width: float | None) -> np.ndarray:
-    """1 - IoU of (N, 4) and (M, 4) x, y, w, h boxes; on the cylinder when ``width`` is set."""
-    if width:
-        return 1.0 - geometry.cylinder_iou(track_boxes, det_boxes, width)
-    return 1.0 - geometry.box_iou(track_boxes, det_boxes)
 
 
 def offset_iou_cost(track_xyah: np.ndarray, centres: np.ndarray, width: float | None) -> np.ndarray:

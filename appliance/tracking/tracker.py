@@ -317,6 +317,7 @@ class Tracker:
         # in place, in the states the costs were computed from: where those are the rows the tracks hold (``states``),
         # they hold their corrected states already, and the next frame need not stack them anew
         self.kf.update_rows(ctx.mean, ctx.cov, z, np.array(ti, dtype=np.int64), ctx.S_inv)
+        self._association.forget()  # the costs' states are corrected now: no later ask this frame may take them up
         st = self._stacked
         means, covs = (st[2], st[3]) if st is not None and st[0] is ctx.mean and st[1] is ctx.cov else (list(ctx.mean), list(ctx.cov))
         scores, has_feat = dets.scores.tolist(), dets.has_feat.tolist()
