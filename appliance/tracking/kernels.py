@@ -1,15 +1,21 @@
 """The tracker's per-frame arithmetic, compiled (numba): one call per stage instead of dozens of small numpy calls.
 
-At a handful of people a frame's arrays are a few dozen numbers, so numpy's cost is its fixed cost per call
-(about 1-3 microseconds) times the calls, not the arithmetic. Each kernel here does one stage over every track
-(and detection) in one call: the Kalman prediction and correction, the innovation covariances, the overlaps,
-the gate and the reach. The formulas and the order of their sums are those of the numpy code they replace
-(``KalmanFilter``, ``geometry.cylinder_iou``, ``reach_deg``); ``tests/test_kernels.py`` checks each against
-a plain numpy formulation.
+At a handful of people a frame's arrays are a few dozen numbers, so numpy's cost was its fixed cost per call
+(about 1-3 microseconds) times some 400 calls, not the arithmetic. Each kernel here does one stage over every
+track (and detection) in one call: the Kalman prediction, correction and innovation inverses, the overlaps, the
+gate, the reach, the lone pairs, the detections' measurements and unit features, the births, the appearance cost.
+
+The formulas and the order of their sums are those of the numpy code they replaced (``KalmanFilter``,
+``geometry.cylinder_iou``, ``reach.reach_deg``; the unit features even sum as numpy's pairwise summation does),
+so the tracks are the same to the last bit; the one exception is the appearance dot product, summed in whatever
+order the vector unit likes, as a BLAS does. ``tests/test_kernels.py`` checks each against a plain numpy
+formulation.
 
 Compiled once per machine into numba's cache (beside this file, or ``NUMBA_CACHE_DIR``: the service unit points it
-at the cache directory systemd gives it); the first frame of a process loads them (about half a second). The kernels release the interpreter lock (``nogil``): the
-loop's other threads run while one tracks.
+at the cache directory systemd gives it), some 15-20 s; loaded in about half a second, before the loop's first
+frame (``warm.compile_kernels``). The kernels release the interpreter lock (``nogil``): the loop's other threads
+run while one tracks. numba compiles a kernel once per argument layout, so the callers pass whole arrays, never
+slices whose layout would depend on their size.
 
 Shapes: N tracks, M detections; ``mean`` (N, 8) and ``cov`` (N, 8, 8) Kalman states on (cx, cy, aspect,
 height) and their velocities; ``width`` the cylinder's circumference, 0 on a plain image.
