@@ -372,7 +372,7 @@ def _time_side_by_side(dets, width, params, nn_budget: int) -> tuple[list[float]
     (None when it is not installed), given the same detections and embeddings. The three take turns every
     ``TRACK_TURN_FRAMES`` frames, so that a machine whose speed drifts during the run (a shared one does, by up to
     twice within minutes) slows all three alike; not every frame, where each would find the caches as the others left
-    them (measured: that doubled our time at 5 people, as it does not in a process that only tracks)."""
+    them (measured: that doubled our time at 5 people, which a process that only tracks never sees)."""
     import time
 
     from ..pipeline import build_tracker
