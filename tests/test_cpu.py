@@ -46,7 +46,8 @@ def test_a_busy_thread_is_counted_for_its_part_and_kept_after_it_ends():
     account.sample(frames=10)  # the thread has ended: its time stays with detection
     per_frame = account.per_frame_ms()
     assert per_frame["detection"] == pytest.approx(30.0, abs=8.0)  # about 0.3 s over 10 frames
-    assert per_frame["total"] >= per_frame["detection"]
+    # the process's and the threads' counters are read in clock ticks (10 ms) apart: one tick over the 10 frames
+    assert per_frame["total"] >= per_frame["detection"] - 1.01
     before = account.totals()
     account.sample(frames=20)
     after = account.totals()
@@ -54,7 +55,8 @@ def test_a_busy_thread_is_counted_for_its_part_and_kept_after_it_ends():
     assert list(per_frame)[-1] == "total"
 
 
-def _spin_wall(seconds: float, busy: list[float], release: threading.Event) -> None:
+def _spin_wall(seconds: float, busy: list[float], release: threading.Event, go: threading.Event) -> None:
+    go.wait(30)  # asleep until the first sample is taken: spinning, the three could starve the main thread past it
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         pass
@@ -73,12 +75,13 @@ def test_a_loop_that_shares_the_interpreter_lock_is_seen_waiting_for_it():
     waiting for a core and waiting for the lock, and the three add up to it."""
     busy: list[float] = []
     account = CpuAccount(every_s=0.0, loop_busy=lambda: busy[0] if busy else 0.0)
-    release = threading.Event()
+    release, go = threading.Event(), threading.Event()
     names = ("processing", "detection", "render_0")
-    threads = [threading.Thread(target=_spin_wall, args=(1.0, busy if n == "processing" else [], release), name=n) for n in names]
+    threads = [threading.Thread(target=_spin_wall, args=(1.0, busy if n == "processing" else [], release, go), name=n) for n in names]
     for t in threads:
         t.start()
     account.sample(frames=0)
+    go.set()
     assert wait_for(lambda: len(busy) > 0, timeout=30, step=0.001)  # the loop's thread has spun its second
     account.sample(frames=10)
     release.set()
