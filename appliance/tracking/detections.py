@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import kernels
-from .track import boxes_to_xyah
 
 
 @dataclass(frozen=True)
@@ -37,7 +36,7 @@ class Detections:
             has_feat, feats = np.zeros(m, dtype=bool), np.zeros((m, 0), np.float32)
         else:
             feats, has_feat = kernels.unit_features(np.ascontiguousarray(features, dtype=np.float32))
-        return cls(boxes, boxes_to_xyah(boxes, width), scores, feats, has_feat, from_view)
+        return cls(boxes, kernels.box_measurements(boxes, float(width or 0.0)), scores, feats, has_feat, from_view)
 
     def __len__(self) -> int:
         return len(self.boxes)

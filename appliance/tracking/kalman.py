@@ -51,10 +51,6 @@ class KalmanFilter:
         """One step ahead for all tracks: (N, 8), (N, 8, 8) -> same shapes (``kernels.predict``)."""
         return kernels.predict(mean, cov, self._predict_weights, float(self.width or 0.0))
 
-    def project(self, mean: np.ndarray, cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """State -> measurement space: (N, 4) means and (N, 4, 4) innovation covariances."""
-        return mean[:, :4].copy(), kernels.innovation_covariances(mean, cov, float(self.std_pos))
-
     def update(
         self, mean: np.ndarray, cov: np.ndarray, measurements: np.ndarray, S_inv: np.ndarray | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
